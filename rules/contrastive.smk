@@ -1,0 +1,1 @@
+# Rules of the 'contrastive' stage (see docs/design.md).

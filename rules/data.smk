@@ -1,0 +1,1 @@
+# Rules of the 'data' stage (see docs/design.md).

@@ -1,0 +1,1 @@
+# Rules of the 'flow' stage (see docs/design.md).

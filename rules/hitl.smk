@@ -1,0 +1,1 @@
+# Rules of the 'hitl' stage (see docs/design.md).

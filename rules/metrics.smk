@@ -1,0 +1,1 @@
+# Rules of the 'metrics' stage (see docs/design.md).

@@ -1,0 +1,1 @@
+# Rules of the 'models' stage (see docs/design.md).

@@ -1,0 +1,1 @@
+# Rules of the 'performance' stage (see docs/design.md).

@@ -1,0 +1,1 @@
+# Rules of the 'tracking' stage (see docs/design.md).
