@@ -10,6 +10,8 @@ data:
   root: results/data/synthetic     # dataset root (training layout)
   name: synthetic-tusrec
   skip_bad_scans: false            # true: skip invalid scans (listed in the validation report)
+  min_frames: 16                   # scans shorter than this are invalid (>= the longest window)
+  rotation_tol: 0.01               # largest |R^T R - I| accepted for a tracker pose
 
 simulate:
   seed: 2024
@@ -31,10 +33,28 @@ preprocess:
 flow:
   method: dis                      # dis | farneback
   dis_preset: medium               # ultrafast | fast | medium (ultrafast/fast fail at <= 160 px)
+  dis_finest_scale: 0              # full-resolution DIS: sub-pixel motion at 64 x 80 (~2.6 ms/pair)
 
-contrastive: {}
+contrastive:                       # frame encoder f_phi, triplet loss (paper Eq. triplet)
+  embedding_dim: 32
+  width: 16
+  delta: 2                         # positives |a-p| <= 2 frames (authors' code)
+  delta_neg: 4                     # negatives |a-n| >= 4 frames (Delta, authors' code)
+  margin: 0.2                      # alpha
+  steps: 400                       # ~40 s on one thread at 64 x 80
+  batch_size: 32
+  lr: 0.001
+  weight_decay: 1.0e-5
+  seed: 0
+  eval_every: 50
+  eval_triplets: 512
 
-grouping: {}
+grouping:                          # DBSCAN motion groups and the motion-phase check
+  eps: 0.5                         # tau_sim (authors' code); unit embeddings: cosine >= 0.875
+  min_samples: 2
+  phase_smooth: 5
+  phase_speed_frac: 0.3
+  figure_scan: null                # null: the test scan whose true phases are most mixed
 
 tracking:
   uri: sqlite:///results/mlflow/mlflow.db
@@ -49,8 +69,32 @@ variants: {}
 
 evaluation: {}
 
-uncertainty: {}
+uncertainty:
+  k: 10                            # MC-dropout passes per frame (the paper's K)
+  seed: 0                          # seed of the dropout masks
+  passes_per_call: null            # MC passes batched into one forward call (null: all K)
+  variants: [ultrasodm]            # variants that get the uncertainty layer (calibration, HITL)
+  calibration:
+    acceptable_error_mm: null      # null: the quantile below of validation per-frame errors
+    critical_error_mm: null
+    acceptable_error_quantile: 0.8
+    critical_error_quantile: 0.95
+    n_bins: 10                     # reliability-plot bins (equal count)
+  weighting:                       # uncertainty-weighted training (variants with uncertainty_weighting: true)
+    passes: 4
+    s0: null                       # sigma^2 scale of w = 1/(1 + sigma^2/s0); null: batch median
 
-hitl: {}
+hitl:
+  prompts:                         # prompt rules (ultrasodm.hitl.prompts)
+    history: 30                    # frames in the causal baseline of the diagnostics
+    contact_balance_shift: 0.15
+    blur_sharpness_ratio: 0.6
+    slip_dx_px: 1.0
+    fast_speed_ratio: 2.5
+  saliency:
+    n_examples: 4                  # example frames in reports/figures/saliency_examples
+    ig_steps: 16                   # integrated-gradients steps
+  reacquisition:
+    random_control: true           # also re-render as many randomly chosen frames (a control)
 
 report: {}

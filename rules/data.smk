@@ -1,1 +1,66 @@
-# Rules of the 'data' stage (see docs/design.md).
+# Rules of the 'data' stage (see docs/design.md): validate the dataset root, split its subjects
+# into folds, and cache each split at model resolution with the labels precomputed.
+
+
+rule validate_dataset:
+    input:
+        # the dataset root: written by simulate_dataset (data.source: synthetic) or real TUS-REC data
+        root=DATA_ROOT,
+    output:
+        report="results/validation/report.json",
+    log:
+        "logs/validation/report.log",
+    params:
+        min_frames=config["data"]["min_frames"],
+        skip_bad=config["data"]["skip_bad_scans"],
+        rotation_tol=config["data"]["rotation_tol"],
+    conda:
+        ENV
+    threads: 1
+    benchmark:
+        "benchmarks/validation/report.tsv"
+    script:
+        "../workflow/scripts/validate_dataset.py"
+
+
+rule split_subjects:
+    input:
+        report="results/validation/report.json",
+    output:
+        split="results/splits/split.json",
+    log:
+        "logs/splits/split.log",
+    params:
+        split=config["split"],
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/split_subjects.py"
+
+
+rule preprocess:
+    input:
+        report="results/validation/report.json",
+        split="results/splits/split.json",
+    output:
+        cache="results/cache/{split}.h5",
+    log:
+        "logs/cache/{split}.log",
+    params:
+        image_size=config["preprocess"]["image_size"],
+        dataset=config["data"]["name"],
+    conda:
+        ENV
+    threads: 1
+    benchmark:
+        "benchmarks/cache/{split}.tsv"
+    script:
+        "../workflow/scripts/preprocess.py"
+
+
+register_final(
+    "results/validation/report.json",
+    "results/splits/split.json",
+    *expand("results/cache/{split}.h5", split=SPLITS),
+)

@@ -16,6 +16,16 @@ properties:
       root: {type: string, default: results/data/synthetic}
       name: {type: string, default: synthetic-tusrec}
       skip_bad_scans: {type: boolean, default: false}
+      min_frames:
+        type: integer
+        minimum: 2
+        default: 16
+        description: scans with fewer frames are invalid (must cover the longest training/inference window)
+      rotation_tol:
+        type: number
+        exclusiveMinimum: 0
+        default: 0.01
+        description: largest |R^T R - I| accepted for a tracker pose's rotation
     required: [source, root]
 
   simulate:
@@ -60,16 +70,38 @@ properties:
     properties:
       method: {type: string, enum: [dis, farneback], default: dis}
       dis_preset: {type: string, enum: [ultrafast, fast, medium], default: medium}
+      dis_finest_scale:
+        type: [integer, "null"]
+        minimum: 0
+        default: 0
+        description: DIS pyramid level to stop at (0 = full resolution; null = the preset's own, 1)
 
   contrastive:
     type: object
     additionalProperties: false
-    properties: {}
+    properties:
+      embedding_dim: {type: integer, minimum: 2, default: 32}
+      width: {type: integer, minimum: 4, multipleOf: 4, default: 16, description: channels of the encoder's first conv block}
+      delta: {type: integer, minimum: 1, default: 2, description: "positives: 1 <= |a-p| <= delta frames"}
+      delta_neg: {type: integer, minimum: 2, default: 4, description: "negatives: |a-n| >= Delta frames (> delta)"}
+      margin: {type: number, exclusiveMinimum: 0, default: 0.2, description: triplet margin alpha}
+      steps: {type: integer, minimum: 1, default: 400}
+      batch_size: {type: integer, minimum: 1, default: 32, description: triplets per step}
+      lr: {type: number, exclusiveMinimum: 0, default: 0.001}
+      weight_decay: {type: number, minimum: 0, default: 1.0e-5}
+      seed: {type: integer, minimum: 0, default: 0}
+      eval_every: {type: integer, minimum: 0, default: 50, description: held-out triplet loss every n steps (0 = at the end only)}
+      eval_triplets: {type: integer, minimum: 1, default: 512}
 
   grouping:
     type: object
     additionalProperties: false
-    properties: {}
+    properties:
+      eps: {type: number, exclusiveMinimum: 0, default: 0.5, description: DBSCAN eps = tau_sim (Euclidean, unit embeddings)}
+      min_samples: {type: integer, minimum: 1, default: 2}
+      phase_smooth: {type: integer, minimum: 1, default: 5, description: moving-average window (frames) of the sweep speed}
+      phase_speed_frac: {type: number, minimum: 0, default: 0.3, description: "transition: |speed| <= this x median |speed|"}
+      figure_scan: {type: ["string", "null"], default: null, description: test scan drawn in embeddings.png (null = the most mixed phases)}
 
   tracking:
     type: object
@@ -88,12 +120,146 @@ properties:
   training:
     type: object
     additionalProperties: false
-    properties: {}
+    default: {}
+    description: training and inference settings shared by every variant (ultrasodm.training)
+    properties:
+      epochs: {type: integer, minimum: 1, default: 5, description: epochs (a checkpoint after each)}
+      steps_per_epoch: {type: integer, minimum: 1, default: 50, description: optimiser steps per epoch (fixed counts, never wall-clock)}
+      batch_size: {type: integer, minimum: 2, default: 8, description: windows per step}
+      curriculum:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: window length in frames grows linearly from start (first epoch) to end (last epoch)
+        properties:
+          start: {type: integer, minimum: 2, default: 3}
+          end: {type: integer, minimum: 2, default: 7}
+      window_stride: {type: integer, minimum: 1, default: 1, description: frames between the starts of training windows}
+      lr: {type: number, exclusiveMinimum: 0, default: 5.0e-4, description: AdamW peak learning rate}
+      weight_decay: {type: number, minimum: 0, default: 1.0e-5}
+      schedule: {type: string, enum: [cosine, plateau, constant], default: cosine, description: "cosine: warm-up then cosine decay per step; plateau: x factor when the validation loss stalls for patience epochs"}
+      warmup_steps: {type: integer, minimum: 0, default: 10}
+      min_lr_ratio: {type: number, minimum: 0, maximum: 1, default: 0.05, description: final lr / peak lr of the cosine schedule}
+      plateau_factor: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.5}
+      plateau_patience: {type: integer, minimum: 0, default: 10}
+      grad_clip: {type: number, exclusiveMinimum: 0, default: 1.0, description: max global gradient norm}
+      mixed_precision: {type: boolean, default: true, description: bfloat16 autocast (CUDA only; CPU runs float32)}
+      gradient_checkpointing: {type: boolean, default: true, description: recompute the encoder in backward (CUDA only)}
+      num_workers: {type: integer, minimum: 0, default: 0, description: DataLoader worker processes}
+      in_memory: {type: boolean, default: true, description: "load each split into memory (false: read windows from the HDF5 files)"}
+      val_windows: {type: integer, minimum: 1, default: 16, description: fixed validation windows (longest length) scored after each epoch}
+      loss:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: weights of L_total = point L_point + velocity L_velocity + corr L_corr + mse L_MSE + ranking L_rank (ultrasodm.training.losses)
+        properties:
+          point: {type: number, minimum: 0, default: 1.0}
+          velocity: {type: number, minimum: 0, default: 1.0}
+          corr: {type: number, minimum: 0, default: 1.0}
+          mse: {type: number, minimum: 0, default: 1.0}
+          ranking: {type: number, minimum: 0, default: 0.0, description: DC2-Net margin ranking term (features of the pairs)}
+          ranking_margin: {type: number, minimum: 0, default: 0.2}
+      architecture:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: sizes of the model components (a variant may override any of them)
+        properties:
+          dim: {type: integer, minimum: 6, default: 32, description: token width D}
+          heads: {type: integer, minimum: 1, default: 4, description: attention heads (must divide dim)}
+          patch: {type: integer, minimum: 1, default: 1, description: patch size p on the feature grid}
+          head_hidden: {type: integer, minimum: 1, default: 64, description: hidden width of the regressor}
+          dropout: {type: number, minimum: 0, maximum: 0.9, default: 0.1, description: regressor dropout (MC-dropout samples it)}
+          efficientnet:
+            type: object
+            additionalProperties: false
+            default: {}
+            description: "torchvision EfficientNet; width 1.0 / depth 1.1 = B1 (1.0 / 1.0 = B0)"
+            properties:
+              width_mult: {type: number, exclusiveMinimum: 0, default: 0.25}
+              depth_mult: {type: number, exclusiveMinimum: 0, default: 0.25}
+              out_stride: {type: integer, enum: [8, 16, 32], default: 16}
+              stochastic_depth: {type: number, minimum: 0, maximum: 1, default: 0.0}
+          resnet:
+            type: object
+            additionalProperties: false
+            default: {}
+            description: ResNet-18 layout; base_width 64 = torchvision resnet18
+            properties:
+              base_width: {type: integer, minimum: 1, default: 16}
+              out_stride: {type: integer, enum: [8, 16, 32], default: 16}
+          cnn:
+            type: object
+            additionalProperties: false
+            default: {}
+            properties:
+              widths: {type: array, items: {type: integer, minimum: 1}, minItems: 1, default: [16, 32, 64, 64]}
+          flow_encoder:
+            type: object
+            additionalProperties: false
+            default: {}
+            properties:
+              widths: {type: array, items: {type: integer, minimum: 1}, minItems: 1, default: [8, 16, 32]}
+          mamba:
+            type: object
+            additionalProperties: false
+            default: {}
+            properties:
+              n_layers: {type: integer, minimum: 1, default: 1}
+              d_state: {type: integer, minimum: 1, default: 8}
+              expand: {type: integer, minimum: 1, default: 2}
+          sampling:
+            type: object
+            additionalProperties: false
+            default: {}
+            description: FPS / NPS token sampling per frame pair
+            properties:
+              tokens: {type: integer, minimum: 1, default: 8, description: tokens M per pair in each stream}
+              k: {type: integer, minimum: 1, default: 4, description: NPS neighbours per local maximum}
+              tau_grad: {type: number, minimum: 0, default: 1.0, description: "R_high threshold, x the frame's mean gradient score"}
+      predict:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: sliding-window inference over whole scans
+        properties:
+          window: {type: [integer, "null"], minimum: 2, default: null, description: "frames per window (null: curriculum.end)"}
+          stride: {type: integer, minimum: 1, default: 1, description: frames between window starts (overlaps are averaged)}
+          batch_size: {type: integer, minimum: 1, default: 16}
 
   variants:
     type: object
-    description: variant name -> variant settings (see ultrasodm.models.registry)
-    additionalProperties: {type: object}
+    description: variant name -> variant settings (ultrasodm.models.variants); every variant is trained and evaluated
+    additionalProperties:
+      type: object
+      additionalProperties: false
+      properties:
+        description: {type: string, default: ""}
+        model: {type: string, enum: [network, constant_motion], default: network, description: "constant_motion: the training-set mean local transform, no network"}
+        components:
+          type: object
+          additionalProperties: false
+          default: {}
+          properties:
+            encoder: {type: string, enum: [efficientnet, resnet, cnn], default: efficientnet}
+            flow: {type: string, enum: [none, input, blend], default: none, description: "input: flow as 2 extra encoder channels; blend: flow encoder + attention blend"}
+            tokens: {type: string, enum: [pool, patch], default: pool, description: "pool: one token per pair; patch: video patch embedding + 3-D PE"}
+            priors: {type: boolean, default: false, description: contrastive embeddings + DBSCAN group changes added to the tokens}
+            temporal: {type: string, enum: [none, attention, inner_mamba, bi_mamba], default: none}
+            streams:
+              type: array
+              items: {type: string, enum: [fps, nps]}
+              uniqueItems: true
+              default: []
+              description: dual-stream sampling + Dual Mamba (+ gate with both) + cross-attention; needs tokens patch
+        loss:
+          type: object
+          description: overrides of training.loss (same keys)
+        architecture:
+          type: object
+          description: overrides of training.architecture (same keys, nested)
+        uncertainty_weighting: {type: boolean, default: false, description: "weight each pair's loss by 1/(1 + sigma^2/s0) from MC-dropout passes (uncertainty.weighting)"}
 
   evaluation:
     type: object
@@ -103,12 +269,66 @@ properties:
   uncertainty:
     type: object
     additionalProperties: false
-    properties: {}
+    default: {}
+    properties:
+      k: {type: integer, minimum: 2, default: 10, description: MC-dropout passes per frame (the paper's K)}
+      seed: {type: integer, minimum: 0, default: 0, description: seed of the MC-dropout masks}
+      passes_per_call:
+        type: [integer, "null"]
+        minimum: 1
+        default: null
+        description: MC passes batched into one forward call (null = all K at once)
+      variants:
+        type: array
+        items: {type: string}
+        default: [ultrasodm]
+        description: variants that get the uncertainty layer (calibration, prompts, saliency, reacquisition)
+      calibration:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          acceptable_error_mm: {type: [number, "null"], exclusiveMinimum: 0, default: null}
+          critical_error_mm: {type: [number, "null"], exclusiveMinimum: 0, default: null}
+          acceptable_error_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.8}
+          critical_error_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95}
+          n_bins: {type: integer, minimum: 2, default: 10}
+      weighting:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          passes: {type: integer, minimum: 2, default: 4, description: MC passes per training batch for the weights}
+          s0: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "sigma^2 scale; null = batch median"}
 
   hitl:
     type: object
     additionalProperties: false
-    properties: {}
+    default: {}
+    properties:
+      prompts:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          history: {type: integer, minimum: 1, default: 30}
+          contact_balance_shift: {type: number, exclusiveMinimum: 0, default: 0.15}
+          blur_sharpness_ratio: {type: number, exclusiveMinimum: 0, default: 0.6}
+          slip_dx_px: {type: number, exclusiveMinimum: 0, default: 1.0}
+          fast_speed_ratio: {type: number, exclusiveMinimum: 1, default: 2.5}
+      saliency:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          n_examples: {type: integer, minimum: 1, default: 4}
+          ig_steps: {type: integer, minimum: 1, default: 16}
+      reacquisition:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          random_control: {type: boolean, default: true}
 
   report:
     type: object
