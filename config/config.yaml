@@ -63,11 +63,60 @@ tracking:
 
 seeds: [0, 1, 2]
 
-training: {}
+training:                          # shared by every variant; sized for ~40 s per training run on 1 CPU thread
+  epochs: 5
+  steps_per_epoch: 50              # fixed step counts (never wall-clock): same config => same numbers
+  batch_size: 8
+  curriculum: {start: 3, end: 7}   # window length (frames) grows 3 -> 7 over the epochs
+  lr: 5.0e-4                       # AdamW (the authors: 1e-4 over far more steps)
+  weight_decay: 1.0e-5
+  schedule: cosine
+  grad_clip: 1.0
+  loss: {point: 1.0, velocity: 1.0, corr: 1.0, mse: 1.0}
+  architecture:
+    dim: 32
+    efficientnet: {width_mult: 0.25, depth_mult: 0.25, out_stride: 16}   # B1 = 1.0 / 1.1 (GPU config)
+    mamba: {n_layers: 1, d_state: 8, expand: 2}
+    sampling: {tokens: 8, k: 4, tau_grad: 1.0}
+  predict: {stride: 1}
 
-variants: {}
+variants:                          # every variant is trained and evaluated for every seed
+  linear:
+    description: "Linear: constant motion, the training set's mean local transform (no network)"
+    model: constant_motion
+  cnn_of:
+    description: "CNN-OF: a small CNN on a frame pair plus its optical flow"
+    components: {encoder: cnn, flow: input, tokens: pool}
+  dc2net:
+    description: "DC2-Net (Guo et al. 2022): ResNet, self-attention context, margin-ranking contrastive loss"
+    components: {encoder: resnet, tokens: pool, temporal: attention}
+    loss: {ranking: 0.1}
+  ultrasom:
+    description: "UltrasOM (Sun et al. 2025): optical-flow stream, video patch embedding, bidirectional Mamba"
+    components: {encoder: efficientnet, flow: blend, tokens: patch, temporal: bi_mamba}
+  baseline:
+    description: "EfficientNet baseline on frame pairs"
+    components: {encoder: efficientnet, tokens: pool}
+  flow:
+    description: "EfficientNet + optical-flow stream with attention blend"
+    components: {encoder: efficientnet, flow: blend, tokens: pool}
+  flow_mamba:
+    description: "Optical flow + Mamba: patch tokens, Inner Mamba (causal over time)"
+    components: {encoder: efficientnet, flow: blend, tokens: patch, temporal: inner_mamba}
+  ultrasodm:
+    description: "UltrasODM: contrastive priors, FPS + NPS dual stream, Inner + Dual Mamba, cross-attention"
+    components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
+  ultrasodm_fps_only:
+    description: "UltrasODM ablation: global (FPS) stream only"
+    components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps]}
+  ultrasodm_nps_only:
+    description: "UltrasODM ablation: local (NPS) stream only"
+    components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [nps]}
 
-evaluation: {}
+evaluation:
+  drift_points: reference          # reference: centre, (1,1), (W,1) averaged; centre: centre only
+  rate_denominator: path           # path: ground-truth path length; straight: distance from frame 0
+  chunk_frames: 2                  # frames per DDF chunk in the TUS-REC metrics (memory bound)
 
 uncertainty:
   k: 10                            # MC-dropout passes per frame (the paper's K)

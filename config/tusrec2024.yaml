@@ -3,6 +3,8 @@
 # Only the keys that differ from config/config.yaml are listed; every key is documented in
 # config/README.md. Each stage keeps its keys in its own section below.
 
+device: auto                       # CUDA when the job lands on a GPU node, else CPU
+
 data:
   source: tusrec
   # Point this at the unpacked TUS-REC2024 training set (the folder holding frames_transfs/,
@@ -57,3 +59,8 @@ grouping:
 
 tracking:
   experiment: ultrasodm-tusrec2024
+
+evaluation:                        # metrics.md defaults; 2 frames per chunk keeps a 1600-frame
+  drift_points: reference          # 480 x 640 scan well under 1.5 GB
+  rate_denominator: path
+  chunk_frames: 2

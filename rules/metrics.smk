@@ -1,1 +1,23 @@
-# Rules of the 'metrics' stage (see docs/design.md).
+# Rules of the 'metrics' stage (see docs/design.md). The metric functions live in
+# ultrasodm.metrics; the evaluation rules of the prediction stage call them per scan.
+
+
+# Time and peak memory of the TUS-REC metrics on a long full-size scan (1600 frames, 480 x 640,
+# 100 landmarks): the issue's target is < 1.5 GB peak, where the official evaluation needs ~24 GB.
+rule benchmark_metrics:
+    output:
+        json="benchmarks/metrics_tusrec.json",
+    log:
+        "logs/benchmarks/metrics_tusrec.log",
+    benchmark:
+        "benchmarks/metrics_tusrec.tsv"
+    params:
+        chunk_frames=config["evaluation"]["chunk_frames"],
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/benchmark_metrics.py"
+
+
+register_final(rules.benchmark_metrics.output.json)

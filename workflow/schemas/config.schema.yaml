@@ -264,7 +264,23 @@ properties:
   evaluation:
     type: object
     additionalProperties: false
-    properties: {}
+    default: {}
+    properties:
+      drift_points:
+        type: string
+        enum: [reference, centre]
+        default: reference
+        description: "points of FD, FDR, ADR, MD, SD, HD: the mean over centre, (1,1), (W,1), or the centre only"
+      rate_denominator:
+        type: string
+        enum: [path, straight]
+        default: path
+        description: "denominator of FDR and ADR: ground-truth path length, or straight-line distance from frame 0"
+      chunk_frames:
+        type: integer
+        minimum: 1
+        default: 2
+        description: frames per DDF chunk of the TUS-REC metrics (peak memory grows with it)
 
   uncertainty:
     type: object
