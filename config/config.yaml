@@ -146,4 +146,19 @@ hitl:
   reacquisition:
     random_control: true           # also re-render as many randomly chosen frames (a control)
 
-report: {}
+apply:                             # best seed per variant -> raw held-out scans -> TUS-REC DDF export -> scores
+  split: test                      # the held-out split applied to (its subjects from split.json)
+  select_metric: final_score       # validation-split metric choosing the seed (*_score: highest; errors: lowest)
+  uncertainty: true                # MC-dropout sigma^2 (+ gate levels) for uncertainty.variants
+  compression: lzf                 # HDF5 filter of the exported GP/LP: none | lzf | gzip (with byte shuffle)
+  keep_exports: false              # false: the DDF files are deleted once scored (~15 MB per synthetic scan)
+
+report:                            # tables and figures of reports/ (ultrasodm.reporting)
+  labels: {}                       # variant -> display name (built-in names for the paper's variants)
+  ablation_metrics: [DE, FD, HD]   # columns of reports/figures/ablation (Table 2 / TUS-REC keys)
+  trajectory:                      # reports/figures/trajectories: GT vs prediction in 3-D
+    variants: [baseline, flow, ultrasodm]
+    n_scans: 3                     # test scans drawn, evenly spread over the sorted keys
+    scans: null                    # or explicit scan keys
+    seed: null                     # training seed whose predictions are drawn (null: the first)
+    equal_axes: false              # true: same mm per unit on x, y, z

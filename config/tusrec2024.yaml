@@ -64,3 +64,42 @@ evaluation:                        # metrics.md defaults; 2 frames per chunk kee
   drift_points: reference          # 480 x 640 scan well under 1.5 GB
   rate_denominator: path
   chunk_frames: 2
+
+apply:                             # 10 test subjects x 24 scans of ~500 frames at 480 x 640
+  split: test
+  select_metric: final_score
+  uncertainty: true
+  compression: lzf
+  keep_exports: false              # ~1 GB per scan even compressed: score, then delete
+
+training:                          # paper scale on one GPU: EfficientNet-B1, D = 256
+  epochs: 100
+  steps_per_epoch: 1000            # 100 k steps of 16 windows, ~10 passes over the 1,200 training scans' pairs
+  batch_size: 16
+  curriculum: {start: 3, end: 7}   # the paper's 3 -> 7 frames
+  window_stride: 1
+  lr: 1.0e-4                       # the authors' AdamW settings and plateau schedule
+  weight_decay: 1.0e-5
+  schedule: plateau
+  plateau_factor: 0.5
+  plateau_patience: 10
+  grad_clip: 1.0
+  mixed_precision: true            # bfloat16 autocast (CUDA)
+  gradient_checkpointing: true
+  in_memory: false                 # ~46 GB of training cache: read windows from the HDF5 files
+  num_workers: 0                   # lazy HDF5 reads stay in the main process
+  val_windows: 256
+  architecture:
+    dim: 256
+    heads: 8
+    head_hidden: 256
+    dropout: 0.2
+    efficientnet: {width_mult: 1.0, depth_mult: 1.1, out_stride: 32, stochastic_depth: 0.2}   # EfficientNet-B1
+    resnet: {base_width: 64, out_stride: 32}                                                 # torchvision resnet18
+    cnn: {widths: [32, 64, 128, 128]}
+    flow_encoder: {widths: [16, 32, 64, 128, 128]}
+    mamba: {n_layers: 2, d_state: 16, expand: 2}
+    sampling: {tokens: 32, k: 8, tau_grad: 1.0}      # 240 x 320 at stride 32: 8 x 10 = 80 tokens per pair
+  predict: {stride: 1, batch_size: 64}
+
+variants: {}                       # the same rows as config/config.yaml (merged); add paper-scale ablations here

@@ -1,1 +1,22 @@
-# Rules of the 'tracking' stage (see docs/design.md).
+# Rules of the 'tracking' stage (see docs/design.md): MLflow as a side channel.
+# init_tracking creates the SQLite schema and the experiment once, before any run (several
+# processes creating a new SQLite store at once crash inside MLflow's migration). Tracked rules
+# take its small marker as input -- never the database -- wrapped in ancient() so that re-creating
+# the store (or deleting results/mlflow/) does not make every trained model out of date.
+
+
+rule init_tracking:
+    output:
+        marker="results/mlflow/initialised.json",
+    log:
+        "logs/mlflow/initialised.log",
+    params:
+        tracking=config["tracking"],
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/init_tracking.py"
+
+
+TRACKING_MARKER = ancient(rules.init_tracking.output.marker)

@@ -346,7 +346,52 @@ properties:
         properties:
           random_control: {type: boolean, default: true}
 
+  apply:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: apply the best checkpoint of each variant to the held-out split, export TUS-REC DDFs, score them (ultrasodm.apply)
+    properties:
+      split: {type: string, enum: [train, val, test], default: test, description: split whose raw scans are predicted}
+      select_metric: {type: string, default: final_score, description: "validation metric that picks the seed (names ending in 'score': highest wins; others: lowest)"}
+      uncertainty: {type: boolean, default: true, description: MC-dropout sigma^2 and gate levels for the variants in uncertainty.variants}
+      compression: {type: string, enum: [none, lzf, gzip], default: lzf, description: HDF5 filter of the exported pixel DDFs GP and LP}
+      keep_exports: {type: boolean, default: false, description: "keep the DDF export folders (large: 2 x (N-1) x 3 x H x W float32 per scan); false deletes them once scored"}
+
   report:
     type: object
     additionalProperties: false
-    properties: {}
+    default: {}
+    description: tables and figures under reports/ (ultrasodm.reporting)
+    properties:
+      labels:
+        type: object
+        additionalProperties: {type: string}
+        default: {}
+        description: variant name -> display name in tables and figures (the paper's variants have built-in names)
+      ablation_metrics:
+        type: array
+        items: {type: string, enum: [DR, DE, FD, FDR, ADR, MD, SD, HD, MEA, GPE, LPE, GLE, LLE, GPE_score, LPE_score, GLE_score, LLE_score, final_score]}
+        minItems: 1
+        uniqueItems: true
+        default: [DE, FD, HD]
+        description: metrics drawn in reports/figures/ablation (one panel each)
+      trajectory:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          variants:
+            type: array
+            items: {type: string}
+            minItems: 1
+            default: [baseline, flow, ultrasodm]
+            description: methods side by side (configured variants only; others are left out)
+          n_scans: {type: integer, minimum: 1, default: 3, description: test scans drawn (evenly spread over the sorted keys)}
+          scans:
+            type: [array, "null"]
+            items: {type: string}
+            default: null
+            description: explicit test scan keys (sub%03d__name) instead of n_scans
+          seed: {type: [integer, "null"], minimum: 0, default: null, description: training seed drawn (null = the first of seeds)}
+          equal_axes: {type: boolean, default: false, description: "true: equal mm per unit on x, y, z (false magnifies lateral drift)"}

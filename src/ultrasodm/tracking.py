@@ -1,0 +1,315 @@
+"""MLflow tracking as a side channel: a SQLite store and artifacts under ``results/``.
+
+Two entry points:
+
+- :func:`init_tracking` (rule ``init_tracking``) creates the database schema and the experiment once,
+  upstream of every run: several processes creating a brand-new SQLite store at once race inside
+  MLflow's schema migration, while writers to an existing store are fine.
+- :func:`tracked_run` wraps every training / evaluation run and yields a :class:`RunTracker`.
+
+Tracking never decides whether a run succeeds. Every MLflow call is guarded; the first failure
+prints one line ``WARNING: MLflow tracking failed (...)`` to stderr (the rule's log) and switches
+tracking off for the rest of the run, which goes on. No rule takes the database as an input.
+
+We use :class:`mlflow.MlflowClient` with an explicit URI rather than the fluent ``mlflow.*`` API,
+so there is no process-global "active run" and two runs in one process cannot mix.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+from ultrasodm.utils import config_hash, write_json
+
+# MLflow limits (mlflow.utils.validation): values longer than this are rejected, batches are capped.
+_MAX_PARAM_VALUE = 6000
+_MAX_PARAMS_PER_BATCH = 100
+_MAX_METRICS_PER_BATCH = 1000
+_FLUSH_EVERY_S = 2.0  # buffered metrics reach the store at least this often (live curves in the UI)
+_FLUSH_EVERY_N = 200
+_KEY_BAD_CHARS = re.compile(r"[^A-Za-z0-9_\-. /]")
+
+
+def _quiet_mlflow() -> None:
+    """MLflow and alembic log INFO lines (schema migration, run links) we do not want in rule logs."""
+    for name in ("mlflow", "alembic"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
+def _warn(what: str, exc: BaseException) -> None:
+    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    if len(msg) > 300:
+        msg = msg[:300] + "..."
+    print(
+        f"WARNING: MLflow tracking failed ({what}: {type(exc).__name__}: {msg}); "
+        "the run goes on without tracking",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _sqlite_path(uri: str) -> Path | None:
+    """The file behind a ``sqlite:///relative.db`` or ``sqlite:////absolute.db`` URI, else None."""
+    prefix = "sqlite:///"
+    return Path(uri[len(prefix) :]) if uri.startswith(prefix) else None
+
+
+def _client(tracking_cfg: Mapping[str, Any]):
+    _quiet_mlflow()
+    from mlflow import MlflowClient
+
+    uri = tracking_cfg["uri"]
+    db = _sqlite_path(uri)
+    if db is not None:
+        db.parent.mkdir(parents=True, exist_ok=True)
+    # registry_uri = the same store: otherwise MLflow resolves a default registry that may not exist.
+    return MlflowClient(tracking_uri=uri, registry_uri=uri)
+
+
+def artifact_location(tracking_cfg: Mapping[str, Any]) -> str:
+    """Where the experiment keeps its artifacts: ``<artifact_root>/<experiment>`` (absolute).
+
+    Explicit, because with a SQLite store MLflow otherwise writes artifacts to ``./mlruns`` of
+    whatever the current directory is. MLflow stores it absolute, so we make it absolute ourselves.
+    """
+    safe_name = re.sub(r"[^A-Za-z0-9_.-]", "_", tracking_cfg["experiment"])
+    return str((Path(tracking_cfg["artifact_root"]) / safe_name).resolve())
+
+
+def _get_or_create_experiment(client, tracking_cfg: Mapping[str, Any]) -> str:
+    name = tracking_cfg["experiment"]
+    exp = client.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    try:
+        return client.create_experiment(name, artifact_location=artifact_location(tracking_cfg))
+    except Exception:
+        # Another process created it between our lookup and our create.
+        exp = client.get_experiment_by_name(name)
+        if exp is None:
+            raise
+        return exp.experiment_id
+
+
+def init_tracking(tracking_cfg: Mapping[str, Any], marker_path: str | os.PathLike | None = None) -> dict:
+    """Create the MLflow schema and experiment once; write a small JSON marker for the DAG.
+
+    Returns the marker content: ``{"ok", "uri", "experiment", "experiment_id",
+    "artifact_location", "mlflow_version", "error"}``. A failure is reported (``ok: false`` plus a
+    WARNING line) but not raised: tracking must never stop the workflow.
+    """
+    marker: dict[str, Any] = {
+        "uri": tracking_cfg["uri"],
+        "experiment": tracking_cfg["experiment"],
+        "artifact_location": artifact_location(tracking_cfg),
+        "experiment_id": None,
+        "ok": False,
+        "error": None,
+    }
+    try:
+        import mlflow
+
+        marker["mlflow_version"] = mlflow.__version__
+        client = _client(tracking_cfg)  # creating the client on a new SQLite file runs the migrations
+        marker["experiment_id"] = _get_or_create_experiment(client, tracking_cfg)
+        marker["ok"] = True
+    except Exception as exc:  # side channel: report, never raise
+        _warn("init", exc)
+        marker["error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    if marker_path is not None:
+        write_json(marker_path, marker)
+    return marker
+
+
+def flatten_config(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """``{"a": {"b": 1}, "c": [1, 2]}`` -> ``{"a.b": "1", "c": "[1, 2]"}`` (MLflow params are strings).
+
+    Lists stay one param (JSON) so that a list-valued key reads as it does in the YAML.
+    """
+    flat: dict[str, str] = {}
+    for key, value in cfg.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            flat.update(flatten_config(value, prefix=f"{name}."))
+        elif isinstance(value, (Mapping, list, tuple)) or value is None or isinstance(value, bool):
+            flat[name] = json.dumps(value, default=str)
+        else:
+            flat[name] = str(value)
+    return flat
+
+
+def git_commit(cwd: str | os.PathLike | None = None) -> str:
+    """``git rev-parse HEAD`` of ``cwd`` (default: the current directory), or ``"unknown"``."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    sha = out.stdout.strip()
+    return sha if out.returncode == 0 and sha else "unknown"
+
+
+class RunTracker:
+    """What a tracked run logs through. Every method is safe to call when tracking is off or broken.
+
+    Metrics are buffered and written in batches (every ``_FLUSH_EVERY_S`` seconds or
+    ``_FLUSH_EVERY_N`` values, and when the run ends), so a per-step loss costs almost nothing.
+    """
+
+    def __init__(self, client=None, run_id: str | None = None):
+        self._client = client
+        self.run_id = run_id
+        self._buffer: list = []
+        self._last_flush = time.monotonic()
+
+    @property
+    def active(self) -> bool:
+        return self._client is not None and self.run_id is not None
+
+    def _guard(self, what: str, call) -> None:
+        """Run ``call()`` (a closure over ``self._client``) unless tracking is off; on failure warn once."""
+        if not self.active:
+            return
+        try:
+            call()
+        except Exception as exc:
+            _warn(what, exc)
+            self._client = None  # one warning, then silence: the run goes on untracked
+
+    # -- metrics -------------------------------------------------------------------------------
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        """Log ``{name: value}`` at ``step`` (default 0); NaN/inf are logged as MLflow stores them.
+
+        Values that are not numbers (None, strings) are skipped: a metric row may carry labels, and
+        a side channel must not raise over them.
+        """
+        if not self.active:
+            return
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        for key, value in metrics.items():
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                continue
+            self._buffer.append(Metric(_clean_key(key), number, now, int(step or 0)))
+        if len(self._buffer) >= _FLUSH_EVERY_N or time.monotonic() - self._last_flush > _FLUSH_EVERY_S:
+            self.flush()
+
+    def flush(self) -> None:
+        pending, self._buffer = self._buffer, []
+        self._last_flush = time.monotonic()
+        for i in range(0, len(pending), _MAX_METRICS_PER_BATCH):
+            chunk = pending[i : i + _MAX_METRICS_PER_BATCH]
+            self._guard("log_metrics", lambda: self._client.log_batch(self.run_id, metrics=chunk))
+
+    # -- params, artifacts ---------------------------------------------------------------------
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        """Log params (nested dicts are flattened to dotted keys). A key logged twice must keep its value."""
+        if not self.active:
+            return
+        from mlflow.entities import Param
+
+        flat = flatten_config(params)
+        items = [Param(_clean_key(k), v[:_MAX_PARAM_VALUE]) for k, v in flat.items()]
+        for i in range(0, len(items), _MAX_PARAMS_PER_BATCH):
+            chunk = items[i : i + _MAX_PARAMS_PER_BATCH]
+            self._guard("log_params", lambda: self._client.log_batch(self.run_id, params=chunk))
+
+    def log_artifact(self, path: str | os.PathLike, artifact_path: str | None = None) -> None:
+        """Copy a file (e.g. a loss-curve CSV) into the run's artifacts."""
+        if self.active:
+            self._guard(
+                "log_artifact", lambda: self._client.log_artifact(self.run_id, str(path), artifact_path)
+            )
+
+    def log_dict(self, obj: Any, name: str) -> None:
+        """Store a small dict as a JSON (``name.json``) or YAML (``name.yaml``) artifact."""
+        if self.active:
+            self._guard("log_dict", lambda: self._client.log_dict(self.run_id, obj, name))
+
+    def log_figure(self, fig, name: str) -> None:
+        """Store a matplotlib figure as an image artifact (``name`` with its extension, e.g. ``.png``)."""
+        if self.active:
+            self._guard("log_figure", lambda: self._client.log_figure(self.run_id, fig, name))
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        if self.active:
+            for k, v in tags.items():
+                self._guard("set_tag", lambda: self._client.set_tag(self.run_id, _clean_key(k), str(v)))
+
+    def _end(self, status: str) -> None:
+        self.flush()
+        if self.active:
+            self._guard("end_run", lambda: self._client.set_terminated(self.run_id, status))
+
+
+def _clean_key(key: str) -> str:
+    """MLflow keys allow letters, digits, ``_ - . /`` and spaces; anything else becomes ``_``."""
+    return _KEY_BAD_CHARS.sub("_", str(key))[:250]
+
+
+def run_tags(*, rule: str, dataset: str, config: Mapping[str, Any], variant=None, seed=None) -> dict:
+    """The tags every run carries (strings; ``variant``/``seed`` are ``"none"`` when not applicable)."""
+    return {
+        "rule": rule,
+        "variant": "none" if variant is None else str(variant),
+        "seed": "none" if seed is None else str(seed),
+        "dataset": dataset,
+        "config_hash": config_hash(dict(config)),
+        "git_commit": git_commit(),
+    }
+
+
+@contextlib.contextmanager
+def tracked_run(
+    tracking_cfg: Mapping[str, Any] | None,
+    *,
+    run_name: str,
+    rule: str,
+    dataset: str,
+    config: Mapping[str, Any],
+    variant: str | None = None,
+    seed: int | None = None,
+    params: Mapping[str, Any] | None = None,
+) -> Iterator[RunTracker]:
+    """Open an MLflow run for one training / evaluation job; yield a :class:`RunTracker`.
+
+    The run is tagged (``rule, variant, seed, dataset, config_hash, git_commit``), gets the whole
+    ``config`` as flattened params (``config.<section>.<key>``) plus ``params`` (unprefixed), and
+    ends FINISHED, or FAILED if the body raises (the exception propagates unchanged). If MLflow
+    cannot be reached the body still runs, with a tracker that does nothing, after one WARNING line.
+    ``tracking_cfg=None`` turns tracking off silently (library use, tests).
+    """
+    tracker = RunTracker()
+    if tracking_cfg is None:
+        yield tracker
+        return
+    try:
+        client = _client(tracking_cfg)
+        experiment_id = _get_or_create_experiment(client, tracking_cfg)
+        tags = run_tags(rule=rule, dataset=dataset, config=config, variant=variant, seed=seed)
+        run = client.create_run(experiment_id, run_name=run_name, tags=tags)
+        tracker = RunTracker(client, run.info.run_id)
+    except Exception as exc:
+        _warn("start run", exc)
+    tracker.log_params({"config": dict(config)})
+    if params:
+        tracker.log_params(params)
+    try:
+        yield tracker
+    except BaseException:
+        tracker._end("FAILED")
+        raise
+    tracker._end("FINISHED")

@@ -1,0 +1,15 @@
+"""Rule precompute_flow: optical flow between consecutive frames of every scan of one split."""
+import sys
+
+sys.stderr = open(snakemake.log[0], "w")
+
+from ultrasodm.errors import DataError
+from ultrasodm.flow import precompute_flow
+from ultrasodm.utils import set_threads
+
+set_threads(snakemake.threads)
+try:
+    precompute_flow(snakemake.input.cache, snakemake.output.flow, snakemake.params.flow, snakemake.output.throughput)
+except DataError as exc:
+    print(exc, file=sys.stderr)
+    sys.exit(1)

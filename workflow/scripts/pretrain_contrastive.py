@@ -1,0 +1,18 @@
+"""Rule pretrain_contrastive: train the frame encoder f_phi with the triplet loss on the train split."""
+import sys
+
+sys.stderr = open(snakemake.log[0], "w")
+
+from ultrasodm.contrastive import pretrain_contrastive
+from ultrasodm.errors import ConfigError, DataError
+
+try:
+    pretrain_contrastive(
+        snakemake.input.train, snakemake.output.encoder, snakemake.output.curve, snakemake.params.contrastive,
+        val_cache=snakemake.input.val, threads=snakemake.threads, tracking_cfg=snakemake.config["tracking"],
+        run_config=snakemake.config, dataset=snakemake.config["data"]["name"],
+        device=snakemake.config["device"],
+    )
+except (DataError, ConfigError) as exc:
+    print(exc, file=sys.stderr)
+    sys.exit(1)
