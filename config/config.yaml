@@ -19,6 +19,16 @@ simulate:
   scans_per_subject: 4
   n_frames: 120
   image_size: [120, 160]           # H, W rendered (S rescaled from 480 x 640)
+  landmarks_per_scan: 20
+  speed_mm_per_frame: [0.4, 0.6]   # sweep speed along the skin (min, max)
+  tremor_deg: 1.5                  # hand tremor, 1-4 Hz, all six degrees of freedom
+  tremor_mm: 0.3
+  tremor_hz: [1.0, 4.0]
+  reversals_per_100_frames: 1.0    # short back-and-forth segments
+  events: {rapid_motion: 0.5, poor_contact: 0.5, gain: 0.5, slip: 0.5}   # expected per 100 frames
+  tracker_noise_mm: 0.1            # 0: stored poses are the exact render poses
+  psf_fwhm_mm: [0.4, 0.8, 1.5]     # axial, lateral, elevational (speckle decorrelation)
+  dynamic_range_db: 55
 
 split:
   n_folds: 5
@@ -68,7 +78,8 @@ training:                          # shared by every variant; sized for ~40 s pe
   steps_per_epoch: 50              # fixed step counts (never wall-clock): same config => same numbers
   batch_size: 8
   curriculum: {start: 3, end: 7}   # window length (frames) grows 3 -> 7 over the epochs
-  lr: 5.0e-4                       # AdamW (the authors: 1e-4 over far more steps)
+  lr: 2.0e-3                       # AdamW; 250 steps want a high rate (the authors: 1e-4 over far more)
+  val_windows: 32
   weight_decay: 1.0e-5
   schedule: cosine
   grad_clip: 1.0
@@ -78,7 +89,7 @@ training:                          # shared by every variant; sized for ~40 s pe
     efficientnet: {width_mult: 0.25, depth_mult: 0.25, out_stride: 16}   # B1 = 1.0 / 1.1 (GPU config)
     mamba: {n_layers: 1, d_state: 8, expand: 2}
     sampling: {tokens: 8, k: 4, tau_grad: 1.0}
-  predict: {stride: 1}
+  predict: {stride: 2}             # every pair in 3 windows of 7; stride 1 doubles the cost, same metrics to 0.1 %
 
 variants:                          # every variant is trained and evaluated for every seed
   linear:
@@ -106,6 +117,10 @@ variants:                          # every variant is trained and evaluated for 
   ultrasodm:
     description: "UltrasODM: contrastive priors, FPS + NPS dual stream, Inner + Dual Mamba, cross-attention"
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
+  ultrasodm_uw:
+    description: "UltrasODM with uncertainty-weighted training (the paper's HITL analysis; pair: ultrasodm)"
+    components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
+    uncertainty_weighting: true
   ultrasodm_fps_only:
     description: "UltrasODM ablation: global (FPS) stream only"
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps]}
@@ -124,6 +139,8 @@ uncertainty:
   passes_per_call: null            # MC passes batched into one forward call (null: all K)
   variants: [ultrasodm]            # variants that get the uncertainty layer (calibration, HITL)
   calibration:
+    rule: isotonic                 # isotonic: tied to per-frame error; quantile: sigma^2 alert budget
+    sigma2_quantiles: [0.8, 0.95]  # tau1, tau2 under rule quantile
     acceptable_error_mm: null      # null: the quantile below of validation per-frame errors
     critical_error_mm: null
     acceptable_error_quantile: 0.8
@@ -136,10 +153,11 @@ uncertainty:
 hitl:
   prompts:                         # prompt rules (ultrasodm.hitl.prompts)
     history: 30                    # frames in the causal baseline of the diagnostics
-    contact_balance_shift: 0.15
-    blur_sharpness_ratio: 0.6
-    slip_dx_px: 1.0
-    fast_speed_ratio: 2.5
+    contact_asymmetry: 0.2         # |log change of left half - log change of right half|
+    contact_brightness_ratio: 0.95 # ... and the frame darker than its baseline
+    blur_sharpness_ratio: 0.5
+    slip_dx_mm: 1.2                # mm/frame
+    fast_speed_ratio: 2.0
   saliency:
     n_examples: 4                  # example frames in reports/figures/saliency_examples
     ig_steps: 16                   # integrated-gradients steps
@@ -162,3 +180,6 @@ report:                            # tables and figures of reports/ (ultrasodm.r
     scans: null                    # or explicit scan keys
     seed: null                     # training seed whose predictions are drawn (null: the first)
     equal_axes: false              # true: same mm per unit on x, y, z
+  safety_loop:                     # reports/figures/safety_loop (first uncertainty variant, first seed)
+    scan: null                     # test scan key; null: the one with the most gate levels / flagged frames
+    n_examples: 3                  # example frames (critical, caution, safe)

@@ -16,6 +16,16 @@ data:
   min_frames: 16
   rotation_tol: 0.01               # measured poses: raise if the tracker export is noisier
 
+simulate:                          # only used with data.source: synthetic - a full-size synthetic
+                                   # twin of TUS-REC2024 (50 subjects x 24 scans x 500 frames of
+                                   # 480 x 640, ~180 GB): the real data's sizes
+  seed: 2024
+  n_subjects: 50
+  scans_per_subject: 24
+  n_frames: 500
+  image_size: [480, 640]
+  landmarks_per_scan: 20
+
 split:                             # the baselines' five folds: 30 train / 10 val / 10 test subjects
   n_folds: 5
   seed: 4
@@ -103,3 +113,40 @@ training:                          # paper scale on one GPU: EfficientNet-B1, D 
   predict: {stride: 1, batch_size: 64}
 
 variants: {}                       # the same rows as config/config.yaml (merged); add paper-scale ablations here
+
+report:                            # the paper's figure: baseline / optical flow / UltrasODM on 3 test scans
+  ablation_metrics: [DE, FD, HD]
+  trajectory:
+    variants: [baseline, flow, ultrasodm]
+    n_scans: 3
+    equal_axes: false
+  safety_loop:
+    n_examples: 3
+
+uncertainty:                       # the HITL layer on the paper-scale UltrasODM
+  k: 10                            # the paper's K is not stated; 10 passes of the regressor head
+  seed: 0
+  passes_per_call: null            # all K batched: only the regressor head runs K times
+  variants: [ultrasodm]
+  calibration:
+    rule: isotonic
+    sigma2_quantiles: [0.8, 0.95]
+    # A clinic sets its tolerance here in mm of per-frame (local) corner error, e.g. 0.2 / 0.5;
+    # null keeps the data-driven levels (validation error quantiles), as in the default config.
+    acceptable_error_mm: null
+    critical_error_mm: null
+    acceptable_error_quantile: 0.8
+    critical_error_quantile: 0.95
+    n_bins: 20                     # ~120,000 test frames: ~6,000 per bin
+  weighting: {passes: 4, s0: null}
+
+hitl:
+  prompts:                         # rules are in mm and relative to recent frames: resolution free
+    history: 30                    # 1.5 s at 20 frames/s
+    contact_asymmetry: 0.2
+    contact_brightness_ratio: 0.95
+    blur_sharpness_ratio: 0.5
+    slip_dx_mm: 1.2
+    fast_speed_ratio: 2.0
+  saliency: {n_examples: 4, ig_steps: 32}
+  reacquisition: {random_control: true}   # the reacquisition rules run only on synthetic data

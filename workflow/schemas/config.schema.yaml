@@ -42,6 +42,42 @@ properties:
         minItems: 2
         maxItems: 2
         default: [120, 160]
+      landmarks_per_scan: {type: integer, minimum: 0, default: 20}
+      speed_mm_per_frame:
+        type: array
+        items: {type: number, exclusiveMinimum: 0}
+        minItems: 2
+        maxItems: 2
+        default: [0.4, 0.6]
+        description: range of the sweeps' speed along the skin, mm per frame (min, max)
+      tremor_deg: {type: number, minimum: 0, default: 1.5, description: hand tremor amplitude of the rotations}
+      tremor_mm: {type: number, minimum: 0, default: 0.3, description: hand tremor amplitude of the translations}
+      tremor_hz:
+        type: array
+        items: {type: number, exclusiveMinimum: 0, maximum: 10}
+        minItems: 2
+        maxItems: 2
+        default: [1.0, 4.0]
+      reversals_per_100_frames: {type: number, minimum: 0, default: 1.0}
+      events:
+        type: object
+        additionalProperties: false
+        description: expected number of each injected event per 100 frames
+        default: {rapid_motion: 0.5, poor_contact: 0.5, gain: 0.5, slip: 0.5}
+        properties:
+          rapid_motion: {type: number, minimum: 0, default: 0.5}
+          poor_contact: {type: number, minimum: 0, default: 0.5}
+          gain: {type: number, minimum: 0, default: 0.5}
+          slip: {type: number, minimum: 0, default: 0.5}
+      tracker_noise_mm: {type: number, minimum: 0, default: 0.1}
+      psf_fwhm_mm:
+        type: array
+        items: {type: number, exclusiveMinimum: 0}
+        minItems: 3
+        maxItems: 3
+        default: [0.4, 0.8, 1.5]
+        description: point-spread function FWHM (axial, lateral, elevational) in mm
+      dynamic_range_db: {type: number, minimum: 20, maximum: 100, default: 55}
 
   split:
     type: object
@@ -304,6 +340,18 @@ properties:
         additionalProperties: false
         default: {}
         properties:
+          rule:
+            type: string
+            enum: [isotonic, quantile]
+            default: isotonic
+            description: "isotonic: tau where E[error|sigma2] reaches the error levels; quantile: sigma2 quantiles (alert budget)"
+          sigma2_quantiles:
+            type: array
+            items: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+            minItems: 2
+            maxItems: 2
+            default: [0.8, 0.95]
+            description: validation sigma2 quantiles giving tau1, tau2 under rule quantile
           acceptable_error_mm: {type: [number, "null"], exclusiveMinimum: 0, default: null}
           critical_error_mm: {type: [number, "null"], exclusiveMinimum: 0, default: null}
           acceptable_error_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.8}
@@ -328,10 +376,11 @@ properties:
         default: {}
         properties:
           history: {type: integer, minimum: 1, default: 30}
-          contact_balance_shift: {type: number, exclusiveMinimum: 0, default: 0.15}
-          blur_sharpness_ratio: {type: number, exclusiveMinimum: 0, default: 0.6}
-          slip_dx_px: {type: number, exclusiveMinimum: 0, default: 1.0}
-          fast_speed_ratio: {type: number, exclusiveMinimum: 1, default: 2.5}
+          contact_asymmetry: {type: number, exclusiveMinimum: 0, default: 0.2}
+          contact_brightness_ratio: {type: number, exclusiveMinimum: 0, default: 0.95}
+          blur_sharpness_ratio: {type: number, exclusiveMinimum: 0, default: 0.5}
+          slip_dx_mm: {type: number, exclusiveMinimum: 0, default: 1.2}
+          fast_speed_ratio: {type: number, exclusiveMinimum: 1, default: 2.0}
       saliency:
         type: object
         additionalProperties: false
@@ -395,3 +444,10 @@ properties:
             description: explicit test scan keys (sub%03d__name) instead of n_scans
           seed: {type: [integer, "null"], minimum: 0, default: null, description: training seed drawn (null = the first of seeds)}
           equal_axes: {type: boolean, default: false, description: "true: equal mm per unit on x, y, z (false magnifies lateral drift)"}
+      safety_loop:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          scan: {type: ["string", "null"], default: null, description: "test scan drawn (null = the one with the most distinct gate levels, then flagged frames)"}
+          n_examples: {type: integer, minimum: 1, maximum: 6, default: 3, description: example frames explained (critical, caution, safe first)}

@@ -1,0 +1,83 @@
+"""Settings of the synthetic dataset (config section ``simulate``) and the fixed facts of the probe.
+
+``SimConfig.from_dict`` accepts the validated config section (defaults already filled by the JSON
+schema) or a partial dict (tests); missing keys take the defaults below, which mirror the schema.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+
+# TUS-REC calibration values (docs/tusrec_format.md), for frames of FULL_SIZE pixels.
+FULL_SIZE = (480, 640)  # (H, W)
+S_FULL = np.diag([0.229389190673828, 0.220979690551758, 1.0, 1.0])
+C_TUSREC = np.array(
+    [
+        [0.231064671309448, -0.21805203504134, 0.948189025293473, -70.7413291931152],
+        [-0.190847036221471, -0.965787272832032, -0.175591436013112, -80.6505661010742],
+        [0.954036962825936, -0.140386087807861, -0.264773903381482, -46.1766223907471],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+
+FRAME_RATE_HZ = 20.0  # TUS-REC acquisition rate
+
+# Curvilinear probe 4DC7-3/40 (simulator_notes.md): 40 mm radius of curvature, 90 mm depth.
+PROBE_RADIUS_MM = 40.0
+PROBE_DEPTH_MM = 90.0
+# Half opening angle: the fan's bottom arc (radius 130 mm) just fits the 147 mm wide image.
+PROBE_HALF_ANGLE_RAD = float(np.deg2rad(33.0))
+CENTRE_FREQUENCY_MHZ = 5.0
+
+
+def scaled_S(image_size: tuple[int, int]) -> np.ndarray:
+    """S for frames rendered at ``image_size`` (H, W): same millimetres as 480 x 640 frames."""
+    H, W = int(image_size[0]), int(image_size[1])
+    S = S_FULL.copy()
+    S[0, 0] *= FULL_SIZE[1] / W
+    S[1, 1] *= FULL_SIZE[0] / H
+    return S
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    seed: int = 2024
+    n_subjects: int = 10
+    scans_per_subject: int = 4
+    n_frames: int = 120
+    image_size: tuple[int, int] = (120, 160)
+    landmarks_per_scan: int = 20
+    speed_mm_per_frame: tuple[float, float] = (0.4, 0.6)
+    tremor_deg: float = 1.5
+    tremor_mm: float = 0.3
+    tremor_hz: tuple[float, float] = (1.0, 4.0)
+    reversals_per_100_frames: float = 1.0
+    events: dict = field(
+        default_factory=lambda: {"rapid_motion": 0.5, "poor_contact": 0.5, "gain": 0.5, "slip": 0.5}
+    )
+    tracker_noise_mm: float = 0.1
+    psf_fwhm_mm: tuple[float, float, float] = (0.4, 0.8, 1.5)  # axial, lateral, elevational
+    dynamic_range_db: float = 55.0
+
+    @classmethod
+    def from_dict(cls, cfg: dict | None) -> "SimConfig":
+        cfg = dict(cfg or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(cfg) - known)
+        if unknown:
+            raise ValueError(f"simulate: unknown keys {unknown}")
+        tuples = {"image_size", "speed_mm_per_frame", "tremor_hz", "psf_fwhm_mm"}
+        kwargs = {k: (tuple(v) if k in tuples else v) for k, v in cfg.items()}
+        if "events" in kwargs:
+            kwargs["events"] = {**cls().events, **dict(kwargs["events"])}
+        out = cls(**kwargs)
+        lo, hi = out.speed_mm_per_frame
+        if not 0 < lo <= hi:
+            raise ValueError(f"simulate.speed_mm_per_frame: need 0 < min <= max, got {list(out.speed_mm_per_frame)}")
+        return out
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}

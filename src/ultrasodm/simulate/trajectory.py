@@ -1,0 +1,255 @@
+"""Probe trajectories of the TUS-REC2024 protocols, on the skin of the phantom's forearm.
+
+A protocol is ``{LH,RH}_{Par,Per}_{L,C,S}_{DtP,PtD}``: arm; image plane parallel to the sweep
+(mostly in-plane motion) or perpendicular to it (mostly elevational motion); straight line, one
+arc (C) or an S-curve across the skin, seen from above; distal-to-proximal (wrist -> elbow) or the
+reverse.
+
+A sweep: the probe's contact point moves along the path on the skin at 0.4-0.6 mm per frame (slowly
+varying), with short reversals of direction; the probe faces into the arm (image y = inward skin
+normal) and turns with the path. Hand tremor (band-limited noise, 1-4 Hz, about +-1.5 deg and
++-0.3 mm, all six degrees of freedom, about the centre of the transducer face) is composed on top.
+Events (events.py) change the motion: rapid bursts (x3-5 speed, blurred frames) and lateral slips.
+
+The probe keeps a fixed hand orientation: for Par the image's +x points towards the elbow, for Per
+the image's +z (elevation) does; mirrored anatomy of the left arm then mirrors the images.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from .config import FRAME_RATE_HZ, SimConfig
+from .events import event_labels, frame_effects, schedule
+from .phantom import ArmModel, Phantom, arm_to_q_matrix
+from .render import FrameEffects
+
+ARMS = ("LH", "RH")
+PLANES = ("Par", "Per")
+PATHS = ("L", "C", "S")
+DIRECTIONS = ("DtP", "PtD")
+PRESS_MM = 0.5  # the face centre sits this far into the skin
+BLUR_SUBFRAMES = 5
+
+
+@dataclass(frozen=True)
+class Protocol:
+    arm: str
+    plane: str
+    path: str
+    direction: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.arm}_{self.plane}_{self.path}_{self.direction}"
+
+    @classmethod
+    def parse(cls, name: str) -> "Protocol":
+        parts = name.split("_")
+        if len(parts) != 4 or parts[0] not in ARMS or parts[1] not in PLANES or parts[2] not in PATHS \
+                or parts[3] not in DIRECTIONS:
+            raise ValueError(f"not a TUS-REC2024 protocol name: {name!r}")
+        return cls(*parts)
+
+
+def _balanced_order() -> list[Protocol]:
+    """The 24 protocols in an order where every aligned block of 4 holds both arms, planes and
+    directions (a half fraction of the 2^3 design) and, within each block, all three paths."""
+    combos = [("LH", "Par", "DtP"), ("LH", "Per", "PtD"), ("RH", "Par", "PtD"), ("RH", "Per", "DtP"),
+              ("LH", "Par", "PtD"), ("LH", "Per", "DtP"), ("RH", "Par", "DtP"), ("RH", "Per", "PtD")]
+    out = []
+    for i in range(24):
+        arm, plane, direction = combos[i % 8]
+        path = PATHS[(i + 2 * (i // 8)) % 3]  # i, i+8, i+16 get three different paths
+        out.append(Protocol(arm, plane, path, direction))
+    assert len({p.name for p in out}) == 24
+    return out
+
+
+PROTOCOL_ORDER = tuple(_balanced_order())
+
+
+def protocols_for_subject(subject_index: int, scans_per_subject: int) -> list[Protocol]:
+    """Which protocols subject ``subject_index`` gets: consecutive blocks of PROTOCOL_ORDER, so that
+    each subject covers both arms, planes, directions and (with >= 3 scans) all paths, and every
+    protocol is used once 24 scans have been handed out (e.g. 6 subjects x 4)."""
+    n = int(scans_per_subject)
+    picks = [PROTOCOL_ORDER[(n * subject_index + j) % 24] for j in range(n)]
+    return sorted(picks, key=lambda p: p.name)
+
+
+# --------------------------------------------------------------------------- smooth noise
+def band_noise(rng: np.random.Generator, n: int, dims: int, band_hz, fs: float = FRAME_RATE_HZ) -> np.ndarray:
+    """(n, dims) noise band-limited to ``band_hz`` (FFT mask), scaled to std 0.5 (peaks about +-1)."""
+    m = max(n, 32)  # enough frequency bins for short sequences
+    white = rng.standard_normal((m, dims))
+    spec = np.fft.rfft(white, axis=0)
+    f = np.fft.rfftfreq(m, d=1.0 / fs)
+    spec[(f < band_hz[0]) | (f > band_hz[1])] = 0.0
+    out = np.fft.irfft(spec, n=m, axis=0)[:n]
+    std = out.std(axis=0, keepdims=True)
+    return 0.5 * out / np.where(std > 0, std, 1.0)
+
+
+# --------------------------------------------------------------------------- probe on the skin
+def probe_poses(arm: ArmModel, side: int, plane: str, u, w, heading, face_centre, press: float = PRESS_MM) -> np.ndarray:
+    """Image-mm -> Q poses (N, 4, 4) of a probe touching the skin at arm coordinates (u, w).
+
+    ``heading`` (N, 2): path direction in (u, w) (the sweep's tangent, pointing to +w); the probe
+    faces into the arm along the inward skin normal.
+    """
+    u = torch.as_tensor(np.asarray(u, dtype=np.float64))
+    w = torch.as_tensor(np.asarray(w, dtype=np.float64))
+    eps = 1e-3
+    f = arm.skin_top(u, w)
+    f_u = (arm.skin_top(u + eps, w) - arm.skin_top(u - eps, w)) / (2 * eps)
+    f_w = (arm.skin_top(u, w + eps) - arm.skin_top(u, w - eps)) / (2 * eps)
+    f, f_u, f_w = f.numpy(), f_u.numpy(), f_w.numpy()
+    u, w = u.numpy(), w.numpy()
+    normal = np.stack([-f_u, np.ones_like(f), -f_w], axis=1)  # outward normal of v = f(u, w)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    heading = np.asarray(heading, dtype=np.float64)
+    tangent = np.stack([heading[:, 0], f_u * heading[:, 0] + f_w * heading[:, 1], heading[:, 1]], axis=1)
+    tangent -= np.sum(tangent * normal, axis=1, keepdims=True) * normal
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    contact = np.stack([u, f, w], axis=1) - press * normal
+
+    M = arm_to_q_matrix(side)
+    contact_q = contact @ M[:3, :3].T + M[:3, 3]
+    n_q, t_q = normal @ M[:3, :3].T, tangent @ M[:3, :3].T  # t_q points to +Q y (towards the elbow)
+    e_y = -n_q
+    if plane == "Par":
+        e_x = t_q
+        e_z = np.cross(e_x, e_y)
+    else:
+        e_z = t_q
+        e_x = np.cross(e_y, e_z)
+    R = np.stack([e_x, e_y, e_z], axis=2)  # columns
+    poses = np.tile(np.eye(4), (len(u), 1, 1))
+    poses[:, :3, :3] = R
+    poses[:, :3, 3] = contact_q - R @ np.asarray(face_centre, dtype=np.float64)
+    return poses
+
+
+def _about_point(rotvec: np.ndarray, shift: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) rigid motions in image mm: rotation ``rotvec`` about ``point``, then ``shift``."""
+    R = Rotation.from_rotvec(rotvec).as_matrix()
+    out = np.tile(np.eye(4), (len(R), 1, 1))
+    out[:, :3, :3] = R
+    out[:, :3, 3] = point - R @ point + shift
+    return out
+
+
+def _partial(T: np.ndarray, fraction: float) -> np.ndarray:
+    """The rigid motion T (4, 4) scaled to ``fraction`` of its rotation angle and translation."""
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(fraction * Rotation.from_matrix(T[:3, :3]).as_rotvec()).as_matrix()
+    out[:3, 3] = fraction * T[:3, 3]
+    return out
+
+
+# --------------------------------------------------------------------------- a whole sweep
+@dataclass
+class Sweep:
+    protocol: Protocol
+    poses: np.ndarray  # (N, 4, 4) image mm -> world, the true pose of each frame
+    sub_poses: dict  # frame -> (BLUR_SUBFRAMES, 4, 4) poses averaged into that (blurred) frame
+    events: np.ndarray  # uint8 (N,) event codes
+    effects: FrameEffects  # image-side effects (gain, contact loss)
+    intervals: list  # the scheduled Interval list
+    path_speed: np.ndarray  # (N,) signed speed of the contact point along the path, mm/frame (0 at frame 0)
+    base_speed: float  # the sweep's nominal speed, mm/frame
+
+
+def _path_shape(path: str, t: np.ndarray, length: float, amplitude: float) -> tuple[np.ndarray, np.ndarray]:
+    """Lateral offset u(t) and du/dt of the path at w-progress t (mm)."""
+    if path == "L":
+        return np.zeros_like(t), np.zeros_like(t)
+    cycles = 0.5 if path == "C" else 1.0
+    k = 2 * np.pi * cycles / length
+    return amplitude * np.sin(k * t), amplitude * k * np.cos(k * t)
+
+
+def simulate_sweep(phantom: Phantom, protocol: Protocol, n_frames: int, cfg: SimConfig,
+                   rng: np.random.Generator, face_centre: np.ndarray) -> Sweep:
+    """One scan's trajectory, events and per-frame effects (deterministic given ``rng``)."""
+    arm = phantom.arm
+    side = 1 if protocol.arm == "RH" else -1
+    direction = 1.0 if protocol.direction == "DtP" else -1.0
+    lo, hi = cfg.speed_mm_per_frame
+    base = float(rng.uniform(lo, hi))
+    intervals = schedule(rng, n_frames, cfg.events, cfg.reversals_per_100_frames)
+
+    # speed of the contact point along the path, per step i-1 -> i (index i)
+    speed = np.clip(base * (1.0 + 0.15 * band_noise(rng, n_frames, 1, (0.05, 0.5))[:, 0]), lo, hi)
+    for iv in intervals:
+        if iv.kind == "rapid_motion":
+            speed[iv.start:iv.start + iv.length] *= iv.params["speed_factor"]
+        elif iv.kind == "reversal":
+            bump = np.sin(np.pi * (np.arange(iv.length) + 0.5) / iv.length) ** 2  # 0 -> 1 -> 0
+            speed[iv.start:iv.start + iv.length] *= 1.0 - 2.0 * bump  # forward -> back -> forward
+    speed[0] = 0.0
+    s = np.cumsum(speed)  # arc length along the path, frame 0 at s = 0
+
+    # path on the skin, parameterised by arc length (dense polyline, inverted by interpolation)
+    length = n_frames * base
+    amp_range = {"L": (0.0, 0.0), "C": (0.10, 0.15), "S": (0.06, 0.10)}[protocol.path]
+    amplitude = float(np.clip(rng.uniform(*amp_range) * length, 0.0, 15.0)) * float(rng.choice([-1, 1]))
+    w_start = -direction * length / 2 + rng.uniform(-15.0, 15.0)
+    u0 = rng.uniform(-12.0, 12.0)
+    t = np.arange(s.min() - 10.0, s.max() + 10.0, 0.05)
+    du, dudt = _path_shape(protocol.path, t, length, amplitude)
+    pu, pw = u0 + du, w_start + direction * t
+    pv = arm.skin_top(torch.from_numpy(pu), torch.from_numpy(pw)).numpy()
+    seg = np.sqrt(np.diff(pu) ** 2 + np.diff(pv) ** 2 + np.diff(pw) ** 2)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    arc -= np.interp(0.0, t, arc)
+    t_frames = np.interp(s, arc, t)
+    u_path, dudt_f = _path_shape(protocol.path, t_frames, length, amplitude)
+    u = u0 + u_path
+    w = w_start + direction * t_frames
+    heading = np.stack([dudt_f * direction, np.ones_like(dudt_f)], axis=1)  # (du, dw) with dw > 0
+    heading /= np.linalg.norm(heading, axis=1, keepdims=True)
+
+    # lateral slips: a jump towards the image's -x (left) or +x (right), spread over the interval
+    nominal = probe_poses(arm, side, protocol.plane, u, w, heading, face_centre)
+    M = arm_to_q_matrix(side)[:3, :3]
+    ex_arm = nominal[:, :3, 0] @ M  # image x in arm coordinates (M is its own inverse)
+    ex_uw = ex_arm[:, [0, 2]] / np.linalg.norm(ex_arm[:, [0, 2]], axis=1, keepdims=True)
+    offset = np.zeros((n_frames, 2))
+    for iv in intervals:
+        if iv.kind == "slip":
+            jump = iv.params["side"] * iv.params["distance_mm"] * ex_uw[iv.start]
+            ramp = np.clip((np.arange(n_frames) - iv.start + 1) / iv.length, 0.0, 1.0)
+            offset += ramp[:, None] * jump[None, :]
+    if np.any(offset != 0):
+        nominal = probe_poses(arm, side, protocol.plane, u + offset[:, 0], w + offset[:, 1], heading, face_centre)
+
+    # hand tremor in all six degrees of freedom, about the centre of the transducer face
+    tremor = band_noise(rng, n_frames, 6, cfg.tremor_hz)
+    rot = np.deg2rad(cfg.tremor_deg) * tremor[:, :3]
+    shift = cfg.tremor_mm * tremor[:, 3:]
+    poses_q = nominal @ _about_point(rot, shift, np.asarray(face_centre, dtype=np.float64))
+    poses = phantom.world_from_q[None] @ poses_q
+
+    # motion blur of rapid frames: sub-frame poses spread over +-0.4 of the steps to the neighbours
+    sub_poses = {}
+    taus = np.linspace(-0.4, 0.4, BLUR_SUBFRAMES)
+    for iv in intervals:
+        if iv.kind != "rapid_motion":
+            continue
+        for i in iv.frames:
+            subs = []
+            for tau in taus:
+                j = i - 1 if tau < 0 else min(i + 1, n_frames - 1)
+                rel = np.linalg.inv(poses[i]) @ poses[j]
+                subs.append(poses[i] @ _partial(rel, abs(tau)))
+            sub_poses[i] = np.stack(subs)
+
+    return Sweep(protocol=protocol, poses=poses, sub_poses=sub_poses, events=event_labels(intervals, n_frames),
+                 effects=frame_effects(intervals, n_frames), intervals=intervals, path_speed=speed,
+                 base_speed=base)
