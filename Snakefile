@@ -21,6 +21,7 @@ include: "rules/contrastive.smk"
 include: "rules/models.smk"
 include: "rules/hitl.smk"
 include: "rules/performance.smk"
+include: "rules/apply.smk"
 include: "rules/report.smk"
 
 

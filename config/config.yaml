@@ -171,6 +171,13 @@ apply:                             # best seed per variant -> raw held-out scans
   compression: lzf                 # HDF5 filter of the exported GP/LP: none | lzf | gzip (with byte shuffle)
   keep_exports: false              # false: the DDF files are deleted once scored (~15 MB per synthetic scan)
 
+performance:                       # benchmarks of rules/performance.smk
+  scaling_lengths: [64, 128, 256, 512, 1024, 2048, 4096]   # sequence lengths (frames) of the scaling benchmark
+  scaling_repeats: 3               # timed repeats per length (median reported)
+  streaming_max_frames: 200        # frames streamed in the streaming benchmark
+  metrics_scan_frames: 1600        # the TUS-REC metrics benchmark scores a scan this long ...
+  metrics_image_size: [480, 640]   # ... at this frame size (TUS-REC2025 scans: ~1600 frames)
+
 report:                            # tables and figures of reports/ (ultrasodm.reporting)
   labels: {}                       # variant -> display name (built-in names for the paper's variants)
   ablation_metrics: [DE, FD, HD]   # columns of reports/figures/ablation (Table 2 / TUS-REC keys)

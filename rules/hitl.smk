@@ -1,1 +1,187 @@
-# Rules of the 'hitl' stage (see docs/design.md).
+# Rules of the 'hitl' stage (see docs/design.md): the paper's Human-in-the-Loop layer for the
+# variants of `uncertainty.variants`, every seed. MC-dropout prediction of the validation and test
+# scans; thresholds tau1, tau2 calibrated on validation and scored on test; operator prompts against
+# the simulator's injected events; saliency examples; closed-loop reacquisition by re-rendering
+# critical frames. The prompt and reacquisition rules need the simulator's events and phantoms, so
+# they run only on the synthetic data (data.source: synthetic).
+from functools import partial as _partial
+
+from ultrasodm.hitl import plan as hitl_plan
+from ultrasodm.models.variants import variant_inputs as _variant_inputs
+
+HITL_VARIANTS = hitl_plan.hitl_variants(config)
+HITL_SYNTHETIC = hitl_plan.is_synthetic(config)
+# (variant, split) -> that split's cache / flow / embedding / group files (rules/report.smk uses it too)
+_hitl_split_files = _partial(_variant_inputs, config)
+
+
+rule predict_uncertainty:
+    input:
+        unpack(lambda wc: hitl_plan.predict_inputs(config, wc.variant, wc.seed, wc.split)),
+    output:
+        predictions="results/uncertainty/{variant}/seed{seed}/{split}.h5",
+    log:
+        "logs/uncertainty/{variant}/seed{seed}/{split}.log",
+    params:
+        uncertainty=config["uncertainty"],
+        predict=config["training"]["predict"],
+    conda:
+        ENV
+    threads: 1
+    benchmark:
+        "benchmarks/uncertainty/{variant}/seed{seed}/{split}.tsv"
+    script:
+        "../workflow/scripts/predict_uncertainty.py"
+
+
+rule calibrate_uncertainty:
+    input:
+        val_pred="results/uncertainty/{variant}/seed{seed}/val.h5",
+        val_cache="results/cache/val.h5",
+        test_pred="results/uncertainty/{variant}/seed{seed}/test.h5",
+        test_cache="results/cache/test.h5",
+        tracking=TRACKING_MARKER,
+    output:
+        thresholds="results/uncertainty/{variant}/seed{seed}/thresholds.json",
+        report="results/uncertainty/{variant}/seed{seed}/test_report.json",
+        frames="results/uncertainty/{variant}/seed{seed}/test_frames.csv",
+    log:
+        "logs/uncertainty/{variant}/seed{seed}/calibrate.log",
+    params:
+        calibration=config["uncertainty"]["calibration"],
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/calibrate_uncertainty.py"
+
+
+rule summarize_uncertainty:
+    input:
+        reports=expand("results/uncertainty/{variant}/seed{seed}/test_report.json", variant=HITL_VARIANTS, seed=SEEDS),
+    output:
+        table=report("reports/tables/uncertainty_calibration.csv", caption="../workflow/report/uncertainty_reliability.rst", category="Uncertainty"),
+        png=report("reports/figures/uncertainty_reliability.png", caption="../workflow/report/uncertainty_reliability.rst", category="Uncertainty"),
+        pdf="reports/figures/uncertainty_reliability.pdf",
+    log:
+        "logs/reports/uncertainty_reliability.log",
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/summarize_uncertainty.py"
+
+
+rule evaluate_prompts:
+    input:
+        test_pred="results/uncertainty/{variant}/seed{seed}/test.h5",
+        test_cache="results/cache/test.h5",
+        test_flow="results/flow/test.h5",
+        thresholds="results/uncertainty/{variant}/seed{seed}/thresholds.json",
+        tracking=TRACKING_MARKER,
+    output:
+        confusion="results/hitl/prompts/{variant}/seed{seed}/confusion.csv",
+        summary="results/hitl/prompts/{variant}/seed{seed}/summary.json",
+        frames="results/hitl/prompts/{variant}/seed{seed}/test_frames.csv",
+    log:
+        "logs/hitl/prompts/{variant}/seed{seed}/evaluate.log",
+    params:
+        prompts=config["hitl"]["prompts"],
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/evaluate_prompts.py"
+
+
+rule plot_prompt_confusion:
+    input:
+        confusions=expand("results/hitl/prompts/{variant}/seed{seed}/confusion.csv", variant=HITL_VARIANTS, seed=SEEDS),
+        summaries=expand("results/hitl/prompts/{variant}/seed{seed}/summary.json", variant=HITL_VARIANTS, seed=SEEDS),
+    output:
+        table=report("reports/tables/prompt_accuracy.csv", caption="../workflow/report/prompt_confusion.rst", category="Uncertainty"),
+        png=report("reports/figures/prompt_confusion.png", caption="../workflow/report/prompt_confusion.rst", category="Uncertainty"),
+        pdf="reports/figures/prompt_confusion.pdf",
+    log:
+        "logs/reports/prompt_confusion.log",
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/plot_prompt_confusion.py"
+
+
+rule explain_saliency:
+    input:
+        unpack(lambda wc: hitl_plan.saliency_inputs(config, SEEDS)),
+    output:
+        png=report("reports/figures/saliency_examples.png", caption="../workflow/report/saliency_examples.rst", category="Uncertainty"),
+        pdf="reports/figures/saliency_examples.pdf",
+    log:
+        "logs/reports/saliency_examples.log",
+    params:
+        variant=HITL_VARIANTS[0] if HITL_VARIANTS else None,
+        seed=SEEDS[0],
+        saliency=config["hitl"]["saliency"],
+    conda:
+        ENV
+    threads: 1
+    benchmark:
+        "benchmarks/reports/saliency_examples.tsv"
+    script:
+        "../workflow/scripts/explain_saliency.py"
+
+
+rule reacquire_critical:
+    input:
+        unpack(lambda wc: hitl_plan.reacquire_inputs(config, wc.variant, wc.seed, DATA_ROOT, TRACKING_MARKER)),
+    output:
+        table="results/hitl/reacquisition/{variant}/seed{seed}/per_scan.csv",
+        summary="results/hitl/reacquisition/{variant}/seed{seed}/summary.json",
+    log:
+        "logs/hitl/reacquisition/{variant}/seed{seed}/reacquire.log",
+    params:
+        uncertainty=config["uncertainty"],
+        reacquisition=config["hitl"]["reacquisition"],
+    conda:
+        ENV
+    threads: 1
+    benchmark:
+        "benchmarks/hitl/reacquisition/{variant}/seed{seed}/reacquire.tsv"
+    script:
+        "../workflow/scripts/reacquire_critical.py"
+
+
+rule plot_reacquisition:
+    input:
+        tables=expand("results/hitl/reacquisition/{variant}/seed{seed}/per_scan.csv", variant=HITL_VARIANTS, seed=SEEDS),
+    output:
+        table=report("reports/tables/reacquisition.csv", caption="../workflow/report/reacquisition_drift.rst", category="Uncertainty"),
+        png=report("reports/figures/reacquisition_drift.png", caption="../workflow/report/reacquisition_drift.rst", category="Uncertainty"),
+        pdf="reports/figures/reacquisition_drift.pdf",
+    log:
+        "logs/reports/reacquisition_drift.log",
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/plot_reacquisition.py"
+
+
+if HITL_VARIANTS:
+    register_final(
+        "reports/tables/uncertainty_calibration.csv",
+        "reports/figures/uncertainty_reliability.png",
+        "reports/figures/uncertainty_reliability.pdf",
+        "reports/figures/saliency_examples.png",
+        "reports/figures/saliency_examples.pdf",
+    )
+    if HITL_SYNTHETIC:
+        register_final(
+            "reports/tables/prompt_accuracy.csv",
+            "reports/figures/prompt_confusion.png",
+            "reports/figures/prompt_confusion.pdf",
+            "reports/tables/reacquisition.csv",
+            "reports/figures/reacquisition_drift.png",
+            "reports/figures/reacquisition_drift.pdf",
+        )

@@ -13,6 +13,8 @@ rule benchmark_metrics:
         "benchmarks/metrics_tusrec.tsv"
     params:
         chunk_frames=config["evaluation"]["chunk_frames"],
+        n_frames=config["performance"]["metrics_scan_frames"],
+        image_size=config["performance"]["metrics_image_size"],
     conda:
         ENV
     threads: 1

@@ -1,1 +1,231 @@
-# Rules of the 'report' stage (see docs/design.md).
+# Rules of the 'report' stage (see docs/design.md): the paper's tables (Table 1, Table 2, TUS-REC,
+# human in the loop) and figures (trajectories, ablation, training curves, safety loop), every one
+# wrapped in report() so that `snakemake --report reports/report.html` shows it with its caption.
+# The logic is in ultrasodm.reporting; the scripts only pass paths.
+from ultrasodm.errors import ConfigError
+
+REPORT_CFG = config["report"]
+REPORT_LABELS = REPORT_CFG["labels"]
+# (variant, seed) of every run, in the order expand() writes the per-run inputs below.
+REPORT_RUNS = [[v, s] for v in VARIANTS for s in SEEDS]
+
+_REPORT_TRAJ = REPORT_CFG["trajectory"]
+TRAJECTORY_VARIANTS = [v for v in _REPORT_TRAJ["variants"] if v in VARIANTS]
+TRAJECTORY_SEED = str(_REPORT_TRAJ["seed"]) if _REPORT_TRAJ["seed"] is not None else (SEEDS[0] if SEEDS else None)
+if TRAJECTORY_SEED is not None and TRAJECTORY_SEED not in SEEDS:
+    raise ConfigError(f"report.trajectory.seed: {TRAJECTORY_SEED} is not one of seeds {SEEDS}")
+
+
+# One report entry per table format, under <category> / <table>: the HTML version shows in the
+# report, the CSV, Markdown and LaTeX versions download from the same place.
+REPORT_TABLE_FORMATS = {"html": "HTML", "csv": "CSV", "md": "Markdown", "tex": "LaTeX"}
+REPORT_METRIC_TABLES = {"table1": "Table 1", "table2": "Table 2", "tusrec": "TUS-REC"}
+REPORT_METRIC_TABLE_OUTPUTS = {
+    f"{name}_{fmt}": report(
+        f"reports/tables/{name}.{fmt}",
+        caption=f"../workflow/report/table_{name}.rst",
+        category="Accuracy",
+        subcategory=label,
+        labels={"table": label, "format": fmt_name},
+    )
+    for name, label in REPORT_METRIC_TABLES.items()
+    for fmt, fmt_name in REPORT_TABLE_FORMATS.items()
+}
+
+
+rule make_tables:
+    input:
+        per_scan=expand("results/metrics/{variant}/seed{seed}/test_per_scan.csv", variant=VARIANTS, seed=SEEDS),
+    output:
+        **REPORT_METRIC_TABLE_OUTPUTS,
+    log:
+        "logs/reports/tables/metric_tables.log",
+    params:
+        runs=REPORT_RUNS,
+        labels=REPORT_LABELS,
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/make_tables.py"
+
+
+rule plot_ablation:
+    input:
+        per_scan=expand("results/metrics/{variant}/seed{seed}/test_per_scan.csv", variant=VARIANTS, seed=SEEDS),
+    output:
+        png=report(
+            "reports/figures/ablation.png",
+            caption="../workflow/report/ablation.rst",
+            category="Accuracy",
+            subcategory="Ablation",
+        ),
+        pdf="reports/figures/ablation.pdf",
+    log:
+        "logs/reports/figures/ablation.log",
+    params:
+        runs=REPORT_RUNS,
+        metrics=REPORT_CFG["ablation_metrics"],
+        labels=REPORT_LABELS,
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/plot_ablation.py"
+
+
+rule plot_training_curves:
+    input:
+        stats=expand("results/models/{variant}/seed{seed}/train_stats.json", variant=VARIANTS, seed=SEEDS),
+    output:
+        png=report(
+            "reports/figures/training_curves.png",
+            caption="../workflow/report/training_curves.rst",
+            category="Training",
+        ),
+        pdf="reports/figures/training_curves.pdf",
+    log:
+        "logs/reports/figures/training_curves.log",
+    params:
+        runs=REPORT_RUNS,
+        labels=REPORT_LABELS,
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/plot_training_curves.py"
+
+
+rule plot_trajectories:
+    input:
+        cache="results/cache/test.h5",
+        predictions=expand(
+            "results/predictions/{variant}/seed{seed}/test.h5", variant=TRAJECTORY_VARIANTS, seed=TRAJECTORY_SEED
+        ),
+    output:
+        png=report(
+            "reports/figures/trajectories.png",
+            caption="../workflow/report/trajectories.rst",
+            category="Accuracy",
+            subcategory="Trajectories",
+        ),
+        pdf="reports/figures/trajectories.pdf",
+    log:
+        "logs/reports/figures/trajectories.log",
+    params:
+        variants=TRAJECTORY_VARIANTS,
+        seed=TRAJECTORY_SEED,
+        n_scans=_REPORT_TRAJ["n_scans"],
+        scans=_REPORT_TRAJ["scans"],
+        equal_axes=_REPORT_TRAJ["equal_axes"],
+        labels=REPORT_LABELS,
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/plot_trajectories.py"
+
+
+if VARIANTS and SEEDS:
+    register_final(
+        *rules.make_tables.output,
+        *rules.plot_ablation.output,
+        *rules.plot_training_curves.output,
+    )
+if TRAJECTORY_VARIANTS and TRAJECTORY_SEED is not None:
+    register_final(*rules.plot_trajectories.output)
+
+
+# --------------------------------------------------------------------------- human in the loop
+# HITL_VARIANTS, HITL_SYNTHETIC and _hitl_split_files come from rules/hitl.smk (included before).
+# Prompts and reacquisition need the simulator's events and phantoms: synthetic data only.
+HITL_TABLE_INPUTS = {
+    "reports": expand("results/uncertainty/{variant}/seed{seed}/test_report.json", variant=HITL_VARIANTS, seed=SEEDS)
+}
+if HITL_SYNTHETIC:
+    HITL_TABLE_INPUTS["prompts"] = expand(
+        "results/hitl/prompts/{variant}/seed{seed}/summary.json", variant=HITL_VARIANTS, seed=SEEDS
+    )
+    HITL_TABLE_INPUTS["reacquisition"] = expand(
+        "results/hitl/reacquisition/{variant}/seed{seed}/summary.json", variant=HITL_VARIANTS, seed=SEEDS
+    )
+HITL_TABLE_OUTPUTS = {
+    fmt: report(
+        f"reports/tables/hitl.{fmt}",
+        caption="../workflow/report/table_hitl.rst",
+        category="Uncertainty",
+        subcategory="HITL table",
+        labels={"table": "HITL", "format": fmt_name},
+    )
+    for fmt, fmt_name in REPORT_TABLE_FORMATS.items()
+}
+
+
+rule make_hitl_table:
+    input:
+        **HITL_TABLE_INPUTS,
+    output:
+        **HITL_TABLE_OUTPUTS,
+    log:
+        "logs/reports/tables/hitl.log",
+    params:
+        runs=[[v, s] for v in HITL_VARIANTS for s in SEEDS],
+        labels=REPORT_LABELS,
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/make_hitl_table.py"
+
+
+# The safety loop is drawn for the first HITL variant's first seed (one figure, not one per run).
+SAFETY_LOOP_RUN = f"{HITL_VARIANTS[0]}/seed{SEEDS[0]}" if HITL_VARIANTS and SEEDS else None
+SAFETY_LOOP_INPUTS = (
+    {
+        "model": f"results/models/{SAFETY_LOOP_RUN}/model.pt",
+        "thresholds": f"results/uncertainty/{SAFETY_LOOP_RUN}/thresholds.json",
+        # with the gated prompts on the synthetic data; the calibration's per-frame levels otherwise
+        "frames": (
+            f"results/hitl/prompts/{SAFETY_LOOP_RUN}/test_frames.csv"
+            if HITL_SYNTHETIC
+            else f"results/uncertainty/{SAFETY_LOOP_RUN}/test_frames.csv"
+        ),
+        **_hitl_split_files(HITL_VARIANTS[0], "test"),
+    }
+    if SAFETY_LOOP_RUN
+    else {}
+)
+
+
+rule plot_safety_loop:
+    input:
+        **SAFETY_LOOP_INPUTS,
+    output:
+        png=report(
+            "reports/figures/safety_loop.png",
+            caption="../workflow/report/safety_loop.rst",
+            category="Uncertainty",
+        ),
+        pdf="reports/figures/safety_loop.pdf",
+    log:
+        "logs/reports/figures/safety_loop.log",
+    params:
+        variant=HITL_VARIANTS[0] if HITL_VARIANTS else None,
+        seed=SEEDS[0] if SEEDS else None,
+        window=config["training"]["predict"]["window"] or config["training"]["curriculum"]["end"],
+        ig_steps=config["hitl"]["saliency"]["ig_steps"],
+        k=config["uncertainty"]["k"],
+        mc_seed=config["uncertainty"]["seed"],
+        scan=REPORT_CFG["safety_loop"]["scan"],
+        n_examples=REPORT_CFG["safety_loop"]["n_examples"],
+    conda:
+        ENV
+    threads: 1
+    benchmark:
+        "benchmarks/reports/figures/safety_loop.tsv"
+    script:
+        "../workflow/scripts/plot_safety_loop.py"
+
+
+if HITL_VARIANTS and SEEDS:
+    register_final(*rules.make_hitl_table.output, *rules.plot_safety_loop.output)

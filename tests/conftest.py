@@ -1,4 +1,11 @@
-"""Shared test set-up: keep every test on one thread so the suite behaves the same on 2 cores."""
+"""Shared test set-up.
+
+- every test runs on one thread, so the suite behaves the same on 2 cores;
+- ``tiny_run``: one tiny end-to-end run of the whole workflow (session scope), which the workflow,
+  report and MLflow tests inspect instead of each running their own.
+"""
+
+from __future__ import annotations
 
 import pytest
 
@@ -8,3 +15,17 @@ from ultrasodm.utils import set_threads
 @pytest.fixture(autouse=True, scope="session")
 def _one_thread():
     set_threads(1)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """Directory of a finished tiny run of `rule all` (fails the dependent tests if the run fails)."""
+    from workflow_run import prepare_workdir, snakemake, tiny_config
+
+    workdir = prepare_workdir(tmp_path_factory.mktemp("tiny_run"), tiny_config())
+    proc = snakemake(workdir, "--cores", "2", "--quiet", "progress")
+    (workdir / "snakemake.stdout").write_text(proc.stdout)
+    (workdir / "snakemake.stderr").write_text(proc.stderr)
+    if proc.returncode != 0:
+        pytest.fail(f"tiny workflow run failed (rc={proc.returncode}):\n{proc.stderr[-6000:]}")
+    return workdir

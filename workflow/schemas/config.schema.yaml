@@ -291,10 +291,18 @@ properties:
               description: dual-stream sampling + Dual Mamba (+ gate with both) + cross-attention; needs tokens patch
         loss:
           type: object
-          description: overrides of training.loss (same keys)
+          additionalProperties: false
+          description: overrides of training.loss (same keys, no defaults here)
+          properties:
+            point: {type: number, minimum: 0}
+            velocity: {type: number, minimum: 0}
+            corr: {type: number, minimum: 0}
+            mse: {type: number, minimum: 0}
+            ranking: {type: number, minimum: 0}
+            ranking_margin: {type: number, minimum: 0}
         architecture:
           type: object
-          description: overrides of training.architecture (same keys, nested)
+          description: overrides of training.architecture (same keys, nested; unknown keys stop the run when the DAG is built)
         uncertainty_weighting: {type: boolean, default: false, description: "weight each pair's loss by 1/(1 + sigma^2/s0) from MC-dropout passes (uncertainty.weighting)"}
 
   evaluation:
@@ -406,6 +414,25 @@ properties:
       uncertainty: {type: boolean, default: true, description: MC-dropout sigma^2 and gate levels for the variants in uncertainty.variants}
       compression: {type: string, enum: [none, lzf, gzip], default: lzf, description: HDF5 filter of the exported pixel DDFs GP and LP}
       keep_exports: {type: boolean, default: false, description: "keep the DDF export folders (large: 2 x (N-1) x 3 x H x W float32 per scan); false deletes them once scored"}
+
+  performance:
+    type: object
+    additionalProperties: false
+    properties:
+      scaling_lengths:
+        type: array
+        items: {type: integer, minimum: 2}
+        minItems: 2
+        default: [64, 128, 256, 512, 1024, 2048, 4096]
+      scaling_repeats: {type: integer, minimum: 1, default: 3}
+      streaming_max_frames: {type: integer, minimum: 8, default: 200}
+      metrics_scan_frames: {type: integer, minimum: 2, default: 1600}
+      metrics_image_size:
+        type: array
+        items: {type: integer, minimum: 1}
+        minItems: 2
+        maxItems: 2
+        default: [480, 640]
 
   report:
     type: object

@@ -10,6 +10,8 @@ if "snakemake" in globals():
     doc = run_benchmark(
         snakemake.output.json,  # noqa: F821
         chunk_frames=snakemake.params.chunk_frames,  # noqa: F821
+        n_frames=snakemake.params.n_frames,  # noqa: F821
+        image_size=snakemake.params.image_size,  # noqa: F821
         threads=snakemake.threads,  # noqa: F821
     )
     print(f"tusrec_metrics: {doc['wall_s']:.1f} s, peak RSS {doc['peak_rss_mb']:.0f} MB", file=sys.stderr)

@@ -1,0 +1,145 @@
+# Rules of the 'apply' stage (see docs/design.md, ultrasodm.apply): the best seed of each variant
+# (validation metric) is applied to the RAW scans of the held-out split through the same code as
+# `ultrasodm predict`, exported in the TUS-REC submission form (`ultrasodm export`) and scored from
+# the exported arrays (`ultrasodm score`), so the pipeline and the command line share one path.
+from snakemake.exceptions import WorkflowError
+
+from ultrasodm.models.variants import needs_priors as _apply_needs_priors
+from ultrasodm.models.variants import variant_spec as _apply_variant_spec
+
+APPLY = config["apply"]
+APPLY_SPLIT = APPLY["split"]
+
+
+def _apply_calibrations(variant):
+    """Gate thresholds of every seed (the uncertainty stage calibrates each (variant, seed); the
+    job uses those of the chosen seed), when this variant gets the uncertainty layer."""
+    if not (APPLY["uncertainty"] and variant in config["uncertainty"]["variants"]):
+        return {}
+    try:
+        calibrate = rules.calibrate_uncertainty
+    except WorkflowError:  # the uncertainty stage is not in this workflow: sigma^2 without levels
+        return {}
+    return {"calibrations": expand(calibrate.output.thresholds, variant=variant, seed=SEEDS)}
+
+
+def apply_best_model_inputs(wildcards):
+    files = {
+        "best": f"results/apply/{wildcards.variant}/best_seed.json",
+        "models": expand("results/models/{variant}/seed{seed}/model.pt", variant=wildcards.variant, seed=SEEDS),
+        "split": "results/splits/split.json",
+        "report": "results/validation/report.json",
+        "root": DATA_ROOT,
+    }
+    if _apply_needs_priors(_apply_variant_spec(config, wildcards.variant)):
+        files["encoder"] = "results/contrastive/encoder.pt"
+    files.update(_apply_calibrations(wildcards.variant))
+    return files
+
+
+def _apply_export_dir(path):
+    return directory(path) if APPLY["keep_exports"] else temp(directory(path))
+
+
+rule select_best_model:
+    input:
+        summaries=expand("results/metrics/{{variant}}/seed{seed}/val_summary.json", seed=SEEDS),
+    output:
+        best="results/apply/{variant}/best_seed.json",
+    log:
+        "logs/apply/{variant}/best_seed.log",
+    params:
+        seeds=SEEDS,
+        metric=APPLY["select_metric"],
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/select_best_model.py"
+
+
+rule apply_best_model:
+    input:
+        unpack(apply_best_model_inputs),
+    output:
+        predictions="results/apply/{variant}/{split}/predictions.h5",
+        summary="results/apply/{variant}/{split}/summary.csv",
+    log:
+        "logs/apply/{variant}/{split}/predictions.log",
+    params:
+        seeds=SEEDS,
+    conda:
+        ENV
+    threads: 1
+    benchmark:
+        "benchmarks/apply/{variant}/{split}/predict.tsv"
+    script:
+        "../workflow/scripts/apply_best_model.py"
+
+
+rule export_predictions:
+    input:
+        predictions="results/apply/{variant}/{split}/predictions.h5",
+        root=DATA_ROOT,
+    output:
+        export=_apply_export_dir("results/apply/{variant}/{split}/export"),
+    log:
+        "logs/apply/{variant}/{split}/export.log",
+    params:
+        chunk_frames=config["evaluation"]["chunk_frames"],
+        compression=APPLY["compression"],
+    conda:
+        ENV
+    threads: 1
+    benchmark:
+        "benchmarks/apply/{variant}/{split}/export.tsv"
+    script:
+        "../workflow/scripts/export_predictions.py"
+
+
+rule score_exports:
+    input:
+        export="results/apply/{variant}/{split}/export",
+        predictions="results/apply/{variant}/{split}/predictions.h5",
+        best="results/apply/{variant}/best_seed.json",
+        root=DATA_ROOT,
+        tracking=TRACKING_MARKER,
+    output:
+        table="results/apply/{variant}/{split}/scores.csv",
+        summary="results/apply/{variant}/{split}/scores.json",
+    log:
+        "logs/apply/{variant}/{split}/scores.log",
+    conda:
+        ENV
+    threads: 1
+    benchmark:
+        "benchmarks/apply/{variant}/{split}/score.tsv"
+    script:
+        "../workflow/scripts/score_exports.py"
+
+
+rule tabulate_apply_scores:
+    input:
+        summaries=expand("results/apply/{variant}/{split}/scores.json", variant=VARIANTS, split=APPLY_SPLIT),
+    output:
+        table=report(
+            f"reports/tables/tusrec_{APPLY_SPLIT}_scores.csv",
+            caption="../workflow/report/tusrec_scores.rst",
+            category="TUS-REC export",
+        ),
+    log:
+        f"logs/tables/tusrec_{APPLY_SPLIT}_scores.log",
+    params:
+        variants=VARIANTS,
+    conda:
+        ENV
+    threads: 1
+    script:
+        "../workflow/scripts/tabulate_apply_scores.py"
+
+
+register_final(
+    *expand("results/apply/{variant}/{split}/{name}", variant=VARIANTS, split=APPLY_SPLIT,
+            name=["summary.csv", "scores.csv", "scores.json"]),
+    f"reports/tables/tusrec_{APPLY_SPLIT}_scores.csv",
+)

@@ -1,0 +1,580 @@
+"""Apply a trained model to scans it has never seen: ``ultrasodm predict --checkpoint CKPT --data
+ROOT --out DIR``, and the pipeline's ``apply_best_model`` rule (same functions, no second path).
+
+Per scan of a TUS-REC root (either layout, ``ultrasodm.io.list_scans``), from the frames alone:
+
+1. resize to the model resolution with ``ultrasodm.preprocess.resize_frames`` (what the cache holds);
+2. the priors a variant reads, computed on the fly exactly as the pipeline precomputes them:
+   optical flow (``ultrasodm.flow``, stored as float16 there, so rounded to float16 here too),
+   contrastive embeddings (``ultrasodm.contrastive``) and DBSCAN groups (``ultrasodm.grouping``);
+3. sliding windows over the scan (``ultrasodm.inference``): the local 6-DoF of every pair, mean over
+   the windows covering it, chained into global transforms T_{0<-i};
+4. with ``mc > 0``: K MC-dropout passes per window (``ultrasodm.hitl.uncertainty``); mu replaces
+   the deterministic prediction and sigma_t^2 is averaged over the windows covering the pair like
+   mu; with a calibration JSON (``ultrasodm.hitl.gate``) each frame also gets its gate level.
+
+Output folder ``DIR``::
+
+    predictions.h5   /scans/<key>/global_pred       float64 [N,4,4]  T_{0<-i}
+                     /scans/<key>/local_params_pred float64 [N-1,6]
+                     /scans/<key>/sigma2            float64 [N]      (with --mc; frame 0: 0)
+                     /scans/<key>/level             int8    [N]      (with --mc and --calibration)
+                     scan attrs subject, scan, n_frames, image_size (H, W original)
+                     root attrs variant, checkpoint, window, stride, mc_samples, mc_seed, image_size
+    summary.csv      one row per scan: key, n_frames, seconds, frames_per_s, [sigma2 stats,
+                     share of safe / caution / critical frames]
+
+(the layout of ``results/predictions/...`` in docs/design.md, so ``ultrasodm export`` reads both).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import h5py
+import numpy as np
+import pandas as pd
+import torch
+from torch import nn
+
+from . import io
+from .errors import ConfigError, DataError
+from .utils import atomic_path, set_threads
+
+PREDICTIONS_FILE = "predictions.h5"
+SUMMARY_FILE = "summary.csv"
+DEFAULT_WINDOW = 7  # when neither the caller nor the checkpoint names one (the curriculum's end)
+
+
+# --------------------------------------------------------------------------- checkpoints
+def first_state_mismatch(expected: Mapping[str, torch.Tensor], found: Mapping[str, torch.Tensor]) -> str | None:
+    """The first key (in the model's own order) where saved weights do not fit the model, as a
+    short phrase, or None when every key and shape agrees."""
+    for key, tensor in expected.items():
+        if key not in found:
+            return f"'{key}' is missing from the checkpoint"
+        if tuple(found[key].shape) != tuple(tensor.shape):
+            return f"'{key}' has shape {list(found[key].shape)}, the config builds {list(tensor.shape)}"
+    for key in found:
+        if key not in expected:
+            return f"'{key}' is in the checkpoint but not in the model the config builds"
+    return None
+
+
+def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[nn.Module, dict]:
+    """Rebuild a trained model from ``model.pt`` (``ultrasodm.models.load_model``: the stored
+    variant spec builds the network, weights load strictly) on ``device``, in eval mode.
+
+    A checkpoint whose weights do not fit its own config is refused with a one-line DataError
+    naming the file and the first mismatching key, instead of torch's multi-line RuntimeError."""
+    from .models.registry import build_from_spec, load_model
+
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: checkpoint not found")
+    try:
+        model, record = load_model(path, map_location="cpu")
+    except RuntimeError:
+        # load_state_dict(strict=True) failed: rebuild to say where.
+        record = torch.load(path, map_location="cpu", weights_only=True)
+        expected = build_from_spec(record["spec"], record.get("embedding_dim")).state_dict()
+        why = first_state_mismatch(expected, record["state_dict"]) or "weights do not load"
+        raise DataError(f"{path}: weights do not match the config of variant "
+                        f"'{record.get('variant', '?')}' stored with them: {why}") from None
+    except KeyError as exc:
+        raise DataError(f"{path}: checkpoint lacks {exc} (not a model.pt of train_model?)") from None
+    except DataError as exc:  # torch's unpickling errors run over many lines: say it in one
+        if "\n" not in str(exc):
+            raise
+        raise DataError(f"{path}: not a readable model.pt (torch.load with weights_only=True failed)") from None
+    return model.to(device).eval(), record
+
+
+def resolve_device(name: str) -> torch.device:
+    """cpu | cuda | auto (CUDA when available)."""
+    from .training.trainer import resolve_device as _resolve
+
+    return _resolve(name)
+
+
+# --------------------------------------------------------------------------- settings
+@dataclass
+class ApplySettings:
+    """How to run a model on new scans. ``image_size`` (h, w) and ``window`` default to what the
+    checkpoint records; ``flow`` / ``grouping`` are the config sections the pipeline used."""
+
+    image_size: Sequence[int] | None = None
+    window: int | None = None
+    stride: int = 1
+    batch_size: int = 16
+    mc_samples: int = 0
+    mc_seed: int = 0
+    passes_per_call: int | None = None
+    flow: Mapping[str, Any] = field(default_factory=dict)
+    grouping: Mapping[str, Any] = field(default_factory=dict)
+    encoder: str | os.PathLike | None = None  # contrastive encoder.pt (variants with priors)
+    calibration: str | os.PathLike | None = None  # thresholds JSON (gate levels; needs mc_samples)
+
+
+def settings_from_config(cfg: Mapping[str, Any], *, mc: bool = False, **overrides) -> ApplySettings:
+    """ApplySettings from a (validated) pipeline config: model resolution (preprocess.image_size),
+    flow and grouping sections, the sliding window of the ``predict_scans`` rule
+    (training.predict: window, stride, batch_size) and, with ``mc``, the
+    MC-dropout settings of ``uncertainty`` (k, seed, passes_per_call). Keyword overrides that are
+    not None win."""
+    unc = cfg.get("uncertainty") or {}
+    predict = (cfg.get("training") or {}).get("predict") or {}
+    kw: dict[str, Any] = {
+        "image_size": tuple((cfg.get("preprocess") or {}).get("image_size") or ()) or None,
+        "flow": dict(cfg.get("flow") or {}),
+        "grouping": dict(cfg.get("grouping") or {}),
+    }
+    # the predict_scans rule's window: training.predict.window, else the curriculum's last length
+    window = predict.get("window") or ((cfg.get("training") or {}).get("curriculum") or {}).get("end")
+    if window:
+        kw["window"] = int(window)
+    for name in ("stride", "batch_size"):
+        if predict.get(name):
+            kw[name] = int(predict[name])
+    if mc:
+        kw.update(mc_samples=int(unc.get("k", 10)), mc_seed=int(unc.get("seed", 0)),
+                  passes_per_call=unc.get("passes_per_call"))
+    kw.update({k: v for k, v in overrides.items() if v is not None})
+    return ApplySettings(**kw)
+
+
+# --------------------------------------------------------------------------- one scan
+@dataclass
+class ScanPrediction:
+    global_pred: np.ndarray  # float64 (N, 4, 4) T_{0<-i}
+    local_params: np.ndarray  # float64 (N-1, 6)
+    sigma2: np.ndarray | None  # float64 (N,) with sigma_0^2 = 0, or None without MC-dropout
+    level: np.ndarray | None  # int8 (N,) gate level, or None without thresholds
+    seconds: float
+
+
+class ScanPredictor:
+    """A loaded model plus everything its variant needs to turn raw frames into a trajectory."""
+
+    def __init__(self, checkpoint: str | os.PathLike, settings: ApplySettings, device: str = "cpu"):
+        from .models.variants import needs_flow, needs_priors
+
+        self.device = resolve_device(device)
+        self.checkpoint = Path(checkpoint)
+        self.model, self.record = load_checkpoint(checkpoint, self.device)
+        self.settings = settings
+        spec = self.record["spec"]
+        self.variant = str(self.record.get("variant", spec.get("name", "")))
+        size = settings.image_size or self.record.get("image_size")
+        if not size:
+            raise ConfigError(f"{checkpoint}: the checkpoint does not record its image size; "
+                              "give the model resolution (--image-size H W or preprocess.image_size)")
+        self.image_size = (int(size[0]), int(size[1]))
+        self.window = int(settings.window or self.record.get("window") or DEFAULT_WINDOW)
+        self.has = {"flow": needs_flow(spec), "embedding": needs_priors(spec), "group": needs_priors(spec)}
+        if settings.mc_samples < 0:
+            raise ConfigError(f"mc_samples must be >= 0, got {settings.mc_samples}")
+        self.flow_fn = self._flow_estimator(settings.flow) if self.has["flow"] else None
+        self.encoder = self._encoder(settings.encoder) if self.has["embedding"] else None
+        self.thresholds = None
+        if settings.calibration is not None:
+            from .hitl.gate import load_thresholds
+
+            if settings.mc_samples < 1:
+                raise ConfigError("gate levels need MC-dropout: give mc_samples >= 1 with a calibration file")
+            self.thresholds = load_thresholds(settings.calibration)
+
+    @staticmethod
+    def _flow_estimator(flow_cfg: Mapping[str, Any]):
+        from .flow import flow_estimator
+
+        # The same keys and defaults as ultrasodm.flow.precompute_flow.
+        return flow_estimator(flow_cfg.get("method", "dis"), flow_cfg.get("dis_preset", "medium"),
+                              flow_cfg.get("dis_finest_scale", 0))
+
+    def _encoder(self, path):
+        from .contrastive import load_encoder
+
+        if path is None:
+            raise ConfigError(f"variant '{self.variant}' uses contrastive embeddings: give the frame encoder "
+                              "(--encoder results/contrastive/encoder.pt)")
+        encoder, ckpt = load_encoder(path)
+        if [int(v) for v in ckpt["image_size"]] != list(self.image_size):
+            raise DataError(f"{path}: the encoder was trained on {ckpt['image_size']} px frames, "
+                            f"the model runs at {list(self.image_size)}")
+        if encoder.embedding_dim != self.record.get("embedding_dim"):
+            raise DataError(f"{path}: embeddings of size {encoder.embedding_dim}, the model "
+                            f"{self.checkpoint} expects {self.record.get('embedding_dim')}")
+        return encoder
+
+    # ------------------------------------------------------------------ inputs
+    def model_inputs(self, frames: np.ndarray) -> dict[str, np.ndarray]:
+        """Raw uint8 frames (N, H, W) -> the arrays of a training ``Scan`` at model resolution:
+        frames (N, h, w) uint8 [+ flow (N-1, 2, h, w) float16, embedding (N, E), group (N,)]."""
+        from .preprocess import resize_frames
+
+        small = resize_frames(frames, self.image_size)  # (N, h, w) uint8, cv2.INTER_AREA
+        arrays: dict[str, np.ndarray] = {"frames": small}
+        if self.flow_fn is not None:
+            from .flow import scan_flow
+
+            arrays["flow"] = scan_flow(small, self.flow_fn)  # (N-1, 2, h, w) float16, as stored
+        if self.encoder is not None:
+            from .contrastive import embed_frames
+            from .grouping import GROUPING_DEFAULTS, dbscan_groups
+
+            g = {**GROUPING_DEFAULTS, **dict(self.settings.grouping)}
+            arrays["embedding"] = embed_frames(self.encoder, small)  # (N, E) float32
+            arrays["group"] = dbscan_groups(arrays["embedding"], g["eps"], g["min_samples"])  # (N,)
+        n = len(small)
+        # scan_window always slices the targets; at inference they are unknown and unused.
+        arrays["local"] = np.broadcast_to(np.eye(4, dtype=np.float32), (n - 1, 4, 4))
+        arrays["local_params"] = np.broadcast_to(np.zeros(6, dtype=np.float32), (n - 1, 6))
+        return arrays
+
+    # ------------------------------------------------------------------ prediction
+    @torch.no_grad()
+    def predict(self, frames: np.ndarray, key: str = "scan", progress=None) -> ScanPrediction:
+        """Trajectory (and uncertainty) of one scan from its raw frames uint8 (N, H, W)."""
+        from .hitl.uncertainty import mc_dropout_predict, scan_sigma2
+        from .inference import average_over_windows, iter_window_batches, params_to_global
+        from .training.data import Scan
+
+        if frames.ndim != 3 or len(frames) < 2:
+            raise DataError(f"{key}: need uint8 frames [N,H,W] with N >= 2, got {list(frames.shape)}")
+        t0 = time.perf_counter()
+        scan = Scan(key, len(frames), self.model_inputs(frames))
+        s = self.settings
+        starts_all, values = [], []
+        for starts, batch in iter_window_batches(scan, self.has, self.window, s.stride, s.batch_size):
+            batch = {k: v.to(self.device) for k, v in batch.items() if k not in ("local", "local_params")}
+            if s.mc_samples > 0:
+                mu, sigma2 = mc_dropout_predict(self.model, batch, s.mc_samples, s.mc_seed, s.passes_per_call)
+                out = torch.cat([mu, sigma2.unsqueeze(-1)], dim=-1)  # (b, T-1, 7)
+            else:
+                out = self.model(batch)["params"]  # (b, T-1, 6)
+            values.append(out.float().cpu().numpy())
+            starts_all += starts
+            if progress is not None:
+                progress.update(len(starts))
+        merged = average_over_windows(scan.n_frames - 1, starts_all, np.concatenate(values))  # (N-1, 6|7)
+        params = merged[:, :6]
+        sigma2 = level = None
+        if s.mc_samples > 0:
+            sigma2 = scan_sigma2(merged[:, 6])  # (N,), sigma_0^2 = 0
+            if self.thresholds is not None:
+                from .hitl.gate import gate_levels
+
+                level = gate_levels(sigma2, self.thresholds.tau1, self.thresholds.tau2)
+        return ScanPrediction(params_to_global(params), params, sigma2, level, time.perf_counter() - t0)
+
+    def n_windows(self, n_frames: int) -> int:
+        from .inference import window_starts
+
+        return len(window_starts(n_frames, min(self.window, n_frames), self.settings.stride))
+
+
+# --------------------------------------------------------------------------- a dataset root
+def summary_row(key: str, pred: ScanPrediction) -> dict:
+    """One row of summary.csv."""
+    n = len(pred.global_pred)
+    row: dict[str, Any] = {"key": key, "n_frames": n, "seconds": round(pred.seconds, 4),
+                           "frames_per_s": round(n / pred.seconds, 2) if pred.seconds > 0 else None}
+    if pred.sigma2 is not None:
+        s = pred.sigma2[1:]
+        row.update(sigma2_mean=float(s.mean()), sigma2_median=float(np.median(s)), sigma2_max=float(s.max()))
+    if pred.level is not None:
+        from .hitl.gate import level_shares
+
+        row.update({f"share_{name}": v for name, v in level_shares(pred.level[1:]).items()})
+    return row
+
+
+def select_refs(data_root, subjects: Sequence[str] | None = None, keys: Sequence[str] | None = None) -> list[io.ScanRef]:
+    """The scans of ``data_root`` (sorted) of the given subjects ("050" or 50) and scan keys."""
+    refs = io.list_scans(data_root)
+    if subjects is not None:
+        wanted = {f"{int(s):03d}" for s in subjects}
+        refs = [r for r in refs if f"{int(r.subject):03d}" in wanted]
+        if not refs:
+            raise DataError(f"{data_root}: no scans of subjects {sorted(wanted)}")
+    if keys is not None:
+        known = {r.key for r in refs}
+        absent = [k for k in keys if k not in known]
+        if absent:
+            raise DataError(f"{data_root}: scan '{absent[0]}' not found" + (f" (and {len(absent) - 1} more)" if len(absent) > 1 else ""))
+        wanted_keys = set(keys)
+        refs = [r for r in refs if r.key in wanted_keys]
+    return refs
+
+
+def predict_root(
+    checkpoint: str | os.PathLike,
+    data_root: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    settings: ApplySettings,
+    *,
+    device: str = "cpu",
+    subjects: Sequence[str] | None = None,
+    keys: Sequence[str] | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Predict every scan of ``data_root`` (only those of ``subjects`` and, when given, only the
+    scan ``keys``); write ``out_dir/predictions.h5`` and ``out_dir/summary.csv`` (atomically);
+    return the summary."""
+    if threads is not None:
+        set_threads(threads)
+    refs = select_refs(data_root, subjects, keys)
+    predictor = ScanPredictor(checkpoint, settings, device)
+    out_dir = Path(out_dir)
+    rows = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        from .score import frames_shape
+
+        # one tick per window, so a single 1600-frame scan shows its progress too
+        total = sum(predictor.n_windows(frames_shape(ref)[0]) for ref in refs)
+        bar = tqdm(total=total, desc=f"predict {predictor.variant}", unit="window", file=sys.stderr)
+    with atomic_path(out_dir / PREDICTIONS_FILE) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs.update(variant=predictor.variant, checkpoint=str(checkpoint), data_root=str(data_root),
+                       window=predictor.window, stride=settings.stride, mc_samples=settings.mc_samples,
+                       mc_seed=settings.mc_seed, image_size=np.asarray(predictor.image_size, dtype=np.int64),
+                       device=str(predictor.device))
+        if predictor.thresholds is not None:
+            f.attrs.update(tau1=predictor.thresholds.tau1, tau2=predictor.thresholds.tau2)
+        for ref in refs:
+            frames = io.read_frames(ref.frames_path)  # (N, H, W) uint8, original size
+            if bar is not None:
+                bar.set_postfix_str(ref.key)
+            pred = predictor.predict(frames, ref.key, progress=bar)
+            g = f.create_group(f"scans/{ref.key}")
+            g.attrs.update(subject=ref.subject, scan=ref.scan, n_frames=len(frames),
+                           image_size=np.asarray(frames.shape[1:], dtype=np.int64))
+            g.create_dataset("global_pred", data=pred.global_pred, track_times=False)
+            g.create_dataset("local_params_pred", data=pred.local_params, track_times=False)
+            if pred.sigma2 is not None:
+                g.create_dataset("sigma2", data=pred.sigma2, track_times=False)
+            if pred.level is not None:
+                g.create_dataset("level", data=pred.level.astype(np.int8), track_times=False)
+            rows.append(summary_row(ref.key, pred))
+    if bar is not None:
+        bar.close()
+    table = pd.DataFrame(rows)
+    with atomic_path(out_dir / SUMMARY_FILE) as tmp:
+        table.to_csv(tmp, index=False)
+    return table
+
+
+def read_prediction_file(path: str | os.PathLike) -> dict[str, dict[str, np.ndarray]]:
+    """{key: {"global_pred", ["sigma2", "level"]}} of a prediction file (this module's or the
+    ``predict_scans`` rule's)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / PREDICTIONS_FILE
+    if not path.exists():
+        raise DataError(f"{path}: prediction file not found")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise DataError(f"{path}: cannot open as HDF5 ({exc})") from None
+    with f:
+        if "scans" not in f:
+            raise DataError(f"{path}: no /scans group (not a prediction file)")
+        out = {}
+        for key, g in f["scans"].items():
+            if "global_pred" not in g:
+                raise DataError(f"{path}: scan {key} has no 'global_pred'")
+            out[key] = {name: g[name][()] for name in ("global_pred", "sigma2", "level") if name in g}
+    return out
+
+
+# --------------------------------------------------------------------------- the pipeline's rules
+SELECTION_RULE = ("the seed whose validation-split mean of the metric is best (highest for *_score "
+                  "metrics, lowest for errors); ties go to the seed listed first")
+
+
+def higher_is_better(metric: str) -> bool:
+    """Normalised scores (``GPE_score``, ``final_score``) grow with quality; errors shrink."""
+    return metric.endswith("score")
+
+
+def select_best_seed(summaries: Mapping[str, str | os.PathLike], metric: str) -> dict:
+    """Pick the best seed of a variant from its validation summaries ``{seed: summary.json}``
+    (``ultrasodm.metrics.write_summary`` format). Returns ``{"seed", "metric", "value",
+    "values": {seed: mean}, "rule"}``."""
+    values: dict[str, float | None] = {}
+    for seed, path in summaries.items():
+        try:
+            doc = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DataError(f"{path}: cannot read summary ({exc})") from None
+        metrics = doc.get("metrics") or {}
+        if metric not in metrics:
+            raise DataError(f"{path}: no metric '{metric}' (has: {', '.join(sorted(metrics)) or 'none'})")
+        values[str(seed)] = metrics[metric].get("mean")
+    finite = [(s, v) for s, v in values.items() if v is not None and np.isfinite(v)]
+    if not finite:
+        raise DataError(f"{next(iter(summaries.values()))}: metric '{metric}' is undefined for every seed")
+    sign = -1.0 if higher_is_better(metric) else 1.0
+    best_seed, best_value = min(finite, key=lambda sv: sign * sv[1])  # min keeps the first of ties
+    return {"seed": best_seed, "metric": metric, "value": best_value, "values": values, "rule": SELECTION_RULE}
+
+
+def split_keys(split_path, split: str, report_path=None) -> tuple[list[str], list[str] | None]:
+    """Subjects of ``split`` (split.json) and, with the validation report, the keys of its valid
+    scans (bad scans skipped by ``data.skip_bad_scans`` stay out, as in the preprocess cache)."""
+    splits = json.loads(Path(split_path).read_text())
+    if split not in splits:
+        raise DataError(f"{split_path}: no split named '{split}'")
+    subjects = [str(s) for s in splits[split]]
+    if report_path is None:
+        return subjects, None
+    from .validate import validated_refs
+
+    report = json.loads(Path(report_path).read_text())
+    wanted = {f"{int(s):03d}" for s in subjects}
+    return subjects, [r.key for r in validated_refs(report) if f"{int(r.subject):03d}" in wanted]
+
+
+def apply_best_model(
+    cfg: Mapping[str, Any],
+    variant: str,
+    best_path,
+    model_paths: Mapping[str, str | os.PathLike],
+    data_root,
+    split_path,
+    split: str,
+    out_dir,
+    *,
+    report_path=None,
+    encoder=None,
+    calibrations: Mapping[str, str | os.PathLike] | None = None,
+    threads: int = 1,
+) -> pd.DataFrame:
+    """Rule ``apply_best_model``: predict the ``split`` scans of the raw dataset root with the seed
+    chosen by ``select_best_seed`` (``best_path``), through ``predict_root`` exactly as the
+    command line does. MC-dropout (uncertainty.k passes) for the variants in
+    ``uncertainty.variants`` when ``apply.uncertainty`` is on, and gate levels from the chosen
+    seed's thresholds when ``calibrations`` ``{seed: thresholds.json}`` are given."""
+    best = json.loads(Path(best_path).read_text())
+    seed = str(best["seed"])
+    if seed not in model_paths:
+        raise DataError(f"{best_path}: seed {seed} has no model among {sorted(model_paths)}")
+    subjects, keys = split_keys(split_path, split, report_path)
+    unc_variants = (cfg.get("uncertainty") or {}).get("variants") or []
+    mc = bool((cfg.get("apply") or {}).get("uncertainty", True)) and variant in unc_variants
+    calibration = (calibrations or {}).get(seed) if mc else None
+    if mc and calibrations and calibration is None:
+        raise DataError(f"{best_path}: no gate thresholds for seed {seed} among {sorted(calibrations)}")
+    settings = settings_from_config(cfg, mc=mc, encoder=encoder, calibration=calibration)
+    return predict_root(model_paths[seed], data_root, out_dir, settings, device=cfg.get("device", "cpu"),
+                        subjects=subjects, keys=keys, threads=threads)
+
+
+def score_apply_job(
+    cfg: Mapping[str, Any], variant: str, split: str, best_path, pred_path, export_dir, data_root,
+    out_csv, out_json, threads: int = 1,
+) -> dict:
+    """Rule ``score_exports``: score the export of every predicted scan (all must be there), write
+    the per-scan CSV and the summary (+ variant, seed, split), log the means to MLflow."""
+    from .score import score_dir
+    from .tracking import tracked_run
+
+    set_threads(threads)
+    best = json.loads(Path(best_path).read_text())
+    expected = sorted(read_prediction_file(pred_path))
+    chunk = int((cfg.get("evaluation") or {}).get("chunk_frames") or 4)
+    table, missing = score_dir(export_dir, data_root, chunk_frames=chunk, expected=expected)
+    if missing:
+        raise DataError(f"{export_dir}: no export of predicted scan(s) {', '.join(missing[:3])}")
+    from .metrics import summarise, write_per_scan_table, write_summary
+
+    write_per_scan_table(table.to_dict("records"), out_csv)
+    summary = write_summary(out_json, summarise(table), variant=variant, seed=int(best["seed"]), split=split,
+                            selected_by={k: best[k] for k in ("metric", "value", "rule")})
+    with tracked_run(cfg.get("tracking"), run_name=f"apply {variant} seed{best['seed']}", rule="score_exports",
+                     variant=variant, seed=int(best["seed"]), dataset=(cfg.get("data") or {}).get("name", ""),
+                     config=cfg) as tracker:
+        tracker.log_metrics({f"apply_{split}_{name}": m["mean"] for name, m in summary["metrics"].items()
+                             if m["mean"] is not None})
+        tracker.log_artifact(out_csv)
+    return summary
+
+
+def tabulate_scores(summaries: Mapping[str, str | os.PathLike], out_csv) -> pd.DataFrame:
+    """One row per variant from the ``score_exports`` summaries: the seed applied, how it was
+    chosen, and mean / SD over scans of GPE, GLE, LPE, LLE, their scores and final_score."""
+    from .score import SCORE_COLUMNS
+
+    rows = []
+    for variant, path in summaries.items():
+        doc = json.loads(Path(path).read_text())
+        row: dict[str, Any] = {"variant": variant, "seed": doc.get("seed"), "n_scans": doc.get("n_scans"),
+                               "selected_by": (doc.get("selected_by") or {}).get("metric")}
+        for name in SCORE_COLUMNS:
+            m = (doc.get("metrics") or {}).get(name) or {}
+            row[f"{name}_mean"] = m.get("mean")
+            row[f"{name}_sd"] = m.get("sd")
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    with atomic_path(out_csv) as tmp:
+        table.to_csv(tmp, index=False)
+    return table
+
+
+# --------------------------------------------------------------------------- command line
+def load_config_file(path: str | os.PathLike | None) -> dict:
+    """A pipeline config YAML (its flow / grouping / preprocess / uncertainty sections are used)."""
+    if path is None:
+        return {}
+    import yaml
+
+    try:
+        cfg = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise DataError(f"{path}: cannot read config ({exc})".splitlines()[0]) from None
+    if not isinstance(cfg, dict):
+        raise DataError(f"{path}: config must be a mapping")
+    return cfg
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True, help="trained model.pt (results/models/<variant>/seed<s>/model.pt)")
+    parser.add_argument("--data", required=True, help="TUS-REC dataset root (training or validation/test layout)")
+    parser.add_argument("--out", required=True, help="output folder (predictions.h5, summary.csv)")
+    parser.add_argument("--mc", type=int, default=0, metavar="K", help="MC-dropout passes (0: deterministic, no sigma^2)")
+    parser.add_argument("--mc-seed", type=int, default=None, help="seed of the MC-dropout passes (default: the config's uncertainty.seed, else 0)")
+    parser.add_argument("--calibration", default=None, help="gate thresholds JSON (tau1, tau2): adds per-frame levels")
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
+    parser.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), default=None,
+                        help="model resolution (default: the config's preprocess.image_size or the checkpoint's)")
+    parser.add_argument("--config", default=None, help="pipeline config YAML the model was trained with (flow, grouping, preprocess)")
+    parser.add_argument("--encoder", default=None, help="contrastive frame encoder (variants with priors)")
+    parser.add_argument("--window", type=int, default=None, help="frames per window (default: the checkpoint's)")
+    parser.add_argument("--stride", type=int, default=None, help="window stride in frames (default: the config's, else 1)")
+    parser.add_argument("--batch-size", type=int, default=None, help="windows per forward pass (default: the config's, else 16)")
+    parser.add_argument("--subjects", nargs="+", default=None, help="only these subject ids (e.g. 050 051)")
+    parser.add_argument("--threads", type=int, default=None, help="torch / OpenCV threads")
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = load_config_file(args.config)
+    settings = settings_from_config(
+        cfg, mc=args.mc > 0, image_size=tuple(args.image_size) if args.image_size else None, window=args.window,
+        stride=args.stride, batch_size=args.batch_size, mc_samples=args.mc, mc_seed=args.mc_seed,
+        encoder=args.encoder, calibration=args.calibration)
+    table = predict_root(args.checkpoint, args.data, args.out, settings, device=args.device,
+                         subjects=args.subjects, threads=args.threads)
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    print(f"wrote {Path(args.out) / PREDICTIONS_FILE} and {Path(args.out) / SUMMARY_FILE}", file=sys.stderr)
+    return 0

@@ -1,0 +1,73 @@
+"""What the performance rules (rules/performance.smk) read from the config: pure functions of the
+validated config, here rather than in the rule file so that they are tested and the rule file holds
+rules only."""
+
+from __future__ import annotations
+
+from typing import Any, Iterable, Mapping
+
+from ..models.variants import needs_flow, needs_priors, variant_spec
+
+LENGTHS = [64, 128, 256, 512, 1024, 2048, 4096]
+
+
+def scaling_settings(cfg: Mapping[str, Any], variant: str) -> dict:
+    """Sequence lengths 64 ... 4096; width and depth of ``variant``'s Mamba (the transformer gets the
+    same) from its resolved spec when that variant is configured, else the ScalingSettings defaults."""
+    perf = cfg.get("performance") or {}
+    settings: dict[str, Any] = {
+        "lengths": list(perf.get("scaling_lengths") or LENGTHS),
+        "repeats": int(perf.get("scaling_repeats", 3)),
+        "seed": int(cfg.get("seed", 0)),
+    }
+    if variant in (cfg.get("variants") or {}):
+        arch = variant_spec(cfg, variant)["architecture"]
+        settings.update(d_model=arch["dim"], n_layers=arch["mamba"]["n_layers"], d_state=arch["mamba"]["d_state"],
+                        expand_factor=arch["mamba"]["expand"], n_heads=arch["heads"])
+    return settings
+
+
+def streaming_inputs(cfg: Mapping[str, Any], variant: str, seed: str) -> dict[str, str]:
+    """The model of ``variant`` (one seed), the test split files it reads (as predict_scans has
+    them), its frame encoder (the per-frame embedding is timed) and its gate thresholds when the
+    variant has the uncertainty layer."""
+    spec = variant_spec(cfg, variant)
+    files = {"model": f"results/models/{variant}/seed{seed}/model.pt", "cache": "results/cache/test.h5"}
+    if needs_flow(spec):
+        files["flow"] = "results/flow/test.h5"
+    if needs_priors(spec):
+        files["embedding"] = "results/embeddings/test.h5"
+        files["group"] = "results/groups/test.h5"
+        files["encoder"] = "results/contrastive/encoder.pt"
+    if variant in ((cfg.get("uncertainty") or {}).get("variants") or []):
+        files["thresholds"] = f"results/uncertainty/{variant}/seed{seed}/thresholds.json"
+    return files
+
+
+def streaming_settings(cfg: Mapping[str, Any]) -> dict:
+    """StreamingSettings of the rule: K, seed and passes per call of ``uncertainty``, the window of
+    predict_scans, the flow settings of the pipeline."""
+    unc, training = cfg["uncertainty"], cfg["training"]
+    return {
+        "k": int(unc["k"]),
+        "seed": int(unc["seed"]),
+        "passes_per_call": unc.get("passes_per_call"),
+        "window": int(training["predict"].get("window") or training["curriculum"]["end"]),
+        "max_frames": int((cfg.get("performance") or {}).get("streaming_max_frames", 200)),
+        "acquisition_fps": 20.0,
+        "goal_factor": 2.0,
+        "flow": dict(cfg.get("flow") or {}),
+    }
+
+
+def benchmark_patterns(rules: Iterable) -> dict[str, str]:
+    """rule name -> its ``benchmark:`` pattern, for every rule (``workflow.rules``) that has one."""
+    return {r.name: str(r.benchmark) for r in rules if getattr(r, "benchmark", None)}
+
+
+def runtime_inputs(final_targets: Iterable[str], own_outputs: Iterable[str]) -> list[str]:
+    """The inputs of collect_benchmarks: every final output but its own, so that it runs after every
+    benchmarked job. (So no final output may be made from the runtime table: Snakemake would stop
+    with a cyclic-dependency error, never silently.)"""
+    own = set(own_outputs)
+    return [p for p in final_targets if p not in own]

@@ -1,0 +1,118 @@
+"""Image and optical-flow diagnostics of each frame, the evidence the prompt generator reasons on.
+
+Raw features of frame t (``frame_features``), from the frame (model resolution) and the flow from
+frame t-1 to t (docs/design.md: channel 0 = dx, +x = content moving right, pixels), the flow turned
+into millimetres with the model-resolution pixel spacing (``pixel_mm`` = S_model's diagonal), so
+that the rules do not depend on the resolution the model runs at:
+- brightness:   mean intensity (0..255)
+- log_left, log_right: log(1 + mean intensity) of the left and the right image half; a dark
+                lateral wedge (lost acoustic contact on one side) lowers one of them, a global gain
+                change lowers both alike
+- sharpness:    variance of the Laplacian divided by brightness^2 (gain-invariant); motion blur
+                lowers it
+- flow_speed:   mean flow magnitude over the imaged (non-black) pixels, mm/frame
+- flow_dx:      mean horizontal flow over the imaged pixels, mm/frame (signed)
+
+Relative features (``relative_features``) compare each frame with a causal baseline, the median of
+the previous ``history`` frames, so the same numbers come out offline and in the streaming API
+(no look-ahead), and scan-to-scan differences in anatomy and gain cancel:
+- brightness_ratio = brightness / baseline
+- side_asymmetry   = (log_left - baseline) - (log_right - baseline): < 0 when the left half got
+                     darker than the right one (log ratio of the two halves' changes)
+- sharpness_ratio  = sharpness / baseline
+- speed_ratio      = flow_speed / max(baseline, speed_floor)
+- dx_jump          = flow_dx - baseline (mm/frame)
+Frames without history (frame 0) get the neutral values 1, 0, 1, 1, 0.
+
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+RAW_FEATURES = ("brightness", "log_left", "log_right", "sharpness", "flow_speed", "flow_dx")
+RELATIVE_FEATURES = ("brightness_ratio", "side_asymmetry", "sharpness_ratio", "speed_ratio", "dx_jump")
+NEUTRAL = {"brightness_ratio": 1.0, "side_asymmetry": 0.0, "sharpness_ratio": 1.0, "speed_ratio": 1.0, "dx_jump": 0.0}
+
+_EPS = 1e-6
+# Pixels at or below this grey level are the black background outside the fan (or lost signal):
+# the flow there is meaningless, so flow averages skip them.
+_IMAGED_LEVEL = 8
+
+
+def frame_features(frame: np.ndarray, flow: np.ndarray | None, pixel_mm=(1.0, 1.0)) -> dict[str, float]:
+    """(h, w) frame (uint8 or float in 0..255), (2, h, w) flow into it in pixels (None for frame 0),
+    ``pixel_mm`` = (x, y) pixel spacing in mm."""
+    img = np.asarray(frame, dtype=np.float32)
+    h, w = img.shape
+    half = max(w // 2, 1)
+    brightness = float(img.mean())
+    lap = cv2.Laplacian(img, cv2.CV_32F, ksize=3)
+    feats = {
+        "brightness": brightness,
+        "log_left": float(np.log1p(img[:, :half].mean())),
+        "log_right": float(np.log1p(img[:, w - half :].mean())),
+        "sharpness": float(lap.var()) / (brightness**2 + _EPS),
+        "flow_speed": 0.0,
+        "flow_dx": 0.0,
+    }
+    if flow is not None:
+        flow = np.asarray(flow, dtype=np.float32)
+        imaged = img > _IMAGED_LEVEL
+        if imaged.sum() < 16:  # an all-dark frame: use every pixel rather than none
+            imaged = np.ones_like(imaged)
+        dx_mm, dy_mm = flow[0] * float(pixel_mm[0]), flow[1] * float(pixel_mm[1])
+        feats["flow_speed"] = float(np.hypot(dx_mm, dy_mm)[imaged].mean())
+        feats["flow_dx"] = float(dx_mm[imaged].mean())
+    return feats
+
+
+@dataclass
+class CausalBaseline:
+    """Running median of raw features over the last ``history`` frames (the streaming state)."""
+
+    history: int = 30
+    speed_floor: float = 0.05  # mm/frame: keeps speed_ratio finite when the probe rests
+
+    def __post_init__(self):
+        if self.history < 1:
+            raise ValueError(f"history must be >= 1, got {self.history}")
+        self._past: deque = deque(maxlen=self.history)
+
+    def update(self, feats: dict[str, float], has_flow: bool = True) -> dict[str, float]:
+        """Relative features of this frame against the previous frames, then add it to the history."""
+        rel = dict(NEUTRAL)
+        if self._past:
+            base = {k: float(np.median([p[k] for p in self._past])) for k in RAW_FEATURES}
+            rel["brightness_ratio"] = feats["brightness"] / max(base["brightness"], _EPS)
+            rel["side_asymmetry"] = (feats["log_left"] - base["log_left"]) - (feats["log_right"] - base["log_right"])
+            rel["sharpness_ratio"] = feats["sharpness"] / max(base["sharpness"], _EPS)
+            if has_flow:
+                flow_past = [p for p in self._past if p["_has_flow"]]
+                if flow_past:
+                    speed = float(np.median([p["flow_speed"] for p in flow_past]))
+                    dx = float(np.median([p["flow_dx"] for p in flow_past]))
+                    rel["speed_ratio"] = feats["flow_speed"] / max(speed, self.speed_floor)
+                    rel["dx_jump"] = feats["flow_dx"] - dx
+        self._past.append({**feats, "_has_flow": has_flow})
+        return rel
+
+
+def relative_features(frames: np.ndarray, flow: np.ndarray, history: int = 30, speed_floor: float = 0.05,
+                      pixel_mm=(1.0, 1.0)) -> dict[str, np.ndarray]:
+    """Whole scan: (N, h, w) frames, (N-1, 2, h, w) flow (px) -> {raw and relative feature: (N,)}."""
+    n = len(frames)
+    if flow.shape[0] != n - 1:
+        raise ValueError(f"flow has {flow.shape[0]} pairs for {n} frames (expected {n - 1})")
+    baseline = CausalBaseline(history, speed_floor)
+    out = {k: np.zeros(n) for k in (*RAW_FEATURES, *RELATIVE_FEATURES)}
+    for t in range(n):
+        feats = frame_features(frames[t], flow[t - 1] if t > 0 else None, pixel_mm)
+        rel = baseline.update(feats, has_flow=t > 0)
+        for k, v in {**feats, **rel}.items():
+            out[k][t] = v
+    return out

@@ -1,0 +1,125 @@
+"""Figures of the HITL layer (matplotlib, Agg): reliability plot, prompt confusion matrix, saliency
+examples, drift before / after reacquisition. Each function takes plain data and returns a Figure;
+``save_figure`` writes it atomically (PNG, and PDF when asked)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ultrasodm.utils import atomic_path  # noqa: E402
+
+LEVEL_COLOURS = {"safe": "#2ca02c", "caution": "#ff7f0e", "critical": "#d62728"}
+
+
+def save_figure(fig, *paths: str | os.PathLike | None, dpi: int = 150) -> None:
+    """Write ``fig`` to each path (format from its suffix; None is skipped) via a temporary file,
+    then close it."""
+    for path in paths:
+        if path is None:
+            continue
+        path = Path(path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=path.suffix.lstrip("."))
+    plt.close(fig)
+
+
+def reliability_figure(runs: Mapping[str, Mapping], title: str = ""):
+    """One curve per run (e.g. seed): binned mean sigma^2 vs mean per-frame error with SE bars;
+    the run's tau1, tau2 (vertical) and acceptable / critical errors (horizontal, dashed).
+
+    ``runs``: name -> test report of ``calibration.evaluate_thresholds``.
+    """
+    fig, ax = plt.subplots(figsize=(5.2, 3.8))
+    for i, (name, rep) in enumerate(runs.items()):
+        colour = f"C{i}"
+        rows = rep["reliability"]
+        x = [r["sigma2_mean"] for r in rows]
+        y = [r["error_mean_mm"] for r in rows]
+        se = [r["error_se_mm"] for r in rows]
+        auc = rep.get("auroc_unacceptable")
+        label = f"{name} (AUROC {auc:.2f})" if auc is not None else name
+        ax.errorbar(x, y, yerr=se, marker="o", ms=3, lw=1.2, capsize=2, color=colour, label=label)
+        ax.axvline(rep["tau1"], color=colour, ls=":", lw=0.8)
+        ax.axvline(rep["tau2"], color=colour, ls="-.", lw=0.8)
+        if i == 0:
+            ax.axhline(rep["acceptable_error_mm"], color="grey", ls="--", lw=0.8, label="acceptable error")
+            ax.axhline(rep["critical_error_mm"], color="black", ls="--", lw=0.8, label="critical error")
+    ax.set_xscale("log")
+    ax.set_xlabel(r"MC-dropout variance $\sigma_t^2$ (bin mean; dotted $\tau_1$, dash-dot $\tau_2$)")
+    ax.set_ylabel("per-frame local error (mm)")
+    if title:
+        ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, frameon=False)
+    fig.tight_layout()
+    return fig
+
+
+def confusion_figure(panels: Sequence[tuple[str, np.ndarray]], rows: Sequence[str], cols: Sequence[str]):
+    """Row-normalised confusion matrices (injected event x prompt issued), counts in the cells;
+    one panel per (title, counts) pair."""
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.4), squeeze=False)
+    for ax, (title, mat) in zip(axes[0], panels):
+        mat = np.asarray(mat, dtype=float)
+        share = mat / np.maximum(mat.sum(1, keepdims=True), 1)
+        im = ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
+        for i in range(mat.shape[0]):
+            for j in range(mat.shape[1]):
+                ax.text(j, i, f"{int(mat[i, j])}", ha="center", va="center", fontsize=7,
+                        color="white" if share[i, j] > 0.6 else "black")
+        ax.set_xticks(range(len(cols)), cols, fontsize=7, rotation=35, ha="right", rotation_mode="anchor")
+        ax.set_yticks(range(len(rows)), rows, fontsize=8)
+        ax.set_xlabel("prompt issued")
+        ax.set_ylabel("injected event")
+        ax.set_title(title, fontsize=9)
+        fig.colorbar(im, ax=ax, fraction=0.04, label="share of the event's frames")
+    fig.tight_layout()
+    return fig
+
+
+def saliency_figure(examples: Sequence[Mapping]):
+    """One row per example: frame, pose-saliency overlay, uncertainty-heatmap overlay.
+
+    Each example: {"frame": (h, w), "saliency": (h, w) in [0, 1], "heatmap": (h, w) in [0, 1],
+    "title": str}.
+    """
+    n = len(examples)
+    fig, axes = plt.subplots(n, 3, figsize=(7.5, 2.3 * n), squeeze=False)
+    for row, ex in zip(axes, examples):
+        for ax in row:
+            ax.imshow(ex["frame"], cmap="gray", vmin=0, vmax=255)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        row[1].imshow(ex["saliency"], cmap="inferno", alpha=0.55, vmin=0, vmax=1)
+        row[2].imshow(ex["heatmap"], cmap="jet", alpha=0.45, vmin=0, vmax=1)
+        row[0].set_ylabel(ex["title"], fontsize=7)
+    axes[0, 0].set_title("frame", fontsize=9)
+    axes[0, 1].set_title("pose saliency (IG)", fontsize=9)
+    axes[0, 2].set_title(r"uncertainty heatmap ($\partial\sigma^2$)", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def reacquisition_figure(summary: Sequence[Mapping]):
+    """Bars of mean FD and DE (mm, +- SD over scans) per condition (before, after gated
+    reacquisition, random control, all events removed), with the reacquisition counts."""
+    names = [s["condition"] for s in summary]
+    fig, axes = plt.subplots(1, 2, figsize=(7.5, 3.2))
+    for ax, metric in zip(axes, ("FD", "DE")):
+        means = [s[f"{metric}_mean"] for s in summary]
+        sds = [s[f"{metric}_sd"] for s in summary]
+        bars = ax.bar(range(len(names)), means, yerr=sds, capsize=3, color=[f"C{i}" for i in range(len(names))])
+        for b, s in zip(bars, summary):
+            ax.text(b.get_x() + b.get_width() / 2, 0, f"n={s['reacquired_frames']}", ha="center", va="bottom", fontsize=6, rotation=90)
+        ax.set_xticks(range(len(names)), [n.replace("_", "\n") for n in names], fontsize=7)
+        ax.set_ylabel(f"{metric} (mm)")
+    fig.suptitle("Drift before / after closed-loop reacquisition (n = re-rendered frames)", fontsize=9)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,67 @@
+"""Per-frame table of a split: the evidence every HITL evaluation reads.
+
+One row per frame t >= 1 of every scan (frame 0 is the reference and has no local pose):
+key, frame, sigma2, error_mm (``calibration.local_point_error`` of the predicted mu against the
+ground truth, original-image mm), event (simulator code, or -1 when the data carry none) and, when
+a flow file is given, the relative diagnostics of ``ultrasodm.hitl.diagnostics``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pandas as pd
+
+from ultrasodm.errors import DataError
+from ultrasodm.geometry import global_to_local
+from ultrasodm.hitl.calibration import local_point_error
+from ultrasodm.hitl.diagnostics import relative_features
+from ultrasodm.hitl.predict import read_uncertainty_predictions
+
+
+def _flow_of(f: h5py.File | None, path, key: str, n_frames: int) -> np.ndarray | None:
+    if f is None:
+        return None
+    if key not in f.get("scans", {}):
+        raise DataError(f"{path}: no flow for scan {key}")
+    flow = f["scans"][key]["flow"][()].astype(np.float32)  # (N-1, 2, h, w)
+    if len(flow) != n_frames - 1:
+        raise DataError(f"{path}: scan {key} has {len(flow)} flow pairs for {n_frames} frames")
+    return flow
+
+
+def frame_table(pred_path, cache_path, flow_path=None, history: int = 30) -> pd.DataFrame:
+    """Rows for every frame t >= 1 of the split (see the module docstring)."""
+    from ultrasodm.preprocess import open_cache
+
+    preds = read_uncertainty_predictions(pred_path)
+    rows = []
+    flow_file = h5py.File(flow_path, "r") if flow_path is not None else None
+    try:
+        with open_cache(cache_path) as cache:
+            missing = [k for k in cache.keys if k not in preds]
+            if missing:
+                raise DataError(f"{pred_path}: no prediction for scan(s) {', '.join(missing[:5])} of {cache_path}")
+            for key in cache.keys:
+                scan = cache.read(key, ("global", "events", "frames"))
+                p = preds[key]
+                n = scan["n_frames"]
+                if p["global_pred"].shape != scan["global"].shape or len(p["sigma2"]) != n:
+                    raise DataError(f"{pred_path}: scan {key} has {len(p['sigma2'])} frames, the cache {n}")
+                err = local_point_error(global_to_local(p["global_pred"]), global_to_local(scan["global"]),
+                                        cache.S_orig, cache.orig_size)  # (N-1,)
+                events = scan["events"] if scan["events"] is not None else np.full(n, -1)
+                table = {"key": key, "frame": np.arange(1, n), "sigma2": p["sigma2"][1:], "error_mm": err,
+                         "event": np.asarray(events, dtype=np.int64)[1:]}
+                flow = _flow_of(flow_file, flow_path, key, n)
+                if flow is not None:
+                    pixel_mm = (cache.S_model[0, 0], cache.S_model[1, 1])  # mm per model-resolution pixel
+                    feats = relative_features(scan["frames"], flow, history=history, pixel_mm=pixel_mm)
+                    table.update({name: v[1:] for name, v in feats.items()})
+                rows.append(pd.DataFrame(table))
+    finally:
+        if flow_file is not None:
+            flow_file.close()
+    return pd.concat(rows, ignore_index=True)

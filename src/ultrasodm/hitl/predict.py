@@ -1,0 +1,105 @@
+"""MC-dropout prediction of whole scans (rule ``predict_uncertainty``).
+
+The sliding window is the inference module's (``ultrasodm.inference.predict_scan_params``): each
+window of T frames gets K MC-dropout passes (``uncertainty.mc_dropout_predict``), giving per pair
+the predictive mean mu (6) and sigma^2; a pair covered by several windows gets the mean of the
+windows' mu and the mean of their sigma^2, i.e. sigma^2 is the expected spread of one window's
+estimate (the quantity the streaming gate sees), not the (smaller) spread of the average. The N-1
+mu are chained into T_{0<-i}. Every window batch is drawn with the same MC seed, as
+``ultrasodm.apply`` does, so ``ultrasodm predict --mc`` gives the same numbers for the same frames.
+
+Output (the layout of ``results/predictions`` plus sigma^2, docs/design.md)::
+
+    /scans/<key>/global_pred        float64 [N,4,4]  T_{0<-i} chained from mu
+    /scans/<key>/local_params_pred  float64 [N-1,6]  mu of T_{t-1<-t}
+    /scans/<key>/sigma2             float64 [N]      sigma_t^2, frame 0: 0
+    root attrs variant, split, window, stride, mc_samples, mc_seed, model
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from ultrasodm.errors import DataError
+from ultrasodm.hitl.uncertainty import mc_dropout_predict, scan_sigma2
+from ultrasodm.utils import atomic_path, set_threads
+
+
+def mc_predict_split(
+    model_path: str | Path,
+    files,
+    out_path: str | Path,
+    *,
+    k: int,
+    seed: int,
+    passes_per_call: int | None = None,
+    window: int | None = None,
+    stride: int = 1,
+    batch_size: int = 16,
+    device: str = "cpu",
+    threads: int = 1,
+    split: str = "",
+) -> dict:
+    """Predict every scan of a split (``training.data.SplitFiles``) with K MC-dropout passes per
+    window; write the file described in the module docstring. Returns a small summary."""
+    from ultrasodm.apply import resolve_device
+    from ultrasodm.inference import params_to_global, predict_scan_params
+    from ultrasodm.models.registry import load_model
+    from ultrasodm.models.variants import needs_flow, needs_priors
+    from ultrasodm.training.data import SplitFiles, load_split
+
+    set_threads(threads)
+    dev = resolve_device(device)
+    model, record = load_model(model_path, map_location=dev)
+    model.to(dev).eval()
+    spec = record["spec"]
+    if spec["model"] != "network":
+        raise DataError(f"{model_path}: variant '{record['variant']}' has no network, hence no MC-dropout")
+    files = SplitFiles(files.cache, files.flow if needs_flow(spec) else None,
+                       files.embedding if needs_priors(spec) else None, files.group if needs_priors(spec) else None)
+    data = load_split(files)
+    T = int(window) if window else int(record.get("window", 7))
+
+    def predict(batch: dict) -> torch.Tensor:
+        batch = {name: v for name, v in batch.items() if name not in ("local", "local_params")}
+        mu, sigma2 = mc_dropout_predict(model, batch, k, seed, passes_per_call)  # (b, T-1, 6), (b, T-1)
+        return torch.cat([mu, sigma2.unsqueeze(-1)], dim=-1)  # (b, T-1, 7)
+
+    t0 = time.perf_counter()
+    n_frames = 0
+    with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs.update(variant=record["variant"], split=split, window=T, stride=int(stride), mc_samples=int(k),
+                       mc_seed=int(seed), model=str(model_path))
+        for scan in data.scans:
+            merged = predict_scan_params(predict, scan, data.has, T, stride, batch_size, dev)  # (N-1, 7)
+            g = f.create_group(f"scans/{scan.key}")
+            g["local_params_pred"] = merged[:, :6]
+            g["global_pred"] = params_to_global(merged[:, :6])
+            g["sigma2"] = scan_sigma2(merged[:, 6])
+            n_frames += scan.n_frames
+    seconds = time.perf_counter() - t0
+    print(f"MC-dropout ({k} passes) predicted {len(data.scans)} scans ({n_frames} frames) of {files.cache} "
+          f"in {seconds:.1f} s", file=sys.stderr)
+    return {"scans": len(data.scans), "frames": n_frames, "window": T, "k": int(k), "seconds": round(seconds, 2)}
+
+
+def read_uncertainty_predictions(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """``{key: {"global_pred": (N,4,4), "sigma2": (N,)}}`` of a file written by ``mc_predict_split``."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: prediction file not found")
+    out = {}
+    with h5py.File(path, "r") as f:
+        if "scans" not in f:
+            raise DataError(f"{path}: no /scans group")
+        for key, g in f["scans"].items():
+            if "sigma2" not in g or "global_pred" not in g:
+                raise DataError(f"{path}: scan {key} lacks sigma2 or global_pred (not an MC-dropout prediction)")
+            out[key] = {"global_pred": g["global_pred"][()], "sigma2": g["sigma2"][()]}
+    return out

@@ -1,0 +1,146 @@
+"""The paper's operator prompts, chosen from the gate level and the frame's diagnostics.
+
+A prompt is issued when sigma_t^2 >= tau1 (caution or critical), as in the paper; ``gated=False``
+applies rules 1-4 to every frame, without the gate and without the fallback 5 (used to measure the
+diagnostic rules apart from the gate).
+Rules, first match wins (thresholds in config ``hitl.prompts``; features: ``ultrasodm.hitl.diagnostics``):
+
+1. poor acoustic coupling: |side_asymmetry| >= contact_asymmetry and
+                           brightness_ratio <= contact_brightness_ratio -> "Increase contact pressure"
+   (one image half darkened relative to the other and the frame darker overall, compared with the
+   recent frames)
+2. temporal instability:   sharpness_ratio <= blur_sharpness_ratio     -> "Slow down probe"
+   (motion blur)
+3. frame misalignment:     |dx_jump| >= slip_dx_mm                      -> "Rescan left boundary" /
+                                                                          "Rescan right boundary"
+   (a sudden sideways jump of the image content; the side is the one the probe slipped towards)
+4. temporal instability:   speed_ratio >= fast_speed_ratio              -> "Slow down probe"
+   (fast motion without a lateral jump)
+5. otherwise (caution or critical uncertainty without a cause)          -> "Reacquire at same location"
+
+Rule 2 comes before 3 because rapid in-plane motion also moves content sideways, but only rapid
+motion blurs; 3 comes before 4 because a slip is a (one-frame) jump in speed too.
+
+Default thresholds (config ``hitl.prompts``, config/README.md) were chosen by a grid search on the
+train and validation splits of the default synthetic data (maximising the share of event frames
+given their expected prompt minus the share of event-free frames given any, ungated); the test
+split is never used for it.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+
+from ultrasodm.hitl.diagnostics import RELATIVE_FEATURES
+from ultrasodm.hitl.gate import SAFE
+
+CONTACT = "Increase contact pressure"
+SLOW_DOWN = "Slow down probe"
+RESCAN_LEFT = "Rescan left boundary"
+RESCAN_RIGHT = "Rescan right boundary"
+REACQUIRE = "Reacquire at same location"
+PROMPTS = (SLOW_DOWN, CONTACT, RESCAN_LEFT, RESCAN_RIGHT, REACQUIRE)
+NO_PROMPT = "(no prompt)"
+
+# Flow is the motion of the image content (docs/design.md: +dx = content moving right). When the
+# probe slips to the left, the tissue under it moves to the right in the image: dx > 0.
+_SLIP_LEFT_SIGN = +1.0
+
+DEFAULT_RULES = {
+    "contact_asymmetry": 0.2,
+    "contact_brightness_ratio": 0.95,
+    "blur_sharpness_ratio": 0.5,
+    "slip_dx_mm": 1.2,
+    "fast_speed_ratio": 2.0,
+}
+
+
+def choose_prompt(rel: Mapping[str, float], level: int, rules: Mapping[str, float], gated: bool = True) -> str | None:
+    """Prompt for one frame from its relative features and gate level (None: no prompt)."""
+    if gated and level == SAFE:
+        return None
+    if abs(rel["side_asymmetry"]) >= rules["contact_asymmetry"] and rel["brightness_ratio"] <= rules["contact_brightness_ratio"]:
+        return CONTACT
+    if rel["sharpness_ratio"] <= rules["blur_sharpness_ratio"]:
+        return SLOW_DOWN
+    if abs(rel["dx_jump"]) >= rules["slip_dx_mm"]:
+        return RESCAN_LEFT if np.sign(rel["dx_jump"]) == _SLIP_LEFT_SIGN else RESCAN_RIGHT
+    if rel["speed_ratio"] >= rules["fast_speed_ratio"]:
+        return SLOW_DOWN
+    if gated:
+        return REACQUIRE
+    return None  # ungated evaluation of the diagnostic rules alone: no cause, no prompt
+
+
+def scan_prompts(rel: Mapping[str, np.ndarray], levels: np.ndarray, rules: Mapping[str, float], gated: bool = True) -> list[str | None]:
+    """Prompts of many frames: relative features {name: (N,)} (a dict or a DataFrame holding the
+    ``RELATIVE_FEATURES`` columns) and levels (N,) -> N prompts."""
+    cols = {k: np.asarray(rel[k], dtype=np.float64) for k in RELATIVE_FEATURES}  # extra columns are ignored
+    levels = np.asarray(levels)
+    return [choose_prompt({k: v[t] for k, v in cols.items()}, int(levels[t]), rules, gated) for t in range(len(levels))]
+
+
+# ---------------------------------------------------------------- accuracy against injected events
+# Simulator event codes (ultrasodm.simulate.EVENT_NAMES, docs/design.md) -> the prompt an operator
+# should get. Gain fluctuation has no prompt of its own in the paper: it stays in the confusion
+# matrix but not in the accuracy.
+EVENT_NAMES = ("none", "rapid_motion", "poor_contact", "gain", "slip_left", "slip_right")
+EXPECTED_PROMPT = {
+    "none": None,
+    "rapid_motion": SLOW_DOWN,
+    "poor_contact": CONTACT,
+    "gain": None,
+    "slip_left": RESCAN_LEFT,
+    "slip_right": RESCAN_RIGHT,
+}
+
+
+def confusion_matrix(events: np.ndarray, prompts: list[str | None]) -> tuple[np.ndarray, list[str], list[str]]:
+    """Counts (events x prompt columns): rows EVENT_NAMES, columns NO_PROMPT + PROMPTS."""
+    cols = [NO_PROMPT, *PROMPTS]
+    mat = np.zeros((len(EVENT_NAMES), len(cols)), dtype=np.int64)
+    events = np.asarray(events)
+    if len(events) != len(prompts):
+        raise ValueError(f"{len(events)} events for {len(prompts)} prompts")
+    for e, p in zip(events, prompts):
+        if not 0 <= int(e) < len(EVENT_NAMES):
+            raise ValueError(f"unknown event code {int(e)}")
+        mat[int(e), cols.index(NO_PROMPT if p is None else p)] += 1
+    return mat, list(EVENT_NAMES), cols
+
+
+def prompt_accuracy(mat: np.ndarray) -> dict:
+    """Summary of a confusion matrix from ``confusion_matrix``.
+
+    - accuracy: among frames with an event that has an expected prompt, the share that got exactly
+      that prompt (missed frames count as wrong);
+    - accuracy_when_prompted: the same among those frames that got any prompt;
+    - per event: frames, share prompted, share with the expected prompt;
+    - false_prompt_rate: share of event-free frames that got a prompt.
+    """
+    cols = [NO_PROMPT, *PROMPTS]
+    out = {"per_event": {}}
+    n_expected = n_correct = n_prompted = 0
+    for i, name in enumerate(EVENT_NAMES):
+        row = mat[i]
+        total = int(row.sum())
+        prompted = int(total - row[0])
+        expected = EXPECTED_PROMPT[name]
+        correct = int(row[cols.index(expected)]) if expected else None
+        out["per_event"][name] = {
+            "frames": total,
+            "share_prompted": prompted / total if total else None,
+            "expected_prompt": expected,
+            "share_expected_prompt": (correct / total if total else None) if expected else None,
+        }
+        if expected:
+            n_expected += total
+            n_correct += correct
+            n_prompted += prompted
+    none_total = int(mat[0].sum())
+    out["accuracy"] = n_correct / n_expected if n_expected else None
+    out["accuracy_when_prompted"] = n_correct / n_prompted if n_prompted else None
+    out["false_prompt_rate"] = (none_total - int(mat[0, 0])) / none_total if none_total else None
+    return out

@@ -1,0 +1,197 @@
+"""Sliding-window prediction over whole scans, chained into a global trajectory.
+
+A scan of N frames is cut into windows of T frames starting every ``stride`` frames (the last
+window is moved to end on the last frame, so every pair is covered). Each window predicts the
+local transforms of its T-1 pairs; a pair covered by several windows gets the mean of their
+6-DoF predictions (the angles are small, far from the +-pi wrap, so averaging the parameter
+vectors is the same as averaging the rotations to first order). The N-1 local transforms are then
+chained: T_{0<-i} = T_{0<-1} T_{1<-2} ... T_{i-1<-i}, identity at frame 0.
+
+Prediction file ``results/predictions/{variant}/seed{seed}/{split}.h5`` (docs/design.md):
+``/scans/<key>/global_pred`` float64 [N,4,4] and ``/scans/<key>/local_params_pred`` float64 [N-1,6];
+root attrs variant, seed, split, window, stride.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Callable, Iterator, Mapping
+
+import h5py
+import numpy as np
+import torch
+
+from ultrasodm.errors import DataError
+from ultrasodm.geometry import chain_local, params_to_matrix
+from ultrasodm.models.registry import load_model
+from ultrasodm.models.variants import needs_flow, needs_priors
+from ultrasodm.training.data import Scan, SplitFiles, load_split, scan_window
+from ultrasodm.training.trainer import resolve_device
+from ultrasodm.utils import atomic_path, set_threads
+
+
+def window_starts(n_frames: int, window: int, stride: int) -> list[int]:
+    """Starts of the windows covering frames 0..N-1; the last ends exactly on frame N-1.
+    A scan shorter than the window is one window of the whole scan (the caller shortens T)."""
+    if n_frames < 2:
+        raise ValueError(f"a scan needs at least 2 frames, got {n_frames}")
+    if n_frames <= window:
+        return [0]
+    starts = list(range(0, n_frames - window + 1, stride))
+    if starts[-1] != n_frames - window:
+        starts.append(n_frames - window)
+    return starts
+
+
+def iter_window_batches(scan: Scan, has: Mapping[str, bool], window: int, stride: int, batch_size: int
+                        ) -> Iterator[tuple[list[int], dict[str, torch.Tensor]]]:
+    """(starts, batch) over the sliding windows of one scan; batch tensors are [b, T, ...]."""
+    T = min(window, scan.n_frames)
+    starts = window_starts(scan.n_frames, T, stride)
+    for i in range(0, len(starts), batch_size):
+        chunk = starts[i : i + batch_size]
+        items = [scan_window(scan, s, T, has) for s in chunk]
+        yield chunk, torch.utils.data.default_collate(items)
+
+
+def average_over_windows(n_pairs: int, starts: list[int], values: np.ndarray) -> np.ndarray:
+    """Mean over the windows covering each pair. values (W, T-1, ...) per window -> (n_pairs, ...)."""
+    values = np.asarray(values, dtype=np.float64)
+    total = np.zeros((n_pairs, *values.shape[2:]))
+    count = np.zeros(n_pairs)
+    for s, v in zip(starts, values):
+        total[s : s + v.shape[0]] += v
+        count[s : s + v.shape[0]] += 1
+    if (count == 0).any():
+        raise ValueError(f"pairs {np.flatnonzero(count == 0).tolist()} are covered by no window")
+    return total / count.reshape(-1, *([1] * (total.ndim - 1)))
+
+
+@torch.no_grad()
+def predict_scan_params(
+    predict: Callable[[dict], torch.Tensor], scan: Scan, has: Mapping[str, bool], window: int, stride: int,
+    batch_size: int, device: torch.device | str = "cpu",
+) -> np.ndarray:
+    """Local 6-DoF of every pair of a scan, (N-1, 6) float64; ``predict(batch) -> (b, T-1, 6)``."""
+    starts_all, values = [], []
+    for starts, batch in iter_window_batches(scan, has, window, stride, batch_size):
+        batch = {k: v.to(device) for k, v in batch.items()}
+        values.append(predict(batch).float().cpu().numpy())
+        starts_all += starts
+    return average_over_windows(scan.n_frames - 1, starts_all, np.concatenate(values, axis=0))
+
+
+def params_to_global(local_params: np.ndarray) -> np.ndarray:
+    """(N-1, 6) local 6-DoF -> (N, 4, 4) global T_{0<-i}, identity at frame 0."""
+    return chain_local(params_to_matrix(local_params))
+
+
+def predict_scans(
+    model_path: str | Path,
+    files: SplitFiles,
+    out_path: str | Path,
+    *,
+    window: int | None = None,
+    stride: int = 1,
+    batch_size: int = 16,
+    device: str = "cpu",
+    threads: int = 1,
+    split: str = "",
+    seed: int | None = None,
+) -> dict:
+    """Predict every scan of a split with a trained model; write the prediction file. Returns a
+    summary {"scans", "frames", "window", "stride"}."""
+    set_threads(threads)
+    dev = resolve_device(device)
+    model, record = load_model(model_path, map_location=dev)
+    model.to(dev).eval()
+    spec = record["spec"]
+    files = SplitFiles(files.cache, files.flow if needs_flow(spec) else None,
+                       files.embedding if needs_priors(spec) else None, files.group if needs_priors(spec) else None)
+    data = load_split(files)
+    T = int(window) if window else int(record.get("window", 7))
+    predict = lambda batch: model(batch)["params"]  # noqa: E731
+    n_frames = 0
+    with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs.update(variant=record["variant"], split=split, window=T, stride=int(stride),
+                       model=str(model_path), seed=-1 if seed is None else int(seed))
+        for scan in data.scans:
+            params = predict_scan_params(predict, scan, data.has, T, stride, batch_size, dev)
+            g = f.create_group(f"scans/{scan.key}")
+            g["local_params_pred"] = params
+            g["global_pred"] = params_to_global(params)
+            n_frames += scan.n_frames
+    print(f"predicted {len(data.scans)} scans ({n_frames} frames) of {files.cache}", file=sys.stderr)
+    return {"scans": len(data.scans), "frames": n_frames, "window": T, "stride": int(stride)}
+
+
+def read_predictions(path: str | Path) -> dict[str, np.ndarray]:
+    """``{scan key: global_pred (N, 4, 4)}`` of a prediction file."""
+    if not Path(path).exists():
+        raise DataError(f"{path}: prediction file not found")
+    with h5py.File(path, "r") as f:
+        if "scans" not in f:
+            raise DataError(f"{path}: no /scans group")
+        return {k: f["scans"][k]["global_pred"][()] for k in f["scans"]}
+
+
+# --------------------------------------------------------------------------- evaluation
+def evaluate_predictions(
+    pred_path: str | Path,
+    cache_path: str | Path,
+    table_out: str | Path,
+    summary_out: str | Path,
+    evaluation: Mapping | None = None,
+    **meta,
+) -> dict:
+    """Score a prediction file against the cache's ground truth, scan by scan, in ORIGINAL image
+    mm (``S_orig``, ``orig_size``; landmarks when present): ``ultrasodm.metrics.scan_metrics``.
+    Writes the per-scan CSV and the summary JSON (mean / SD over scans, plus ``meta`` such as
+    variant, seed, split); returns the summary."""
+    from ultrasodm.metrics import scan_metrics, summarise, write_per_scan_table, write_summary
+    from ultrasodm.preprocess import open_cache
+
+    ev = dict(evaluation or {})
+    options = {k: ev[k] for k in ("drift_points", "rate_denominator", "chunk_frames") if k in ev}
+    predicted = read_predictions(pred_path)
+    rows = []
+    with open_cache(cache_path) as cache:
+        missing = [k for k in cache.keys if k not in predicted]
+        if missing:
+            raise DataError(f"{pred_path}: no prediction for scan(s) {', '.join(missing[:5])} of {cache_path}")
+        for key in cache.keys:
+            scan = cache.read(key, ("global", "landmarks"))
+            T_gt, T_pred = scan["global"], predicted[key]
+            if T_pred.shape != T_gt.shape:
+                raise DataError(f"{pred_path}: scan {key} has {T_pred.shape[0]} predicted frames, "
+                                f"the cache {T_gt.shape[0]}")
+            row = {"key": key, "subject": scan["subject"], "scan": scan["scan"], "n_frames": scan["n_frames"]}
+            row.update(scan_metrics(T_gt, T_pred, cache.S_orig, cache.orig_size, scan["landmarks"], **options))
+            rows.append(row)
+    table = write_per_scan_table(rows, table_out)
+    return write_summary(summary_out, summarise(table.drop(columns=["n_frames"])), **meta)
+
+
+def evaluate_predictions_job(
+    cfg: Mapping, variant: str, seed: int, pred_path, cache_path, table_out, summary_out, split: str = "test",
+    threads: int = 1,
+) -> dict:
+    """Rule ``evaluate_predictions``: score, then log the summary to one tagged MLflow run
+    (``evaluate {variant} seed{seed}``): the mean of each metric as ``{split}_<metric>`` and the
+    per-scan table and summary as artifacts."""
+    from ultrasodm.tracking import tracked_run
+
+    set_threads(threads)
+    summary = evaluate_predictions(pred_path, cache_path, table_out, summary_out, cfg.get("evaluation"),
+                                   variant=variant, seed=int(seed), split=split)
+    # The split is in the run name and a tag: validation runs (model selection) and test runs of the
+    # same (variant, seed) stay apart in the MLflow UI.
+    with tracked_run(cfg["tracking"], run_name=f"evaluate {variant} seed{seed} {split}", rule="evaluate_predictions",
+                     variant=variant, seed=int(seed), dataset=cfg["data"]["name"], config=cfg) as tracker:
+        tracker.set_tags({"split": split})
+        tracker.log_metrics({f"{split}_{name}": m["mean"] for name, m in summary["metrics"].items()
+                             if m["mean"] is not None})
+        tracker.log_artifact(table_out)
+        tracker.log_artifact(summary_out)
+    return summary

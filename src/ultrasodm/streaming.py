@@ -1,0 +1,399 @@
+"""Streaming inference: one new frame in, its pose, sigma^2 and gate level out, at acquisition time.
+
+The window predictor (``ultrasodm.inference`` / ``ultrasodm.apply``) runs the whole network on
+every window of T frames. A frame arriving live changes only ONE frame pair, so almost all of that
+work is a repeat. :class:`StreamingPredictor` splits :class:`ultrasodm.models.PoseNet` in two:
+
+per pair (computed once, when its second frame arrives, and cached for the T-1 windows that use it):
+    - the pair encoder on (I_{t-1}, I_t) [+ flow channels], the flow encoder and the alpha blend;
+    - the patch embedding's linear map Linear(Patch(f)) (without its positional encoding);
+    - the contrastive motion prior W_e [e_{t-1}, e_t, e_t - e_{t-1}] + G(change_t);
+    - the FPS and NPS token orderings (from the two frames' gradient scores);
+per window (re-run on the cached pairs of the trailing window every frame; cheap):
+    - PE(t, i, j) with t the position IN THE WINDOW, the Inner Mamba, the Dual Mamba over the
+      FPS / NPS serialisations with its gate, the cross-attention fusion and the regressor.
+
+Why the temporal part is re-run instead of carried as a recurrent state: the trained model
+defines a window's output with the Inner and Dual Mamba starting from a zero state at the window's
+first pair, time encoded relative to the window, and a cross-attention that lets every pair of the
+window attend to every other (non-causal). A Mamba state carried from frame to frame over the whole
+scan (``mambapy``'s ``step``, O(1) per frame; measured in ``ultrasodm.bench.scaling``) would
+therefore compute a different function from the one that was trained and calibrated. Re-running
+the window part costs O(T) per frame: constant in the scan length, and small next to the encoder.
+
+MC-dropout: every ``nn.Dropout`` of the network sits in the regressor (checked:
+``ultrasodm.hitl.uncertainty.stochastic_head``), so the K passes share the window's features and
+only the regressor runs K times, with the dropout masks drawn exactly as
+``mc_dropout_samples`` draws them for a batch of one window (same seed => same samples).
+
+Two outputs per new frame t (frame 0 is the reference, nothing to predict):
+
+- **immediate** (causal, zero delay): the local transform T_{t-1<-t} from the trailing window
+  (frames t-T+1 .. t; fewer while the first T frames arrive), with its sigma^2 and gate level, and
+  the causal trajectory T_{0<-t} chained from immediate estimates;
+- **final**: the window predictor averages each pair over all windows covering it (stride 1); pair
+  p is final once the window starting at p has been seen (T-2 frames later). These are, to float
+  tolerance, what ``inference.predict_scan_params`` / ``apply.ScanPredictor`` give with stride 1
+  (and, for sigma^2, batch size 1: masks of a batch of windows are drawn together).
+
+Inputs per frame are what the pipeline's caches hold at model resolution: the frame (uint8
+(h, w)), the optical flow from the previous frame ((2, h, w) pixels; flow variants), and the
+contrastive embedding and DBSCAN group of the frame (variants with priors). DBSCAN groups are a
+property of the whole scan; a streaming caller passes the labels it has (the benchmark uses the
+pipeline's).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+import torch
+from torch import nn
+
+from ultrasodm.errors import DataError
+
+
+@dataclass
+class PairResult:
+    """One local transform T_{p<-p+1} (pair p = frames p, p+1)."""
+
+    pair: int
+    params: np.ndarray  # (6,) ZYX rad, mm (mu of the K passes, or the deterministic prediction)
+    sigma2: float | None = None
+    level: int | None = None
+
+
+@dataclass
+class FrameResult:
+    """What one new frame t >= 1 yields."""
+
+    frame: int
+    immediate: PairResult  # pair t-1, from the trailing window
+    pose: np.ndarray  # (4, 4) causal T_{0<-t} chained from the immediate estimates
+    final: list[PairResult] = field(default_factory=list)  # pairs that became final with this frame
+    seconds: float = 0.0  # wall time of this push
+
+
+@dataclass
+class _Pair:
+    """Cached per-pair features (the expensive part). Shapes for a (H, W) token grid of width D."""
+
+    tokens: torch.Tensor  # (H, W, D) Linear(Patch(f)), no positional encoding; (1, 1, D) pooled
+    prior: torch.Tensor | None  # (D,)
+    orders: dict[str, torch.Tensor] | None  # "fps"/"nps": (M,) token indices
+    grid: tuple[int, int]
+
+
+def _frame_tensor(frame: np.ndarray, device) -> torch.Tensor:
+    # As the training windows: uint8 / 255 in float32 (training.data.scan_window).
+    arr = np.asarray(frame)
+    if arr.dtype == np.uint8:
+        arr = arr.astype(np.float32) / 255.0
+    return torch.as_tensor(np.asarray(arr, dtype=np.float32), device=device)
+
+
+@contextlib.contextmanager
+def _seeded(seed: int, device: torch.device):
+    """hitl.uncertainty.seeded_rng, without its per-call cost on CPU: CPU ops (dropout included)
+    draw from torch's default CPU generator only, so seeding and restoring that one generator
+    gives the same draws as torch.manual_seed (0.002 ms instead of 0.5 ms a call)."""
+    if device.type != "cpu":
+        from ultrasodm.hitl.uncertainty import seeded_rng
+
+        with seeded_rng(seed, device):
+            yield
+        return
+    gen = torch.default_generator
+    state = gen.get_state()
+    gen.manual_seed(int(seed))
+    try:
+        yield
+    finally:
+        gen.set_state(state)
+
+
+class StreamingPredictor:
+    """Per-frame predictor for a trained :class:`~ultrasodm.models.PoseNet` (see the module doc).
+
+    ``window``: T frames, as the window predictor; ``k``: MC-dropout passes (0: deterministic);
+    ``seed``: the MC seed (as ``uncertainty.seed``); ``thresholds``: a ``hitl.gate.Thresholds`` for
+    gate levels (needs k >= 1).
+    """
+
+    def __init__(self, model: nn.Module, window: int, k: int = 0, seed: int = 0,
+                 passes_per_call: int | None = None, thresholds=None):
+        from ultrasodm.hitl.uncertainty import stochastic_head
+        from ultrasodm.models.embedding import VideoPatchEmbedding
+
+        if not hasattr(model, "encoder") or not hasattr(model, "regressor"):
+            raise ValueError(f"streaming needs a network (PoseNet), got {type(model).__name__}")
+        if window < 2:
+            raise ValueError(f"window must be >= 2 frames, got {window}")
+        if k < 0:
+            raise ValueError(f"k must be >= 0, got {k}")
+        if thresholds is not None and k < 1:
+            raise ValueError("gate levels need MC-dropout: k >= 1 with thresholds")
+        if k > 0 and stochastic_head(model) is None:
+            raise ValueError("streaming MC-dropout needs every nn.Dropout inside the model's regressor "
+                             "(the per-pair features are cached and must not be stochastic)")
+        self.model = model.eval()
+        # MC mode = eval everywhere, these layers sampling. Toggling only them per window (instead
+        # of hitl's mc_dropout_mode, which walks every module twice) saves ~10 ms a frame on CPU.
+        self._dropouts = [mod for mod in model.regressor.modules() if isinstance(mod, nn.Dropout)]
+        self.window = int(window)
+        self.k = int(k)
+        self.seed = int(seed)
+        self.passes_per_call = passes_per_call
+        self.thresholds = thresholds
+        self.device = next(model.parameters()).device
+        self.patch_tokens = isinstance(model.embed, VideoPatchEmbedding)
+        self.uses_flow = model.flow_mode != "none"
+        self.uses_prior = hasattr(model, "prior")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the scan: the next frame pushed is frame 0."""
+        self._pairs: deque[_Pair] = deque(maxlen=self.window - 1)
+        self._t = -1
+        self._prev: dict | None = None  # previous frame's tensors
+        self._shape = None
+        self._pose = np.eye(4)
+        self._sums: dict[int, np.ndarray] = {}  # pair -> [sum params (6), sum sigma2, count]
+        self._last_growing: list[PairResult] | None = None  # outputs of the last window < T frames
+        self._final_upto = -1  # pairs <= this are final
+        self._full_seen = False
+
+    # ------------------------------------------------------------------ per pair
+    @torch.no_grad()
+    def _pair_features(self, prev: dict, cur: dict, flow: torch.Tensor | None) -> _Pair:
+        m = self.model
+        x = torch.stack([prev["frame"], cur["frame"]])[None]  # (1, 2, h, w)
+        if m.flow_mode == "input":
+            x = torch.cat([x, flow[None]], dim=1)  # (1, 4, h, w)
+        f = m.encoder(x)  # (1, C, h', w')
+        if m.flow_mode == "blend":
+            f = m.blend(f, m.flow_encoder(flow[None], tuple(f.shape[-2:])))  # f_fused
+        if self.patch_tokens:
+            t = m.embed.linear(f)  # (1, D, H, W) = Linear(Patch(f))
+            grid = tuple(t.shape[-2:])
+            tokens = t[0].permute(1, 2, 0)  # (H, W, D)
+        else:
+            tokens = m.embed.linear(f.mean(dim=(-2, -1)))[0][None, None, :]  # (1, 1, D)
+            grid = (1, 1)
+        prior = None
+        if self.uses_prior:
+            emb = torch.stack([prev["embedding"], cur["embedding"]])[None]  # (1, 2, E)
+            grp = torch.stack([prev["group"], cur["group"]])[None]  # (1, 2)
+            prior = m.prior(emb, grp)[0, 0]  # (D,)
+        orders = None
+        if m.streams:
+            from ultrasodm.models.sampling import sample_orderings
+
+            N = grid[0] * grid[1]
+            s = m.sampling
+            pair_frames = torch.stack([prev["frame"], cur["frame"]])[None]  # (1, 2, h, w)
+            o = sample_orderings(pair_frames, grid, min(s["tokens"], N), min(s["k"], N), s["tau_grad"])
+            orders = {name: v[0, 0] for name, v in o.items()}  # (M,)
+        return _Pair(tokens, prior, orders, grid)
+
+    # ------------------------------------------------------------------ per window
+    def _window_features(self, pairs: list[_Pair]) -> torch.Tensor:
+        """The temporal + fusion part of PoseNet.forward on cached pairs -> features (1, T', D)."""
+        m = self.model
+        Tp = len(pairs)
+        H, W = pairs[0].grid
+        x = torch.stack([p.tokens for p in pairs])[None]  # (1, T', H, W, D)
+        D = x.shape[-1]
+        if self.patch_tokens:
+            x = x + m.embed.pe(Tp, H, W, device=x.device).to(x.dtype)  # + PE(t, i, j)
+        else:
+            x = x + m.embed.pe(Tp, 1, 1, device=x.device)[:, 0, 0, :].to(x.dtype)[:, None, None, :]
+        tokens = x.reshape(1, Tp, H * W, D)  # (1, T', N, D)
+        if self.uses_prior:
+            tokens = tokens + torch.stack([p.prior for p in pairs])[None, :, None, :]
+        N = H * W
+        if m.temporal_kind == "inner_mamba":
+            y = m.inner_mamba(tokens)
+        elif m.temporal_kind == "bi_mamba":
+            y = m.bi_mamba(tokens.reshape(1, Tp * N, D)).view(1, Tp, N, D)
+        elif m.temporal_kind == "attention":
+            y = m.self_attention(tokens.reshape(1, Tp * N, D)).view(1, Tp, N, D)
+        else:
+            y = tokens
+        if m.streams:
+            orders = {name: torch.stack([p.orders[name] for p in pairs])[None] for name in pairs[0].orders}
+            M = orders["fps"].shape[-1]
+            dual = m.dual_mamba(y, orders)
+            queries = dual["O_dual"].view(1, Tp, M, D).mean(dim=2)  # (1, T', D)
+            context = torch.cat([dual[name] for name in ("O_F", "O_N") if name in dual], dim=1)
+            return m.cross_attention(queries, context)  # (1, T', D)
+        return y.mean(dim=2)  # (1, T', D)
+
+    @torch.no_grad()
+    def _predict_window(self, pairs: list[_Pair]) -> tuple[np.ndarray, np.ndarray | None]:
+        """(T', 6) params and (T',) sigma^2 (None without MC) of one window of cached pairs."""
+        from ultrasodm.hitl.uncertainty import predictive_moments
+
+        m = self.model
+        features = self._window_features(pairs)  # (1, T', D), deterministic
+        if self.k == 0:
+            return m.scaling(m.regressor(features))[0].float().cpu().numpy(), None
+        chunk = self.k if self.passes_per_call is None else max(1, min(int(self.passes_per_call), self.k))
+        samples, done = [], 0
+        # The draws of mc_dropout_samples for a batch of one window: the regressor's input repeated
+        # pass-major, chunk by chunk, under the same seed.
+        for d in self._dropouts:
+            d.train()
+        try:
+            with _seeded(self.seed, self.device):
+                while done < self.k:
+                    n = min(chunk, self.k - done)
+                    repeated = features.expand(n, *features.shape[1:]).contiguous()  # (n, T', D)
+                    samples.append(m.scaling(m.regressor(repeated)))  # (n, T', 6)
+                    done += n
+        finally:
+            for d in self._dropouts:
+                d.eval()
+        mu, sigma2 = predictive_moments(torch.cat(samples, 0))  # (T', 6), (T',)
+        return mu.float().cpu().numpy(), sigma2.float().cpu().numpy()
+
+    # ------------------------------------------------------------------ the stream
+    def _level(self, sigma2: float | None) -> int | None:
+        if self.thresholds is None or sigma2 is None:
+            return None
+        from ultrasodm.hitl.gate import gate_level
+
+        return gate_level(sigma2, self.thresholds)
+
+    def _inputs(self, frame, flow, embedding, group) -> tuple[dict, torch.Tensor | None]:
+        t = self._t + 1
+        cur = {"frame": _frame_tensor(frame, self.device)}
+        if cur["frame"].ndim != 2:
+            raise DataError(f"frame {t}: expected a (h, w) frame, got shape {tuple(cur['frame'].shape)}")
+        if self._shape is not None and tuple(cur["frame"].shape) != self._shape:
+            raise DataError(f"frame {t}: shape {tuple(cur['frame'].shape)}, earlier frames {self._shape}")
+        if self.uses_prior:
+            if embedding is None or group is None:
+                raise DataError(f"frame {t}: this variant needs the frame's embedding and group")
+            cur["embedding"] = torch.as_tensor(np.asarray(embedding, dtype=np.float32), device=self.device)
+            cur["group"] = torch.as_tensor(np.int64(group), device=self.device)
+        flow_t = None
+        if self.uses_flow and t > 0:
+            if flow is None:
+                raise DataError(f"frame {t}: this variant needs the optical flow from frame {t - 1}")
+            flow_t = torch.as_tensor(np.asarray(flow, dtype=np.float32), device=self.device)
+            if tuple(flow_t.shape) != (2, *cur["frame"].shape):
+                raise DataError(f"frame {t}: flow has shape {tuple(flow_t.shape)}, "
+                                f"expected {(2, *cur['frame'].shape)}")
+        return cur, flow_t
+
+    def push(self, frame, flow=None, embedding=None, group=None) -> FrameResult | None:
+        """Add the next frame (uint8 (h, w) at model resolution; ``flow`` (2, h, w) from the previous
+        frame; ``embedding`` (E,) and ``group`` for variants with priors). Returns None for frame 0."""
+        start = time.perf_counter()
+        cur, flow_t = self._inputs(frame, flow, embedding, group)
+        self._t += 1
+        t = self._t
+        if t == 0:
+            self._prev, self._shape = cur, tuple(cur["frame"].shape)
+            return None
+        self._pairs.append(self._pair_features(self._prev, cur, flow_t))
+        self._prev = cur
+        pairs = list(self._pairs)
+        params, sigma2 = self._predict_window(pairs)  # (T', 6), (T',)
+        first = t - len(pairs)  # pair index of the window's first pair
+        s2_last = None if sigma2 is None else float(sigma2[-1])
+        immediate = PairResult(t - 1, params[-1].astype(np.float64), s2_last, self._level(s2_last))
+        from ultrasodm.geometry import params_to_matrix
+
+        self._pose = self._pose @ params_to_matrix(immediate.params[None])[0]
+        final: list[PairResult] = []
+        if len(pairs) == self.window - 1:  # a full window: part of the window predictor's average
+            self._full_seen = True
+            for j in range(len(pairs)):
+                acc = self._sums.setdefault(first + j, np.zeros(8))
+                acc[:6] += params[j]
+                acc[6] += 0.0 if sigma2 is None else sigma2[j]
+                acc[7] += 1
+            final = self._pop_final(upto=first)  # no later window starts at or before `first`
+        else:
+            self._last_growing = [
+                PairResult(first + j, params[j].astype(np.float64), None if sigma2 is None else float(sigma2[j]))
+                for j in range(len(pairs))
+            ]
+        return FrameResult(t, immediate, self._pose.copy(), final, time.perf_counter() - start)
+
+    def _pop_final(self, upto: int) -> list[PairResult]:
+        out = []
+        for p in range(self._final_upto + 1, upto + 1):
+            acc = self._sums.pop(p)
+            s2 = float(acc[6] / acc[7]) if self.k > 0 else None
+            out.append(PairResult(p, acc[:6] / acc[7], s2, self._level(s2)))
+        self._final_upto = max(self._final_upto, upto)
+        return out
+
+    def finish(self) -> list[PairResult]:
+        """The scan ended: the pairs not yet final. A scan shorter than the window is one window of
+        the whole scan, as in the window predictor."""
+        if not self._full_seen:
+            out = []
+            for r in self._last_growing or []:
+                out.append(PairResult(r.pair, r.params, r.sigma2, self._level(r.sigma2)))
+            self._final_upto = self._t - 1
+            return out
+        return self._pop_final(upto=self._t - 1)
+
+
+# --------------------------------------------------------------------------- a whole scan
+@dataclass
+class StreamedScan:
+    final_params: np.ndarray  # (N-1, 6) = the window predictor with stride 1
+    final_sigma2: np.ndarray | None  # (N-1,)
+    final_level: np.ndarray | None  # (N-1,) int8
+    immediate_params: np.ndarray  # (N-1, 6) causal estimates
+    immediate_sigma2: np.ndarray | None  # (N-1,)
+    causal_global: np.ndarray  # (N, 4, 4) T_{0<-t} from the immediate estimates
+    seconds: np.ndarray  # (N,) wall time of each push (frame 0 included)
+
+
+def stream_scan(predictor: StreamingPredictor, arrays: Mapping[str, np.ndarray]) -> StreamedScan:
+    """Push every frame of one scan (arrays of a ``training.data.Scan``: frames (N, h, w) uint8,
+    flow (N-1, 2, h, w), embedding (N, E), group (N,)) through ``predictor``, in order."""
+    frames = np.asarray(arrays["frames"])
+    n = len(frames)
+    if n < 2:
+        raise DataError(f"a scan needs at least 2 frames, got {n}")
+    predictor.reset()
+    seconds, immediate, final, poses = np.zeros(n), [], [], [np.eye(4)]
+    for t in range(n):
+        start = time.perf_counter()
+        res = predictor.push(
+            frames[t],
+            flow=arrays["flow"][t - 1] if predictor.uses_flow and t > 0 else None,
+            embedding=arrays["embedding"][t] if predictor.uses_prior else None,
+            group=arrays["group"][t] if predictor.uses_prior else None,
+        )
+        seconds[t] = time.perf_counter() - start
+        if res is not None:
+            immediate.append(res.immediate)
+            final += res.final
+            poses.append(res.pose)
+    final += predictor.finish()
+    final.sort(key=lambda r: r.pair)
+    if [r.pair for r in final] != list(range(n - 1)):
+        raise RuntimeError("streaming lost a pair")  # pragma: no cover - an internal invariant
+    mc = predictor.k > 0
+    return StreamedScan(
+        final_params=np.stack([r.params for r in final]),
+        final_sigma2=np.array([r.sigma2 for r in final]) if mc else None,
+        final_level=np.array([r.level for r in final], dtype=np.int8) if predictor.thresholds is not None else None,
+        immediate_params=np.stack([r.params for r in immediate]),
+        immediate_sigma2=np.array([r.sigma2 for r in immediate]) if mc else None,
+        causal_global=np.stack(poses),
+        seconds=seconds,
+    )

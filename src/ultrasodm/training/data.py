@@ -1,0 +1,189 @@
+"""Windows of consecutive frames over the preprocessed cache, with their flow, contrastive
+embeddings, DBSCAN groups and ground-truth local transforms (file formats: docs/design.md).
+
+``load_split`` reads one split (cache + optional flow / embedding / group files, checked against
+each other) into :class:`SplitData`; :class:`WindowDataset` cuts it into windows of T frames:
+
+    frames       float32 (T, h, w) in [0, 1]
+    flow         float32 (T-1, 2, h, w) pixels          (if a flow file is given)
+    embedding    float32 (T, E)                          (if an embedding file is given)
+    group        int64   (T,)                            (if a group file is given)
+    local        float32 (T-1, 4, 4)  T_{t-1<-t}, image mm
+    local_params float32 (T-1, 6)     its 6-DoF (ZYX rad, mm)
+
+so that ``torch.utils.data.default_collate`` gives the model's batch (``[B, T, ...]``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from ultrasodm.errors import DataError
+from ultrasodm.preprocess import open_cache
+
+
+@dataclass(frozen=True)
+class SplitFiles:
+    """The files of one split that a variant reads (None: not used by that variant)."""
+
+    cache: str
+    flow: str | None = None
+    embedding: str | None = None
+    group: str | None = None
+
+
+@dataclass
+class Scan:
+    key: str
+    n_frames: int
+    arrays: dict = field(repr=False)  # name -> numpy array (in memory) or h5py dataset (lazy)
+
+    def read(self, name: str, start: int = 0, stop: int | None = None) -> np.ndarray:
+        return np.asarray(self.arrays[name][start:stop])
+
+
+@dataclass
+class SplitData:
+    scans: list[Scan]
+    attrs: dict  # cache root attributes (image_size, orig_size, S_orig, S_model, ...)
+    has: dict  # which optional inputs are present: flow / embedding / group
+    embedding_dim: int | None
+
+    def all_local_params(self) -> np.ndarray:
+        """Every ground-truth local 6-DoF of the split: (sum N-1, 6) float64."""
+        return np.concatenate([s.read("local_params") for s in self.scans], axis=0)
+
+
+def _scan_group(f: h5py.File, path: str) -> h5py.Group:
+    if "scans" not in f:
+        raise DataError(f"{path}: no /scans group")
+    return f["scans"]
+
+
+def load_split(files: SplitFiles, in_memory: bool = True) -> SplitData:
+    """Read (or, with ``in_memory=False``, open for lazy slicing) one split; check that its files
+    agree scan by scan (same keys, N-1 flows, N embeddings and groups, one embedding size)."""
+    cache = open_cache(files.cache)  # checks the cache's root attributes
+    handles: list = [cache]
+
+    def open_h5(p):
+        if not Path(p).exists():
+            raise DataError(f"{p}: file not found")
+        try:
+            h = h5py.File(p, "r")
+        except OSError as exc:
+            raise DataError(f"{p}: cannot open HDF5 file ({exc})") from None
+        handles.append(h)
+        return h
+
+    attrs = {"image_size": cache.image_size, "orig_size": cache.orig_size, "S_orig": cache.S_orig,
+             "S_model": cache.S_model, "split": cache.split, "dataset": cache.dataset}
+    optional = {"flow": files.flow, "embedding": files.embedding, "group": files.group}
+    opened = {name: (open_h5(p), p) for name, p in optional.items() if p is not None}
+    scans: list[Scan] = []
+    embedding_dim = None
+    for key in cache.keys:
+        arrays = {name: cache.dataset_of(key, name) for name in ("frames", "local", "local_params")}
+        n = int(arrays["frames"].shape[0])
+        if n < 2:
+            raise DataError(f"{files.cache}: scan {key} has {n} frame(s); at least 2 are needed")
+        if arrays["local_params"].shape != (n - 1, 6) or arrays["local"].shape != (n - 1, 4, 4):
+            raise DataError(
+                f"{files.cache}: scan {key} has {n} frames but local {arrays['local'].shape} / "
+                f"local_params {arrays['local_params'].shape} (expected {n - 1} rows)"
+            )
+        for name, (h, p) in opened.items():
+            grp = _scan_group(h, p)
+            if key not in grp or name not in grp[key]:
+                raise DataError(f"{p}: scan {key} (in {files.cache}) has no {name!r} dataset")
+            ds = grp[key][name]
+            expected = {"flow": n - 1, "embedding": n, "group": n}[name]
+            if ds.shape[0] != expected:
+                raise DataError(f"{p}: scan {key} {name} has {ds.shape[0]} rows, expected {expected} ({n} frames)")
+            if name == "flow" and tuple(ds.shape[1:]) != (2, *arrays["frames"].shape[1:]):
+                raise DataError(f"{p}: scan {key} flow has shape {ds.shape}, expected "
+                                f"[{n - 1},2,{arrays['frames'].shape[1]},{arrays['frames'].shape[2]}]")
+            if name == "embedding":
+                if ds.ndim != 2 or (embedding_dim is not None and ds.shape[1] != embedding_dim):
+                    raise DataError(f"{p}: scan {key} embedding has shape {ds.shape}, others [N,{embedding_dim}]")
+                embedding_dim = int(ds.shape[1])
+            arrays[name] = ds
+        if in_memory:
+            arrays = {k: v[()] for k, v in arrays.items()}
+        scans.append(Scan(key, n, arrays))
+    if not scans:
+        raise DataError(f"{files.cache}: no scans")
+    if in_memory:
+        for h in handles:
+            h.close()
+    return SplitData(scans, attrs, {k: k in opened for k in optional}, embedding_dim)
+
+
+def scan_window(scan: Scan, start: int, T: int, has: dict) -> dict[str, torch.Tensor]:
+    """One window of T frames starting at ``start`` (see the module docstring for the fields)."""
+    stop = start + T
+    item = {
+        "frames": torch.from_numpy(scan.read("frames", start, stop).astype(np.float32) / 255.0),
+        "local": torch.from_numpy(scan.read("local", start, stop - 1).astype(np.float32)),
+        "local_params": torch.from_numpy(scan.read("local_params", start, stop - 1).astype(np.float32)),
+    }
+    if has.get("flow"):
+        item["flow"] = torch.from_numpy(scan.read("flow", start, stop - 1).astype(np.float32))
+    if has.get("embedding"):
+        item["embedding"] = torch.from_numpy(scan.read("embedding", start, stop).astype(np.float32))
+    if has.get("group"):
+        item["group"] = torch.from_numpy(scan.read("group", start, stop).astype(np.int64))
+    return item
+
+
+class WindowDataset(torch.utils.data.Dataset):
+    """All windows of ``window`` consecutive frames (every ``stride`` frames) of a split.
+
+    ``set_window`` changes T in place (the curriculum); scans shorter than T contribute nothing.
+    """
+
+    def __init__(self, data: SplitData, window: int, stride: int = 1):
+        self.data = data
+        self.stride = int(stride)
+        self.set_window(window)
+
+    def set_window(self, window: int) -> None:
+        if window < 2:
+            raise ValueError(f"a window needs at least 2 frames, got {window}")
+        self.window = int(window)
+        self.index = [
+            (si, start)
+            for si, scan in enumerate(self.data.scans)
+            for start in range(0, scan.n_frames - self.window + 1, self.stride)
+        ]
+        if not self.index:
+            longest = max(s.n_frames for s in self.data.scans)
+            raise DataError(f"no scan has {self.window} frames (longest: {longest})")
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        si, start = self.index[i]
+        return scan_window(self.data.scans[si], start, self.window, self.data.has)
+
+
+def evenly_spaced(n_items: int, count: int) -> list[int]:
+    """``count`` indices spread evenly over ``range(n_items)`` (all of them if fewer)."""
+    if count >= n_items:
+        return list(range(n_items))
+    return [int(round(x)) for x in np.linspace(0, n_items - 1, count)]
+
+
+def epoch_order(n_items: int, count: int, seed: int, epoch: int) -> list[int]:
+    """The sample order of one epoch: ``count`` indices from a permutation seeded by (seed, epoch)
+    (permutations are chained if ``count`` > ``n_items``). A pure function of its arguments, so a
+    resumed run draws exactly the batches the uninterrupted run would have."""
+    rng = np.random.default_rng([int(seed), int(epoch)])
+    reps = -(-count // n_items)
+    return np.concatenate([rng.permutation(n_items) for _ in range(reps)])[:count].tolist()

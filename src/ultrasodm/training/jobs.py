@@ -1,0 +1,44 @@
+"""The training job of rule ``train_model``: threads, MLflow run, then :func:`train_variant`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+from ultrasodm.training.data import SplitFiles
+from ultrasodm.utils import set_threads
+
+
+def train_model_job(
+    cfg: Mapping[str, Any],
+    variant: str,
+    seed: int,
+    inputs: Mapping[str, str],
+    model_out: str | Path,
+    stats_out: str | Path,
+    threads: int = 1,
+) -> dict:
+    """Train one (variant, seed) inside a tagged MLflow run (``train {variant} seed{seed}``).
+
+    ``inputs``: ``{train_cache, val_cache}`` and, when the variant uses them, ``{train,val}_flow``,
+    ``{train,val}_embedding``, ``{train,val}_group`` (paths).
+    """
+    from ultrasodm.tracking import tracked_run
+    from ultrasodm.training.trainer import train_variant
+
+    set_threads(threads)
+    files = {
+        split: SplitFiles(inputs[f"{split}_cache"], inputs.get(f"{split}_flow"),
+                          inputs.get(f"{split}_embedding"), inputs.get(f"{split}_group"))
+        for split in ("train", "val")
+    }
+    with tracked_run(
+        cfg["tracking"], run_name=f"train {variant} seed{seed}", rule="train_model", variant=variant,
+        seed=int(seed), dataset=cfg["data"]["name"], config=cfg,
+    ) as tracker:
+        stats = train_variant(cfg, variant, int(seed), files["train"], files["val"], model_out, stats_out,
+                              tracker=tracker)
+        tracker.log_metrics({k: stats[k] for k in ("samples_per_s", "pairs_per_s", "peak_rss_mb", "wall_s",
+                                                   "n_parameters") if stats.get(k) is not None})
+        tracker.log_artifact(stats_out)
+    return stats
