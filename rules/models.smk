@@ -79,6 +79,8 @@ rule evaluate_predictions:
     conda:
         ENV
     threads: 1
+    benchmark:
+        "benchmarks/metrics/{variant}/seed{seed}/{split}.tsv"
     script:
         "../workflow/scripts/evaluate_predictions.py"
 

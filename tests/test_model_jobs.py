@@ -37,7 +37,7 @@ def test_training_and_evaluation_runs_are_logged(tracked):
     client = MlflowClient(tracking_uri=cfg["tracking"]["uri"])
     exp = client.get_experiment_by_name("test-models")
     runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
-    train, ev = runs["train flow seed1"], runs["evaluate flow seed1"]
+    train, ev = runs["train flow seed1"], runs["evaluate flow seed1 val"]
     assert train.data.tags["variant"] == "flow" and train.data.tags["seed"] == "1"
     assert [m.step for m in client.get_metric_history(train.info.run_id, "val_total")] == [1, 2]
     assert ev.data.tags["rule"] == "evaluate_predictions"

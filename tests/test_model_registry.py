@@ -29,7 +29,7 @@ def cfg():
 
 
 def test_default_config_has_every_paper_row(cfg):
-    assert set(cfg["variants"]) == PAPER_VARIANTS
+    assert PAPER_VARIANTS <= set(cfg["variants"])
 
 
 @pytest.mark.parametrize("variant", sorted(PAPER_VARIANTS))

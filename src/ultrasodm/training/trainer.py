@@ -236,7 +236,10 @@ def train_variant(
     model.set_target_stats(mean, scale)
     model.to(device)
     n_params = count_parameters(model)
-    run_hash = config_hash({"training": tc, "spec": spec, "seed": seed, "device": str(device)})
+    # What the weights depend on (training.predict does not change them): a checkpoint resumes only
+    # under the same hash, so changing the prediction stride never discards a half-finished training.
+    run_hash = config_hash({"training": {k: v for k, v in tc.items() if k != "predict"}, "spec": spec,
+                            "seed": seed, "device": str(device)})
     cur = tc["curriculum"]
     stats: dict[str, Any] = {
         "variant": variant, "seed": int(seed), "device": str(device), "threads": torch.get_num_threads(),
