@@ -8,7 +8,7 @@ import torch
 
 from ultrasodm.bench.cuda_check import REPO, load_config, main, random_batch
 from ultrasodm.models import build_model
-from ultrasodm.training.trainer import resolve_device
+from ultrasodm.utils import resolve_device
 
 PAPER = REPO / "config" / "tusrec2024.yaml"
 

@@ -46,7 +46,7 @@ from torch import nn
 
 from . import io
 from .errors import ConfigError, DataError
-from .utils import atomic_path, set_threads
+from .utils import atomic_path, resolve_device, set_threads
 
 PREDICTIONS_FILE = "predictions.h5"
 SUMMARY_FILE = "summary.csv"
@@ -95,13 +95,6 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
             raise
         raise DataError(f"{path}: not a readable model.pt (torch.load with weights_only=True failed)") from None
     return model.to(device).eval(), record
-
-
-def resolve_device(name: str) -> torch.device:
-    """cpu | cuda | auto (CUDA when available)."""
-    from .training.trainer import resolve_device as _resolve
-
-    return _resolve(name)
 
 
 # --------------------------------------------------------------------------- settings

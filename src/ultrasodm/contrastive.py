@@ -32,7 +32,7 @@ from torch import nn
 
 from ultrasodm.errors import ConfigError, DataError
 from ultrasodm.preprocess import open_cache
-from ultrasodm.utils import atomic_path, config_hash, seed_everything, set_threads
+from ultrasodm.utils import atomic_path, config_hash, resolve_device, seed_everything, set_threads
 
 
 # --------------------------------------------------------------------------- configuration
@@ -107,15 +107,6 @@ class FrameEncoder(nn.Module):
 def frames_to_tensor(frames: np.ndarray, device: torch.device | str = "cpu") -> torch.Tensor:
     """uint8 ``(B, h, w)`` -> float32 tensor in [0, 1] on ``device``."""
     return torch.from_numpy(np.ascontiguousarray(frames)).to(device).float().div_(255.0)
-
-
-def resolve_device(name: str) -> torch.device:
-    """Config ``device`` (cpu | cuda | auto) -> torch device."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("device: cuda requested but torch sees no CUDA device")
-    return torch.device(name)
 
 
 # --------------------------------------------------------------------------- triplets and loss

@@ -27,7 +27,7 @@ from ultrasodm.geometry import chain_local, params_to_matrix
 from ultrasodm.models.registry import load_model
 from ultrasodm.models.variants import needs_flow, needs_priors
 from ultrasodm.training.data import Scan, SplitFiles, load_split, scan_window
-from ultrasodm.training.trainer import resolve_device
+from ultrasodm.utils import resolve_device
 from ultrasodm.utils import atomic_path, set_threads
 
 

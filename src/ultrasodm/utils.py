@@ -90,3 +90,16 @@ def config_hash(cfg: dict, length: int = 12) -> str:
     """A short stable hash of a config dict (key order does not matter)."""
     blob = json.dumps(cfg, sort_keys=True, default=_json_default).encode()
     return hashlib.sha256(blob).hexdigest()[:length]
+
+
+def resolve_device(name: str):
+    """Config ``device`` (cpu | cuda | auto: CUDA when available) -> ``torch.device``."""
+    import torch
+
+    from .errors import ConfigError
+
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device: cuda requested but torch sees no CUDA device")
+    return torch.device(name)

@@ -185,7 +185,7 @@ def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int
 def run_cuda_check(configfile, device_name: str = "auto", variant: str = "ultrasodm", steps: int = 5,
                    batch_size: int | None = None, window: int | None = None, stream_frames: int = 64,
                    k: int | None = None, threads: int = 2, seed: int = 0) -> dict:
-    from ..training.trainer import resolve_device
+    from ..utils import resolve_device
 
     set_threads(threads)
     cfg = load_config(configfile)

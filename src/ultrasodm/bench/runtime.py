@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import DataError
+from ..reporting.figures import save_figure
 from ..utils import atomic_path, write_json
 
 BUDGET_S = 30 * 60  # the default reproduction's budget on a 2-core machine
@@ -195,10 +196,7 @@ def plot_runtime(table: pd.DataFrame, totals: dict, png_path, pdf_path) -> None:
         fontsize=9,
     )
     fig.tight_layout()
-    for path in (png_path, pdf_path):
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=str(path).rsplit(".", 1)[-1], dpi=150)
-    plt.close(fig)
+    save_figure(fig, [png_path, pdf_path])
 
 
 def collect_runtime(root, patterns: Mapping[str, str], constraints, csv_path, md_path, png_path, pdf_path,

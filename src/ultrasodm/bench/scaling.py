@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..reporting.figures import save_figure
 from ..utils import atomic_path, seed_everything, write_json
 from .measure import peak_memory_bytes, time_call
 
@@ -315,10 +316,7 @@ def plot_scaling(result: ScalingResult, png_path, pdf_path) -> None:
         fontsize=9,
     )
     fig.tight_layout()
-    for path in (png_path, pdf_path):
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=str(path).rsplit(".", 1)[-1], dpi=150)
-    plt.close(fig)
+    save_figure(fig, [png_path, pdf_path])
 
 
 def benchmark_sequence_scaling(settings: ScalingSettings, json_path, csv_path, png_path, pdf_path, threads=1) -> ScalingResult:

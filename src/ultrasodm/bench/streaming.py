@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from ..errors import DataError
+from ..reporting.figures import save_figure
 from ..utils import atomic_path, set_threads, write_json
 from .scaling import machine_info
 
@@ -266,10 +267,7 @@ def plot_streaming(result: dict, png_path, pdf_path) -> None:
         fontsize=9,
     )
     fig.tight_layout()
-    for path in (png_path, pdf_path):
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=str(path).rsplit(".", 1)[-1], dpi=150)
-    plt.close(fig)
+    save_figure(fig, [png_path, pdf_path])
 
 
 def benchmark_streaming(model_path, split_files: dict, settings: StreamingSettings, json_path, csv_path,

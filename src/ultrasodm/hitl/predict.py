@@ -48,7 +48,7 @@ def mc_predict_split(
 ) -> dict:
     """Predict every scan of a split (``training.data.SplitFiles``) with K MC-dropout passes per
     window; write the file described in the module docstring. Returns a small summary."""
-    from ultrasodm.apply import resolve_device
+    from ultrasodm.utils import resolve_device
     from ultrasodm.inference import params_to_global, predict_scan_params
     from ultrasodm.models.registry import load_model
     from ultrasodm.models.variants import needs_flow, needs_priors

@@ -37,7 +37,7 @@ from ultrasodm.models.registry import build_from_spec, count_parameters, model_r
 from ultrasodm.models.variants import needs_flow, needs_priors, variant_spec
 from ultrasodm.training.data import SplitData, SplitFiles, WindowDataset, epoch_order, evenly_spaced, load_split
 from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
-from ultrasodm.utils import atomic_path, config_hash, seed_everything, write_json
+from ultrasodm.utils import atomic_path, config_hash, resolve_device, seed_everything, write_json
 
 CHECKPOINT_FORMAT = "ultrasodm-checkpoint/1"
 
@@ -57,14 +57,6 @@ def cosine_factor(step: int, total: int, warmup: int, min_ratio: float) -> float
     span = max(1, total - warmup)
     progress = min(1.0, (step - warmup) / span)
     return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("device: cuda requested but torch sees no CUDA device")
-    return torch.device(name)
 
 
 def target_stats(data: SplitData) -> tuple[np.ndarray, np.ndarray]:
