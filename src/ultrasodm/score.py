@@ -31,7 +31,7 @@ from .errors import DataError
 from .export import list_exports, open_export
 from .geometry import global_to_local, global_transforms
 from .metrics import DEFAULT_CHUNK_FRAMES, ddf_chunks, landmark_ddf, summarise, write_per_scan_table
-from .metrics.tusrec import SCORED, normalised_score
+from .metrics.tusrec import SCORED, scores_from_errors
 from .utils import write_json
 
 SCORE_COLUMNS = [*SCORED, *(f"{n}_score" for n in SCORED), "final_score"]
@@ -94,15 +94,7 @@ def score_export(
             errors["LLE"] = _landmark_errors(ll_gt, ex["LL"][()])
     if not all(np.isfinite(e) for e, _ in errors.values()):
         raise DataError(f"{path}: the export contains NaN or infinite values")
-    out: dict[str, float] = {}
-    for name in SCORED:
-        if name in errors:
-            err, identity = errors[name]
-            out[name] = float(err)
-            out[f"{name}_identity"] = float(identity)
-            out[f"{name}_score"] = normalised_score(err, identity)
-    out["final_score"] = float(np.mean([out[f"{n}_score"] for n in SCORED if n in errors]))
-    return out
+    return scores_from_errors(errors)
 
 
 # --------------------------------------------------------------------------- dataset level

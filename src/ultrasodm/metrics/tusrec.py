@@ -87,6 +87,13 @@ def tusrec_metrics(
         errors["GLE"] = _landmark_errors(T_gt, T_pred, S, lm, "global")
         errors["LLE"] = _landmark_errors(local_gt, local_pred, S, lm, "local")
 
+    return scores_from_errors(errors)
+
+
+def scores_from_errors(errors: dict[str, tuple[float, float]]) -> dict[str, float]:
+    """``{name: (error, identity error)}`` -> the metric, its identity baseline and normalised score
+    for each of SCORED present, plus ``final_score`` (mean of the available scores). Shared with
+    ``ultrasodm.score``, which computes the errors from exported arrays instead of transforms."""
     out: dict[str, float] = {}
     for name in SCORED:
         if name in errors:
