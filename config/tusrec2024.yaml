@@ -85,7 +85,8 @@ apply:                             # 10 test subjects x 24 scans of ~500 frames 
 training:                          # paper scale on one GPU: EfficientNet-B1, D = 256
   epochs: 100
   steps_per_epoch: 1000            # 100 k steps of 16 windows, ~10 passes over the 1,200 training scans' pairs
-  batch_size: 16
+  batch_size: 16                   # unused while batch_frames is set
+  batch_frames: 112                # dynamic batching: 16 windows of 7 frames, 37 of 3 (same GPU load per step)
   curriculum: {start: 3, end: 7}   # the paper's 3 -> 7 frames
   window_stride: 1
   lr: 1.0e-4                       # the authors' AdamW settings and plateau schedule

@@ -16,7 +16,7 @@ import numpy as np
 
 from tinydata import C_TUSREC, H, W, random_tforms, tiny_S
 from ultrasodm import geometry
-from ultrasodm.inference import evaluate_predictions
+from ultrasodm.evaluation import evaluate_predictions
 from ultrasodm.preprocess import open_cache, write_cache
 
 SCAN = "LH_Par_L_DtP"

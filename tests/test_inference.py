@@ -9,13 +9,12 @@ import pytest
 
 from model_helpers import tiny_config, write_tiny_split
 from ultrasodm.errors import DataError
+from ultrasodm.evaluation import evaluate_predictions, read_predictions
 from ultrasodm.inference import (
     average_over_windows,
-    evaluate_predictions,
     params_to_global,
     predict_scan_params,
     predict_scans,
-    read_predictions,
     window_starts,
 )
 from ultrasodm.training.data import SplitFiles, load_split
@@ -90,3 +89,15 @@ def test_missing_scan_is_a_data_error(tmp_path, split):
         f["scans/sub000__LH_Par_L_DtP/global_pred"] = np.tile(np.eye(4), (11, 1, 1))
     with pytest.raises(DataError, match="no prediction for scan"):
         evaluate_predictions(tmp_path / "p.h5", split.cache, tmp_path / "t.csv", tmp_path / "s.json")
+
+
+def test_scoring_does_not_import_torch():
+    """The many evaluate_predictions jobs skip the ~2 s torch import: keep ultrasodm.evaluation
+    (and what it imports when scoring and logging) free of torch."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import ultrasodm.evaluation, ultrasodm.metrics, ultrasodm.preprocess, ultrasodm.tracking;"
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -121,7 +121,7 @@ def _project_config(tmp: Path) -> dict:
 def filled_store(tmp_path_factory):
     """A store with train (Linear) and evaluate runs of two variants x two seeds, by the project's jobs."""
     from reporting_fakes import write_fake_runs
-    from ultrasodm.inference import evaluate_predictions_job
+    from ultrasodm.evaluation import evaluate_predictions_job
     from ultrasodm.tracking import init_tracking
     from ultrasodm.training.jobs import train_model_job
 

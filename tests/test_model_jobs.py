@@ -22,7 +22,8 @@ def tracked(tmp_path_factory):
 def test_training_and_evaluation_runs_are_logged(tracked):
     from mlflow import MlflowClient
 
-    from ultrasodm.inference import evaluate_predictions_job, predict_scans
+    from ultrasodm.evaluation import evaluate_predictions_job
+    from ultrasodm.inference import predict_scans
     from ultrasodm.training.data import SplitFiles
     from ultrasodm.training.jobs import train_model_job
 

@@ -16,7 +16,7 @@ from model_helpers import tiny_config, write_tiny_split
 from ultrasodm.errors import DataError
 from ultrasodm.models import load_model
 from ultrasodm.training.data import SplitFiles, WindowDataset, epoch_order, load_split
-from ultrasodm.training.trainer import cosine_factor, curriculum_window, train_variant
+from ultrasodm.training.trainer import cosine_factor, curriculum_window, train_variant, windows_per_step
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,6 +37,19 @@ def test_curriculum_and_schedule():
     assert cosine_factor(0, 100, 10, 0.0) == pytest.approx(0.1)
     assert cosine_factor(10, 100, 10, 0.0) == pytest.approx(1.0)
     assert cosine_factor(100, 100, 10, 0.1) == pytest.approx(0.1)
+
+
+def test_dynamic_batching_keeps_frames_per_step():
+    assert windows_per_step({"batch_size": 8, "batch_frames": None}, 3) == 8
+    assert [windows_per_step({"batch_size": 16, "batch_frames": 112}, T) for T in (3, 5, 7)] == [37, 22, 16]
+    assert windows_per_step({"batch_size": 16, "batch_frames": 8}, 7) == 2  # the correlation term needs two
+
+
+def test_dynamic_batching_in_the_training_loop(tmp_path, splits):
+    # curriculum 3 -> 4 frames with a 12-frame budget: 4 windows per step, then 3
+    stats = _train(tiny_config(epochs=2, steps_per_epoch=1, batch_frames=12), splits, tmp_path, variant="baseline")
+    assert [(r["window"], r["batch_windows"]) for r in stats["history"]] == [(3, 4), (4, 3)]
+    assert stats["train_windows"] == 7
 
 
 def test_epoch_order_is_a_pure_function():

@@ -7,6 +7,7 @@ import hashlib
 import json
 import os
 import random
+import sys
 import tempfile
 from pathlib import Path
 from typing import Iterator
@@ -55,23 +56,20 @@ def _json_default(o):
 
 
 def set_threads(n: int) -> None:
-    """Limit torch and OpenCV to ``n`` threads (the rule's ``threads``)."""
+    """Limit torch and OpenCV to ``n`` threads (the rule's ``threads``).
+
+    Libraries not imported yet are not imported here (a torch import costs ~2 s, and a job that
+    never uses torch should not pay it): they read ``OMP_NUM_THREADS`` when they load."""
     n = max(1, int(n))
     os.environ["OMP_NUM_THREADS"] = str(n)
-    try:
-        import torch
-
+    torch = sys.modules.get("torch")
+    if torch is not None:
         torch.set_num_threads(n)
         with contextlib.suppress(RuntimeError):  # may only be set once per process
             torch.set_num_interop_threads(1)
-    except ImportError:  # pragma: no cover - torch is a hard dependency
-        pass
-    try:
-        import cv2
-
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:
         cv2.setNumThreads(n)
-    except ImportError:  # pragma: no cover
-        pass
 
 
 def seed_everything(seed: int) -> None:

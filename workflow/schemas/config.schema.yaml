@@ -161,7 +161,12 @@ properties:
     properties:
       epochs: {type: integer, minimum: 1, default: 5, description: epochs (a checkpoint after each)}
       steps_per_epoch: {type: integer, minimum: 1, default: 50, description: optimiser steps per epoch (fixed counts, never wall-clock)}
-      batch_size: {type: integer, minimum: 2, default: 8, description: windows per step}
+      batch_size: {type: integer, minimum: 2, default: 8, description: windows per step (without batch_frames)}
+      batch_frames:
+        type: [integer, "null"]
+        minimum: 4
+        default: null
+        description: "dynamic batching: frames per step; an epoch of window length T takes max(2, batch_frames // T) windows per step (null: batch_size at every length)"
       curriculum:
         type: object
         additionalProperties: false

@@ -4,7 +4,7 @@ import sys
 sys.stderr = open(snakemake.log[0], "w")
 
 from ultrasodm.errors import DataError
-from ultrasodm.inference import evaluate_predictions_job
+from ultrasodm.evaluation import evaluate_predictions_job
 
 w = snakemake.wildcards
 try:

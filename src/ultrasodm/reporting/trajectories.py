@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ultrasodm.errors import DataError  # noqa: E402
-from ultrasodm.inference import read_predictions  # noqa: E402
+from ultrasodm.evaluation import read_predictions  # noqa: E402
 from ultrasodm.metrics import trajectory_metrics  # noqa: E402
 from ultrasodm.metrics.trajectory import frame_points_mm  # noqa: E402
 from ultrasodm.preprocess import open_cache  # noqa: E402

@@ -4,7 +4,11 @@
   plateau schedule, stepped per epoch on the validation loss), global gradient clipping.
 - Curriculum: the window grows linearly from ``curriculum.start`` to ``curriculum.end`` frames
   over the epochs (the paper's 3 -> 7).
-- Fixed step counts: ``epochs x steps_per_epoch`` optimiser steps of ``batch_size`` windows.
+- Fixed step counts: ``epochs x steps_per_epoch`` optimiser steps of ``batch_size`` windows, or,
+  with dynamic batching (``batch_frames``), of ``batch_frames // T`` windows of the epoch's length T:
+  the same number of frames per step whatever the curriculum length, so the short early windows fill
+  a GPU as well as the long ones. A frame budget, not an out-of-memory back-off: the batch sizes, and
+  so the numbers, depend on the config only, never on the machine.
   The windows of epoch e are a permutation seeded by (seed, e) (``data.epoch_order``).
 - A checkpoint after every epoch (atomic write): model, optimiser, scheduler, the RNG states of
   torch / numpy / python, the epoch reached and the metric history. A job killed at any moment and
@@ -48,6 +52,14 @@ def curriculum_window(epoch: int, epochs: int, start: int, end: int) -> int:
     if epochs <= 1:
         return int(end)
     return int(round(start + (end - start) * epoch / (epochs - 1)))
+
+
+def windows_per_step(tc: Mapping[str, Any], window: int) -> int:
+    """Windows per optimiser step at window length ``window``: ``batch_frames // window`` (at least
+    2, the loss's correlation term needs two windows) under dynamic batching, else ``batch_size``."""
+    if tc.get("batch_frames"):
+        return max(2, int(tc["batch_frames"]) // int(window))
+    return int(tc["batch_size"])
 
 
 def cosine_factor(step: int, total: int, warmup: int, min_ratio: float) -> float:
@@ -253,7 +265,7 @@ def train_variant(
 
     val_data = load_split(_split_files_for(spec, val_files), in_memory=tc["in_memory"])
     S, orig_size = np.asarray(train_data.attrs["S_orig"]), train_data.attrs["orig_size"]
-    epochs, steps_per_epoch, bs = tc["epochs"], tc["steps_per_epoch"], tc["batch_size"]
+    epochs, steps_per_epoch = tc["epochs"], tc["steps_per_epoch"]
     optimizer, scheduler = _make_optimizer(model, tc, epochs * steps_per_epoch)
     cuda = device.type == "cuda"
     if cuda and tc["gradient_checkpointing"]:
@@ -287,13 +299,14 @@ def train_variant(
     for epoch in range(start_epoch, epochs):
         T = curriculum_window(epoch, epochs, cur["start"], cur["end"])
         train_ds.set_window(T)
+        bs = windows_per_step(tc, T)
         loader = torch.utils.data.DataLoader(
             train_ds, batch_size=bs, sampler=epoch_order(len(train_ds), steps_per_epoch * bs, seed, epoch),
             num_workers=tc["num_workers"], collate_fn=_collate, drop_last=False, pin_memory=cuda)
         means, n_windows, wall, cpu = _train_epoch(loop, loader, epoch, steps_per_epoch, bar)
         train_time, train_cpu = train_time + wall, train_cpu + cpu
         windows_seen, pairs_seen = windows_seen + n_windows, pairs_seen + n_windows * (T - 1)
-        row = {"epoch": epoch + 1, "window": T, "lr": optimizer.param_groups[0]["lr"],
+        row = {"epoch": epoch + 1, "window": T, "batch_windows": bs, "lr": optimizer.param_groups[0]["lr"],
                "epoch_s": wall, "samples_per_s": n_windows / max(wall, 1e-9)}
         row.update({f"train_{n}": v for n, v in means.items()})
         row.update({f"val_{n}": v for n, v in _evaluate(loop, val_batch).items()})

@@ -1,0 +1,89 @@
+"""Scoring of prediction files against the ground truth: the ``evaluate_predictions`` rule.
+
+Kept apart from ``ultrasodm.inference`` on purpose: scoring needs only h5py, numpy and the metrics,
+not torch, so each of the workflow's many evaluation jobs starts ~2 s (one torch import) faster.
+A test checks that importing this module does not import torch.
+
+Prediction file format: docs/design.md (``/scans/<key>/global_pred`` float64 [N,4,4]).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import h5py
+import numpy as np
+
+from ultrasodm.errors import DataError
+from ultrasodm.utils import set_threads
+
+
+def read_predictions(path: str | Path) -> dict[str, np.ndarray]:
+    """``{scan key: global_pred (N, 4, 4)}`` of a prediction file."""
+    if not Path(path).exists():
+        raise DataError(f"{path}: prediction file not found")
+    with h5py.File(path, "r") as f:
+        if "scans" not in f:
+            raise DataError(f"{path}: no /scans group")
+        return {k: f["scans"][k]["global_pred"][()] for k in f["scans"]}
+
+
+def evaluate_predictions(
+    pred_path: str | Path,
+    cache_path: str | Path,
+    table_out: str | Path,
+    summary_out: str | Path,
+    evaluation: Mapping | None = None,
+    **meta,
+) -> dict:
+    """Score a prediction file against the cache's ground truth, scan by scan, in ORIGINAL image
+    mm (``S_orig``, ``orig_size``; landmarks when present): ``ultrasodm.metrics.scan_metrics``.
+    Writes the per-scan CSV and the summary JSON (mean / SD over scans, plus ``meta`` such as
+    variant, seed, split); returns the summary."""
+    from ultrasodm.metrics import scan_metrics, summarise, write_per_scan_table, write_summary
+    from ultrasodm.preprocess import open_cache
+
+    ev = dict(evaluation or {})
+    options = {k: ev[k] for k in ("drift_points", "rate_denominator", "chunk_frames") if k in ev}
+    predicted = read_predictions(pred_path)
+    rows = []
+    with open_cache(cache_path) as cache:
+        missing = [k for k in cache.keys if k not in predicted]
+        if missing:
+            raise DataError(f"{pred_path}: no prediction for scan(s) {', '.join(missing[:5])} of {cache_path}")
+        for key in cache.keys:
+            scan = cache.read(key, ("global", "landmarks"))
+            T_gt, T_pred = scan["global"], predicted[key]
+            if T_pred.shape != T_gt.shape:
+                raise DataError(f"{pred_path}: scan {key} has {T_pred.shape[0]} predicted frames, "
+                                f"the cache {T_gt.shape[0]}")
+            row = {"key": key, "subject": scan["subject"], "scan": scan["scan"], "n_frames": scan["n_frames"]}
+            row.update(scan_metrics(T_gt, T_pred, cache.S_orig, cache.orig_size, scan["landmarks"], **options))
+            rows.append(row)
+    table = write_per_scan_table(rows, table_out)
+    return write_summary(summary_out, summarise(table.drop(columns=["n_frames"])), **meta)
+
+
+def evaluate_predictions_job(
+    cfg: Mapping, variant: str, seed: int, pred_path, cache_path, table_out, summary_out, split: str = "test",
+    threads: int = 1,
+) -> dict:
+    """Rule ``evaluate_predictions``: score, then log the summary to one tagged MLflow run
+    (``evaluate {variant} seed{seed}``): the mean of each metric as ``{split}_<metric>`` and the
+    per-scan table and summary as artifacts."""
+    from ultrasodm.tracking import tracked_run
+
+    set_threads(threads)
+    summary = evaluate_predictions(pred_path, cache_path, table_out, summary_out, cfg.get("evaluation"),
+                                   variant=variant, seed=int(seed), split=split)
+    # The split is in the run name and a tag: validation runs (model selection) and test runs of the
+    # same (variant, seed) stay apart in the MLflow UI.
+    with tracked_run(cfg["tracking"], run_name=f"evaluate {variant} seed{seed} {split}", rule="evaluate_predictions",
+                     variant=variant, seed=int(seed), dataset=cfg["data"]["name"], config=cfg) as tracker:
+        tracker.set_tags({"split": split})
+        tracker.log_metrics({f"{split}_{name}": m["mean"] for name, m in summary["metrics"].items()
+                             if m["mean"] is not None})
+        tracker.log_artifact(table_out)
+        tracker.log_artifact(summary_out)
+    return summary
