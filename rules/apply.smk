@@ -12,6 +12,8 @@ rule select_best_model:
         best="results/apply/{variant}/best_seed.json",
     log:
         "logs/apply/{variant}/best_seed.log",
+    benchmark:
+        "benchmarks/apply/{variant}/best_seed.tsv"
     params:
         seeds=SEEDS,
         metric=APPLY["select_metric"],
@@ -93,6 +95,8 @@ rule tabulate_apply_scores:
         ),
     log:
         f"logs/tables/tusrec_{APPLY_SPLIT}_scores.log",
+    benchmark:
+        f"benchmarks/tables/tusrec_{APPLY_SPLIT}_scores.tsv"
     params:
         variants=VARIANTS,
     conda:

@@ -35,6 +35,8 @@ rule embed_frames:
         embeddings="results/embeddings/{split}.h5",
     log:
         "logs/embeddings/{split}.log",
+    benchmark:
+        "benchmarks/embeddings/{split}.tsv"
     conda:
         ENV
     threads: 1
@@ -49,6 +51,8 @@ rule group_frames:
         groups="results/groups/{split}.h5",
     log:
         "logs/groups/{split}.log",
+    benchmark:
+        "benchmarks/groups/{split}.tsv"
     params:
         eps=config["grouping"]["eps"],
         min_samples=config["grouping"]["min_samples"],
@@ -74,6 +78,8 @@ rule score_motion_phases:
         summary="results/groups/phase_agreement.json",
     log:
         "logs/groups/phase_agreement.log",
+    benchmark:
+        "benchmarks/groups/phase_agreement.tsv"
     params:
         splits=SPLITS,
         grouping={k: v for k, v in config["grouping"].items() if k != "figure_scan"},
@@ -98,6 +104,8 @@ rule plot_embeddings:
         pdf="reports/figures/embeddings.pdf",
     log:
         "logs/figures/embeddings.log",
+    benchmark:
+        "benchmarks/figures/embeddings.tsv"
     params:
         grouping=config["grouping"],
     conda:

@@ -30,6 +30,8 @@ rule split_subjects:
         split="results/splits/split.json",
     log:
         "logs/splits/split.log",
+    benchmark:
+        "benchmarks/splits/split.tsv"
     params:
         split=config["split"],
     conda:

@@ -47,6 +47,8 @@ rule calibrate_uncertainty:
         frames="results/uncertainty/{variant}/seed{seed}/test_frames.csv",
     log:
         "logs/uncertainty/{variant}/seed{seed}/calibrate.log",
+    benchmark:
+        "benchmarks/uncertainty/{variant}/seed{seed}/calibrate.tsv"
     params:
         calibration=config["uncertainty"]["calibration"],
     conda:
@@ -65,6 +67,8 @@ rule summarize_uncertainty:
         pdf="reports/figures/uncertainty_reliability.pdf",
     log:
         "logs/reports/uncertainty_reliability.log",
+    benchmark:
+        "benchmarks/reports/uncertainty_reliability.tsv"
     conda:
         ENV
     threads: 1
@@ -85,6 +89,8 @@ rule evaluate_prompts:
         frames="results/hitl/prompts/{variant}/seed{seed}/test_frames.csv",
     log:
         "logs/hitl/prompts/{variant}/seed{seed}/evaluate.log",
+    benchmark:
+        "benchmarks/hitl/prompts/{variant}/seed{seed}/evaluate.tsv"
     params:
         prompts=config["hitl"]["prompts"],
     conda:
@@ -104,6 +110,8 @@ rule plot_prompt_confusion:
         pdf="reports/figures/prompt_confusion.pdf",
     log:
         "logs/reports/prompt_confusion.log",
+    benchmark:
+        "benchmarks/reports/prompt_confusion.tsv"
     conda:
         ENV
     threads: 1
@@ -161,6 +169,8 @@ rule plot_reacquisition:
         pdf="reports/figures/reacquisition_drift.pdf",
     log:
         "logs/reports/reacquisition_drift.log",
+    benchmark:
+        "benchmarks/reports/reacquisition_drift.tsv"
     conda:
         ENV
     threads: 1

@@ -93,6 +93,8 @@ rule collect_train_stats:
         table="results/models/train_stats.csv",
     log:
         "logs/models/train_stats.log",
+    benchmark:
+        "benchmarks/models/train_stats.tsv"
     conda:
         ENV
     threads: 1

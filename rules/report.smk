@@ -40,6 +40,8 @@ rule make_tables:
         **REPORT_METRIC_TABLE_OUTPUTS,
     log:
         "logs/reports/tables/metric_tables.log",
+    benchmark:
+        "benchmarks/reports/tables/metric_tables.tsv"
     params:
         runs=REPORT_RUNS,
         labels=REPORT_LABELS,
@@ -63,6 +65,8 @@ rule plot_ablation:
         pdf="reports/figures/ablation.pdf",
     log:
         "logs/reports/figures/ablation.log",
+    benchmark:
+        "benchmarks/reports/figures/ablation.tsv"
     params:
         runs=REPORT_RUNS,
         metrics=REPORT_CFG["ablation_metrics"],
@@ -86,6 +90,8 @@ rule plot_training_curves:
         pdf="reports/figures/training_curves.pdf",
     log:
         "logs/reports/figures/training_curves.log",
+    benchmark:
+        "benchmarks/reports/figures/training_curves.tsv"
     params:
         runs=REPORT_RUNS,
         labels=REPORT_LABELS,
@@ -112,6 +118,8 @@ rule plot_trajectories:
         pdf="reports/figures/trajectories.pdf",
     log:
         "logs/reports/figures/trajectories.log",
+    benchmark:
+        "benchmarks/reports/figures/trajectories.tsv"
     params:
         variants=TRAJECTORY_VARIANTS,
         seed=TRAJECTORY_SEED,
@@ -168,6 +176,8 @@ rule make_hitl_table:
         **HITL_TABLE_OUTPUTS,
     log:
         "logs/reports/tables/hitl.log",
+    benchmark:
+        "benchmarks/reports/tables/hitl.tsv"
     params:
         runs=[[v, s] for v in HITL_VARIANTS for s in SEEDS],
         labels=REPORT_LABELS,

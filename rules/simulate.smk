@@ -36,6 +36,8 @@ rule plot_data_overview:
         pdf="reports/figures/data_overview.pdf",
     log:
         "logs/reports/figures/data_overview.log",
+    benchmark:
+        "benchmarks/reports/figures/data_overview.tsv"
     conda:
         ENV
     threads: 1

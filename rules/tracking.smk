@@ -10,6 +10,8 @@ rule init_tracking:
         marker="results/mlflow/initialised.json",
     log:
         "logs/mlflow/initialised.log",
+    benchmark:
+        "benchmarks/mlflow/initialised.tsv"
     params:
         tracking=config["tracking"],
     conda:

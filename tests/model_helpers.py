@@ -1,5 +1,5 @@
 """Shared by the model / training / inference tests: the default config with the schema's defaults
-filled in (as Snakemake's ``validate`` does), and tiny caches in the docs/design.md format."""
+filled in (``ultrasodm.config``, as the workflow sees it), and tiny caches in the docs/design.md format."""
 
 from __future__ import annotations
 
@@ -8,37 +8,15 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-import yaml
-from jsonschema import Draft202012Validator, validators
 
+from ultrasodm.config import load_config as _load_config
 from ultrasodm.geometry import chain_local, matrix_to_params, params_to_matrix
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _with_defaults(cls):
-    validate_properties = cls.VALIDATORS["properties"]
-
-    def set_defaults(validator, properties, instance, schema):
-        for name, sub in properties.items():
-            if "default" in sub and isinstance(instance, dict):
-                instance.setdefault(name, copy.deepcopy(sub["default"]))
-        yield from validate_properties(validator, properties, instance, schema)
-
-    return validators.extend(cls, {"properties": set_defaults})
 
 
 def load_config(overrides: dict | None = None) -> dict:
-    """config/config.yaml (+ overrides, merged one level deep per section), validated, defaults filled."""
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-    for section, value in (overrides or {}).items():
-        if isinstance(value, dict) and isinstance(cfg.get(section), dict):
-            cfg[section] = _deep_merge(cfg[section], value)
-        else:
-            cfg[section] = value
-    schema = yaml.safe_load((ROOT / "workflow" / "schemas" / "config.schema.yaml").read_text())
-    _with_defaults(Draft202012Validator)(schema).validate(cfg)
-    return cfg
+    """config/config.yaml (+ overrides, merged recursively), validated, defaults filled: the config a
+    workflow run sees (ultrasodm.config)."""
+    return _load_config(overrides=overrides)
 
 
 def _deep_merge(base: dict, over: dict) -> dict:

@@ -11,8 +11,10 @@ from ultrasodm.bench.measure import peak_memory_bytes, time_call
 from ultrasodm.bench.scaling import (
     ScalingSettings,
     build_mamba,
+    build_transformer,
     fit_power_law,
     mamba_initial_caches,
+    measure_one,
     plot_scaling,
     run_scaling,
     write_scaling,
@@ -111,3 +113,15 @@ def test_time_call_adds_repeats_until_the_minimum_total():
     timing = time_call(sleepy, repeats=2, warmup=0, min_total_s=0.05, max_repeats=20)
     assert 5 <= timing.repeats <= 8 and len(calls) == timing.repeats
     assert time_call(sleepy, repeats=2, warmup=0, min_total_s=10.0, max_repeats=3).repeats == 3
+
+
+def test_transformer_is_measured_without_materialising_attention():
+    """The fused inference fast path would hold the L x L weights (4 heads x 512^2 x 4 B = 4 MB);
+    through scaled-dot-product attention one forward needs well under 1 MB at this width. The
+    user's fast-path setting is restored afterwards."""
+    settings = ScalingSettings(lengths=(512,), d_model=16, n_layers=1, n_heads=4, repeats=1, warmup=1,
+                               min_total_s=0.0)
+    before = torch.backends.mha.get_fastpath_enabled()
+    row = measure_one(build_transformer(settings), "transformer", "forward", 512, settings)
+    assert row["peak_mb"] < 1.0
+    assert torch.backends.mha.get_fastpath_enabled() == before

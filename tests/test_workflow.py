@@ -74,3 +74,15 @@ def test_tiny_run_is_complete_nothing_left_to_do(tiny_run):
     proc = snakemake(tiny_run, "-n", timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "Nothing to be done" in proc.stdout + proc.stderr
+
+
+def test_tiny_run_runtime_table_covers_every_rule(tiny_run):
+    """Every rule of the run but the collector itself is benchmarked, so the runtime table shows
+    all of the reproduction's time, not only the costly rules."""
+    proc = snakemake(tiny_run, "-n", "--forceall", "--quiet", "rules", timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    planned = {line.split()[0] for line in (proc.stdout + proc.stderr).splitlines()
+               if len(line.split()) == 2 and line.split()[1].isdigit()} - {"total"}
+    assert {"train_model", "select_best_model", "embed_frames"} <= planned
+    timed = set(pd.read_csv(tiny_run / "reports" / "tables" / "runtime.csv")["rule"])
+    assert planned - timed == {"all", "collect_benchmarks"}

@@ -527,18 +527,11 @@ def tabulate_scores(summaries: Mapping[str, str | os.PathLike], out_csv) -> pd.D
 
 # --------------------------------------------------------------------------- command line
 def load_config_file(path: str | os.PathLike | None) -> dict:
-    """A pipeline config YAML (its flow / grouping / preprocess / uncertainty sections are used)."""
-    if path is None:
-        return {}
-    import yaml
+    """A pipeline config YAML as written (its flow / grouping / preprocess / uncertainty sections are
+    used; no defaults filled: the command line's own defaults apply to what it leaves out)."""
+    from .config import read_yaml_mapping
 
-    try:
-        cfg = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise DataError(f"{path}: cannot read config ({exc})".splitlines()[0]) from None
-    if not isinstance(cfg, dict):
-        raise DataError(f"{path}: config must be a mapping")
-    return cfg
+    return {} if path is None else read_yaml_mapping(path)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

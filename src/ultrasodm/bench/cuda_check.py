@@ -23,24 +23,10 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
+from ..config import REPO, load_config
 from ..errors import ConfigError, DataError
 from ..utils import seed_everything, set_threads, write_json
 
-REPO = Path(__file__).resolve().parents[3]
-
-
-def load_config(configfile: str | Path | None, base: str | Path = REPO / "config" / "config.yaml",
-                schema: str | Path = REPO / "workflow" / "schemas" / "config.schema.yaml") -> dict:
-    """base config, ``configfile`` merged on top (recursively, as Snakemake does), validated against
-    the schema with its defaults filled in."""
-    import yaml
-    from snakemake.utils import update_config, validate
-
-    cfg = yaml.safe_load(Path(base).read_text())
-    if configfile is not None:
-        update_config(cfg, yaml.safe_load(Path(configfile).read_text()) or {})
-    validate(cfg, str(schema), set_default=True)
-    return cfg
 
 
 def random_batch(B: int, T: int, image_size, embedding_dim: int | None, device, seed: int = 0) -> dict:

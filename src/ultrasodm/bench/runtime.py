@@ -11,7 +11,9 @@ Two totals are reported, because ``--cores 2`` runs jobs side by side:
 - ``sum_s``: the sum of the jobs' wall times (the work, one core after the other);
 - ``span_s``: from the earliest job start to the latest job end, where a job ends when Snakemake
   wrote its TSV (file time) and started ``s`` seconds before: the elapsed time of the benchmarked
-  part of the run. Rules without a ``benchmark:`` directive are cheap by design and not counted.
+  part of the run. Every rule but ``collect_benchmarks`` (which runs last and writes this table)
+  has a ``benchmark:`` directive, so the span is the whole run but Snakemake's own start-up (DAG
+  building, ~5-10 s) and the collection itself.
 """
 
 from __future__ import annotations

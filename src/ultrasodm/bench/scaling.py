@@ -5,10 +5,15 @@ Three ways to run a sequence of L frame tokens (batch 1, (1, L, D)):
 
 - ``mamba`` / ``forward`` and ``forward_backward``: the parallel selective scan over the whole
   sequence (what training and the window predictor use);
-- ``mamba`` / ``step``: the recurrent form, one frame at a time with a constant-size state (what the
-  streaming predictor uses); its time is for all L frames (L x the median per-frame step);
+- ``mamba`` / ``step``: the recurrent form, one frame at a time with a constant-size state (O(1)
+  per frame: what a stream carrying Mamba's state over the whole scan would run; the project's
+  streaming predictor re-runs its T-frame window instead, because the trained model restarts its
+  Mamba at every window - see ``ultrasodm.streaming``); its time is for all L frames;
 - ``transformer`` / ``forward`` and ``forward_backward``: ``torch.nn.TransformerEncoder`` (pre-norm,
   ``d_model`` = Mamba's width, ``n_layers`` = Mamba's depth, feed-forward = ``expand_factor`` x width).
+  Attention runs through ``scaled_dot_product_attention`` in both modes (memory ~ L, time ~ L^2):
+  the encoder's fused inference fast path, which PyTorch would otherwise take without gradients, is
+  switched off while measuring, because on CPU it holds the L x L attention weights and is slower.
 
 For each curve the exponent k of ``cost ~ L^k`` is the least-squares slope in log-log space, over
 all lengths and over the long lengths only (short sequences are dominated by per-call overhead).
@@ -16,6 +21,7 @@ all lengths and over the long lengths only (short sequences are dominated by per
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import statistics
@@ -151,6 +157,19 @@ def _measure_step(ssm: nn.Module, length: int, settings: ScalingSettings) -> dic
     }
 
 
+@contextlib.contextmanager
+def _attention_through_sdpa():
+    """Switch off ``nn.TransformerEncoder``'s fused inference fast path while measuring: on CPU it
+    materialises the L x L attention weights and was measured 3x slower than scaled-dot-product
+    attention at L = 2048 (35 vs 11 ms, 65 vs 2 MB), so the transformer is compared at its best."""
+    before = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)
+    try:
+        yield
+    finally:
+        torch.backends.mha.set_fastpath_enabled(before)
+
+
 def measure_one(module: nn.Module, kind: str, mode: str, length: int, settings: ScalingSettings) -> dict:
     """Time and peak memory of one (module, mode, length); batch 1."""
     row = {"module": kind, "mode": mode, "length": length}
@@ -167,8 +186,9 @@ def measure_one(module: nn.Module, kind: str, mode: str, length: int, settings: 
         fn = _forward_backward_fn(module, x)
     else:
         raise ValueError(f"unknown mode {mode!r} (expected one of {MODES})")
-    timing = time_call(fn, repeats=settings.repeats, warmup=settings.warmup, min_total_s=settings.min_total_s)
-    peak = peak_memory_bytes(fn)
+    with _attention_through_sdpa():
+        timing = time_call(fn, repeats=settings.repeats, warmup=settings.warmup, min_total_s=settings.min_total_s)
+        peak = peak_memory_bytes(fn)
     # The minimum over repeats is the cost estimate (as timeit does): on a shared machine a slow
     # call measures the neighbours, not the code; the median is kept for reference.
     return row | {
