@@ -121,6 +121,10 @@ variants:                          # every variant is trained and evaluated for 
     description: "UltrasODM with uncertainty-weighted training (the paper's HITL analysis; pair: ultrasodm)"
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
     uncertainty_weighting: true
+  ultrasodm_td:
+    description: "UltrasODM with MC-dropout on the temporal tokens too (pair: ultrasodm, whose dropout is in the regressor only)"
+    components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
+    architecture: {token_dropout: 0.3}
   ultrasodm_fps_only:
     description: "UltrasODM ablation: global (FPS) stream only"
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps]}
@@ -137,7 +141,7 @@ uncertainty:
   k: 10                            # MC-dropout passes per frame (the paper's K)
   seed: 0                          # seed of the dropout masks
   passes_per_call: null            # MC passes batched into one forward call (null: all K)
-  variants: [ultrasodm]            # variants that get the uncertainty layer (calibration, HITL)
+  variants: [ultrasodm, ultrasodm_td]   # variants that get the uncertainty layer (calibration, HITL)
   calibration:
     rule: isotonic                 # isotonic: tied to per-frame error; quantile: sigma^2 alert budget
     sigma2_quantiles: [0.8, 0.95]  # tau1, tau2 under rule quantile
@@ -175,6 +179,7 @@ performance:                       # benchmarks of rules/performance.smk
   scaling_lengths: [64, 128, 256, 512, 1024, 2048, 4096]   # sequence lengths (frames) of the scaling benchmark
   scaling_repeats: 3               # timed repeats per length (median reported)
   streaming_max_frames: 200        # frames streamed in the streaming benchmark
+  streaming_variants: [ultrasodm, ultrasodm_td]   # MC-dropout in the regressor / also on the tokens
   metrics_scan_frames: 1600        # the TUS-REC metrics benchmark scores a scan this long ...
   metrics_image_size: [480, 640]   # ... at this frame size (TUS-REC2025 scans: ~1600 frames)
 

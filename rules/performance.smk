@@ -4,8 +4,10 @@
 # What the rules read from the config is in ultrasodm.bench.plan (tested there).
 from ultrasodm.bench import plan as perf_plan
 
-# The full model whose temporal module, streaming speed and cost are measured.
+# The full model whose temporal module is measured, and the variants streamed frame by frame
+# (performance.streaming_variants that this config trains).
 FULL_VARIANT = "ultrasodm"
+STREAMING_VARIANTS = perf_plan.streaming_variants(config)
 RUNTIME_OUTPUTS = {
     "csv": "reports/tables/runtime.csv",
     "md": "reports/tables/runtime.md",
@@ -40,20 +42,21 @@ rule benchmark_sequence_scaling:
 
 rule benchmark_streaming:
     input:
-        unpack(lambda wc: perf_plan.streaming_inputs(config, FULL_VARIANT, SEEDS[0])),
+        unpack(lambda wc: perf_plan.streaming_inputs(config, wc.variant, SEEDS[0])),
     output:
-        json="benchmarks/performance/streaming.json",
-        csv="benchmarks/performance/streaming_per_frame.csv",
+        json="benchmarks/performance/streaming_{variant}.json",
+        csv="benchmarks/performance/streaming_per_frame_{variant}.csv",
         png=report(
-            "reports/figures/streaming.png",
+            "reports/figures/streaming_{variant}.png",
             caption="../workflow/report/streaming.rst",
             category="Performance",
+            subcategory="{variant}",
         ),
-        pdf="reports/figures/streaming.pdf",
+        pdf="reports/figures/streaming_{variant}.pdf",
     log:
-        "logs/benchmarks/performance/streaming.log",
+        "logs/benchmarks/performance/streaming_{variant}.log",
     benchmark:
-        "benchmarks/performance/streaming.tsv"
+        "benchmarks/performance/streaming_{variant}.tsv"
     params:
         settings=perf_plan.streaming_settings(config),
     threads: 2
@@ -91,10 +94,11 @@ register_final(
     "reports/figures/sequence_scaling.png",
     "reports/figures/sequence_scaling.pdf",
 )
-if FULL_VARIANT in VARIANTS:
-    register_final(
-        "benchmarks/performance/streaming.json",
-        "reports/figures/streaming.png",
-        "reports/figures/streaming.pdf",
+register_final(
+    *expand(
+        ["benchmarks/performance/streaming_{variant}.json", "reports/figures/streaming_{variant}.{ext}"],
+        variant=STREAMING_VARIANTS,
+        ext=["png", "pdf"],
     )
+)
 register_final(*RUNTIME_OUTPUTS.values())

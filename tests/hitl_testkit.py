@@ -56,17 +56,13 @@ def left_wedge(h, w):
     return xx < w * (0.42 - 0.12 * yy / h)  # about the left third of the fan's opening angle
 
 
-def ultrasodm_model(embedding_dim=8, seed=0):
-    """The real 'ultrasodm' PoseNet of the default config (untrained), with a random last layer so
-    that MC-dropout passes differ (the trained head starts at zero)."""
-    import yaml
-    from snakemake.utils import validate
-
+def ultrasodm_model(embedding_dim=8, seed=0, token_dropout=0.0):
+    """The real 'ultrasodm' PoseNet of the default config (untrained; ``token_dropout`` set), with a
+    random last layer so that MC-dropout passes differ (the trained head starts at zero)."""
+    from ultrasodm.config import load_config
     from ultrasodm.models import build_model
 
-    root = __import__("pathlib").Path(__file__).resolve().parents[1]
-    cfg = yaml.safe_load((root / "config/config.yaml").read_text())
-    validate(cfg, str(root / "workflow/schemas/config.schema.yaml"))
+    cfg = load_config(overrides={"training": {"architecture": {"token_dropout": token_dropout}}})
     torch.manual_seed(seed)
     model = build_model("ultrasodm", cfg, embedding_dim=embedding_dim)
     nn.init.normal_(model.regressor.net[-1].weight, std=0.5)

@@ -3,7 +3,14 @@
 from types import SimpleNamespace
 
 from model_helpers import load_config
-from ultrasodm.bench.plan import benchmark_patterns, runtime_inputs, scaling_settings, streaming_inputs, streaming_settings
+from ultrasodm.bench.plan import (
+    benchmark_patterns,
+    runtime_inputs,
+    scaling_settings,
+    streaming_inputs,
+    streaming_settings,
+    streaming_variants,
+)
 from ultrasodm.bench.scaling import ScalingSettings
 from ultrasodm.bench.streaming import StreamingSettings
 
@@ -31,14 +38,17 @@ def test_streaming_inputs_follow_the_variants_needs():
     }
     assert set(streaming_inputs(cfg, "flow_mamba", "1")) == {"model", "cache", "flow"}
     settings = StreamingSettings.from_dict(streaming_settings(cfg))
+    assert streaming_variants(cfg) == ["ultrasodm", "ultrasodm_td"]
+    only = load_config({"performance": {"streaming_variants": ["ultrasodm_td", "not_trained", "ultrasodm_td"]}})
+    assert streaming_variants(only) == ["ultrasodm_td"]
     assert settings.k == cfg["uncertainty"]["k"] and settings.window == cfg["training"]["curriculum"]["end"]
 
 
 def test_runtime_inputs_and_benchmark_patterns():
     finals = ["results/metrics/a.csv", "reports/figures/x.png", "benchmarks/performance/runtime.json",
-              "benchmarks/performance/streaming.json"]
+              "benchmarks/performance/streaming_ultrasodm.json"]
     assert runtime_inputs(finals, ["benchmarks/performance/runtime.json", "reports/tables/runtime.csv"]) == [
-        "results/metrics/a.csv", "reports/figures/x.png", "benchmarks/performance/streaming.json"]
+        "results/metrics/a.csv", "reports/figures/x.png", "benchmarks/performance/streaming_ultrasodm.json"]
     rules = [SimpleNamespace(name="train_model", benchmark="benchmarks/models/{variant}/seed{seed}/train.tsv"),
              SimpleNamespace(name="split_subjects", benchmark=None)]
     assert benchmark_patterns(rules) == {"train_model": "benchmarks/models/{variant}/seed{seed}/train.tsv"}

@@ -3,9 +3,15 @@
 import numpy as np
 import pytest
 import torch
-from hitl_testkit import TinyPoseNet
+from hitl_testkit import TinyPoseNet, ultrasodm_model
 
-from ultrasodm.hitl.uncertainty import mc_dropout_mode, mc_dropout_samples, predictive_moments, scan_sigma2
+from ultrasodm.hitl.uncertainty import (
+    mc_dropout_mode,
+    mc_dropout_samples,
+    predictive_moments,
+    scan_sigma2,
+    stochastic_part,
+)
 
 
 def _batch(B=2, T=4, seed=0):
@@ -64,3 +70,29 @@ def test_chunked_passes_have_the_same_shape_and_distribution():
 
 def test_scan_sigma2_puts_zero_at_the_reference_frame():
     assert scan_sigma2(np.array([0.5, 0.25])).tolist() == [0.0, 0.5, 0.25]
+
+
+def _ultrasodm_batch(B=2, T=4, E=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {"frames": torch.rand(B, T, 64, 80, generator=g), "flow": torch.randn(B, T - 1, 2, 64, 80, generator=g),
+            "embedding": torch.randn(B, T, E, generator=g), "group": torch.randint(-1, 3, (B, T), generator=g)}
+
+
+@pytest.mark.parametrize("token_dropout, part", [(0.0, "head"), (0.3, "tokens")])
+def test_shared_trunk_gives_the_samples_of_whole_passes(token_dropout, part):
+    """Running the deterministic part once and repeating only what follows it draws the same masks
+    in the same order as K whole forward passes: the same samples, at a fraction of the cost."""
+    model, batch = ultrasodm_model(token_dropout=token_dropout), _ultrasodm_batch()
+    assert stochastic_part(model) == part
+    shared = mc_dropout_samples(model, batch, k=5, seed=2, passes_per_call=3)
+    whole = mc_dropout_samples(model, batch, k=5, seed=2, passes_per_call=3, share_trunk=False)
+    torch.testing.assert_close(shared, whole, atol=1e-6, rtol=1e-5)
+    assert predictive_moments(shared)[1].min() > 0
+
+
+def test_token_dropout_makes_the_temporal_module_stochastic():
+    batch = _ultrasodm_batch()
+    head_only = predictive_moments(mc_dropout_samples(ultrasodm_model(), batch, k=8, seed=0))[1]
+    with_tokens = predictive_moments(mc_dropout_samples(ultrasodm_model(token_dropout=0.3), batch, k=8, seed=0))[1]
+    assert with_tokens.mean() > head_only.mean()  # the same weights, more sources of variation
+    assert stochastic_part(TinyPoseNet()) is None  # dropout outside the known parts: whole passes

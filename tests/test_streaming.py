@@ -26,9 +26,10 @@ def cfg():
     return tiny_config()
 
 
-def make_model(cfg, variant: str, seed: int = 0, dropout: float = 0.3):
+def make_model(cfg, variant: str, seed: int = 0, dropout: float = 0.3, token_dropout: float = 0.0):
     torch.manual_seed(seed)
-    cfg = {**cfg, "training": {**cfg["training"], "architecture": {**cfg["training"]["architecture"], "dropout": dropout}}}
+    arch = {**cfg["training"]["architecture"], "dropout": dropout, "token_dropout": token_dropout}
+    cfg = {**cfg, "training": {**cfg["training"], "architecture": arch}}
     model = build_model(variant, cfg, embedding_dim=E)
     # The regressor's last layer starts at zero (every input -> the mean motion): give it weights so
     # that the outputs depend on the inputs and a wrong cache would show.
@@ -89,8 +90,9 @@ def test_deterministic_stream_equals_window_predictor(cfg, variant):
     assert np.ptp(streamed.final_params[:, 3]) > 1e-3
 
 
-def test_mc_dropout_stream_equals_window_predictor_samples(cfg):
-    model, scan, T, K, seed = make_model(cfg, "ultrasodm"), make_scan(), 5, 6, 3
+@pytest.mark.parametrize("token_dropout", [0.0, 0.3])  # dropout in the regressor only / also on the tokens
+def test_mc_dropout_stream_equals_window_predictor_samples(cfg, token_dropout):
+    model, scan, T, K, seed = make_model(cfg, "ultrasodm", token_dropout=token_dropout), make_scan(), 5, 6, 3
     has = has_of(cfg, "ultrasodm")
     thresholds = Thresholds(tau1=1e-4, tau2=1e-3)
     streamed = stream_scan(StreamingPredictor(model, window=T, k=K, seed=seed, thresholds=thresholds), scan.arrays)
@@ -158,7 +160,7 @@ def test_bad_inputs_are_refused(cfg):
 def test_dropout_outside_the_regressor_is_refused_for_mc(cfg):
     model = make_model(cfg, "flow_mamba")
     model.embed.linear = torch.nn.Sequential(torch.nn.Dropout(0.2), model.embed.linear)
-    with pytest.raises(ValueError, match="every nn.Dropout inside the model's regressor"):
+    with pytest.raises(ValueError, match="every nn.Dropout in the model's token dropout or regressor"):
         StreamingPredictor(model, window=5, k=4)
     StreamingPredictor(model, window=5, k=0)  # deterministic streaming is still fine (eval mode)
 

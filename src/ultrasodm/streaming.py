@@ -21,10 +21,13 @@ scan (``mambapy``'s ``step``, O(1) per frame; measured in ``ultrasodm.bench.scal
 therefore compute a different function from the one that was trained and calibrated. Re-running
 the window part costs O(T) per frame: constant in the scan length, and small next to the encoder.
 
-MC-dropout: every ``nn.Dropout`` of the network sits in the regressor (checked:
-``ultrasodm.hitl.uncertainty.stochastic_head``), so the K passes share the window's features and
-only the regressor runs K times, with the dropout masks drawn exactly as
-``mc_dropout_samples`` draws them for a batch of one window (same seed => same samples).
+MC-dropout: the network's ``nn.Dropout`` layers sit in the regressor and, with
+``architecture.token_dropout``, on the tokens entering the temporal module
+(``ultrasodm.hitl.uncertainty.stochastic_part``); the cached per-pair part is deterministic either
+way. With dropout in the regressor only, the K passes share the window's features and only the
+regressor runs K times; with token dropout, the window's temporal part runs K times (one batch of
+K) on the cached tokens. The dropout masks are drawn exactly as ``mc_dropout_samples`` draws them
+for a batch of one window (same seed => same samples).
 
 Two outputs per new frame t (frame 0 is the reference, nothing to predict):
 
@@ -127,7 +130,7 @@ class StreamingPredictor:
 
     def __init__(self, model: nn.Module, window: int, k: int = 0, seed: int = 0,
                  passes_per_call: int | None = None, thresholds=None):
-        from ultrasodm.hitl.uncertainty import stochastic_head
+        from ultrasodm.hitl.uncertainty import stochastic_part
         from ultrasodm.models.embedding import VideoPatchEmbedding
 
         if not hasattr(model, "encoder") or not hasattr(model, "regressor"):
@@ -138,13 +141,15 @@ class StreamingPredictor:
             raise ValueError(f"k must be >= 0, got {k}")
         if thresholds is not None and k < 1:
             raise ValueError("gate levels need MC-dropout: k >= 1 with thresholds")
-        if k > 0 and stochastic_head(model) is None:
-            raise ValueError("streaming MC-dropout needs every nn.Dropout inside the model's regressor "
-                             "(the per-pair features are cached and must not be stochastic)")
+        stochastic = stochastic_part(model)
+        if k > 0 and stochastic is None:
+            raise ValueError("streaming MC-dropout needs every nn.Dropout in the model's token dropout or "
+                             "regressor (the per-pair features are cached and must not be stochastic)")
         self.model = model.eval()
+        self.stochastic_tokens = stochastic == "tokens"  # else only the regressor samples
         # MC mode = eval everywhere, these layers sampling. Toggling only them per window (instead
         # of hitl's mc_dropout_mode, which walks every module twice) saves ~10 ms a frame on CPU.
-        self._dropouts = [mod for mod in model.regressor.modules() if isinstance(mod, nn.Dropout)]
+        self._dropouts = [mod for mod in model.modules() if isinstance(mod, nn.Dropout)]
         self.window = int(window)
         self.k = int(k)
         self.seed = int(seed)
@@ -202,8 +207,9 @@ class StreamingPredictor:
         return _Pair(tokens, prior, orders, grid)
 
     # ------------------------------------------------------------------ per window
-    def _window_features(self, pairs: list[_Pair]) -> torch.Tensor:
-        """The temporal + fusion part of PoseNet.forward on cached pairs -> features (1, T', D)."""
+    def _window_tokens(self, pairs: list[_Pair]) -> tuple[torch.Tensor, dict | None]:
+        """The trunk's output for a window of cached pairs: tokens (1, T', N, D) with PE(t, i, j)
+        (t counted in the window) and the prior, and the FPS / NPS orderings {(1, T', M)}."""
         m = self.model
         Tp = len(pairs)
         H, W = pairs[0].grid
@@ -216,23 +222,10 @@ class StreamingPredictor:
         tokens = x.reshape(1, Tp, H * W, D)  # (1, T', N, D)
         if self.uses_prior:
             tokens = tokens + torch.stack([p.prior for p in pairs])[None, :, None, :]
-        N = H * W
-        if m.temporal_kind == "inner_mamba":
-            y = m.inner_mamba(tokens)
-        elif m.temporal_kind == "bi_mamba":
-            y = m.bi_mamba(tokens.reshape(1, Tp * N, D)).view(1, Tp, N, D)
-        elif m.temporal_kind == "attention":
-            y = m.self_attention(tokens.reshape(1, Tp * N, D)).view(1, Tp, N, D)
-        else:
-            y = tokens
+        orders = None
         if m.streams:
             orders = {name: torch.stack([p.orders[name] for p in pairs])[None] for name in pairs[0].orders}
-            M = orders["fps"].shape[-1]
-            dual = m.dual_mamba(y, orders)
-            queries = dual["O_dual"].view(1, Tp, M, D).mean(dim=2)  # (1, T', D)
-            context = torch.cat([dual[name] for name in ("O_F", "O_N") if name in dual], dim=1)
-            return m.cross_attention(queries, context)  # (1, T', D)
-        return y.mean(dim=2)  # (1, T', D)
+        return tokens, orders
 
     @torch.no_grad()
     def _predict_window(self, pairs: list[_Pair]) -> tuple[np.ndarray, np.ndarray | None]:
@@ -240,21 +233,27 @@ class StreamingPredictor:
         from ultrasodm.hitl.uncertainty import predictive_moments
 
         m = self.model
-        features = self._window_features(pairs)  # (1, T', D), deterministic
+        tokens, orders = self._window_tokens(pairs)
         if self.k == 0:
-            return m.scaling(m.regressor(features))[0].float().cpu().numpy(), None
+            return m.head(m.temporal_features(tokens, orders))[0].float().cpu().numpy(), None
+        features = None if self.stochastic_tokens else m.temporal_features(tokens, orders)  # (1, T', D)
         chunk = self.k if self.passes_per_call is None else max(1, min(int(self.passes_per_call), self.k))
         samples, done = [], 0
-        # The draws of mc_dropout_samples for a batch of one window: the regressor's input repeated
-        # pass-major, chunk by chunk, under the same seed.
+        # The draws of mc_dropout_samples for a batch of one window, chunk by chunk under the same
+        # seed: the stochastic part's input repeated pass-major (the tokens when they are dropped
+        # out, else the regressor's features).
         for d in self._dropouts:
             d.train()
         try:
             with _seeded(self.seed, self.device):
                 while done < self.k:
                     n = min(chunk, self.k - done)
-                    repeated = features.expand(n, *features.shape[1:]).contiguous()  # (n, T', D)
-                    samples.append(m.scaling(m.regressor(repeated)))  # (n, T', 6)
+                    if self.stochastic_tokens:
+                        rep = {k: v.expand(n, *v.shape[1:]) for k, v in (orders or {}).items()}
+                        f = m.temporal_features(tokens.expand(n, *tokens.shape[1:]).contiguous(), rep or None)
+                    else:
+                        f = features.expand(n, *features.shape[1:]).contiguous()  # (n, T', D)
+                    samples.append(m.head(f))  # (n, T', 6)
                     done += n
         finally:
             for d in self._dropouts:

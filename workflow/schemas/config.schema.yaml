@@ -212,6 +212,7 @@ properties:
           patch: {type: integer, minimum: 1, default: 1, description: patch size p on the feature grid}
           head_hidden: {type: integer, minimum: 1, default: 64, description: hidden width of the regressor}
           dropout: {type: number, minimum: 0, maximum: 0.9, default: 0.1, description: regressor dropout (MC-dropout samples it)}
+          token_dropout: {type: number, minimum: 0, maximum: 0.9, default: 0.0, description: "dropout on the tokens entering the temporal module (MC-dropout samples it too; 0: dropout in the regressor only)"}
           efficientnet:
             type: object
             additionalProperties: false
@@ -431,6 +432,11 @@ properties:
         default: [64, 128, 256, 512, 1024, 2048, 4096]
       scaling_repeats: {type: integer, minimum: 1, default: 3}
       streaming_max_frames: {type: integer, minimum: 8, default: 200}
+      streaming_variants:
+        type: array
+        items: {type: string}
+        default: [ultrasodm]
+        description: variants streamed frame by frame in the streaming benchmark (those the config trains; first seed)
       metrics_scan_frames: {type: integer, minimum: 2, default: 1600}
       metrics_image_size:
         type: array

@@ -44,6 +44,13 @@ def streaming_inputs(cfg: Mapping[str, Any], variant: str, seed: str) -> dict[st
     return files
 
 
+def streaming_variants(cfg: Mapping[str, Any]) -> list[str]:
+    """The variants of ``performance.streaming_variants`` that the config trains, in that order."""
+    configured = cfg.get("variants") or {}
+    wanted = (cfg.get("performance") or {}).get("streaming_variants") or []
+    return [v for v in dict.fromkeys(wanted) if v in configured]
+
+
 def streaming_settings(cfg: Mapping[str, Any]) -> dict:
     """StreamingSettings of the rule: K, seed and passes per call of ``uncertainty``, the window of
     predict_scans, the flow settings of the pipeline."""

@@ -77,19 +77,31 @@ def _batch_size(batch: Mapping[str, torch.Tensor]) -> int:
 
 
 HEAD_MODULE = "regressor"
+TOKEN_DROPOUT_MODULE = "token_dropout"
 
 
-def stochastic_head(model: nn.Module) -> nn.Module | None:
-    """The model's ``regressor`` if every ``nn.Dropout`` of the model lies inside it, else None.
+def stochastic_part(model: nn.Module) -> str | None:
+    """Where the model's ``nn.Dropout`` layers sit, i.e. what MC-dropout has to re-run per pass:
 
-    Then everything before the head is deterministic under MC-dropout, so the K passes can share
-    one trunk pass: only the head runs K times (``mc_dropout_samples``)."""
-    head = getattr(model, HEAD_MODULE, None)
-    if not isinstance(head, nn.Module):
+    - ``"head"``: all in the ``regressor``; the trunk and the temporal module run once;
+    - ``"tokens"``: in the ``token_dropout`` before the temporal module (and the regressor); the
+      deterministic trunk (``PoseNet.pair_tokens``: encoder, flow, embedding, prior) runs once;
+    - None: elsewhere, or no dropout at all: every pass is a whole forward pass.
+    """
+    dropouts = {id(m) for m in model.modules() if isinstance(m, nn.Dropout)}
+    if not dropouts:
         return None
-    inside = {id(m) for m in head.modules()}
-    dropouts = [m for m in model.modules() if isinstance(m, nn.Dropout)]
-    return head if dropouts and all(id(m) in inside for m in dropouts) else None
+
+    def ids(name):
+        part = getattr(model, name, None)
+        return {id(m) for m in part.modules()} if isinstance(part, nn.Module) else set()
+
+    head, tokens = ids(HEAD_MODULE), ids(TOKEN_DROPOUT_MODULE)
+    if dropouts <= head:
+        return "head"
+    if dropouts <= head | tokens and hasattr(model, "pair_tokens"):
+        return "tokens"
+    return None
 
 
 @contextlib.contextmanager
@@ -119,10 +131,11 @@ def mc_dropout_samples(
 
     The passes are batched: ``passes_per_call`` copies go through the model in one call (None: all
     K at once), the same distribution as K separate calls because every element draws its own
-    dropout mask. When all dropout sits in the ``regressor`` head (``stochastic_head``) and
-    ``share_trunk``, the deterministic trunk runs once per call and only the head's input is
-    repeated: the same dropout draws in the same order, so the same samples as repeating the whole
-    batch, at a fraction of the cost. The same ``seed`` (and ``passes_per_call``) gives the same
+    dropout mask. With ``share_trunk``, what comes before the first dropout layer runs once per
+    call (``stochastic_part``): when all dropout sits in the ``regressor`` only the head's input is
+    repeated; with token dropout, the trunk's tokens (and FPS / NPS orderings) are repeated into the
+    temporal module. Either way the same dropout draws in the same order, so the same samples as
+    repeating the whole batch, at a fraction of the cost. The same ``seed`` (and ``passes_per_call``) gives the same
     samples; the caller's RNG state is left untouched. ``grad=True`` keeps the graph (uncertainty
     heatmap).
     """
@@ -131,15 +144,19 @@ def mc_dropout_samples(
     chunk = k if passes_per_call is None else max(1, min(int(passes_per_call), k))
     B = _batch_size(batch)
     device = batch["frames"].device
-    head = stochastic_head(model) if share_trunk else None
+    part = stochastic_part(model) if share_trunk else None
     out = []
     with mc_dropout_mode(model), seeded_rng(seed, device), torch.set_grad_enabled(grad):
+        trunk = model.pair_tokens(batch) if part == "tokens" else None  # deterministic: once
         done = 0
         while done < k:
             n = min(chunk, k - done)
-            if head is not None:
-                with _head_repeats(head, n):
+            if part == "head":
+                with _head_repeats(getattr(model, HEAD_MODULE), n):
                     params = model(batch)["params"]  # (n*B, T-1, 6)
+            elif part == "tokens":
+                orders = {name: _repeat(v, n) for name, v in (trunk["orders"] or {}).items()} or None
+                params = model.head(model.temporal_features(_repeat(trunk["tokens"], n), orders))
             else:
                 params = model(_repeat_batch(batch, n))["params"]  # (n*B, T-1, 6)
             out.append(params.reshape(n, B, *params.shape[1:]))

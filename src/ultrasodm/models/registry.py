@@ -72,6 +72,9 @@ class PoseNet(nn.Module):
             self.flow_encoder = FlowEncoder(C, self.encoder.out_stride, arch["flow_encoder"]["widths"])
             self.blend = AttentionBlend(C)
         self.embed = VideoPatchEmbedding(C, D, arch["patch"]) if c["tokens"] == "patch" else PooledEmbedding(C, D)
+        # MC-dropout reaching the temporal model as well as the head (0: the head only)
+        p_tokens = float(arch.get("token_dropout", 0.0))
+        self.token_dropout = nn.Dropout(p_tokens) if p_tokens > 0 else nn.Identity()
         if c["priors"]:
             if not embedding_dim:
                 raise ConfigError("priors need the contrastive embedding size (embedding_dim)")
@@ -98,7 +101,11 @@ class PoseNet(nn.Module):
             return checkpoint(self.encoder, x, use_reentrant=False)  # recompute in backward: less memory
         return self.encoder(x)
 
-    def forward(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    # The forward pass in three parts, so that MC-dropout and the streaming predictor can run the
+    # deterministic trunk once and only the stochastic rest K times (ultrasodm.hitl.uncertainty).
+    def pair_tokens(self, batch: Mapping[str, torch.Tensor]) -> dict[str, Any]:
+        """The deterministic trunk: {"tokens": (B, T', N, D) with PE and prior, "orders": FPS / NPS
+        orderings {(B, T', M)} or None}. Draws no random numbers."""
         frames = batch["frames"]  # (B, T, h, w) in [0, 1]
         B, T, h, w = frames.shape
         Tp = T - 1
@@ -113,7 +120,19 @@ class PoseNet(nn.Module):
         tokens, grid = self.embed(f)  # (B, T', N, D)
         if hasattr(self, "prior"):
             tokens = tokens + self.prior(batch["embedding"], batch["group"])[:, :, None, :]
-        N, D = tokens.shape[2:]
+        orders = None
+        if self.streams:
+            s = self.sampling
+            N = tokens.shape[2]
+            orders = sample_orderings(frames, grid, min(s["tokens"], N), min(s["k"], N), s["tau_grad"])
+        return {"tokens": tokens, "orders": orders}
+
+    def temporal_features(self, tokens: torch.Tensor, orders: Mapping[str, torch.Tensor] | None) -> torch.Tensor:
+        """Token dropout, the temporal module, the dual stream and fusion: (B, T', N, D) -> (B, T', D)."""
+        # contiguous: a dropout mask is drawn in memory order, so the same tokens in another layout
+        # would get other masks (MC-dropout's shared trunk must draw what whole passes draw)
+        tokens = self.token_dropout(tokens.contiguous())
+        B, Tp, N, D = tokens.shape
         if self.temporal_kind == "inner_mamba":
             y = self.inner_mamba(tokens)
         elif self.temporal_kind == "bi_mamba":
@@ -123,17 +142,21 @@ class PoseNet(nn.Module):
         else:
             y = tokens
         if self.streams:
-            s = self.sampling
-            M = min(s["tokens"], N)
-            orders = sample_orderings(frames, grid, M, min(s["k"], N), s["tau_grad"])
+            M = orders["fps"].shape[-1]
             dual = self.dual_mamba(y, orders)
             queries = dual["O_dual"].view(B, Tp, M, D).mean(dim=2)  # (B, T', D)
             context = torch.cat([dual[k] for k in ("O_F", "O_N") if k in dual], dim=1)  # (B, L, D)
-            features = self.cross_attention(queries, context)
-        else:
-            features = y.mean(dim=2)  # (B, T', D)
-        params = self.scaling(self.regressor(features))  # (B, T', 6)
-        return {"params": params, "features": features}
+            return self.cross_attention(queries, context)
+        return y.mean(dim=2)  # (B, T', D)
+
+    def head(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, T', D) -> local 6-DoF (B, T', 6): regressor (dropout) and target scaling."""
+        return self.scaling(self.regressor(features))
+
+    def forward(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        trunk = self.pair_tokens(batch)
+        features = self.temporal_features(trunk["tokens"], trunk["orders"])
+        return {"params": self.head(features), "features": features}
 
 
 def build_from_spec(spec: Mapping[str, Any], embedding_dim: int | None = None) -> nn.Module:

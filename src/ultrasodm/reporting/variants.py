@@ -36,6 +36,7 @@ LABELS = {
     "ultrasodm_nps_only": "UltrasODM, NPS only",
     # a default-config variant beyond the paper's tables (shown after them)
     "ultrasodm_uw": "UltrasODM + uncertainty weighting",
+    "ultrasodm_td": "UltrasODM + token dropout",
 }
 
 
