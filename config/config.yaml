@@ -121,10 +121,6 @@ variants:                          # every variant is trained and evaluated for 
     description: "UltrasODM with uncertainty-weighted training (the paper's HITL analysis; pair: ultrasodm)"
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
     uncertainty_weighting: true
-  ultrasodm_td:
-    description: "UltrasODM with MC-dropout on the temporal tokens too (pair: ultrasodm, whose dropout is in the regressor only)"
-    components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
-    architecture: {token_dropout: 0.3}
   ultrasodm_fps_only:
     description: "UltrasODM ablation: global (FPS) stream only"
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps]}
@@ -141,7 +137,8 @@ uncertainty:
   k: 10                            # MC-dropout passes per frame (the paper's K)
   seed: 0                          # seed of the dropout masks
   passes_per_call: null            # MC passes batched into one forward call (null: all K)
-  variants: [ultrasodm, ultrasodm_td]   # variants that get the uncertainty layer (calibration, HITL)
+  variants: [ultrasodm, ultrasodm_td]   # variants that get the uncertainty layer (those configured;
+                                        # ultrasodm_td: config/ablations/token_dropout.yaml)
   calibration:
     rule: isotonic                 # isotonic: tied to per-frame error; quantile: sigma^2 alert budget
     sigma2_quantiles: [0.8, 0.95]  # tau1, tau2 under rule quantile

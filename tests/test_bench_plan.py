@@ -38,9 +38,9 @@ def test_streaming_inputs_follow_the_variants_needs():
     }
     assert set(streaming_inputs(cfg, "flow_mamba", "1")) == {"model", "cache", "flow"}
     settings = StreamingSettings.from_dict(streaming_settings(cfg))
-    assert streaming_variants(cfg) == ["ultrasodm", "ultrasodm_td"]
-    only = load_config({"performance": {"streaming_variants": ["ultrasodm_td", "not_trained", "ultrasodm_td"]}})
-    assert streaming_variants(only) == ["ultrasodm_td"]
+    assert streaming_variants(cfg) == ["ultrasodm"]  # ultrasodm_td is listed but not trained by default
+    only = load_config({"performance": {"streaming_variants": ["flow", "not_trained", "flow", "ultrasodm"]}})
+    assert streaming_variants(only) == ["flow", "ultrasodm"]
     assert settings.k == cfg["uncertainty"]["k"] and settings.window == cfg["training"]["curriculum"]["end"]
 
 

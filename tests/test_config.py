@@ -28,3 +28,23 @@ def test_bad_configs_say_file_key_and_problem(tmp_path):
     broken.write_text("training: [1,\n")
     with pytest.raises(ConfigError, match=r"broken\.yaml: cannot read config"):
         read_yaml_mapping(broken)
+
+
+def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
+    from ultrasodm.bench.plan import streaming_variants
+    from ultrasodm.hitl.plan import hitl_variants
+    from ultrasodm.models.variants import variant_spec
+
+    overlays = sorted((REPO / "config" / "ablations").glob("*.yaml"))
+    assert overlays
+    base = set(load_config()["variants"])
+    for path in overlays:
+        cfg = load_config(path)
+        added = set(cfg["variants"]) - base
+        assert added, f"{path.name} adds no variant"
+        for name in added:
+            variant_spec(cfg, name)  # resolves: components and architecture keys are known
+    td = load_config(REPO / "config" / "ablations" / "token_dropout.yaml")
+    assert variant_spec(td, "ultrasodm_td")["architecture"]["token_dropout"] == 0.3
+    assert "ultrasodm_td" in hitl_variants(td) and "ultrasodm_td" in streaming_variants(td)
+    assert "ultrasodm_td" not in hitl_variants(load_config())

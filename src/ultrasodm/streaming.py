@@ -249,7 +249,7 @@ class StreamingPredictor:
                 while done < self.k:
                     n = min(chunk, self.k - done)
                     if self.stochastic_tokens:
-                        rep = {k: v.expand(n, *v.shape[1:]) for k, v in (orders or {}).items()}
+                        rep = {name: v.expand(n, *v.shape[1:]) for name, v in (orders or {}).items()}
                         f = m.temporal_features(tokens.expand(n, *tokens.shape[1:]).contiguous(), rep or None)
                     else:
                         f = features.expand(n, *features.shape[1:]).contiguous()  # (n, T', D)
