@@ -83,6 +83,12 @@ def test_checkpoint_whose_config_does_not_match_its_weights_is_refused(tmp_path,
     good = _save_model(tmp_path / "good.pt", cfg, "cnn_of")
     model, record = apply.load_checkpoint(good)
     assert record["variant"] == "cnn_of" and not model.training
+    # the model resolution comes from the checkpoint when it records one (train_model does)
+    with pytest.raises(ConfigError, match=r"good\.pt: the checkpoint does not record its image size"):
+        apply.ScanPredictor(good, apply.ApplySettings())
+    record["image_size"] = list(MODEL_SIZE)
+    torch.save(record, tmp_path / "sized.pt")
+    assert apply.ScanPredictor(tmp_path / "sized.pt", apply.ApplySettings()).image_size == tuple(MODEL_SIZE)
 
 
 def test_gate_needs_mc_and_priors_need_the_encoder(tmp_path, cfg):

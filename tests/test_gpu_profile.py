@@ -1,4 +1,5 @@
-"""The paper-scale GPU profile (config/tusrec2024.yaml) builds on CPU, and the CUDA check script
+"""The paper-scale GPU profile (config/tusrec2024.yaml: CUDA when present, bfloat16, gradient
+checkpointing, dynamic batching) builds on CPU, and the CUDA check script
 runs (a CPU smoke run of the same code). About 15-25 s: EfficientNet-B1 at 240 x 320 px."""
 
 import json
@@ -6,8 +7,10 @@ import json
 import pytest
 import torch
 
-from ultrasodm.bench.cuda_check import REPO, load_config, main, random_batch
+from ultrasodm.bench.cuda_check import main, random_batch
+from ultrasodm.config import REPO, load_config
 from ultrasodm.models import build_model
+from ultrasodm.training.trainer import windows_per_step
 from ultrasodm.utils import resolve_device
 
 PAPER = REPO / "config" / "tusrec2024.yaml"
@@ -23,6 +26,9 @@ def test_paper_profile_uses_cuda_when_present_with_amp_and_checkpointing(paper_c
     assert resolve_device(paper_cfg["device"]).type == ("cuda" if torch.cuda.is_available() else "cpu")
     tc = paper_cfg["training"]
     assert tc["mixed_precision"] and tc["gradient_checkpointing"]
+    # dynamic batching: about the same number of frames per step over the 3 -> 7 curriculum
+    short, long = windows_per_step(tc, tc["curriculum"]["start"]), windows_per_step(tc, tc["curriculum"]["end"])
+    assert short > long and abs(short * 3 - long * 7) < 7
     assert tc["architecture"]["efficientnet"]["width_mult"] == 1.0  # EfficientNet-B1
     assert tc["architecture"]["efficientnet"]["depth_mult"] == 1.1
     assert "ultrasodm" in paper_cfg["variants"]

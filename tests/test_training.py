@@ -98,6 +98,7 @@ def test_linear_row_is_the_training_mean(tmp_path, splits):
     cfg = tiny_config()
     _train(cfg, splits, tmp_path, variant="linear")
     model, record = load_model(tmp_path / "model.pt")
+    assert record["image_size"] == [16, 24] and record["window"] == 4  # what `ultrasodm predict` defaults to
     mean = load_split(splits[0]).all_local_params().mean(0)
     batch = {"frames": torch.zeros(1, 3, 16, 24)}
     assert np.allclose(model(batch)["params"][0].numpy(), mean[None].repeat(2, 0), atol=1e-6)

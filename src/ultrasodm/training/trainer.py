@@ -251,8 +251,11 @@ def train_variant(
     }
     if tracker is not None:
         tracker.log_params({"variant_spec": spec, "n_parameters": n_params["total"]})
+    # the model resolution goes with the weights: `ultrasodm predict` then needs no --image-size
+    image_size = [int(v) for v in train_data.attrs["image_size"]]
     save = lambda epochs_done: _save_model(  # noqa: E731
-        model_out, model, spec, E, mean, scale, run_hash, epochs_done=epochs_done, window=cur["end"])
+        model_out, model, spec, E, mean, scale, run_hash, epochs_done=epochs_done, window=cur["end"],
+        image_size=image_size)
 
     if spec["model"] == "constant_motion":  # no network: the mean is the whole model
         save(0)
@@ -361,10 +364,10 @@ def _evaluate(loop: _Loop, batch) -> dict[str, float]:
     return {k: float(v) for k, v in terms.items()}
 
 
-def _save_model(path, model, spec, E, mean, scale, run_hash, epochs_done, window) -> None:
+def _save_model(path, model, spec, E, mean, scale, run_hash, epochs_done, window, image_size) -> None:
     record = model_record(model, spec, E, target_mean=[float(x) for x in mean],
                           target_scale=[float(x) for x in scale], config_hash=run_hash, epochs=epochs_done,
-                          window=int(window))
+                          window=int(window), image_size=list(image_size))
     with atomic_path(path) as tmp:
         torch.save(record, tmp)
 
