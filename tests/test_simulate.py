@@ -14,7 +14,7 @@ from ultrasodm.simulate import (
     C_TUSREC, EVENT_CODES, LABELS, PROTOCOL_ORDER, FrameEffects, Protocol, SimConfig, load_phantom, make_phantom,
     protocols_for_subject, render, scaled_S, simulate_dataset, simulate_scan, simulate_sweep,
 )
-from ultrasodm.simulate.dataset import _scan_rng
+from ultrasodm.simulate.dataset import scan_sweep
 from ultrasodm.simulate.events import event_labels
 from ultrasodm.simulate.probe import fan_geometry
 from ultrasodm.simulate.trajectory import probe_poses
@@ -93,7 +93,7 @@ def test_label_maths_recovers_the_true_relative_poses(exact_root, tmp_path):
     cfg = SimConfig.from_dict({**TINY, "tracker_noise_mm": 0.0})
     protocol = protocols_for_subject(1, 2)[1]
     phantom = load_phantom(exact_root, "001")
-    true = simulate_scan(phantom, protocol, cfg, _scan_rng(cfg.seed, 1, protocol)).sweep.poses  # P_i
+    true = scan_sweep(phantom, protocol, cfg, 1).poses  # P_i, rebuilt from the seeds without rendering
     _, tforms = io.read_scan(exact_root / "frames_transfs" / "001" / f"{protocol.name}.h5")
     glob = geometry.global_transforms(tforms, C_TUSREC)
     np.testing.assert_allclose(glob, np.linalg.inv(true[0])[None] @ true, atol=1e-9)

@@ -55,17 +55,10 @@ def true_poses(root, subject: str, scan: str, tforms: np.ndarray | None = None, 
     """True image-mm -> world poses (N, 4, 4) of a simulated scan, rebuilt from the simulator's
     seeds (the stored tforms carry tracker noise). With ``tforms`` and ``C`` the rebuild is checked
     against the stored poses: more than 2 mm apart means the root was simulated differently."""
-    from ultrasodm.simulate import Protocol, SimConfig, load_phantom, read_sim_params, scaled_S, simulate_sweep
-    from ultrasodm.simulate.dataset import _scan_rng  # the simulator's per-scan RNG (same seeds as the files)
-    from ultrasodm.simulate.probe import fan_geometry
+    from ultrasodm.simulate import Protocol, SimConfig, load_phantom, read_sim_params, scan_sweep
 
     cfg = SimConfig.from_dict(read_sim_params(root)["config"])
-    phantom = load_phantom(root, subject)
-    protocol = Protocol.parse(scan)
-    size = tuple(cfg.image_size)
-    face = fan_geometry(size, scaled_S(size)).face_centre
-    sweep = simulate_sweep(phantom, protocol, cfg.n_frames, cfg, _scan_rng(cfg.seed, int(subject), protocol), face)
-    poses = sweep.poses
+    poses = scan_sweep(load_phantom(root, subject), Protocol.parse(scan), cfg, int(subject)).poses
     if tforms is not None and C is not None:
         if len(tforms) != len(poses):
             raise DataError(f"{root}: scan {subject}/{scan} has {len(tforms)} frames, the simulator rebuilds {len(poses)}")

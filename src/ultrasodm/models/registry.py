@@ -9,12 +9,15 @@ The forward pass of a full UltrasODM network, with shapes (B windows of T frames
     f_fused = alpha f_learned + (1-alpha) f_flow             flow=blend (flow.py)
     e_{t,i,j} = Linear(Patch(f)) + PE(t,i,j)   (B, T', N, D) tokens=patch (embedding.py)
     e += prior_t (contrastive embeddings, group change)     priors (embedding.py)
+    e = TokenDropout(e)                                      architecture.token_dropout (MC-dropout; 0: none)
     y_in = InnerMamba(e)                                     temporal=inner_mamba (causal in t)
     O_F, O_N, O_dual = DualMamba(y_in; FPS, NPS orders)      streams (sampling.py, mamba.py)
     F_fused = CrossAttention(mean_i O_dual, [O_F, O_N])      (B, T', D) (fusion.py)
     params = mean + scale * f_regressor(F_fused)             (B, T', 6) local T_{t-1<-t} (head.py)
 
 Without streams the per-pair feature is the mean of its tokens after the temporal block.
+``PoseNet.forward`` = ``pair_tokens`` (everything up to the prior: deterministic) ->
+``temporal_features`` (token dropout to fusion) -> ``head`` (regressor, target scaling).
 """
 
 from __future__ import annotations

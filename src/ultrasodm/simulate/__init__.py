@@ -25,7 +25,7 @@ anatomy as signed distances), ``speckle`` (scatterers * PSF volume), ``render`` 
 """
 
 from .config import C_TUSREC, S_FULL, SimConfig, scaled_S
-from .dataset import SIM_PARAMS_FILE, load_phantom, read_sim_params, simulate_dataset, simulate_scan
+from .dataset import SIM_PARAMS_FILE, load_phantom, read_sim_params, scan_sweep, simulate_dataset, simulate_scan
 from .events import EVENT_CODES, EVENT_NAMES, EVENT_PROMPTS
 from .phantom import LABELS, Phantom, make_phantom
 from .render import FrameEffects, RenderMaps, render
@@ -33,7 +33,7 @@ from .trajectory import PROTOCOL_ORDER, Protocol, protocols_for_subject, simulat
 
 __all__ = [
     "C_TUSREC", "S_FULL", "SimConfig", "scaled_S", "SIM_PARAMS_FILE", "load_phantom", "read_sim_params",
-    "simulate_dataset", "simulate_scan", "EVENT_CODES", "EVENT_NAMES", "EVENT_PROMPTS", "LABELS", "Phantom",
+    "simulate_dataset", "simulate_scan", "scan_sweep", "EVENT_CODES", "EVENT_NAMES", "EVENT_PROMPTS", "LABELS", "Phantom",
     "make_phantom", "FrameEffects", "RenderMaps", "render", "PROTOCOL_ORDER", "Protocol", "protocols_for_subject",
     "simulate_sweep",
 ]

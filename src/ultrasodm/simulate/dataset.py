@@ -90,6 +90,14 @@ def simulate_scan(phantom: Phantom, protocol: Protocol, cfg: SimConfig, rng: np.
     return SimulatedScan(frames=frames, tforms=tforms, events=sweep.events, landmarks=landmarks, sweep=sweep)
 
 
+def scan_sweep(phantom: Phantom, protocol: Protocol, cfg: SimConfig, subject_index: int) -> Sweep:
+    """The true trajectory (and scheduled events) of one simulated scan, rebuilt from the seeds
+    ``simulate_dataset`` used for it, without rendering: the poses before tracker noise."""
+    size = tuple(cfg.image_size)
+    face = fan_geometry(size, scaled_S(size)).face_centre
+    return simulate_sweep(phantom, protocol, cfg.n_frames, cfg, _scan_rng(cfg.seed, subject_index, protocol), face)
+
+
 def _simulate_subject(root: str, cfg: SimConfig, k: int) -> tuple[str, list[str], int]:
     """Render and write one subject's scans and landmark file -> (subject, scan names, event frames)."""
     sub = subject_name(k)
