@@ -77,6 +77,19 @@ def test_windows_carry_consistent_fields(splits):
     assert torch.equal(WindowDataset(lazy, 4, 2)[1]["frames"], item["frames"])
 
 
+def test_split_files_keep_what_the_variant_reads_and_refuse_what_it_lacks(splits):
+    from ultrasodm.errors import ConfigError
+    from ultrasodm.models.variants import variant_spec
+
+    cfg = tiny_config()
+    assert splits[0].for_spec(variant_spec(cfg, "flow")) == SplitFiles(splits[0].cache, splits[0].flow)
+    assert splits[0].for_spec(variant_spec(cfg, "ultrasodm")) == splits[0]
+    with pytest.raises(ConfigError, match="variant flow uses optical flow but no flow file"):
+        SplitFiles(splits[0].cache).for_spec(variant_spec(cfg, "flow"))
+    with pytest.raises(ConfigError, match="contrastive priors"):
+        SplitFiles(splits[0].cache, splits[0].flow).for_spec(variant_spec(cfg, "ultrasodm"))
+
+
 def test_mismatched_files_are_reported(tmp_path, splits):
     other = write_tiny_split(tmp_path, "x", n_scans=2, n_frames=9, seed=5)
     with pytest.raises(DataError, match="flow has 8 rows, expected 9"):

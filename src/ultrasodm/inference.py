@@ -22,13 +22,10 @@ import h5py
 import numpy as np
 import torch
 
-from ultrasodm.errors import DataError
 from ultrasodm.geometry import chain_local, params_to_matrix
 from ultrasodm.models.registry import load_model
-from ultrasodm.models.variants import needs_flow, needs_priors
 from ultrasodm.training.data import Scan, SplitFiles, load_split, scan_window
-from ultrasodm.utils import resolve_device
-from ultrasodm.utils import atomic_path, set_threads
+from ultrasodm.utils import atomic_path, resolve_device, set_threads
 
 
 def window_starts(n_frames: int, window: int, stride: int) -> list[int]:
@@ -107,8 +104,7 @@ def predict_scans(
     model, record = load_model(model_path, map_location=dev)
     model.to(dev).eval()
     spec = record["spec"]
-    files = SplitFiles(files.cache, files.flow if needs_flow(spec) else None,
-                       files.embedding if needs_priors(spec) else None, files.group if needs_priors(spec) else None)
+    files = files.for_spec(spec)
     data = load_split(files)
     T = int(window) if window else int(record.get("window", 7))
     predict = lambda batch: model(batch)["params"]  # noqa: E731

@@ -291,6 +291,16 @@ class StreamingPredictor:
                                 f"expected {(2, *cur['frame'].shape)}")
         return cur, flow_t
 
+    def push_from(self, arrays: Mapping[str, np.ndarray], t: int) -> FrameResult | None:
+        """``push`` frame ``t`` of a scan's arrays (frames (N, h, w), flow (N-1, 2, h, w), embedding
+        (N, E), group (N,)), passing only the inputs this variant reads."""
+        return self.push(
+            arrays["frames"][t],
+            flow=arrays["flow"][t - 1] if self.uses_flow and t > 0 else None,
+            embedding=arrays["embedding"][t] if self.uses_prior else None,
+            group=arrays["group"][t] if self.uses_prior else None,
+        )
+
     def push(self, frame, flow=None, embedding=None, group=None) -> FrameResult | None:
         """Add the next frame (uint8 (h, w) at model resolution; ``flow`` (2, h, w) from the previous
         frame; ``embedding`` (E,) and ``group`` for variants with priors). Returns None for frame 0."""
@@ -371,12 +381,7 @@ def stream_scan(predictor: StreamingPredictor, arrays: Mapping[str, np.ndarray])
     seconds, immediate, final, poses = np.zeros(n), [], [], [np.eye(4)]
     for t in range(n):
         start = time.perf_counter()
-        res = predictor.push(
-            frames[t],
-            flow=arrays["flow"][t - 1] if predictor.uses_flow and t > 0 else None,
-            embedding=arrays["embedding"][t] if predictor.uses_prior else None,
-            group=arrays["group"][t] if predictor.uses_prior else None,
-        )
+        res = predictor.push_from(arrays, t)
         seconds[t] = time.perf_counter() - start
         if res is not None:
             immediate.append(res.immediate)

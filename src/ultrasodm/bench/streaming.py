@@ -126,12 +126,7 @@ def _interleaved(predictor, model, arrays, has, T, settings, flow_fn, encoder) -
     diff = 0.0
     for t in range(n):
         start = time.perf_counter()
-        res = predictor.push(
-            frames[t],
-            flow=arrays["flow"][t - 1] if predictor.uses_flow and t > 0 else None,
-            embedding=arrays["embedding"][t] if predictor.uses_prior else None,
-            group=arrays["group"][t] if predictor.uses_prior else None,
-        )
+        res = predictor.push_from(arrays, t)
         if t == 0:
             continue
         out["stream"][t - 1] = time.perf_counter() - start

@@ -233,15 +233,13 @@ def explain_saliency_job(
     from ultrasodm.hitl.prompts import EVENT_NAMES
     from ultrasodm.hitl.saliency import pose_saliency, smooth_map, uncertainty_heatmap
     from ultrasodm.models.registry import load_model
-    from ultrasodm.models.variants import needs_flow, needs_priors
-    from ultrasodm.training.data import SplitFiles, load_split, scan_window
+    from ultrasodm.training.data import load_split, scan_window
 
     set_threads(threads)
     scfg, unc = cfg["hitl"]["saliency"], cfg["uncertainty"]
     model, record = load_model(model_path)
     spec = record["spec"]
-    files = SplitFiles(files.cache, files.flow if needs_flow(spec) else None,
-                       files.embedding if needs_priors(spec) else None, files.group if needs_priors(spec) else None)
+    files = files.for_spec(spec)
     data = load_split(files)
     scans = {s.key: s for s in data.scans}
     table = pd.read_csv(frames_csv)

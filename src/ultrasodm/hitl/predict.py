@@ -51,8 +51,7 @@ def mc_predict_split(
     from ultrasodm.utils import resolve_device
     from ultrasodm.inference import params_to_global, predict_scan_params
     from ultrasodm.models.registry import load_model
-    from ultrasodm.models.variants import needs_flow, needs_priors
-    from ultrasodm.training.data import SplitFiles, load_split
+    from ultrasodm.training.data import load_split
 
     set_threads(threads)
     dev = resolve_device(device)
@@ -61,8 +60,7 @@ def mc_predict_split(
     spec = record["spec"]
     if spec["model"] != "network":
         raise DataError(f"{model_path}: variant '{record['variant']}' has no network, hence no MC-dropout")
-    files = SplitFiles(files.cache, files.flow if needs_flow(spec) else None,
-                       files.embedding if needs_priors(spec) else None, files.group if needs_priors(spec) else None)
+    files = files.for_spec(spec)
     data = load_split(files)
     T = int(window) if window else int(record.get("window", 7))
 

@@ -36,6 +36,19 @@ class SplitFiles:
     embedding: str | None = None
     group: str | None = None
 
+    def for_spec(self, spec) -> "SplitFiles":
+        """Only the inputs variant ``spec`` reads; a file it needs but lacks is a ConfigError (not zeros)."""
+        from ultrasodm.errors import ConfigError
+        from ultrasodm.models.variants import needs_flow, needs_priors
+
+        flow, priors = needs_flow(spec), needs_priors(spec)
+        if flow and self.flow is None:
+            raise ConfigError(f"variant {spec['name']} uses optical flow but no flow file was given")
+        if priors and (self.embedding is None or self.group is None):
+            raise ConfigError(f"variant {spec['name']} uses contrastive priors but no embedding/group file was given")
+        return SplitFiles(self.cache, self.flow if flow else None,
+                          self.embedding if priors else None, self.group if priors else None)
+
 
 @dataclass
 class Scan:

@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from ultrasodm.errors import ConfigError
 from ultrasodm.models.registry import build_from_spec, count_parameters, model_record
-from ultrasodm.models.variants import needs_flow, needs_priors, variant_spec
+from ultrasodm.models.variants import variant_spec
 from ultrasodm.training.data import SplitData, SplitFiles, WindowDataset, epoch_order, evenly_spaced, load_split
 from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
 from ultrasodm.utils import atomic_path, config_hash, resolve_device, seed_everything, write_json
@@ -115,17 +115,6 @@ def _to_device(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict:
 
 
 # --------------------------------------------------------------------------- the loop
-def _split_files_for(spec: Mapping, files: SplitFiles) -> SplitFiles:
-    """Only the inputs the variant uses: a missing file it needs is an error, not zeros."""
-    flow, priors = needs_flow(spec), needs_priors(spec)
-    if flow and files.flow is None:
-        raise ConfigError(f"variant {spec['name']} uses optical flow but no flow file was given")
-    if priors and (files.embedding is None or files.group is None):
-        raise ConfigError(f"variant {spec['name']} uses contrastive priors but no embedding/group file was given")
-    return SplitFiles(files.cache, files.flow if flow else None,
-                      files.embedding if priors else None, files.group if priors else None)
-
-
 def _make_optimizer(model: torch.nn.Module, tc: Mapping[str, Any], total_steps: int):
     """AdamW and its schedule: per-step warm-up + cosine (or constant), or per-epoch plateau."""
     optimizer = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc["weight_decay"])
@@ -233,7 +222,7 @@ def train_variant(
     seed_everything(seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
 
-    train_data = load_split(_split_files_for(spec, train_files), in_memory=tc["in_memory"])
+    train_data = load_split(train_files.for_spec(spec), in_memory=tc["in_memory"])
     mean, scale = target_stats(train_data)
     E = train_data.embedding_dim
     model = build_from_spec(spec, E)  # the first random numbers drawn after seeding: the weights
@@ -266,7 +255,7 @@ def train_variant(
             write_json(stats_out, stats)
         return stats
 
-    val_data = load_split(_split_files_for(spec, val_files), in_memory=tc["in_memory"])
+    val_data = load_split(val_files.for_spec(spec), in_memory=tc["in_memory"])
     S, orig_size = np.asarray(train_data.attrs["S_orig"]), train_data.attrs["orig_size"]
     epochs, steps_per_epoch = tc["epochs"], tc["steps_per_epoch"]
     optimizer, scheduler = _make_optimizer(model, tc, epochs * steps_per_epoch)
