@@ -226,14 +226,12 @@ def explain_saliency_job(
 ) -> list[dict]:
     """Rule ``explain_saliency``: pose saliency and uncertainty heatmap of example caution /
     critical test frames (``ultrasodm.hitl.saliency``), as one figure."""
-    import torch
-
     from ultrasodm.errors import DataError
     from ultrasodm.hitl.figures import save_figure, saliency_figure
     from ultrasodm.hitl.prompts import EVENT_NAMES
-    from ultrasodm.hitl.saliency import pose_saliency, smooth_map, uncertainty_heatmap
+    from ultrasodm.hitl.saliency import explain_frame
     from ultrasodm.models.registry import load_model
-    from ultrasodm.training.data import load_split, scan_window
+    from ultrasodm.training.data import load_split
 
     set_threads(threads)
     scfg, unc = cfg["hitl"]["saliency"], cfg["uncertainty"]
@@ -249,21 +247,14 @@ def explain_saliency_job(
     T = int(cfg["training"]["predict"].get("window") or cfg["training"]["curriculum"]["end"])
     shown = []
     for _, row in examples.iterrows():
-        scan, t = scans[row["key"]], int(row["frame"])
-        Tw = min(T, scan.n_frames)
-        start = max(0, min(t - Tw + 1, scan.n_frames - Tw))  # the trailing window ending at frame t
-        batch = torch.utils.data.default_collate([scan_window(scan, start, Tw, data.has)])
-        batch = {k: v for k, v in batch.items() if k not in ("local", "local_params")}
-        sal = pose_saliency(model, batch, t - start, steps=scfg["ig_steps"])
-        heat = uncertainty_heatmap(model, batch, t - start, k=unc["k"], seed=unc["seed"])
+        t = int(row["frame"])
+        ex = explain_frame(model, scans[row["key"]], data.has, t, T, scfg["ig_steps"], unc["k"], unc["seed"])
         event = EVENT_NAMES[int(row["event"])] if 0 <= int(row["event"]) < len(EVENT_NAMES) else "n/a"
         prompt = row.get("prompt_gated", "")
         shown.append({
-            "frame": scan.read("frames", t, t + 1)[0],
-            "saliency": smooth_map(sal["saliency"]),
-            "heatmap": smooth_map(heat["heatmap"]),
+            "frame": ex["frame"], "saliency": ex["saliency"], "heatmap": ex["heatmap"],
             "title": f"{row['key']} #{t}\nevent: {event}\n{row['level']}, $\\sigma^2$={row['sigma2']:.3g}\n{prompt}",
-            "key": row["key"], "t": t, "event": event, "level": row["level"], "sigma2_window": heat["sigma2"],
+            "key": row["key"], "t": t, "event": event, "level": row["level"], "sigma2_window": ex["sigma2"],
         })
     save_figure(saliency_figure(shown), png_out, pdf_out)
     return [{k: v for k, v in ex.items() if k in ("key", "t", "event", "level", "sigma2_window")} for ex in shown]

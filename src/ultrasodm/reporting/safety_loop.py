@@ -84,15 +84,12 @@ def explain_frames(model_path, files, key: str, frames: Sequence[int], window: i
     ``frames`` (t >= 1) of scan ``key``, each on the trailing window of ``window`` frames ending at t.
 
     ``files``: ``ultrasodm.training.data.SplitFiles`` of the test split."""
-    import torch
-
-    from ultrasodm.hitl.saliency import pose_saliency, smooth_map, uncertainty_heatmap
+    from ultrasodm.hitl.saliency import explain_frame
     from ultrasodm.models.registry import load_model
-    from ultrasodm.training.data import load_split, scan_window
+    from ultrasodm.training.data import load_split
 
     model, record = load_model(model_path)
-    spec = record["spec"]
-    files = files.for_spec(spec)
+    files = files.for_spec(record["spec"])
     data = load_split(files)
     scans = {s.key: s for s in data.scans}
     if key not in scans:
@@ -102,14 +99,8 @@ def explain_frames(model_path, files, key: str, frames: Sequence[int], window: i
     for t in frames:
         if not 1 <= t < scan.n_frames:
             raise DataError(f"{files.cache}: scan {key} has no frame {t} with a local pose (1..{scan.n_frames - 1})")
-        T = min(window, scan.n_frames)
-        start = max(0, min(t - T + 1, scan.n_frames - T))  # trailing window ending at t
-        batch = torch.utils.data.default_collate([scan_window(scan, start, T, data.has)])
-        batch = {name: v for name, v in batch.items() if name not in ("local", "local_params")}
-        sal = pose_saliency(model, batch, t - start, steps=ig_steps)
-        heat = uncertainty_heatmap(model, batch, t - start, k=k, seed=seed)
-        out[int(t)] = {"frame": scan.read("frames", t, t + 1)[0], "saliency": smooth_map(sal["saliency"]),
-                       "heatmap": smooth_map(heat["heatmap"])}
+        ex = explain_frame(model, scan, data.has, t, window, ig_steps, k, seed)
+        out[int(t)] = {name: ex[name] for name in ("frame", "saliency", "heatmap")}
     return out
 
 
