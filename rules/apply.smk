@@ -1,4 +1,4 @@
-# Rules of the 'apply' stage (see docs/design.md, ultrasodm.apply): the best seed of each variant
+# Rules of the 'apply' stage (see docs/design.md, ultrasodm.submission.apply): the best seed of each variant
 # (validation metric) is applied to the RAW scans of the held-out split through the same code as
 # `ultrasodm predict`, exported in the TUS-REC submission form (`ultrasodm export`) and scored from
 # the exported arrays (`ultrasodm score`), so the pipeline and the command line share one path.

@@ -2,7 +2,7 @@
 # human in the loop) and figures (trajectories, ablation, training curves, safety loop), every one
 # wrapped in report() so that `snakemake --report reports/report.html` shows it with its caption.
 # The logic is in ultrasodm.reporting; the scripts only pass paths.
-from ultrasodm.errors import ConfigError
+from ultrasodm.core.errors import ConfigError
 
 REPORT_CFG = config["report"]
 REPORT_LABELS = REPORT_CFG["labels"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from ultrasodm.utils import set_threads
+from ultrasodm.core.utils import set_threads
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -59,7 +59,7 @@ def left_wedge(h, w):
 def ultrasodm_model(embedding_dim=8, seed=0, token_dropout=0.0):
     """The real 'ultrasodm' PoseNet of the default config (untrained; ``token_dropout`` set), with a
     random last layer so that MC-dropout passes differ (the trained head starts at zero)."""
-    from ultrasodm.config import load_config
+    from ultrasodm.core.config import load_config
     from ultrasodm.models import build_model
 
     cfg = load_config(overrides={"training": {"architecture": {"token_dropout": token_dropout}}})

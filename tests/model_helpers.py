@@ -1,5 +1,5 @@
 """Shared by the model / training / inference tests: the default config with the schema's defaults
-filled in (``ultrasodm.config``, as the workflow sees it), and tiny caches in the docs/design.md format."""
+filled in (``ultrasodm.core.config``, as the workflow sees it), and tiny caches in the docs/design.md format."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ultrasodm.config import load_config as _load_config
-from ultrasodm.geometry import chain_local, matrix_to_params, params_to_matrix
+from ultrasodm.core.config import load_config as _load_config
+from ultrasodm.core.geometry import chain_local, matrix_to_params, params_to_matrix
 
 
 def load_config(overrides: dict | None = None) -> dict:
     """config/config.yaml (+ overrides, merged recursively), validated, defaults filled: the config a
-    workflow run sees (ultrasodm.config)."""
+    workflow run sees (ultrasodm.core.config)."""
     return _load_config(overrides=overrides)
 
 

@@ -15,9 +15,9 @@ import h5py
 import numpy as np
 
 from tinydata import C_TUSREC, H, W, random_tforms, tiny_S
-from ultrasodm import geometry
-from ultrasodm.evaluation import evaluate_predictions
-from ultrasodm.preprocess import open_cache, write_cache
+from ultrasodm.core import geometry
+from ultrasodm.metrics.evaluation import evaluate_predictions
+from ultrasodm.data.preprocess import open_cache, write_cache
 
 SCAN = "LH_Par_L_DtP"
 

@@ -1,4 +1,4 @@
-"""Applying a trained model to new scans (ultrasodm.apply): the same inputs and numbers as the
+"""Applying a trained model to new scans (ultrasodm.submission.apply): the same inputs and numbers as the
 pipeline's predict_scans, both TUS-REC layouts, MC-dropout + gate, refusal of a wrong checkpoint,
 and the command line predict -> export -> score round trip."""
 
@@ -15,20 +15,22 @@ import torch
 from model_helpers import tiny_config
 from tinydata import H, W, make_tiny_dataset
 
-from ultrasodm import apply, geometry, io
+from ultrasodm.submission import apply
+from ultrasodm.core import geometry
+from ultrasodm.data import io
 from ultrasodm.cli import main as cli_main
-from ultrasodm.contrastive import ContrastiveConfig, FrameEncoder, embed_cache, save_encoder
-from ultrasodm.errors import ConfigError, DataError
-from ultrasodm.flow import precompute_flow
-from ultrasodm.grouping import group_file
-from ultrasodm.hitl.gate import Thresholds, gate_levels, save_thresholds
-from ultrasodm.inference import predict_scans
+from ultrasodm.priors.contrastive import ContrastiveConfig, FrameEncoder, embed_cache, save_encoder
+from ultrasodm.core.errors import ConfigError, DataError
+from ultrasodm.priors.flow import precompute_flow
+from ultrasodm.priors.grouping import group_file
+from ultrasodm.uncertainty.gate import Thresholds, gate_levels, save_thresholds
+from ultrasodm.predict.window import predict_scans
 from ultrasodm.metrics import tusrec_metrics
 from ultrasodm.models.registry import build_model, model_record
 from ultrasodm.models.variants import variant_spec
-from ultrasodm.preprocess import preprocess_split
+from ultrasodm.data.preprocess import preprocess_split
 from ultrasodm.training.data import SplitFiles
-from ultrasodm.validate import run_validation
+from ultrasodm.data.validate import run_validation
 
 MODEL_SIZE = (16, 24)  # model resolution (h, w); the tiny data are 24 x 32
 E = 3  # contrastive embedding size

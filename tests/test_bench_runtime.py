@@ -14,7 +14,7 @@ from ultrasodm.bench.runtime import (
     read_benchmark,
     runtime_totals,
 )
-from ultrasodm.errors import DataError
+from ultrasodm.core.errors import DataError
 
 HEADER = "s\th:m:s\tmax_rss\tmax_vms\tmax_uss\tmax_pss\tio_in\tio_out\tmean_load\tcpu_time\n"
 PATTERNS = {

@@ -1,9 +1,9 @@
-"""ultrasodm.config: the config outside Snakemake is the one the workflow validates."""
+"""ultrasodm.core.config: the config outside Snakemake is the one the workflow validates."""
 
 import pytest
 
-from ultrasodm.config import REPO, load_config, read_yaml_mapping
-from ultrasodm.errors import ConfigError
+from ultrasodm.core.config import REPO, load_config, read_yaml_mapping
+from ultrasodm.core.errors import ConfigError
 
 
 def test_defaults_are_filled_and_overlays_merge_recursively():

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from tiny_sweeps import write_sweep_cache
-from ultrasodm.contrastive import (
+from ultrasodm.priors.contrastive import (
     CacheFrames,
     ContrastiveConfig,
     FrameEncoder,
@@ -19,7 +19,7 @@ from ultrasodm.contrastive import (
     train_encoder,
     triplet_loss,
 )
-from ultrasodm.errors import ConfigError, DataError
+from ultrasodm.core.errors import ConfigError, DataError
 
 TINY = dict(embedding_dim=8, width=8, steps=40, batch_size=16, lr=3e-3, eval_every=20, eval_triplets=64)
 

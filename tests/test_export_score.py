@@ -1,4 +1,4 @@
-"""Export of the four TUS-REC DDFs and scoring from the exported arrays (ultrasodm.export, .score)."""
+"""Export of the four TUS-REC DDFs and scoring from the exported arrays (ultrasodm.submission.export, .score)."""
 
 from __future__ import annotations
 
@@ -8,12 +8,13 @@ import pytest
 
 from tinydata import H, W, make_tiny_dataset, tiny_S
 
-from ultrasodm import geometry, io
+from ultrasodm.core import geometry
+from ultrasodm.data import io
 from ultrasodm.cli import main as cli_main
-from ultrasodm.errors import DataError
-from ultrasodm.export import export_path, open_export, write_scan_ddfs
+from ultrasodm.core.errors import DataError
+from ultrasodm.submission.export import export_path, open_export, write_scan_ddfs
 from ultrasodm.metrics import tusrec_metrics
-from ultrasodm.score import SCORE_COLUMNS, score_dir, score_export
+from ultrasodm.submission.score import SCORE_COLUMNS, score_dir, score_export
 
 
 def _noisy_prediction(T_gt: np.ndarray, seed: int) -> np.ndarray:

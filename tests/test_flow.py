@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from tiny_sweeps import back_and_forth, speckle, write_sweep_cache
-from ultrasodm.errors import DataError
-from ultrasodm.flow import flow_estimator, precompute_flow, scan_flow
+from ultrasodm.core.errors import DataError
+from ultrasodm.priors.flow import flow_estimator, precompute_flow, scan_flow
 
 
 def _shifted_pair(dx, dy, h=64, w=80, seed=0):

@@ -1,10 +1,10 @@
-"""Known-answer and round-trip tests of ultrasodm.geometry."""
+"""Known-answer and round-trip tests of ultrasodm.core.geometry."""
 
 import numpy as np
 import pytest
 import torch
 
-from ultrasodm import geometry as g
+from ultrasodm.core import geometry as g
 from tinydata import C_TUSREC, random_tforms, tiny_S
 
 

@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from ultrasodm.bench.cuda_check import main, random_batch
-from ultrasodm.config import REPO, load_config
+from ultrasodm.core.config import REPO, load_config
 from ultrasodm.models import build_model
 from ultrasodm.training.trainer import windows_per_step
-from ultrasodm.utils import resolve_device
+from ultrasodm.core.utils import resolve_device
 
 PAPER = REPO / "config" / "tusrec2024.yaml"
 

@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 
 from tiny_sweeps import back_and_forth, translation_poses, write_sweep_cache
-from ultrasodm.contrastive import CacheFrames, ContrastiveConfig, embed_frames, train_encoder
-from ultrasodm.grouping import (
+from ultrasodm.priors.contrastive import CacheFrames, ContrastiveConfig, embed_frames, train_encoder
+from ultrasodm.priors.grouping import (
     BACKWARD,
     FORWARD,
     TRANSITION,

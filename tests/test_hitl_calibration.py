@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from ultrasodm.geometry import params_to_matrix
-from ultrasodm.hitl.calibration import (
+from ultrasodm.core.geometry import params_to_matrix
+from ultrasodm.uncertainty.calibration import (
     evaluate_thresholds, fit_thresholds, local_point_error, reliability_table, resolve_error_levels,
 )
-from ultrasodm.hitl.gate import Thresholds
+from ultrasodm.uncertainty.gate import Thresholds
 
 
 def test_local_point_error_is_corner_distance_in_mm():
@@ -96,7 +96,7 @@ def test_reliability_bins_are_equal_count_and_ordered():
 
 
 def test_quantile_rule_is_an_alert_budget():
-    from ultrasodm.hitl.calibration import calibrate
+    from ultrasodm.uncertainty.calibration import calibrate
 
     s = np.arange(1, 101, dtype=float)
     cfg = {"rule": "quantile", "sigma2_quantiles": [0.8, 0.95], "acceptable_error_mm": 1.0, "critical_error_mm": 2.0}

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from ultrasodm.errors import DataError
-from ultrasodm.hitl.gate import (
+from ultrasodm.core.errors import DataError
+from ultrasodm.uncertainty.gate import (
     CAUTION, CRITICAL, SAFE, Thresholds, gate_level, gate_levels, level_shares, load_thresholds, save_thresholds,
 )
 

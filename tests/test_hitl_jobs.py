@@ -9,12 +9,12 @@ import pandas as pd
 import pytest
 from hitl_testkit import left_wedge, speckle_scan
 
-from ultrasodm.flow import flow_estimator, scan_flow
-from ultrasodm.geometry import chain_local, global_to_local, params_to_matrix
+from ultrasodm.priors.flow import flow_estimator, scan_flow
+from ultrasodm.core.geometry import chain_local, global_to_local, params_to_matrix
 from ultrasodm.hitl import jobs
 from ultrasodm.hitl.frames import frame_table
-from ultrasodm.hitl.gate import load_thresholds
-from ultrasodm.preprocess import write_cache
+from ultrasodm.uncertainty.gate import load_thresholds
+from ultrasodm.data.preprocess import write_cache
 
 H, W, N = 48, 64, 40
 S = np.diag([0.9, 0.9, 1.0, 1.0])

@@ -6,9 +6,9 @@ import pytest
 import torch
 from model_helpers import tiny_config, write_tiny_split
 
-from ultrasodm.geometry import chain_local, params_to_matrix
-from ultrasodm.hitl.predict import mc_predict_split, read_uncertainty_predictions
-from ultrasodm.hitl.uncertainty import mc_dropout_predict
+from ultrasodm.core.geometry import chain_local, params_to_matrix
+from ultrasodm.predict.mc import mc_predict_split, read_uncertainty_predictions
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 from ultrasodm.models import build_model, model_record, variant_spec
 from ultrasodm.training.data import SplitFiles, load_split, scan_window
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from hitl_testkit import left_wedge, speckle_scan
 
-from ultrasodm.flow import flow_estimator, scan_flow
+from ultrasodm.priors.flow import flow_estimator, scan_flow
 from ultrasodm.hitl.diagnostics import relative_features
-from ultrasodm.hitl.gate import CAUTION, CRITICAL, SAFE
+from ultrasodm.uncertainty.gate import CAUTION, CRITICAL, SAFE
 from ultrasodm.hitl.prompts import (
     CONTACT, DEFAULT_RULES, NO_PROMPT, REACQUIRE, RESCAN_LEFT, RESCAN_RIGHT, SLOW_DOWN,
     choose_prompt, confusion_matrix, prompt_accuracy, scan_prompts,

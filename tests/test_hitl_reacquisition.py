@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ultrasodm.hitl.gate import CAUTION, CRITICAL, SAFE
+from ultrasodm.uncertainty.gate import CAUTION, CRITICAL, SAFE
 from ultrasodm.hitl.jobs import reacquisition_summary
 from ultrasodm.hitl.reacquisition import critical_frames, random_frames, replace_frames
 
@@ -49,14 +49,14 @@ def test_simulator_round_trip_and_contact_prompt(tmp_path):
     """(slow: builds a phantom, ~30 s) On a simulated scan with poor-contact events: re-rendering at
     the rebuilt true poses reproduces every event-free stored frame exactly and removes the events;
     the diagnostics give the stored contact-loss frames the contact prompt."""
-    from ultrasodm import io
-    from ultrasodm.flow import flow_estimator, scan_flow
+    from ultrasodm.data import io
+    from ultrasodm.priors.flow import flow_estimator, scan_flow
     from ultrasodm.hitl.diagnostics import relative_features
-    from ultrasodm.hitl.gate import CAUTION
+    from ultrasodm.uncertainty.gate import CAUTION
     from ultrasodm.hitl.prompts import CONTACT, DEFAULT_RULES, scan_prompts
     from ultrasodm.hitl.reacquisition import true_poses
-    from ultrasodm.preprocess import model_scaling, resize_frames
-    from ultrasodm.simulate import load_phantom, simulate_dataset
+    from ultrasodm.data.preprocess import model_scaling, resize_frames
+    from ultrasodm.simulate import load_phantom, render, simulate_dataset
 
     sim = {"seed": 5, "n_subjects": 1, "scans_per_subject": 1, "n_frames": 60, "image_size": [60, 80],
            "events": {"rapid_motion": 0.0, "poor_contact": 4.0, "gain": 0.0, "slip": 0.0}}
@@ -65,7 +65,7 @@ def test_simulator_round_trip_and_contact_prompt(tmp_path):
     scan = io.load_scan(ref)
     S, C = io.read_calib(io.calib_path(tmp_path))
     poses = true_poses(tmp_path, ref.subject, ref.scan, scan.tforms, C)
-    again = load_phantom(tmp_path, ref.subject).render(poses, scan.frames.shape[1:], S)
+    again = render(load_phantom(tmp_path, ref.subject), poses, scan.frames.shape[1:], S)
     contact = scan.events == 2
     assert contact.sum() >= 8
     assert np.array_equal(again[~contact], scan.frames[~contact])

@@ -7,7 +7,7 @@ import torch
 from hitl_testkit import TinyPoseNet
 
 from ultrasodm.hitl.saliency import integrated_gradients, pose_saliency, smooth_map, uncertainty_heatmap
-from ultrasodm.hitl.uncertainty import mc_dropout_samples, predictive_moments
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_samples, predictive_moments
 
 
 def _setup(dtype=torch.float32):

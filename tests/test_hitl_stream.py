@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from hitl_testkit import left_wedge, speckle_scan, ultrasodm_model
 
-from ultrasodm.geometry import params_to_matrix
-from ultrasodm.hitl.gate import Thresholds, gate_levels
+from ultrasodm.core.geometry import params_to_matrix
+from ultrasodm.uncertainty.gate import Thresholds, gate_levels
 from ultrasodm.hitl.prompts import CONTACT
 from ultrasodm.hitl.stream import HITLStream
 

@@ -5,7 +5,7 @@ import pytest
 import torch
 from hitl_testkit import TinyPoseNet, ultrasodm_model
 
-from ultrasodm.hitl.uncertainty import (
+from ultrasodm.uncertainty.mc_dropout import (
     mc_dropout_mode,
     mc_dropout_samples,
     predictive_moments,

@@ -3,7 +3,7 @@
 import torch
 from hitl_testkit import TinyPoseNet
 
-from ultrasodm.hitl.weighting import uncertainty_weights, weighted_frame_mean, weights_from_sigma2
+from ultrasodm.uncertainty.weighting import uncertainty_weights, weighted_frame_mean, weights_from_sigma2
 
 
 def test_weights_decrease_with_sigma2_and_average_one():

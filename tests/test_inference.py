@@ -8,9 +8,9 @@ import pandas as pd
 import pytest
 
 from model_helpers import tiny_config, write_tiny_split
-from ultrasodm.errors import DataError
-from ultrasodm.evaluation import evaluate_predictions, read_predictions
-from ultrasodm.inference import (
+from ultrasodm.core.errors import DataError
+from ultrasodm.metrics.evaluation import evaluate_predictions, read_predictions
+from ultrasodm.predict.window import (
     average_over_windows,
     params_to_global,
     predict_scan_params,
@@ -92,12 +92,12 @@ def test_missing_scan_is_a_data_error(tmp_path, split):
 
 
 def test_scoring_does_not_import_torch():
-    """The many evaluate_predictions jobs skip the ~2 s torch import: keep ultrasodm.evaluation
+    """The many evaluate_predictions jobs skip the ~2 s torch import: keep ultrasodm.metrics.evaluation
     (and what it imports when scoring and logging) free of torch."""
     import subprocess
     import sys
 
-    code = ("import sys; import ultrasodm.evaluation, ultrasodm.metrics, ultrasodm.preprocess, ultrasodm.tracking;"
+    code = ("import sys; import ultrasodm.metrics.evaluation, ultrasodm.metrics, ultrasodm.data.preprocess, ultrasodm.core.tracking;"
             "print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -1,11 +1,11 @@
-"""ultrasodm.io: calibration CSV, scan and landmark files, both folder layouts."""
+"""ultrasodm.data.io: calibration CSV, scan and landmark files, both folder layouts."""
 
 import h5py
 import numpy as np
 import pytest
 
-from ultrasodm import io
-from ultrasodm.errors import DataError
+from ultrasodm.data import io
+from ultrasodm.core.errors import DataError
 from tinydata import C_TUSREC, S_FULL, SCANS, make_tiny_dataset
 
 SPEC_CSV = """scaling_from_pixel_to_mm

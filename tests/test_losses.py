@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from ultrasodm.geometry import params_to_matrix_torch
+from ultrasodm.core.geometry import params_to_matrix_torch
 from ultrasodm.training.losses import (
     PoseLoss,
     correlation_loss,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from ultrasodm.errors import DataError
-from ultrasodm.geometry import chain_local, global_transforms, params_to_matrix
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.geometry import chain_local, global_transforms, params_to_matrix
 from ultrasodm.metrics import (
     TRAJECTORY_KEYS,
     ddf_chunks,
@@ -24,7 +24,7 @@ from ultrasodm.metrics import (
     write_per_scan_table,
     write_summary,
 )
-from ultrasodm.metrics.benchmark import run_benchmark, synthetic_scan
+from ultrasodm.bench.metrics import run_benchmark, synthetic_scan
 
 S = np.diag([0.25, 0.2, 1.0, 1.0])  # anisotropic on purpose: x and y must not be swapped
 SIZE = (30, 40)  # (H, W)
@@ -487,7 +487,7 @@ def test_run_benchmark_writes_measurements(tmp_path):
 
 
 def test_benchmark_cli_reports_bad_arguments_in_one_line(capsys, tmp_path):
-    from ultrasodm.metrics.benchmark import main
+    from ultrasodm.bench.metrics import main
 
     assert main(["--out", str(tmp_path / "b.json"), "--n-frames", "1"]) == 1
     err = capsys.readouterr().err.strip()

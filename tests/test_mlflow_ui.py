@@ -121,8 +121,8 @@ def _project_config(tmp: Path) -> dict:
 def filled_store(tmp_path_factory):
     """A store with train (Linear) and evaluate runs of two variants x two seeds, by the project's jobs."""
     from reporting_fakes import write_fake_runs
-    from ultrasodm.evaluation import evaluate_predictions_job
-    from ultrasodm.tracking import init_tracking
+    from ultrasodm.metrics.evaluation import evaluate_predictions_job
+    from ultrasodm.core.tracking import init_tracking
     from ultrasodm.training.jobs import train_model_job
 
     tmp = tmp_path_factory.mktemp("mlflow_ui")

@@ -12,7 +12,7 @@ def tracked(tmp_path_factory):
     cfg = tiny_config(epochs=2, steps_per_epoch=1)
     cfg["tracking"] = {"uri": f"sqlite:///{d}/mlflow.db", "artifact_root": str(d / "artifacts"),
                        "experiment": "test-models"}
-    from ultrasodm.tracking import init_tracking
+    from ultrasodm.core.tracking import init_tracking
 
     init_tracking(cfg["tracking"])
     return d, files, cfg
@@ -22,8 +22,8 @@ def tracked(tmp_path_factory):
 def test_training_and_evaluation_runs_are_logged(tracked):
     from mlflow import MlflowClient
 
-    from ultrasodm.evaluation import evaluate_predictions_job
-    from ultrasodm.inference import predict_scans
+    from ultrasodm.metrics.evaluation import evaluate_predictions_job
+    from ultrasodm.predict.window import predict_scans
     from ultrasodm.training.data import SplitFiles
     from ultrasodm.training.jobs import train_model_job
 

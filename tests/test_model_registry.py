@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from model_helpers import load_config, tiny_config
-from ultrasodm.errors import ConfigError
+from ultrasodm.core.errors import ConfigError
 from ultrasodm.models import build_model, enable_mc_dropout, load_model, model_record, variant_spec
 from ultrasodm.models.registry import ConstantMotion, PoseNet
 

@@ -4,11 +4,12 @@ import cv2
 import numpy as np
 import pytest
 
-from ultrasodm import geometry, io
-from ultrasodm.errors import DataError
-from ultrasodm.preprocess import (iter_cache_scans, model_scaling, open_cache, preprocess_split,
+from ultrasodm.core import geometry
+from ultrasodm.data import io
+from ultrasodm.core.errors import DataError
+from ultrasodm.data.preprocess import (iter_cache_scans, model_scaling, open_cache, preprocess_split,
                                   resize_frames, write_cache)
-from ultrasodm.split import run_split
+from ultrasodm.data.split import run_split
 from tinydata import C_TUSREC, make_tiny_dataset, tiny_S
 
 
@@ -38,8 +39,8 @@ def pipeline(tmp_path_factory):
     f, t = io.read_scan(root / "frames_transfs/003/RH_Per_C_PtD.h5")
     t[2, 3, 0] = 0.3  # a bad scan, skipped
     io.write_scan(root / "frames_transfs/003/RH_Per_C_PtD.h5", f, t)
-    from ultrasodm.validate import validate_dataset
-    from ultrasodm.utils import write_json
+    from ultrasodm.data.validate import validate_dataset
+    from ultrasodm.core.utils import write_json
 
     report = validate_dataset(root, min_frames=16, skip_bad=True)
     write_json(tmp / "report.json", report)

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from reporting_fakes import write_fake_runs
-from ultrasodm.errors import DataError
+from ultrasodm.core.errors import DataError
 from ultrasodm.reporting import collect, tables
 from ultrasodm.reporting.figures import ablation_figure, training_curves_figure
 from ultrasodm.reporting.tables import TABLE1, TABLE2, TUSREC_TABLE, Column, TableSpec
@@ -220,11 +220,11 @@ def test_trajectory_figure_draws_gt_green_and_prediction_red(runs):
 # --------------------------------------------------------------------------- human in the loop
 def _hitl_files(tmp_path, variant, seed, auroc_shift):
     """The HITL stage's per-run files, written by its own functions from known per-frame data."""
-    from ultrasodm.hitl.calibration import evaluate_thresholds
-    from ultrasodm.hitl.gate import Thresholds
+    from ultrasodm.uncertainty.calibration import evaluate_thresholds
+    from ultrasodm.uncertainty.gate import Thresholds
     from ultrasodm.hitl.jobs import reacquisition_summary
     from ultrasodm.hitl.prompts import confusion_matrix, prompt_accuracy
-    from ultrasodm.utils import write_json
+    from ultrasodm.core.utils import write_json
 
     rng = np.random.default_rng(seed)
     error = rng.gamma(2.0, 0.5, 400)
@@ -279,8 +279,8 @@ def test_safety_loop_on_a_real_tiny_model(tmp_path):
 
     from model_helpers import tiny_config, write_tiny_split
     from ultrasodm.hitl.frames import frame_table
-    from ultrasodm.hitl.gate import LEVEL_NAMES, Thresholds, gate_levels, save_thresholds
-    from ultrasodm.hitl.predict import mc_predict_split
+    from ultrasodm.uncertainty.gate import LEVEL_NAMES, Thresholds, gate_levels, save_thresholds
+    from ultrasodm.predict.mc import mc_predict_split
     from ultrasodm.models.registry import build_model, model_record
     from ultrasodm.models.variants import variant_spec
     from ultrasodm.reporting.safety_loop import choose_frames, choose_scan, plot_safety_loop

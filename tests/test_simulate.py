@@ -8,8 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from ultrasodm import geometry, io
-from ultrasodm.errors import DataError
+from ultrasodm.core import geometry
+from ultrasodm.data import io
+from ultrasodm.core.errors import DataError
 from ultrasodm.simulate import (
     C_TUSREC, EVENT_CODES, LABELS, PROTOCOL_ORDER, FrameEffects, Protocol, SimConfig, load_phantom, make_phantom,
     protocols_for_subject, render, scaled_S, simulate_dataset, simulate_scan, simulate_sweep,
@@ -18,7 +19,7 @@ from ultrasodm.simulate.dataset import scan_sweep
 from ultrasodm.simulate.events import event_labels
 from ultrasodm.simulate.probe import fan_geometry
 from ultrasodm.simulate.trajectory import probe_poses
-from ultrasodm.validate import validate_dataset
+from ultrasodm.data.validate import validate_dataset
 
 TINY = {"n_subjects": 2, "scans_per_subject": 2, "n_frames": 24, "image_size": [48, 64], "landmarks_per_scan": 5}
 SIZE = (48, 64)
@@ -263,7 +264,7 @@ def test_render_at_stored_pose_reproduces_event_free_frames(exact_root):
     S, C = io.read_calib(io.calib_path(exact_root))
     for ref in io.list_scans(exact_root):
         scan = io.load_scan(ref)
-        again = load_phantom(exact_root, ref.subject).render(scan.tforms @ C, scan.frames.shape[1:], S)
+        again = render(load_phantom(exact_root, ref.subject), scan.tforms @ C, scan.frames.shape[1:], S)
         quiet = scan.events == 0
         assert quiet.sum() >= 10
         diff = np.abs(again[quiet].astype(int) - scan.frames[quiet].astype(int))

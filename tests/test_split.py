@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from ultrasodm.errors import ConfigError
-from ultrasodm.split import make_folds, run_split, split_subjects
+from ultrasodm.core.errors import ConfigError
+from ultrasodm.data.split import make_folds, run_split, split_subjects
 
 TUSREC_SUBJECTS = [f"{i:03d}" for i in range(50)]
 

@@ -7,14 +7,14 @@ import pytest
 import torch
 
 from model_helpers import tiny_config
-from ultrasodm.errors import DataError
-from ultrasodm.geometry import chain_local, params_to_matrix
-from ultrasodm.hitl.gate import Thresholds, gate_levels
-from ultrasodm.hitl.uncertainty import mc_dropout_predict
-from ultrasodm.inference import average_over_windows, iter_window_batches, predict_scan_params
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.geometry import chain_local, params_to_matrix
+from ultrasodm.uncertainty.gate import Thresholds, gate_levels
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
+from ultrasodm.predict.window import average_over_windows, iter_window_batches, predict_scan_params
 from ultrasodm.models import build_model
 from ultrasodm.models.variants import needs_flow, needs_priors, variant_spec
-from ultrasodm.streaming import StreamingPredictor, stream_scan
+from ultrasodm.predict.streaming import StreamingPredictor, stream_scan
 from ultrasodm.training.data import Scan
 
 E = 5  # contrastive embedding size

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from ultrasodm.tracking import flatten_config, git_commit, init_tracking, tracked_run
+from ultrasodm.core.tracking import flatten_config, git_commit, init_tracking, tracked_run
 
 
 def _tracking_cfg(tmp_path):
@@ -44,7 +44,7 @@ def test_init_creates_experiment_with_artifacts_under_root(initialised):
 
 WRITER = """
 import json, sys
-from ultrasodm.tracking import tracked_run
+from ultrasodm.core.tracking import tracked_run
 cfg = json.loads(sys.argv[1]); name = sys.argv[2]; seed = int(sys.argv[3])
 with tracked_run(cfg["tracking"], run_name=name, rule="unit_rule", variant="v1", seed=seed,
                  dataset="tiny", config=cfg, params={"extra": {"k": 1}}) as run:

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from model_helpers import tiny_config, write_tiny_split
-from ultrasodm.errors import DataError
+from ultrasodm.core.errors import DataError
 from ultrasodm.models import load_model
 from ultrasodm.training.data import SplitFiles, WindowDataset, epoch_order, load_split
 from ultrasodm.training.trainer import cosine_factor, curriculum_window, train_variant, windows_per_step
@@ -78,7 +78,7 @@ def test_windows_carry_consistent_fields(splits):
 
 
 def test_split_files_keep_what_the_variant_reads_and_refuse_what_it_lacks(splits):
-    from ultrasodm.errors import ConfigError
+    from ultrasodm.core.errors import ConfigError
     from ultrasodm.models.variants import variant_spec
 
     cfg = tiny_config()
@@ -165,7 +165,7 @@ sys.path.insert(0, {tests!r})
 from model_helpers import tiny_config
 from ultrasodm.training.data import SplitFiles
 from ultrasodm.training.trainer import train_variant
-from ultrasodm.utils import set_threads
+from ultrasodm.core.utils import set_threads
 set_threads(1)
 cfg = tiny_config(epochs=4, steps_per_epoch=3)
 tr, va = {files!r}

@@ -9,9 +9,9 @@ import h5py
 import numpy as np
 import pytest
 
-from ultrasodm import io
-from ultrasodm.errors import DataError
-from ultrasodm.validate import run_validation, validate_dataset
+from ultrasodm.data import io
+from ultrasodm.core.errors import DataError
+from ultrasodm.data.validate import run_validation, validate_dataset
 from tinydata import C_TUSREC, make_tiny_dataset, tiny_S
 
 SCAN = "frames_transfs/001/LH_Par_L_DtP.h5"

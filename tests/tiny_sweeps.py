@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ultrasodm.preprocess import write_cache
+from ultrasodm.data.preprocess import write_cache
 
 
 def speckle(h: int, w: int, rng: np.random.Generator, blur: float = 1.5) -> np.ndarray:

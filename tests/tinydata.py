@@ -1,4 +1,4 @@
-"""A tiny TUS-REC dataset written with ultrasodm.io, for the data-layer tests (not a simulator:
+"""A tiny TUS-REC dataset written with ultrasodm.data.io, for the data-layer tests (not a simulator:
 random frames and a smooth random probe path are enough to exercise I/O, labels and checks)."""
 
 from __future__ import annotations
@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ultrasodm import geometry, io
+from ultrasodm.core import geometry
+from ultrasodm.data import io
 
 # Public TUS-REC calibration (docs tusrec_format.md), S rescaled below for the tiny frames.
 S_FULL = np.diag([0.229389190673828, 0.220979690551758, 1.0, 1.0])

@@ -11,14 +11,14 @@ import argparse
 import importlib
 import sys
 
-from .errors import ConfigError, DataError
+from ultrasodm.core.errors import ConfigError, DataError
 
 # name -> (module, one-line help); the module provides add_arguments(parser) and main(args) -> int
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "validate": ("ultrasodm.validate", "check every file of a TUS-REC dataset root"),
-    "predict": ("ultrasodm.apply", "apply a trained checkpoint to the scans of a TUS-REC dataset root"),
-    "export": ("ultrasodm.export", "write predictions as TUS-REC submission DDFs (GP, GL, LP, LL)"),
-    "score": ("ultrasodm.score", "TUS-REC metrics and scores of exported DDFs against a dataset root"),
+    "validate": ("ultrasodm.data.validate", "check every file of a TUS-REC dataset root"),
+    "predict": ("ultrasodm.submission.apply", "apply a trained checkpoint to the scans of a TUS-REC dataset root"),
+    "export": ("ultrasodm.submission.export", "write predictions as TUS-REC submission DDFs (GP, GL, LP, LL)"),
+    "score": ("ultrasodm.submission.score", "TUS-REC metrics and scores of exported DDFs against a dataset root"),
 }
 
 

@@ -413,7 +413,7 @@ properties:
     type: object
     additionalProperties: false
     default: {}
-    description: apply the best checkpoint of each variant to the held-out split, export TUS-REC DDFs, score them (ultrasodm.apply)
+    description: apply the best checkpoint of each variant to the held-out split, export TUS-REC DDFs, score them (ultrasodm.submission.apply)
     properties:
       split: {type: string, enum: [train, val, test], default: test, description: split whose raw scans are predicted}
       select_metric: {type: string, default: final_score, description: "validation metric that picks the seed (names ending in 'score': highest wins; others: lowest)"}

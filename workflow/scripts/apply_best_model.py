@@ -4,8 +4,8 @@ from pathlib import Path
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.apply import PREDICTIONS_FILE, SUMMARY_FILE, apply_best_model
-from ultrasodm.errors import ConfigError, DataError
+from ultrasodm.submission.apply import PREDICTIONS_FILE, SUMMARY_FILE, apply_best_model
+from ultrasodm.core.errors import ConfigError, DataError
 
 inp, out = snakemake.input, snakemake.output
 out_dir = Path(out.predictions).parent

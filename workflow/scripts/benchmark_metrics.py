@@ -3,7 +3,7 @@
 
 import sys
 
-from ultrasodm.metrics.benchmark import main, run_benchmark
+from ultrasodm.bench.metrics import main, run_benchmark
 
 if "snakemake" in globals():
     sys.stderr = open(snakemake.log[0], "w")  # noqa: F821 - injected by Snakemake

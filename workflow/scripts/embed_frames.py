@@ -3,8 +3,8 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.contrastive import embed_cache
-from ultrasodm.errors import ConfigError, DataError
+from ultrasodm.priors.contrastive import embed_cache
+from ultrasodm.core.errors import ConfigError, DataError
 
 try:
     summary = embed_cache(snakemake.input.encoder, snakemake.input.cache, snakemake.output.embeddings,

@@ -3,8 +3,8 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import DataError
-from ultrasodm.evaluation import evaluate_predictions_job
+from ultrasodm.core.errors import DataError
+from ultrasodm.metrics.evaluation import evaluate_predictions_job
 
 w = snakemake.wildcards
 try:

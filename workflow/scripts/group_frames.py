@@ -3,8 +3,8 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import DataError
-from ultrasodm.grouping import group_file
+from ultrasodm.core.errors import DataError
+from ultrasodm.priors.grouping import group_file
 
 try:
     group_file(snakemake.input.embeddings, snakemake.output.groups,

@@ -3,7 +3,7 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.tracking import init_tracking
+from ultrasodm.core.tracking import init_tracking
 
 marker = init_tracking(snakemake.params.tracking, snakemake.output.marker)
 print(f"init_tracking: {marker}", file=sys.stderr)

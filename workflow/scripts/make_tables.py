@@ -3,7 +3,7 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import ConfigError, DataError
+from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.reporting.collect import run_paths
 from ultrasodm.reporting.jobs import make_metric_tables, table_outputs
 from ultrasodm.reporting.tables import METRIC_TABLES

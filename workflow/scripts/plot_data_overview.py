@@ -3,7 +3,7 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import DataError
+from ultrasodm.core.errors import DataError
 from ultrasodm.simulate.overview import plot_data_overview
 
 try:

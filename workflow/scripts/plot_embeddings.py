@@ -3,8 +3,8 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import DataError
-from ultrasodm.grouping import plot_embeddings
+from ultrasodm.core.errors import DataError
+from ultrasodm.priors.grouping import plot_embeddings
 
 try:
     key = plot_embeddings(snakemake.input.cache, snakemake.input.embeddings, snakemake.input.groups,

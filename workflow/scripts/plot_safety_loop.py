@@ -3,10 +3,10 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import ConfigError, DataError
+from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.reporting.jobs import plot_safety_loop
 from ultrasodm.training.data import SplitFiles
-from ultrasodm.utils import set_threads
+from ultrasodm.core.utils import set_threads
 
 inp, p = snakemake.input, snakemake.params
 set_threads(snakemake.threads)

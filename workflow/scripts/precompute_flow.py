@@ -3,9 +3,9 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import DataError
-from ultrasodm.flow import precompute_flow
-from ultrasodm.utils import set_threads
+from ultrasodm.core.errors import DataError
+from ultrasodm.priors.flow import precompute_flow
+from ultrasodm.core.utils import set_threads
 
 set_threads(snakemake.threads)
 try:

@@ -3,8 +3,8 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import DataError
-from ultrasodm.inference import predict_scans
+from ultrasodm.core.errors import DataError
+from ultrasodm.predict.window import predict_scans
 from ultrasodm.training.data import SplitFiles
 
 split = snakemake.wildcards.split

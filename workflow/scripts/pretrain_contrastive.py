@@ -3,8 +3,8 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.contrastive import pretrain_contrastive
-from ultrasodm.errors import ConfigError, DataError
+from ultrasodm.priors.contrastive import pretrain_contrastive
+from ultrasodm.core.errors import ConfigError, DataError
 
 try:
     pretrain_contrastive(

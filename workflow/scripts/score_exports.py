@@ -3,8 +3,8 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.apply import score_apply_job
-from ultrasodm.errors import DataError
+from ultrasodm.submission.apply import score_apply_job
+from ultrasodm.core.errors import DataError
 
 inp, out, w = snakemake.input, snakemake.output, snakemake.wildcards
 try:

@@ -3,8 +3,8 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import DataError
-from ultrasodm.grouping import score_motion_phases
+from ultrasodm.core.errors import DataError
+from ultrasodm.priors.grouping import score_motion_phases
 
 try:
     score_motion_phases(

@@ -3,9 +3,9 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.apply import select_best_seed
-from ultrasodm.errors import DataError
-from ultrasodm.utils import write_json
+from ultrasodm.submission.apply import select_best_seed
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import write_json
 
 try:
     best = select_best_seed(dict(zip(snakemake.params.seeds, snakemake.input.summaries)), snakemake.params.metric)

@@ -4,8 +4,8 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import ConfigError
-from ultrasodm.split import run_split
+from ultrasodm.core.errors import ConfigError
+from ultrasodm.data.split import run_split
 
 try:
     with open(snakemake.input.report) as f:

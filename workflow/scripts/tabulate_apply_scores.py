@@ -3,6 +3,6 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.apply import tabulate_scores
+from ultrasodm.submission.apply import tabulate_scores
 
 tabulate_scores(dict(zip(snakemake.params.variants, snakemake.input.summaries)), snakemake.output.table)

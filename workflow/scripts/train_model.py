@@ -3,7 +3,7 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import ConfigError, DataError
+from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.training.jobs import train_model_job
 
 inputs = {k: v for k, v in snakemake.input.items() if k != "tracking"}

@@ -3,8 +3,8 @@ import sys
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.errors import DataError
-from ultrasodm.validate import run_validation
+from ultrasodm.core.errors import DataError
+from ultrasodm.data.validate import run_validation
 
 try:
     run_validation(snakemake.input.root, snakemake.output.report,

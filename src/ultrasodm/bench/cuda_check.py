@@ -22,16 +22,16 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from ..config import REPO, load_config
-from ..errors import ConfigError, DataError
-from ..utils import seed_everything, set_threads, write_json
+from ultrasodm.core.config import REPO, load_config
+from ultrasodm.core.errors import ConfigError, DataError
+from ultrasodm.core.utils import seed_everything, set_threads, write_json
 
 
 
 def random_batch(B: int, T: int, image_size, embedding_dim: int | None, device, seed: int = 0) -> dict:
     """A training batch of the model contract with random content: frames (B, T, h, w) in [0, 1],
     flow (B, T-1, 2, h, w), embedding (B, T, E), group (B, T), targets local / local_params."""
-    from ..geometry import params_to_matrix_torch
+    from ultrasodm.core.geometry import params_to_matrix_torch
 
     g = torch.Generator().manual_seed(seed)
     h, w = image_size
@@ -58,9 +58,9 @@ def training_steps(cfg: Mapping[str, Any], variant: str, device, steps: int, bat
     """``steps`` optimiser steps of the trainer's step (AdamW, bfloat16 autocast on CUDA when
     ``training.mixed_precision``, the encoder recomputed in backward when ``checkpointing``, global
     gradient clipping); seconds per step after the first, peak CUDA memory, losses."""
-    from ..models.registry import build_from_spec
-    from ..models.variants import needs_priors, variant_spec
-    from ..training.losses import PoseLoss, lever_arm_mm, loss_points_mm
+    from ultrasodm.models.registry import build_from_spec
+    from ultrasodm.models.variants import needs_priors, variant_spec
+    from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
 
     tc = cfg["training"]
     spec = variant_spec(cfg, variant)
@@ -111,9 +111,9 @@ def training_steps(cfg: Mapping[str, Any], variant: str, device, steps: int, bat
 def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int, window: int, seed: int = 0) -> dict:
     """Stream ``n_frames`` random frames through the full model with K MC passes; the same frames
     with the window re-run per frame; fps, latency percentiles and the largest difference."""
-    from ..bench.streaming import latency_summary
-    from ..hitl.uncertainty import mc_dropout_predict
-    from ..streaming import StreamingPredictor
+    from ultrasodm.bench.streaming import latency_summary
+    from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
+    from ultrasodm.predict.streaming import StreamingPredictor
 
     model.eval()
     model.gradient_checkpointing = False
@@ -170,7 +170,7 @@ def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int
 def run_cuda_check(configfile, device_name: str = "auto", variant: str = "ultrasodm", steps: int = 5,
                    batch_size: int | None = None, window: int | None = None, stream_frames: int = 64,
                    k: int | None = None, threads: int = 2, seed: int = 0) -> dict:
-    from ..utils import resolve_device
+    from ultrasodm.core.utils import resolve_device
 
     set_threads(threads)
     cfg = load_config(configfile)
@@ -189,7 +189,7 @@ def run_cuda_check(configfile, device_name: str = "auto", variant: str = "ultras
         "cuda": torch.version.cuda,
         "bf16_supported": bool(torch.cuda.is_bf16_supported()) if device.type == "cuda" else None,
     }
-    from ..models.mamba import selective_scan_backend
+    from ultrasodm.models.mamba import selective_scan_backend
 
     info["selective_scan_backend"] = selective_scan_backend(torch.zeros(1, device=device))
     print(f"cuda check on {info['device_name']}: {variant}, B={B}, T={T}, {steps} steps", file=sys.stderr)

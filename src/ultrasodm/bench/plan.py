@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any, Iterable, Mapping
 
-from ..models.variants import needs_flow, needs_priors, variant_spec
+from ultrasodm.models.variants import needs_flow, needs_priors, variant_spec
 
 LENGTHS = [64, 128, 256, 512, 1024, 2048, 4096]
 

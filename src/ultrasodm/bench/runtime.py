@@ -27,9 +27,9 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from ..errors import DataError
-from ..reporting.figures import save_figure
-from ..utils import atomic_path, write_json
+from ultrasodm.core.errors import DataError
+from ultrasodm.reporting.figures import save_figure
+from ultrasodm.core.utils import atomic_path, write_json
 
 BUDGET_S = 30 * 60  # the default reproduction's budget on a 2-core machine
 

@@ -8,7 +8,7 @@ Three ways to run a sequence of L frame tokens (batch 1, (1, L, D)):
 - ``mamba`` / ``step``: the recurrent form, one frame at a time with a constant-size state (O(1)
   per frame: what a stream carrying Mamba's state over the whole scan would run; the project's
   streaming predictor re-runs its T-frame window instead, because the trained model restarts its
-  Mamba at every window - see ``ultrasodm.streaming``); its time is for all L frames;
+  Mamba at every window - see ``ultrasodm.predict.streaming``); its time is for all L frames;
 - ``transformer`` / ``forward`` and ``forward_backward``: ``torch.nn.TransformerEncoder`` (pre-norm,
   ``d_model`` = Mamba's width, ``n_layers`` = Mamba's depth, feed-forward = ``expand_factor`` x width).
   Attention runs through ``scaled_dot_product_attention`` in both modes (memory ~ L, time ~ L^2):
@@ -32,9 +32,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..reporting.figures import save_figure
-from ..utils import atomic_path, seed_everything, write_json
-from .measure import peak_memory_bytes, time_call
+from ultrasodm.reporting.figures import save_figure
+from ultrasodm.core.utils import atomic_path, seed_everything, write_json
+from ultrasodm.bench.measure import peak_memory_bytes, time_call
 
 MODES = ("forward", "forward_backward", "step")
 
@@ -343,7 +343,7 @@ def benchmark_sequence_scaling(settings: ScalingSettings, json_path, csv_path, p
     """The whole benchmark, as the rule runs it: measure, write JSON + CSV, draw the figure."""
     import sys
 
-    from ..utils import set_threads
+    from ultrasodm.core.utils import set_threads
 
     set_threads(threads)
     result = run_scaling(settings, log=lambda line: print(line, file=sys.stderr, flush=True))

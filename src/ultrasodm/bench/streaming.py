@@ -1,5 +1,5 @@
 """Streaming benchmark: frames per second and per-frame latency of the full model with K MC-dropout
-passes, streamed one frame at a time (``ultrasodm.streaming``) against re-running the network on
+passes, streamed one frame at a time (``ultrasodm.predict.streaming``) against re-running the network on
 the trailing window for every new frame, in one run, against the acquisition rate (20 fps; goal:
 2x real time = 40 fps).
 
@@ -28,10 +28,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from ..errors import DataError
-from ..reporting.figures import save_figure
-from ..utils import atomic_path, set_threads, write_json
-from .scaling import machine_info
+from ultrasodm.core.errors import DataError
+from ultrasodm.reporting.figures import save_figure
+from ultrasodm.core.utils import atomic_path, set_threads, write_json
+from ultrasodm.bench.scaling import machine_info
 
 
 @dataclass(frozen=True)
@@ -87,7 +87,7 @@ def _scan_arrays(data, max_frames: int) -> tuple[str, dict]:
 
 def _window_batch(arrays, has, t: int, T: int) -> dict:
     """The trailing window of frame t (frames max(0, t-T+1) .. t) as a batch of one."""
-    from ..training.data import Scan, scan_window
+    from ultrasodm.training.data import Scan, scan_window
 
     s = max(0, t - T + 1)
     item = scan_window(Scan("bench", len(arrays["frames"]), arrays), s, t + 1 - s, has)
@@ -96,7 +96,7 @@ def _window_batch(arrays, has, t: int, T: int) -> dict:
 
 def _rerun_window(model, batch, settings) -> torch.Tensor:
     """What a non-streaming system does per new frame: the network on the whole trailing window."""
-    from ..hitl.uncertainty import mc_dropout_predict
+    from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 
     if settings.k > 0:
         return mc_dropout_predict(model, batch, settings.k, settings.seed, settings.passes_per_call)[0]
@@ -107,7 +107,7 @@ def _rerun_window(model, batch, settings) -> torch.Tensor:
 def _new_frame_inputs(frames, t: int, flow_fn, encoder) -> None:
     """What a live system computes for frame t before the model: the flow of the new pair and the
     embedding of the new frame."""
-    from ..contrastive import embed_frames
+    from ultrasodm.priors.contrastive import embed_frames
 
     if flow_fn is not None:
         flow_fn(frames[t - 1], frames[t])
@@ -145,11 +145,11 @@ def run_streaming_benchmark(model_path, split_files, settings: StreamingSettings
                             encoder_path=None, log=print) -> dict:
     """Stream one test scan and re-run its windows; returns the JSON-ready result (with a
     ``per_frame`` table)."""
-    from ..hitl.gate import load_thresholds
-    from ..models.registry import load_model
-    from ..models.variants import needs_flow, needs_priors
-    from ..streaming import StreamingPredictor
-    from ..training.data import SplitFiles, load_split
+    from ultrasodm.uncertainty.gate import load_thresholds
+    from ultrasodm.models.registry import load_model
+    from ultrasodm.models.variants import needs_flow, needs_priors
+    from ultrasodm.predict.streaming import StreamingPredictor
+    from ultrasodm.training.data import SplitFiles, load_split
 
     model, record = load_model(model_path)
     spec = record["spec"]
@@ -167,12 +167,12 @@ def run_streaming_benchmark(model_path, split_files, settings: StreamingSettings
 
     flow_fn = encoder = None
     if has["flow"]:
-        from ..flow import flow_estimator
+        from ultrasodm.priors.flow import flow_estimator
 
         fc = dict(settings.flow or {})
         flow_fn = flow_estimator(fc.get("method", "dis"), fc.get("dis_preset", "medium"), fc.get("dis_finest_scale", 0))
     if has["embedding"] and encoder_path is not None:
-        from ..contrastive import load_encoder
+        from ultrasodm.priors.contrastive import load_encoder
 
         encoder, _ = load_encoder(encoder_path)
 

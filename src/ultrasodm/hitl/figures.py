@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ultrasodm.utils import atomic_path  # noqa: E402
+from ultrasodm.core.utils import atomic_path  # noqa: E402
 
 LEVEL_COLOURS = {"safe": "#2ca02c", "caution": "#ff7f0e", "critical": "#d62728"}
 

@@ -14,11 +14,11 @@ import h5py
 import numpy as np
 import pandas as pd
 
-from ultrasodm.errors import DataError
-from ultrasodm.geometry import global_to_local
-from ultrasodm.hitl.calibration import local_point_error
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.geometry import global_to_local
+from ultrasodm.uncertainty.calibration import local_point_error
 from ultrasodm.hitl.diagnostics import relative_features
-from ultrasodm.hitl.predict import read_uncertainty_predictions
+from ultrasodm.predict.mc import read_uncertainty_predictions
 
 
 def _flow_of(f: h5py.File | None, path, key: str, n_frames: int) -> np.ndarray | None:
@@ -34,7 +34,7 @@ def _flow_of(f: h5py.File | None, path, key: str, n_frames: int) -> np.ndarray |
 
 def frame_table(pred_path, cache_path, flow_path=None, history: int = 30) -> pd.DataFrame:
     """Rows for every frame t >= 1 of the split (see the module docstring)."""
-    from ultrasodm.preprocess import open_cache
+    from ultrasodm.data.preprocess import open_cache
 
     preds = read_uncertainty_predictions(pred_path)
     rows = []

@@ -11,7 +11,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
-from ultrasodm.utils import atomic_path, set_threads, write_json
+from ultrasodm.core.utils import atomic_path, set_threads, write_json
 
 
 def _write_csv(df: pd.DataFrame, path) -> None:
@@ -23,7 +23,7 @@ def _track(cfg: Mapping[str, Any], rule: str, variant: str | None, seed: int | N
     """An MLflow run of this job (a do-nothing tracker when the config has no tracking section)."""
     import contextlib
 
-    from ultrasodm.tracking import RunTracker, tracked_run
+    from ultrasodm.core.tracking import RunTracker, tracked_run
 
     if not cfg.get("tracking"):
         return contextlib.nullcontext(RunTracker())
@@ -35,7 +35,7 @@ def _track(cfg: Mapping[str, Any], rule: str, variant: str | None, seed: int | N
 # --------------------------------------------------------------------------- predict_uncertainty
 def predict_uncertainty_job(cfg: Mapping[str, Any], model_path, files, out_path, split: str, threads: int = 1) -> dict:
     """Rule ``predict_uncertainty``: MC-dropout sliding-window prediction of one split."""
-    from ultrasodm.hitl.predict import mc_predict_split
+    from ultrasodm.predict.mc import mc_predict_split
 
     unc, predict = cfg["uncertainty"], cfg["training"]["predict"]
     return mc_predict_split(
@@ -51,10 +51,10 @@ def calibrate_uncertainty_job(
     thresholds_out, report_out, frames_out, threads: int = 1,
 ) -> dict:
     """Rule ``calibrate_uncertainty``: tau1, tau2 on the validation split, their evaluation on the
-    test split (``ultrasodm.hitl.calibration``); per-frame test table with each frame's level."""
-    from ultrasodm.hitl.calibration import calibrate, evaluate_thresholds
+    test split (``ultrasodm.uncertainty.calibration``); per-frame test table with each frame's level."""
+    from ultrasodm.uncertainty.calibration import calibrate, evaluate_thresholds
     from ultrasodm.hitl.frames import frame_table
-    from ultrasodm.hitl.gate import LEVEL_NAMES, gate_levels, level_shares, save_thresholds
+    from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, level_shares, save_thresholds
 
     set_threads(threads)
     cal = cfg["uncertainty"]["calibration"]
@@ -121,9 +121,9 @@ def evaluate_prompts_job(
     """Rule ``evaluate_prompts``: prompts of every test frame (``ultrasodm.hitl.prompts``) against
     the injected events, gated (prompts only at caution / critical, as the paper) and ungated (the
     diagnostic rules on every frame, to separate the rules from the gate)."""
-    from ultrasodm.errors import DataError
+    from ultrasodm.core.errors import DataError
     from ultrasodm.hitl.frames import frame_table
-    from ultrasodm.hitl.gate import LEVEL_NAMES, gate_levels, load_thresholds
+    from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, load_thresholds
     from ultrasodm.hitl.prompts import NO_PROMPT, confusion_matrix, prompt_accuracy, scan_prompts
 
     set_threads(threads)
@@ -226,7 +226,7 @@ def explain_saliency_job(
 ) -> list[dict]:
     """Rule ``explain_saliency``: pose saliency and uncertainty heatmap of example caution /
     critical test frames (``ultrasodm.hitl.saliency``), as one figure."""
-    from ultrasodm.errors import DataError
+    from ultrasodm.core.errors import DataError
     from ultrasodm.hitl.figures import save_figure, saliency_figure
     from ultrasodm.hitl.prompts import EVENT_NAMES
     from ultrasodm.hitl.saliency import explain_frame
@@ -269,12 +269,12 @@ def reacquire_job(
     (``ultrasodm.hitl.reacquisition``); per scan and condition FD, DE and the re-rendered frames."""
     import zlib
 
-    from ultrasodm import io
-    from ultrasodm.apply import ScanPredictor, select_refs, settings_from_config
+    from ultrasodm.data import io
+    from ultrasodm.submission.apply import ScanPredictor, select_refs, settings_from_config
     from ultrasodm.hitl.reacquisition import CONDITIONS, critical_frames, random_frames, replace_frames, true_poses
     from ultrasodm.metrics import trajectory_metrics
-    from ultrasodm.preprocess import open_cache
-    from ultrasodm.simulate import load_phantom
+    from ultrasodm.data.preprocess import open_cache
+    from ultrasodm.simulate import load_phantom, render
 
     set_threads(threads)
     root = cfg["data"]["root"]
@@ -305,7 +305,7 @@ def reacquire_job(
             if not len(idx):  # nothing re-rendered: the scan is the one already estimated
                 pred = before
             else:
-                clean = phantom.render(poses[idx], frames.shape[1:], S) if len(idx) else frames[:0]
+                clean = render(phantom, poses[idx], frames.shape[1:], S) if len(idx) else frames[:0]
                 pred = predictor.predict(replace_frames(frames, idx, clean), key=ref.key)
             m = trajectory_metrics(gts[ref.key], pred.global_pred, S_orig, orig_size)
             rows.append({

@@ -34,7 +34,7 @@ from typing import Mapping
 import numpy as np
 
 from ultrasodm.hitl.diagnostics import RELATIVE_FEATURES
-from ultrasodm.hitl.gate import SAFE
+from ultrasodm.uncertainty.gate import SAFE
 
 CONTACT = "Increase contact pressure"
 SLOW_DOWN = "Slow down probe"

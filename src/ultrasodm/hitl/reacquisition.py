@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ultrasodm.errors import DataError
-from ultrasodm.hitl.gate import CRITICAL
+from ultrasodm.core.errors import DataError
+from ultrasodm.uncertainty.gate import CRITICAL
 
 CONDITIONS = ("before", "reacquired", "random_control", "all_events_removed")
 

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ultrasodm.hitl.uncertainty import mc_dropout_samples, predictive_moments
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_samples, predictive_moments
 
 TEMPORAL_MODULE = "dual_mamba"
 

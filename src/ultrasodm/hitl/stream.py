@@ -1,12 +1,12 @@
 """The HITL safety loop per incoming frame: frames in, (pose, sigma^2, level, prompt) out.
 
-Built on the project's streaming predictor (``ultrasodm.streaming.StreamingPredictor``: cached
+Built on the project's streaming predictor (``ultrasodm.predict.streaming.StreamingPredictor``: cached
 per-pair features, the trailing window re-run per frame, K MC-dropout passes of the regressor),
 to which this adds what the paper's loop adds after the uncertainty: the three-level gate
 (``gate``), the frame's image / flow diagnostics against a causal baseline (``diagnostics``) and
 the operator prompt (``prompts``). Everything is causal: frame t's output uses frames 0..t only.
 
-The optical flow from the previous frame is computed here (``ultrasodm.flow``, rounded to float16
+The optical flow from the previous frame is computed here (``ultrasodm.priors.flow``, rounded to float16
 as the pipeline stores it) unless the caller passes it; it feeds both the model (flow variants)
 and the diagnostics. Variants with contrastive priors also need each frame's embedding and DBSCAN
 group from the caller (``StreamingPredictor.push``).
@@ -21,7 +21,7 @@ import numpy as np
 from torch import nn
 
 from ultrasodm.hitl.diagnostics import CausalBaseline, frame_features
-from ultrasodm.hitl.gate import LEVEL_NAMES, SAFE, Thresholds
+from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds
 from ultrasodm.hitl.prompts import DEFAULT_RULES, choose_prompt
 
 
@@ -45,8 +45,8 @@ class HITLStream:
                  seed: int = 0, passes_per_call: int | None = None, rules: Mapping[str, float] | None = None,
                  history: int = 30, flow_cfg: Mapping | None = None):
         """``pixel_mm``: (x, y) spacing in mm of a model-resolution pixel (the cache's S_model diagonal)."""
-        from ultrasodm.flow import flow_estimator
-        from ultrasodm.streaming import StreamingPredictor
+        from ultrasodm.priors.flow import flow_estimator
+        from ultrasodm.predict.streaming import StreamingPredictor
 
         if k < 2:
             raise ValueError(f"the gate needs a variance: k >= 2 MC-dropout passes, got {k}")

@@ -7,7 +7,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ultrasodm.errors import DataError
+from ultrasodm.core.errors import DataError
 
 
 def as_transforms(T, name: str, min_frames: int = 1) -> np.ndarray:

@@ -18,7 +18,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from ultrasodm.geometry import image_points, transform_points
+from ultrasodm.core.geometry import image_points, transform_points
 from ultrasodm.metrics._inputs import as_image_size, as_landmarks, as_scale, as_transforms
 
 DDF_KINDS = ("global", "local")

@@ -18,8 +18,8 @@ from typing import Iterable, Mapping
 import numpy as np
 import pandas as pd
 
-from ultrasodm.errors import DataError
-from ultrasodm.utils import atomic_path, write_json
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import atomic_path, write_json
 
 KEY = "key"
 

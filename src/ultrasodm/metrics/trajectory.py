@@ -27,7 +27,7 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial.distance import directed_hausdorff
 
-from ultrasodm.geometry import image_points, transform_points
+from ultrasodm.core.geometry import image_points, transform_points
 from ultrasodm.metrics._inputs import as_image_size, as_pair, as_scale
 
 DRIFT_POINTS = ("reference", "centre")

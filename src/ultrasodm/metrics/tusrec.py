@@ -21,7 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ultrasodm.geometry import global_to_local
+from ultrasodm.core.geometry import global_to_local
 from ultrasodm.metrics._inputs import as_image_size, as_landmarks, as_pair, as_scale
 from ultrasodm.metrics.ddf import DEFAULT_CHUNK_FRAMES, ddf_chunks, landmark_ddf
 
@@ -93,7 +93,7 @@ def tusrec_metrics(
 def scores_from_errors(errors: dict[str, tuple[float, float]]) -> dict[str, float]:
     """``{name: (error, identity error)}`` -> the metric, its identity baseline and normalised score
     for each of SCORED present, plus ``final_score`` (mean of the available scores). Shared with
-    ``ultrasodm.score``, which computes the errors from exported arrays instead of transforms."""
+    ``ultrasodm.submission.score``, which computes the errors from exported arrays instead of transforms."""
     out: dict[str, float] = {}
     for name in SCORED:
         if name in errors:

@@ -28,7 +28,7 @@ import torch
 import torch.nn as nn
 from torch.utils.checkpoint import checkpoint
 
-from ultrasodm.errors import ConfigError, DataError
+from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.models.backbone import build_encoder
 from ultrasodm.models.embedding import MotionPrior, PooledEmbedding, VideoPatchEmbedding
 from ultrasodm.models.flow import AttentionBlend, FlowEncoder
@@ -105,7 +105,7 @@ class PoseNet(nn.Module):
         return self.encoder(x)
 
     # The forward pass in three parts, so that MC-dropout and the streaming predictor can run the
-    # deterministic trunk once and only the stochastic rest K times (ultrasodm.hitl.uncertainty).
+    # deterministic trunk once and only the stochastic rest K times (ultrasodm.uncertainty.mc_dropout).
     def pair_tokens(self, batch: Mapping[str, torch.Tensor]) -> dict[str, Any]:
         """The deterministic trunk: {"tokens": (B, T', N, D) with PE and prior, "orders": FPS / NPS
         orderings {(B, T', M)} or None}. Draws no random numbers."""

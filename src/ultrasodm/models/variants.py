@@ -23,7 +23,7 @@ from __future__ import annotations
 import copy
 from typing import Any, Mapping
 
-from ultrasodm.errors import ConfigError
+from ultrasodm.core.errors import ConfigError
 
 ENCODERS = ("efficientnet", "resnet", "cnn")
 FLOW_MODES = ("none", "input", "blend")

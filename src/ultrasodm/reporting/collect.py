@@ -18,7 +18,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from ultrasodm.errors import DataError
+from ultrasodm.core.errors import DataError
 from ultrasodm.metrics import read_per_scan_table
 from ultrasodm.reporting.tables import Column
 

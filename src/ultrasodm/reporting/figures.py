@@ -25,7 +25,7 @@ import pandas as pd  # noqa: E402
 
 from ultrasodm.reporting.tables import Column, header_text  # noqa: E402
 from ultrasodm.reporting.variants import ordered_variants, variant_label  # noqa: E402
-from ultrasodm.utils import atomic_path  # noqa: E402
+from ultrasodm.core.utils import atomic_path  # noqa: E402
 
 # Colour by role: earlier methods grey, the build-up towards UltrasODM blue, UltrasODM red,
 # its single-stream ablations orange, variants the paper does not have purple.

@@ -10,7 +10,7 @@ import dataclasses
 import os
 from typing import Mapping, Sequence
 
-from ultrasodm.errors import ConfigError
+from ultrasodm.core.errors import ConfigError
 from ultrasodm.reporting import collect, tables
 from ultrasodm.reporting.tables import METRIC_TABLES, TableSpec
 

@@ -24,9 +24,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from ultrasodm.errors import DataError  # noqa: E402
+from ultrasodm.core.errors import DataError  # noqa: E402
 from ultrasodm.hitl.figures import LEVEL_COLOURS  # noqa: E402
-from ultrasodm.hitl.gate import LEVEL_NAMES  # noqa: E402
+from ultrasodm.uncertainty.gate import LEVEL_NAMES  # noqa: E402
 from ultrasodm.hitl.prompts import NO_PROMPT  # noqa: E402
 from ultrasodm.simulate.events import EVENT_NAMES  # noqa: E402
 
@@ -198,7 +198,7 @@ def plot_safety_loop(model_path, files, frames_csv: str | os.PathLike, threshold
                      n_examples: int = 3) -> dict:
     """Rule ``plot_safety_loop``: pick the scan and frames, explain them, draw, save PNG + PDF.
     Returns ``{"scan", "frames"}``."""
-    from ultrasodm.hitl.gate import load_thresholds
+    from ultrasodm.uncertainty.gate import load_thresholds
     from ultrasodm.reporting.figures import save_figure
 
     frames = pd.read_csv(frames_csv, dtype={"key": str})

@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from ultrasodm.reporting.variants import ordered_variants, variant_label
-from ultrasodm.utils import atomic_path
+from ultrasodm.core.utils import atomic_path
 
 DASH = "\u2013"  # shown where a value is undefined (e.g. GLE without landmarks)
 

@@ -20,11 +20,11 @@ import matplotlib.ticker  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ultrasodm.errors import DataError  # noqa: E402
-from ultrasodm.evaluation import read_predictions  # noqa: E402
+from ultrasodm.core.errors import DataError  # noqa: E402
+from ultrasodm.metrics.evaluation import read_predictions  # noqa: E402
 from ultrasodm.metrics import trajectory_metrics  # noqa: E402
 from ultrasodm.metrics.trajectory import frame_points_mm  # noqa: E402
-from ultrasodm.preprocess import open_cache  # noqa: E402
+from ultrasodm.data.preprocess import open_cache  # noqa: E402
 from ultrasodm.reporting.variants import variant_label  # noqa: E402
 
 GT_STYLE = {"color": "#2ca02c", "ls": "--", "lw": 1.6}

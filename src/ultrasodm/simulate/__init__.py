@@ -7,13 +7,13 @@ Writing a dataset (the ``simulate_dataset`` rule)::
 
 Re-rendering what the probe sees at any pose (closed-loop reacquisition)::
 
-    from ultrasodm.simulate import load_phantom
-    from ultrasodm import io
+    from ultrasodm.simulate import load_phantom, render
+    from ultrasodm.data import io
     S, C = io.read_calib(root + "/calib_matrix.csv")
     frames, tforms = io.read_scan(root + "/frames_transfs/003/LH_Par_C_DtP.h5")
     phantom = load_phantom(root, "003")                  # rebuilt from sim_params.json (seeded)
     poses = tforms @ C                                   # image mm -> world, [K, 4, 4]
-    again = phantom.render(poses, frames.shape[1:], S)   # uint8 [K, H, W], no acquisition events
+    again = render(phantom, poses, frames.shape[1:], S)   # uint8 [K, H, W], no acquisition events
 
 With ``tracker_noise_mm: 0`` the re-rendered frames equal the stored event-free frames exactly; with
 tracker noise they are the frames at the (slightly wrong) measured poses.
@@ -24,12 +24,12 @@ anatomy as signed distances), ``speckle`` (scatterers * PSF volume), ``render`` 
 ``landmarks``, ``dataset`` (files), ``overview`` (figure of the data).
 """
 
-from .config import C_TUSREC, S_FULL, SimConfig, scaled_S
-from .dataset import SIM_PARAMS_FILE, load_phantom, read_sim_params, scan_sweep, simulate_dataset, simulate_scan
-from .events import EVENT_CODES, EVENT_NAMES, EVENT_PROMPTS
-from .phantom import LABELS, Phantom, make_phantom
-from .render import FrameEffects, RenderMaps, render
-from .trajectory import PROTOCOL_ORDER, Protocol, protocols_for_subject, simulate_sweep
+from ultrasodm.simulate.config import C_TUSREC, S_FULL, SimConfig, scaled_S
+from ultrasodm.simulate.dataset import SIM_PARAMS_FILE, load_phantom, read_sim_params, scan_sweep, simulate_dataset, simulate_scan
+from ultrasodm.simulate.events import EVENT_CODES, EVENT_NAMES, EVENT_PROMPTS
+from ultrasodm.simulate.phantom import LABELS, Phantom, make_phantom
+from ultrasodm.simulate.render import FrameEffects, RenderMaps, render
+from ultrasodm.simulate.trajectory import PROTOCOL_ORDER, Protocol, protocols_for_subject, simulate_sweep
 
 __all__ = [
     "C_TUSREC", "S_FULL", "SimConfig", "scaled_S", "SIM_PARAMS_FILE", "load_phantom", "read_sim_params",

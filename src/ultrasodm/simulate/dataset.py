@@ -25,16 +25,16 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .. import io
-from ..errors import DataError
-from ..utils import set_threads, write_json
-from .config import C_TUSREC, SimConfig, scaled_S
-from .landmarks import pick_landmarks
-from .phantom import Phantom, make_phantom
-from .probe import fan_geometry
-from .render import FrameEffects, render
-from .speckle import build_speckle_volumes
-from .trajectory import PROTOCOL_ORDER, Protocol, Sweep, protocols_for_subject, simulate_sweep
+from ultrasodm.data import io
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import set_threads, write_json
+from ultrasodm.simulate.config import C_TUSREC, SimConfig, scaled_S
+from ultrasodm.simulate.landmarks import pick_landmarks
+from ultrasodm.simulate.phantom import Phantom, make_phantom
+from ultrasodm.simulate.probe import fan_geometry
+from ultrasodm.simulate.render import FrameEffects, render
+from ultrasodm.simulate.speckle import build_speckle_volumes
+from ultrasodm.simulate.trajectory import PROTOCOL_ORDER, Protocol, Sweep, protocols_for_subject, simulate_sweep
 
 SIM_PARAMS_FILE = "sim_params.json"
 SIM_FORMAT = "ultrasodm.simulate"
@@ -122,7 +122,7 @@ def simulate_dataset(root, cfg_simulate: dict | SimConfig | None = None, seed: i
     ``workers`` > 1 renders that many subjects at once, each with single-threaded torch operations:
     the tensors of a frame chunk are small, so whole subjects in parallel beat threads sharing each
     small operation (which stalls badly when the machine is busy); it sets torch to one thread for
-    this process (``ultrasodm.utils.set_threads(1)``). Files do not depend on ``workers``.
+    this process (``ultrasodm.core.utils.set_threads(1)``). Files do not depend on ``workers``.
     """
     t0 = time.perf_counter()
     cfg = cfg_simulate if isinstance(cfg_simulate, SimConfig) else SimConfig.from_dict(cfg_simulate)
@@ -181,7 +181,7 @@ def load_phantom(root_or_cfg, subject) -> Phantom:
     """Rebuild subject ``subject`` ("003" or 3) of a simulated dataset, deterministically.
 
     ``root_or_cfg``: the dataset root (its ``sim_params.json`` is read), a ``simulate`` config dict or
-    a ``SimConfig``. ``load_phantom(root, "003").render(tforms @ C, image_size, S)`` re-renders the
+    a ``SimConfig``. ``render(load_phantom(root, "003"), tforms @ C, image_size, S)`` re-renders the
     frames of a scan (without its acquisition events) at any pose.
     """
     if isinstance(root_or_cfg, SimConfig):

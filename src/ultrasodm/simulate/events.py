@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .render import FrameEffects
+from ultrasodm.simulate.render import FrameEffects
 
 EVENT_NAMES = ("none", "rapid_motion", "poor_contact", "gain", "slip_left", "slip_right")
 EVENT_CODES = {name: code for code, name in enumerate(EVENT_NAMES)}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .phantom import LANDMARK_LABELS
+from ultrasodm.simulate.phantom import LANDMARK_LABELS
 
 MIN_TRANSMISSION = 0.3  # not in an acoustic shadow
 EDGE_MARGIN_PX = 2  # away from the fan's border

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import io
-from ..geometry import image_points
-from ..utils import atomic_path
-from .events import EVENT_NAMES
+from ultrasodm.data import io
+from ultrasodm.core.geometry import image_points
+from ultrasodm.core.utils import atomic_path
+from ultrasodm.simulate.events import EVENT_NAMES
 
 EVENT_PREFERENCE = (2, 1, 4, 5, 3)  # poor_contact shows best in a still frame, then rapid_motion, slips, gain
 

@@ -433,11 +433,6 @@ class Phantom:
     def q_from_world(self) -> np.ndarray:
         return np.linalg.inv(self.world_from_q)
 
-    def render(self, poses, image_size, S, **kwargs) -> np.ndarray:
-        from .render import render  # local import: render depends on this module
-
-        return render(self, poses, image_size, S, **kwargs)
-
     def q_to_arm(self, qx, qy, qz):
         """Q-frame points -> arm coordinates of the nearer forearm (mirrored for the left one)."""
         u = torch.where(qx >= 0, qx - ARM_OFFSET_MM, -(qx + ARM_OFFSET_MM))

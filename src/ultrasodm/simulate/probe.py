@@ -14,7 +14,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .config import PROBE_DEPTH_MM, PROBE_HALF_ANGLE_RAD, PROBE_RADIUS_MM
+from ultrasodm.simulate.config import PROBE_DEPTH_MM, PROBE_HALF_ANGLE_RAD, PROBE_RADIUS_MM
 
 
 @dataclass(frozen=True)

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .phantom import ALPHA_TISSUE, Phantom
-from .probe import FanGeometry, fan_geometry
-from .speckle import build_speckle_volumes
+from ultrasodm.simulate.phantom import ALPHA_TISSUE, Phantom
+from ultrasodm.simulate.probe import FanGeometry, fan_geometry
+from ultrasodm.simulate.speckle import build_speckle_volumes
 
 CONTACT_DECAY_MM = 20.0  # depth over which the contact displacement fades out
 CONTACT_CLAMP_MM = (-4.0, 8.0)  # at most 4 mm of gel gap / 8 mm of indentation are corrected

@@ -23,10 +23,10 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from .config import FRAME_RATE_HZ, SimConfig
-from .events import event_labels, frame_effects, schedule
-from .phantom import ArmModel, Phantom, arm_to_q_matrix
-from .render import FrameEffects
+from ultrasodm.simulate.config import FRAME_RATE_HZ, SimConfig
+from ultrasodm.simulate.events import event_labels, frame_effects, schedule
+from ultrasodm.simulate.phantom import ArmModel, Phantom, arm_to_q_matrix
+from ultrasodm.simulate.render import FrameEffects
 
 ARMS = ("LH", "RH")
 PLANES = ("Par", "Per")

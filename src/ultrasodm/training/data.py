@@ -23,8 +23,8 @@ import h5py
 import numpy as np
 import torch
 
-from ultrasodm.errors import DataError
-from ultrasodm.preprocess import open_cache
+from ultrasodm.core.errors import DataError
+from ultrasodm.data.preprocess import open_cache
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,7 @@ class SplitFiles:
 
     def for_spec(self, spec) -> "SplitFiles":
         """Only the inputs variant ``spec`` reads; a file it needs but lacks is a ConfigError (not zeros)."""
-        from ultrasodm.errors import ConfigError
+        from ultrasodm.core.errors import ConfigError
         from ultrasodm.models.variants import needs_flow, needs_priors
 
         flow, priors = needs_flow(spec), needs_priors(spec)

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ultrasodm.training.data import SplitFiles
-from ultrasodm.utils import set_threads
+from ultrasodm.core.utils import set_threads
 
 
 def train_model_job(
@@ -23,7 +23,7 @@ def train_model_job(
     ``inputs``: ``{train_cache, val_cache}`` and, when the variant uses them, ``{train,val}_flow``,
     ``{train,val}_embedding``, ``{train,val}_group`` (paths).
     """
-    from ultrasodm.tracking import tracked_run
+    from ultrasodm.core.tracking import tracked_run
     from ultrasodm.training.trainer import train_variant
 
     set_threads(threads)

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ultrasodm.geometry import chain_local, image_points, params_to_matrix_torch
+from ultrasodm.core.geometry import chain_local, image_points, params_to_matrix_torch
 
 TERMS = ("point", "velocity", "corr", "mse", "ranking")
 

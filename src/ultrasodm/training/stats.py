@@ -8,8 +8,8 @@ from typing import Sequence
 
 import pandas as pd
 
-from ultrasodm.errors import DataError
-from ultrasodm.utils import atomic_path
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import atomic_path
 
 STATS_COLUMNS = ("variant", "seed", "n_parameters", "train_steps", "train_windows", "samples_per_s",
                  "pairs_per_s", "samples_per_cpu_s", "train_s", "train_cpu_s", "wall_s", "peak_rss_mb", "peak_cuda_mb", "device", "threads",

@@ -36,12 +36,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ultrasodm.errors import ConfigError
+from ultrasodm.core.errors import ConfigError
 from ultrasodm.models.registry import build_from_spec, count_parameters, model_record
 from ultrasodm.models.variants import variant_spec
 from ultrasodm.training.data import SplitData, SplitFiles, WindowDataset, epoch_order, evenly_spaced, load_split
 from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
-from ultrasodm.utils import atomic_path, config_hash, resolve_device, seed_everything, write_json
+from ultrasodm.core.utils import atomic_path, config_hash, resolve_device, seed_everything, write_json
 
 CHECKPOINT_FORMAT = "ultrasodm-checkpoint/1"
 
@@ -180,10 +180,10 @@ def _train_epoch(loop: _Loop, loader, epoch: int, steps_per_epoch: int, bar) -> 
 
 
 def _uncertainty_weighting(cfg: Mapping, spec: Mapping, model, seed: int):
-    """(batch, step) -> per-pair loss weights from MC-dropout (ultrasodm.hitl.weighting), or None."""
+    """(batch, step) -> per-pair loss weights from MC-dropout (ultrasodm.uncertainty.weighting), or None."""
     if not spec["uncertainty_weighting"]:
         return None
-    from ultrasodm.hitl.weighting import uncertainty_weights
+    from ultrasodm.uncertainty.weighting import uncertainty_weights
 
     wcfg = cfg["uncertainty"]["weighting"]
     return lambda batch, step: uncertainty_weights(  # its own seed per step: the loop's RNG is untouched
@@ -210,7 +210,7 @@ def train_variant(
     it is resumed from when it matches this config and removed when training ends.
     ``stop_after_epochs``: leave after that many epochs of this invocation (with the checkpoint
     written, no model.pt) - for job time limits; call again to continue. ``tracker``: an
-    ``ultrasodm.tracking.RunTracker`` (or None) for per-epoch metrics. Returns the training stats
+    ``ultrasodm.core.tracking.RunTracker`` (or None) for per-epoch metrics. Returns the training stats
     (also written to ``stats_out``), with the per-epoch ``history``.
     """
     wall_start = time.perf_counter()

@@ -21,9 +21,9 @@ import cv2
 import h5py
 import numpy as np
 
-from ultrasodm.errors import DataError
-from ultrasodm.preprocess import open_cache
-from ultrasodm.utils import atomic_path, write_json
+from ultrasodm.core.errors import DataError
+from ultrasodm.data.preprocess import open_cache
+from ultrasodm.core.utils import atomic_path, write_json
 
 FLOW_METHODS = ("dis", "farneback")
 DIS_PRESETS = {

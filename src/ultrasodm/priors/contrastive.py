@@ -7,7 +7,7 @@ trained with the paper's triplet loss (Eq. triplet, squared Euclidean distances)
 
 where positives are temporally adjacent frames of the same scan (``1 <= |a - p| <= delta``) and
 negatives temporally distant frames of the same scan (``|a - n| >= Delta``, config ``delta_neg``).
-The embeddings are soft priors for the models (and are clustered by ``ultrasodm.grouping``); they
+The embeddings are soft priors for the models (and are clustered by ``ultrasodm.priors.grouping``); they
 never cut a sequence.
 
 I/O at the edges: :func:`pretrain_contrastive` (rule ``pretrain_contrastive``) and
@@ -30,9 +30,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ultrasodm.errors import ConfigError, DataError
-from ultrasodm.preprocess import open_cache
-from ultrasodm.utils import atomic_path, config_hash, resolve_device, seed_everything, set_threads
+from ultrasodm.core.errors import ConfigError, DataError
+from ultrasodm.data.preprocess import open_cache
+from ultrasodm.core.utils import atomic_path, config_hash, resolve_device, seed_everything, set_threads
 
 
 # --------------------------------------------------------------------------- configuration
@@ -371,7 +371,7 @@ def pretrain_contrastive(
     ``curve_path`` (CSV) and, step by step, to MLflow when ``tracking_cfg`` (section ``tracking``)
     is given; ``run_config`` (the whole config) is what the run is tagged and parametrised with.
     """
-    from ultrasodm.tracking import tracked_run
+    from ultrasodm.core.tracking import tracked_run
 
     set_threads(threads)
     cfg = ContrastiveConfig.from_dict(contrastive_cfg)

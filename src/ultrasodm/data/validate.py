@@ -22,9 +22,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from . import io
-from .errors import DataError
-from .utils import write_json
+from ultrasodm.data import io
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import write_json
 
 # max |R^T R - I|. Measured tracker poses are not exactly orthonormal (docs tusrec_format.md), so
 # the default allows 1 % (a 0.5 % scale error of an axis); corrupted matrices are far off.

@@ -29,8 +29,8 @@ from typing import Mapping
 import h5py
 import numpy as np
 
-from .errors import DataError
-from .utils import atomic_path
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import atomic_path
 
 CALIB_FILE = "calib_matrix.csv"
 DATASET_KEYS_FILE = "dataset_keys.h5"
@@ -368,3 +368,15 @@ def load_scan(ref: ScanRef) -> Scan:
     if ref.landmarks_path is not None:
         landmarks = read_landmarks(ref.landmarks_path).get(ref.scan)
     return Scan(ref, frames, tforms, landmarks, read_events(ref.frames_path))
+
+
+def frames_shape(ref: ScanRef) -> tuple[int, int, int]:
+    """(N, H, W) of a scan's 'frames' without reading the pixels."""
+    try:
+        with h5py.File(ref.frames_path, "r") as f:
+            shape = tuple(int(v) for v in f["frames"].shape)
+    except (OSError, KeyError) as exc:
+        raise DataError(f"{ref.frames_path}: cannot read the shape of 'frames' ({exc})") from None
+    if len(shape) != 3:
+        raise DataError(f"{ref.frames_path}: 'frames' must be [N,H,W], found {list(shape)}")
+    return shape  # type: ignore[return-value]

@@ -1,6 +1,6 @@
 """Streaming inference: one new frame in, its pose, sigma^2 and gate level out, at acquisition time.
 
-The window predictor (``ultrasodm.inference`` / ``ultrasodm.apply``) runs the whole network on
+The window predictor (``ultrasodm.predict.window`` / ``ultrasodm.submission.apply``) runs the whole network on
 every window of T frames. A frame arriving live changes only ONE frame pair, so almost all of that
 work is a repeat. :class:`StreamingPredictor` splits :class:`ultrasodm.models.PoseNet` in two:
 
@@ -23,7 +23,7 @@ the window part costs O(T) per frame: constant in the scan length, and small nex
 
 MC-dropout: the network's ``nn.Dropout`` layers sit in the regressor and, with
 ``architecture.token_dropout``, on the tokens entering the temporal module
-(``ultrasodm.hitl.uncertainty.stochastic_part``); the cached per-pair part is deterministic either
+(``ultrasodm.uncertainty.mc_dropout.stochastic_part``); the cached per-pair part is deterministic either
 way. With dropout in the regressor only, the K passes share the window's features and only the
 regressor runs K times; with token dropout, the window's temporal part runs K times (one batch of
 K) on the cached tokens. The dropout masks are drawn exactly as ``mc_dropout_samples`` draws them
@@ -58,7 +58,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ultrasodm.errors import DataError
+from ultrasodm.core.errors import DataError
 
 
 @dataclass
@@ -106,7 +106,7 @@ def _seeded(seed: int, device: torch.device):
     draw from torch's default CPU generator only, so seeding and restoring that one generator
     gives the same draws as torch.manual_seed (0.002 ms instead of 0.5 ms a call)."""
     if device.type != "cpu":
-        from ultrasodm.hitl.uncertainty import seeded_rng
+        from ultrasodm.uncertainty.mc_dropout import seeded_rng
 
         with seeded_rng(seed, device):
             yield
@@ -130,7 +130,7 @@ class StreamingPredictor:
 
     def __init__(self, model: nn.Module, window: int, k: int = 0, seed: int = 0,
                  passes_per_call: int | None = None, thresholds=None):
-        from ultrasodm.hitl.uncertainty import stochastic_part
+        from ultrasodm.uncertainty.mc_dropout import stochastic_part
         from ultrasodm.models.embedding import VideoPatchEmbedding
 
         if not hasattr(model, "encoder") or not hasattr(model, "regressor"):
@@ -230,7 +230,7 @@ class StreamingPredictor:
     @torch.no_grad()
     def _predict_window(self, pairs: list[_Pair]) -> tuple[np.ndarray, np.ndarray | None]:
         """(T', 6) params and (T',) sigma^2 (None without MC) of one window of cached pairs."""
-        from ultrasodm.hitl.uncertainty import predictive_moments
+        from ultrasodm.uncertainty.mc_dropout import predictive_moments
 
         m = self.model
         tokens, orders = self._window_tokens(pairs)
@@ -265,7 +265,7 @@ class StreamingPredictor:
     def _level(self, sigma2: float | None) -> int | None:
         if self.thresholds is None or sigma2 is None:
             return None
-        from ultrasodm.hitl.gate import gate_level
+        from ultrasodm.uncertainty.gate import gate_level
 
         return gate_level(sigma2, self.thresholds)
 
@@ -318,7 +318,7 @@ class StreamingPredictor:
         first = t - len(pairs)  # pair index of the window's first pair
         s2_last = None if sigma2 is None else float(sigma2[-1])
         immediate = PairResult(t - 1, params[-1].astype(np.float64), s2_last, self._level(s2_last))
-        from ultrasodm.geometry import params_to_matrix
+        from ultrasodm.core.geometry import params_to_matrix
 
         self._pose = self._pose @ params_to_matrix(immediate.params[None])[0]
         final: list[PairResult] = []

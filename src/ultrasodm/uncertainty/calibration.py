@@ -37,8 +37,8 @@ from scipy.stats import spearmanr
 from sklearn.isotonic import IsotonicRegression
 from sklearn.metrics import roc_auc_score
 
-from ultrasodm.geometry import image_points
-from ultrasodm.hitl.gate import LEVEL_NAMES, Thresholds, gate_levels, level_shares
+from ultrasodm.core.geometry import image_points
+from ultrasodm.uncertainty.gate import LEVEL_NAMES, Thresholds, gate_levels, level_shares
 
 
 def local_point_error(local_pred, local_gt, S, image_size) -> np.ndarray:
@@ -103,7 +103,7 @@ def fit_thresholds(sigma2, error, acceptable_mm: float, critical_mm: float) -> T
     tau1, hit1 = _first_crossing(s_sorted, fitted, acceptable_mm)
     tau2, hit2 = _first_crossing(s_sorted, fitted, critical_mm)
     details = {
-        "rule": "isotonic E[error|sigma2] first reaches the error level (ultrasodm.hitl.calibration)",
+        "rule": "isotonic E[error|sigma2] first reaches the error level (ultrasodm.uncertainty.calibration)",
         "acceptable_error_mm": float(acceptable_mm),
         "critical_error_mm": float(critical_mm),
         "tau1_reached_on_validation": hit1,
@@ -121,7 +121,7 @@ def quantile_thresholds(sigma2, q1: float, q2: float, acceptable_mm: float, crit
         raise ValueError(f"need 0 < q1 <= q2 < 1, got {q1}, {q2}")
     tau1, tau2 = (float(v) for v in np.quantile(s, [q1, q2]))
     details = {
-        "rule": f"quantiles {q1}, {q2} of validation sigma2 (ultrasodm.hitl.calibration)",
+        "rule": f"quantiles {q1}, {q2} of validation sigma2 (ultrasodm.uncertainty.calibration)",
         "acceptable_error_mm": float(acceptable_mm),
         "critical_error_mm": float(critical_mm),
         "n_frames": int(s.size),

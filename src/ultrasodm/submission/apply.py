@@ -1,17 +1,17 @@
 """Apply a trained model to scans it has never seen: ``ultrasodm predict --checkpoint CKPT --data
 ROOT --out DIR``, and the pipeline's ``apply_best_model`` rule (same functions, no second path).
 
-Per scan of a TUS-REC root (either layout, ``ultrasodm.io.list_scans``), from the frames alone:
+Per scan of a TUS-REC root (either layout, ``ultrasodm.data.io.list_scans``), from the frames alone:
 
-1. resize to the model resolution with ``ultrasodm.preprocess.resize_frames`` (what the cache holds);
+1. resize to the model resolution with ``ultrasodm.data.preprocess.resize_frames`` (what the cache holds);
 2. the priors a variant reads, computed on the fly exactly as the pipeline precomputes them:
-   optical flow (``ultrasodm.flow``, stored as float16 there, so rounded to float16 here too),
-   contrastive embeddings (``ultrasodm.contrastive``) and DBSCAN groups (``ultrasodm.grouping``);
-3. sliding windows over the scan (``ultrasodm.inference``): the local 6-DoF of every pair, mean over
+   optical flow (``ultrasodm.priors.flow``, stored as float16 there, so rounded to float16 here too),
+   contrastive embeddings (``ultrasodm.priors.contrastive``) and DBSCAN groups (``ultrasodm.priors.grouping``);
+3. sliding windows over the scan (``ultrasodm.predict.window``): the local 6-DoF of every pair, mean over
    the windows covering it, chained into global transforms T_{0<-i};
-4. with ``mc > 0``: K MC-dropout passes per window (``ultrasodm.hitl.uncertainty``); mu replaces
+4. with ``mc > 0``: K MC-dropout passes per window (``ultrasodm.uncertainty.mc_dropout``); mu replaces
    the deterministic prediction and sigma_t^2 is averaged over the windows covering the pair like
-   mu; with a calibration JSON (``ultrasodm.hitl.gate``) each frame also gets its gate level.
+   mu; with a calibration JSON (``ultrasodm.uncertainty.gate``) each frame also gets its gate level.
 
 Output folder ``DIR``::
 
@@ -44,12 +44,11 @@ import pandas as pd
 import torch
 from torch import nn
 
-from . import io
-from .errors import ConfigError, DataError
-from .utils import atomic_path, resolve_device, set_threads
+from ultrasodm.data import io
+from ultrasodm.core.errors import ConfigError, DataError
+from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
+from ultrasodm.submission.layout import PREDICTIONS_FILE, SUMMARY_FILE
 
-PREDICTIONS_FILE = "predictions.h5"
-SUMMARY_FILE = "summary.csv"
 DEFAULT_WINDOW = 7  # when neither the caller nor the checkpoint names one (the curriculum's end)
 
 
@@ -74,7 +73,7 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
 
     A checkpoint whose weights do not fit its own config is refused with a one-line DataError
     naming the file and the first mismatching key, instead of torch's multi-line RuntimeError."""
-    from .models.registry import build_from_spec, load_model
+    from ultrasodm.models.registry import build_from_spec, load_model
 
     path = Path(path)
     if not path.exists():
@@ -157,7 +156,7 @@ class ScanPredictor:
     """A loaded model plus everything its variant needs to turn raw frames into a trajectory."""
 
     def __init__(self, checkpoint: str | os.PathLike, settings: ApplySettings, device: str = "cpu"):
-        from .models.variants import needs_flow, needs_priors
+        from ultrasodm.models.variants import needs_flow, needs_priors
 
         self.device = resolve_device(device)
         self.checkpoint = Path(checkpoint)
@@ -178,7 +177,7 @@ class ScanPredictor:
         self.encoder = self._encoder(settings.encoder) if self.has["embedding"] else None
         self.thresholds = None
         if settings.calibration is not None:
-            from .hitl.gate import load_thresholds
+            from ultrasodm.uncertainty.gate import load_thresholds
 
             if settings.mc_samples < 1:
                 raise ConfigError("gate levels need MC-dropout: give mc_samples >= 1 with a calibration file")
@@ -186,14 +185,14 @@ class ScanPredictor:
 
     @staticmethod
     def _flow_estimator(flow_cfg: Mapping[str, Any]):
-        from .flow import flow_estimator
+        from ultrasodm.priors.flow import flow_estimator
 
-        # The same keys and defaults as ultrasodm.flow.precompute_flow.
+        # The same keys and defaults as ultrasodm.priors.flow.precompute_flow.
         return flow_estimator(flow_cfg.get("method", "dis"), flow_cfg.get("dis_preset", "medium"),
                               flow_cfg.get("dis_finest_scale", 0))
 
     def _encoder(self, path):
-        from .contrastive import load_encoder
+        from ultrasodm.priors.contrastive import load_encoder
 
         if path is None:
             raise ConfigError(f"variant '{self.variant}' uses contrastive embeddings: give the frame encoder "
@@ -211,17 +210,17 @@ class ScanPredictor:
     def model_inputs(self, frames: np.ndarray) -> dict[str, np.ndarray]:
         """Raw uint8 frames (N, H, W) -> the arrays of a training ``Scan`` at model resolution:
         frames (N, h, w) uint8 [+ flow (N-1, 2, h, w) float16, embedding (N, E), group (N,)]."""
-        from .preprocess import resize_frames
+        from ultrasodm.data.preprocess import resize_frames
 
         small = resize_frames(frames, self.image_size)  # (N, h, w) uint8, cv2.INTER_AREA
         arrays: dict[str, np.ndarray] = {"frames": small}
         if self.flow_fn is not None:
-            from .flow import scan_flow
+            from ultrasodm.priors.flow import scan_flow
 
             arrays["flow"] = scan_flow(small, self.flow_fn)  # (N-1, 2, h, w) float16, as stored
         if self.encoder is not None:
-            from .contrastive import embed_frames
-            from .grouping import GROUPING_DEFAULTS, dbscan_groups
+            from ultrasodm.priors.contrastive import embed_frames
+            from ultrasodm.priors.grouping import GROUPING_DEFAULTS, dbscan_groups
 
             g = {**GROUPING_DEFAULTS, **dict(self.settings.grouping)}
             arrays["embedding"] = embed_frames(self.encoder, small)  # (N, E) float32
@@ -236,9 +235,9 @@ class ScanPredictor:
     @torch.no_grad()
     def predict(self, frames: np.ndarray, key: str = "scan", progress=None) -> ScanPrediction:
         """Trajectory (and uncertainty) of one scan from its raw frames uint8 (N, H, W)."""
-        from .hitl.uncertainty import mc_dropout_predict, scan_sigma2
-        from .inference import average_over_windows, iter_window_batches, params_to_global
-        from .training.data import Scan
+        from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
+        from ultrasodm.predict.window import average_over_windows, iter_window_batches, params_to_global
+        from ultrasodm.training.data import Scan
 
         if frames.ndim != 3 or len(frames) < 2:
             raise DataError(f"{key}: need uint8 frames [N,H,W] with N >= 2, got {list(frames.shape)}")
@@ -263,13 +262,13 @@ class ScanPredictor:
         if s.mc_samples > 0:
             sigma2 = scan_sigma2(merged[:, 6])  # (N,), sigma_0^2 = 0
             if self.thresholds is not None:
-                from .hitl.gate import gate_levels
+                from ultrasodm.uncertainty.gate import gate_levels
 
                 level = gate_levels(sigma2, self.thresholds.tau1, self.thresholds.tau2)
         return ScanPrediction(params_to_global(params), params, sigma2, level, time.perf_counter() - t0)
 
     def n_windows(self, n_frames: int) -> int:
-        from .inference import window_starts
+        from ultrasodm.predict.window import window_starts
 
         return len(window_starts(n_frames, min(self.window, n_frames), self.settings.stride))
 
@@ -284,7 +283,7 @@ def summary_row(key: str, pred: ScanPrediction) -> dict:
         s = pred.sigma2[1:]
         row.update(sigma2_mean=float(s.mean()), sigma2_median=float(np.median(s)), sigma2_max=float(s.max()))
     if pred.level is not None:
-        from .hitl.gate import level_shares
+        from ultrasodm.uncertainty.gate import level_shares
 
         row.update({f"share_{name}": v for name, v in level_shares(pred.level[1:]).items()})
     return row
@@ -333,10 +332,9 @@ def predict_root(
     if progress:
         from tqdm import tqdm
 
-        from .score import frames_shape
 
         # one tick per window, so a single 1600-frame scan shows its progress too
-        total = sum(predictor.n_windows(frames_shape(ref)[0]) for ref in refs)
+        total = sum(predictor.n_windows(io.frames_shape(ref)[0]) for ref in refs)
         bar = tqdm(total=total, desc=f"predict {predictor.variant}", unit="window", file=sys.stderr)
     with atomic_path(out_dir / PREDICTIONS_FILE) as tmp, h5py.File(tmp, "w") as f:
         f.attrs.update(variant=predictor.variant, checkpoint=str(checkpoint), data_root=str(data_root),
@@ -432,7 +430,7 @@ def split_keys(split_path, split: str, report_path=None) -> tuple[list[str], lis
     subjects = [str(s) for s in splits[split]]
     if report_path is None:
         return subjects, None
-    from .validate import validated_refs
+    from ultrasodm.data.validate import validated_refs
 
     report = json.loads(Path(report_path).read_text())
     wanted = {f"{int(s):03d}" for s in subjects}
@@ -480,8 +478,8 @@ def score_apply_job(
 ) -> dict:
     """Rule ``score_exports``: score the export of every predicted scan (all must be there), write
     the per-scan CSV and the summary (+ variant, seed, split), log the means to MLflow."""
-    from .score import score_dir
-    from .tracking import tracked_run
+    from ultrasodm.submission.score import score_dir
+    from ultrasodm.core.tracking import tracked_run
 
     set_threads(threads)
     best = json.loads(Path(best_path).read_text())
@@ -490,7 +488,7 @@ def score_apply_job(
     table, missing = score_dir(export_dir, data_root, chunk_frames=chunk, expected=expected)
     if missing:
         raise DataError(f"{export_dir}: no export of predicted scan(s) {', '.join(missing[:3])}")
-    from .metrics import summarise, write_per_scan_table, write_summary
+    from ultrasodm.metrics import summarise, write_per_scan_table, write_summary
 
     write_per_scan_table(table.to_dict("records"), out_csv)
     summary = write_summary(out_json, summarise(table), variant=variant, seed=int(best["seed"]), split=split,
@@ -507,7 +505,7 @@ def score_apply_job(
 def tabulate_scores(summaries: Mapping[str, str | os.PathLike], out_csv) -> pd.DataFrame:
     """One row per variant from the ``score_exports`` summaries: the seed applied, how it was
     chosen, and mean / SD over scans of GPE, GLE, LPE, LLE, their scores and final_score."""
-    from .score import SCORE_COLUMNS
+    from ultrasodm.submission.score import SCORE_COLUMNS
 
     rows = []
     for variant, path in summaries.items():
@@ -529,7 +527,7 @@ def tabulate_scores(summaries: Mapping[str, str | os.PathLike], out_csv) -> pd.D
 def load_config_file(path: str | os.PathLike | None) -> dict:
     """A pipeline config YAML as written (its flow / grouping / preprocess / uncertainty sections are
     used; no defaults filled: the command line's own defaults apply to what it leaves out)."""
-    from .config import read_yaml_mapping
+    from ultrasodm.core.config import read_yaml_mapping
 
     return {} if path is None else read_yaml_mapping(path)
 

@@ -1,6 +1,6 @@
 """Scoring of prediction files against the ground truth: the ``evaluate_predictions`` rule.
 
-Kept apart from ``ultrasodm.inference`` on purpose: scoring needs only h5py, numpy and the metrics,
+Kept apart from ``ultrasodm.predict.window`` on purpose: scoring needs only h5py, numpy and the metrics,
 not torch, so each of the workflow's many evaluation jobs starts ~2 s (one torch import) faster.
 A test checks that importing this module does not import torch.
 
@@ -15,8 +15,8 @@ from typing import Mapping
 import h5py
 import numpy as np
 
-from ultrasodm.errors import DataError
-from ultrasodm.utils import set_threads
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import set_threads
 
 
 def read_predictions(path: str | Path) -> dict[str, np.ndarray]:
@@ -42,7 +42,7 @@ def evaluate_predictions(
     Writes the per-scan CSV and the summary JSON (mean / SD over scans, plus ``meta`` such as
     variant, seed, split); returns the summary."""
     from ultrasodm.metrics import scan_metrics, summarise, write_per_scan_table, write_summary
-    from ultrasodm.preprocess import open_cache
+    from ultrasodm.data.preprocess import open_cache
 
     ev = dict(evaluation or {})
     options = {k: ev[k] for k in ("drift_points", "rate_denominator", "chunk_frames") if k in ev}
@@ -72,7 +72,7 @@ def evaluate_predictions_job(
     """Rule ``evaluate_predictions``: score, then log the summary to one tagged MLflow run
     (``evaluate {variant} seed{seed}``): the mean of each metric as ``{split}_<metric>`` and the
     per-scan table and summary as artifacts."""
-    from ultrasodm.tracking import tracked_run
+    from ultrasodm.core.tracking import tracked_run
 
     set_threads(threads)
     summary = evaluate_predictions(pred_path, cache_path, table_out, summary_out, cfg.get("evaluation"),

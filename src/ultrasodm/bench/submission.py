@@ -1,12 +1,12 @@
 """Time, peak memory and file size of exporting and scoring one long full-size scan in the TUS-REC
-submission form (``ultrasodm.export.write_scan_ddfs``, ``ultrasodm.score.score_export``).
+submission form (``ultrasodm.submission.export.write_scan_ddfs``, ``ultrasodm.submission.score.score_export``).
 
 Each step runs in a fresh Python subprocess so that its peak resident set size (``ru_maxrss``) is
 that of the step alone (imports included). The claim checked: a 1600-frame 480 x 640 scan (two
 pixel fields of 5.9 GB each) is exported and scored with memory for a few frames only, and the
 score of the export equals ``tusrec_metrics`` on the transforms.
 
-``python -m ultrasodm.apply_benchmark --out benchmarks/export_tusrec.json [--n-frames 1600]``
+``python -m ultrasodm.bench.submission --out benchmarks/export_tusrec.json [--n-frames 1600]``
 (needs free disk for the export: about 12 GB uncompressed, 3-4 GB with lzf).
 """
 
@@ -23,25 +23,25 @@ import tempfile
 import time
 from pathlib import Path
 
-from ultrasodm.utils import write_json
+from ultrasodm.core.utils import write_json
 
 
 def _child(step: str, args: dict) -> dict:
     """One step in this process: ``export`` writes the file, ``score`` scores it (and, for the
     check, computes ``tusrec_metrics`` from the transforms after the measured part)."""
-    from ultrasodm.metrics.benchmark import synthetic_scan
+    from ultrasodm.bench.metrics import synthetic_scan
 
     T_gt, T_pred, S, landmarks = synthetic_scan(args["n_frames"], args["image_size"], args["n_landmarks"], args["seed"])
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     wall = time.perf_counter()
     out: dict = {}
     if step == "export":
-        from ultrasodm.export import write_scan_ddfs
+        from ultrasodm.submission.export import write_scan_ddfs
 
         write_scan_ddfs(args["path"], T_pred, S, args["image_size"], landmarks, key="benchmark",
                         chunk_frames=args["chunk_frames"], compression=args["compression"])
     else:
-        from ultrasodm.score import score_export
+        from ultrasodm.submission.score import score_export
 
         out["scores"] = score_export(args["path"], T_gt, S, args["image_size"], landmarks,
                                      chunk_frames=args["chunk_frames"])
@@ -66,7 +66,7 @@ def run_benchmark(out, *, n_frames: int = 1600, image_size=(480, 640), n_landmar
                 "path": str(Path(tmp) / "benchmark.h5")}
         steps = {}
         for step in ("export", "score"):
-            child = subprocess.run([sys.executable, "-m", "ultrasodm.apply_benchmark", "--child", step, json.dumps(args)],
+            child = subprocess.run([sys.executable, "-m", "ultrasodm.bench.submission", "--child", step, json.dumps(args)],
                                    env=env, capture_output=True, text=True, check=False)
             if child.returncode != 0:
                 raise RuntimeError(f"benchmark step {step} failed: {child.stderr.strip().splitlines()[-1:]}")

@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
-from ultrasodm.utils import config_hash, write_json
+from ultrasodm.core.utils import config_hash, write_json
 
 # MLflow limits (mlflow.utils.validation): values longer than this are rejected, batches are capped.
 _MAX_PARAM_VALUE = 6000

@@ -1,12 +1,12 @@
 """MC-dropout prediction of whole scans (rule ``predict_uncertainty``).
 
-The sliding window is the inference module's (``ultrasodm.inference.predict_scan_params``): each
+The sliding window is the inference module's (``ultrasodm.predict.window.predict_scan_params``): each
 window of T frames gets K MC-dropout passes (``uncertainty.mc_dropout_predict``), giving per pair
 the predictive mean mu (6) and sigma^2; a pair covered by several windows gets the mean of the
 windows' mu and the mean of their sigma^2, i.e. sigma^2 is the expected spread of one window's
 estimate (the quantity the streaming gate sees), not the (smaller) spread of the average. The N-1
 mu are chained into T_{0<-i}. Every window batch is drawn with the same MC seed, as
-``ultrasodm.apply`` does, so ``ultrasodm predict --mc`` gives the same numbers for the same frames.
+``ultrasodm.submission.apply`` does, so ``ultrasodm predict --mc`` gives the same numbers for the same frames.
 
 Output (the layout of ``results/predictions`` plus sigma^2, docs/design.md)::
 
@@ -26,9 +26,9 @@ import h5py
 import numpy as np
 import torch
 
-from ultrasodm.errors import DataError
-from ultrasodm.hitl.uncertainty import mc_dropout_predict, scan_sigma2
-from ultrasodm.utils import atomic_path, set_threads
+from ultrasodm.core.errors import DataError
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
+from ultrasodm.core.utils import atomic_path, set_threads
 
 
 def mc_predict_split(
@@ -48,8 +48,8 @@ def mc_predict_split(
 ) -> dict:
     """Predict every scan of a split (``training.data.SplitFiles``) with K MC-dropout passes per
     window; write the file described in the module docstring. Returns a small summary."""
-    from ultrasodm.utils import resolve_device
-    from ultrasodm.inference import params_to_global, predict_scan_params
+    from ultrasodm.core.utils import resolve_device
+    from ultrasodm.predict.window import params_to_global, predict_scan_params
     from ultrasodm.models.registry import load_model
     from ultrasodm.training.data import load_split
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 import random
 from typing import Sequence
 
-from .errors import ConfigError
-from .utils import write_json
+from ultrasodm.core.errors import ConfigError
+from ultrasodm.core.utils import write_json
 
 SPLIT_NAMES = ("train", "val", "test")
 

@@ -37,12 +37,13 @@ from typing import Sequence
 import h5py
 import numpy as np
 
-from . import io
-from .errors import DataError
-from .geometry import global_to_local
-from .metrics import DEFAULT_CHUNK_FRAMES, ddf_chunks, landmark_ddf
-from .metrics._inputs import as_image_size, as_scale, as_transforms
-from .utils import atomic_path
+from ultrasodm.data import io
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.geometry import global_to_local
+from ultrasodm.metrics import DEFAULT_CHUNK_FRAMES, ddf_chunks, landmark_ddf
+from ultrasodm.metrics._inputs import as_image_size, as_scale, as_transforms
+from ultrasodm.core.utils import atomic_path
+from ultrasodm.submission.layout import PREDICTIONS_FILE
 
 EXPORT_FORMAT = "tusrec-ddf"
 PIXEL_FIELDS = ("GP", "LP")
@@ -201,8 +202,7 @@ def export_predictions(
     """Export every scan of a prediction file (``/scans/<key>/global_pred``: ``ultrasodm predict``
     or the ``predict_scans`` rule) to ``out_dir/<key>.h5``, at the ORIGINAL image size and S of
     the scan in ``data_root`` (either layout) and with its landmarks. Returns the files written."""
-    from .evaluation import read_predictions
-    from .score import frames_shape
+    from ultrasodm.metrics.evaluation import read_predictions
 
     predictions = read_predictions(pred_file)  # {key: (N, 4, 4)}
     if not predictions:
@@ -221,7 +221,7 @@ def export_predictions(
     written = []
     for key in keys:
         ref = refs[key]
-        n, H, W = frames_shape(ref)
+        n, H, W = io.frames_shape(ref)
         T = predictions[key]
         if len(T) != n:
             raise DataError(f"{pred_file}: scan {key} has {len(T)} predicted poses, {ref.frames_path} has {n} frames")
@@ -245,7 +245,6 @@ def add_arguments(parser) -> None:
 def main(args) -> int:
     pred = Path(args.pred)
     if pred.is_dir():
-        from .apply import PREDICTIONS_FILE
 
         pred = pred / PREDICTIONS_FILE
     written = export_predictions(pred, args.data, args.out, chunk_frames=args.chunk_frames,

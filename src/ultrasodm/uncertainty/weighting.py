@@ -23,7 +23,7 @@ from typing import Mapping
 import torch
 from torch import nn
 
-from ultrasodm.hitl.uncertainty import mc_dropout_samples, predictive_moments
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_samples, predictive_moments
 
 
 def weights_from_sigma2(sigma2: torch.Tensor, s0: float | None = None, eps: float = 1e-12) -> torch.Tensor:

@@ -33,10 +33,11 @@ import cv2
 import h5py
 import numpy as np
 
-from . import geometry, io
-from .errors import DataError
-from .utils import atomic_path
-from .validate import validated_refs
+from ultrasodm.core import geometry
+from ultrasodm.data import io
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import atomic_path
+from ultrasodm.data.validate import validated_refs
 
 SCAN_FIELDS = ("frames", "tforms", "global", "local", "local_params", "landmarks", "events")
 

@@ -14,9 +14,9 @@ import copy
 from pathlib import Path
 from typing import Any, Mapping
 
-from ultrasodm.errors import ConfigError
+from ultrasodm.core.errors import ConfigError
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 DEFAULT_CONFIG = REPO / "config" / "config.yaml"
 SCHEMA = REPO / "workflow" / "schemas" / "config.schema.yaml"
 

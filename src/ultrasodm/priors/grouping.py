@@ -32,9 +32,9 @@ from scipy.ndimage import uniform_filter1d
 from sklearn.cluster import DBSCAN
 from sklearn.metrics import adjusted_rand_score
 
-from ultrasodm.errors import DataError
-from ultrasodm.preprocess import open_cache
-from ultrasodm.utils import atomic_path, write_json
+from ultrasodm.core.errors import DataError
+from ultrasodm.data.preprocess import open_cache
+from ultrasodm.core.utils import atomic_path, write_json
 
 FORWARD, BACKWARD, TRANSITION = 0, 1, 2
 PHASE_NAMES = ("forward", "backward", "transition")
@@ -254,7 +254,7 @@ def score_motion_phases(
     ``tracking_cfg`` is given (``run_config``: the whole config, for tags and params). With
     ``embedding_paths`` the summary also holds ``eps_sensitivity``: the same check with DBSCAN rerun
     over :data:`EPS_GRID`, so that a verdict cannot hinge on one choice of tau_sim."""
-    from ultrasodm.tracking import tracked_run
+    from ultrasodm.core.tracking import tracked_run
 
     cfg = _cfg(grouping_cfg)
     table = pd.concat(

@@ -6,7 +6,7 @@
 
 Safe frames go straight to the reconstruction; caution and critical frames trigger the saliency
 maps and the operator prompts (``ultrasodm.hitl.prompts``). The thresholds come from
-``ultrasodm.hitl.calibration`` and are stored as JSON (``save_thresholds`` / ``load_thresholds``).
+``ultrasodm.uncertainty.calibration`` and are stored as JSON (``save_thresholds`` / ``load_thresholds``).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ultrasodm.errors import DataError
-from ultrasodm.utils import write_json
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import write_json
 
 SAFE, CAUTION, CRITICAL = 0, 1, 2
 LEVEL_NAMES = ("safe", "caution", "critical")
@@ -28,7 +28,7 @@ LEVEL_NAMES = ("safe", "caution", "critical")
 
 @dataclass(frozen=True)
 class Thresholds:
-    """Gate thresholds on sigma^2 (units of sigma^2: see ``ultrasodm.hitl.uncertainty``).
+    """Gate thresholds on sigma^2 (units of sigma^2: see ``ultrasodm.uncertainty.mc_dropout``).
 
     ``details`` records how they were chosen (rule, error levels in mm, counts) so the JSON file
     explains itself; it plays no part in the gate.

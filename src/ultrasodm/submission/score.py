@@ -1,4 +1,4 @@
-"""Score TUS-REC exports (``ultrasodm.export``) against the ground truth of a dataset root:
+"""Score TUS-REC exports (``ultrasodm.submission.export``) against the ground truth of a dataset root:
 ``ultrasodm score --pred DIR --data ROOT``.
 
 Per scan, the four challenge errors in mm (metrics.md, "Official TUS-REC metrics"),
@@ -26,13 +26,13 @@ import h5py
 import numpy as np
 import pandas as pd
 
-from . import io
-from .errors import DataError
-from .export import list_exports, open_export
-from .geometry import global_to_local, global_transforms
-from .metrics import DEFAULT_CHUNK_FRAMES, ddf_chunks, landmark_ddf, summarise, write_per_scan_table
-from .metrics.tusrec import SCORED, scores_from_errors
-from .utils import write_json
+from ultrasodm.data import io
+from ultrasodm.core.errors import DataError
+from ultrasodm.submission.export import list_exports, open_export
+from ultrasodm.core.geometry import global_to_local, global_transforms
+from ultrasodm.metrics import DEFAULT_CHUNK_FRAMES, ddf_chunks, landmark_ddf, summarise, write_per_scan_table
+from ultrasodm.metrics.tusrec import SCORED, scores_from_errors
+from ultrasodm.core.utils import write_json
 
 SCORE_COLUMNS = [*SCORED, *(f"{n}_score" for n in SCORED), "final_score"]
 
@@ -98,21 +98,9 @@ def score_export(
 
 
 # --------------------------------------------------------------------------- dataset level
-def frames_shape(ref: io.ScanRef) -> tuple[int, int, int]:
-    """(N, H, W) of a scan's 'frames' without reading the pixels."""
-    try:
-        with h5py.File(ref.frames_path, "r") as f:
-            shape = tuple(int(v) for v in f["frames"].shape)
-    except (OSError, KeyError) as exc:
-        raise DataError(f"{ref.frames_path}: cannot read the shape of 'frames' ({exc})") from None
-    if len(shape) != 3:
-        raise DataError(f"{ref.frames_path}: 'frames' must be [N,H,W], found {list(shape)}")
-    return shape  # type: ignore[return-value]
-
-
 def scan_truth(ref: io.ScanRef, C: np.ndarray) -> tuple[np.ndarray, tuple[int, int], np.ndarray | None]:
     """Ground truth of one scan: global transforms (N, 4, 4), image size (H, W), landmarks or None."""
-    n, H, W = frames_shape(ref)
+    n, H, W = io.frames_shape(ref)
     tforms = io.read_tforms(ref.tforms_path)
     if len(tforms) != n:
         raise DataError(f"{ref.tforms_path}: 'tforms' has {len(tforms)} rows, 'frames' has {n}")

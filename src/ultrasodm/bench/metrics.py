@@ -4,7 +4,7 @@ The measurement runs in a fresh Python subprocess so that its peak resident set 
 is that of the metric computation alone (imports included), not of whatever ran before. The issue's
 target: a 1600-frame 480 x 640 scan with 100 landmarks under 1.5 GB peak.
 
-``python -m ultrasodm.metrics.benchmark --out benchmarks/metrics_tusrec.json`` (or the workflow
+``python -m ultrasodm.bench.metrics --out benchmarks/metrics_tusrec.json`` (or the workflow
 script ``workflow/scripts/benchmark_metrics.py``) writes the JSON.
 """
 
@@ -24,11 +24,11 @@ from typing import Sequence
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
-from ultrasodm.errors import DataError
-from ultrasodm.geometry import chain_local, params_to_matrix
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.geometry import chain_local, params_to_matrix
 from ultrasodm.metrics.ddf import DEFAULT_CHUNK_FRAMES
 from ultrasodm.metrics.tusrec import tusrec_metrics
-from ultrasodm.utils import write_json
+from ultrasodm.core.utils import write_json
 
 # The public TUS-REC pixel -> mm scaling (tusrec_format.md) for a 480 x 640 image.
 TUSREC_S = np.diag([0.229389190673828, 0.220979690551758, 1.0, 1.0])
@@ -115,7 +115,7 @@ def run_benchmark(
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[var] = str(int(threads))  # read by numpy's BLAS when the child imports it
     child = subprocess.run(
-        [sys.executable, "-m", "ultrasodm.metrics.benchmark", "--child", json.dumps(args)],
+        [sys.executable, "-m", "ultrasodm.bench.metrics", "--child", json.dumps(args)],
         env=env, capture_output=True, text=True, check=False,
     )  # fmt: skip
     if child.returncode != 0:

@@ -22,10 +22,10 @@ import h5py
 import numpy as np
 import torch
 
-from ultrasodm.geometry import chain_local, params_to_matrix
+from ultrasodm.core.geometry import chain_local, params_to_matrix
 from ultrasodm.models.registry import load_model
 from ultrasodm.training.data import Scan, SplitFiles, load_split, scan_window
-from ultrasodm.utils import atomic_path, resolve_device, set_threads
+from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
 
 
 def window_starts(n_frames: int, window: int, stride: int) -> list[int]:

@@ -94,7 +94,7 @@ def resolve_device(name: str):
     """Config ``device`` (cpu | cuda | auto: CUDA when available) -> ``torch.device``."""
     import torch
 
-    from .errors import ConfigError
+    from ultrasodm.core.errors import ConfigError
 
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
