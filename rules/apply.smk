@@ -14,12 +14,12 @@ rule select_best_model:
         "logs/apply/{variant}/best_seed.log",
     benchmark:
         "benchmarks/apply/{variant}/best_seed.tsv"
-    params:
-        seeds=SEEDS,
-        metric=APPLY["select_metric"],
     conda:
         ENV
     threads: 1
+    params:
+        seeds=SEEDS,
+        metric=APPLY["select_metric"],
     script:
         "../workflow/scripts/select_best_model.py"
 
@@ -32,13 +32,13 @@ rule apply_best_model:
         summary="results/apply/{variant}/{split}/summary.csv",
     log:
         "logs/apply/{variant}/{split}/predictions.log",
-    params:
-        seeds=SEEDS,
+    benchmark:
+        "benchmarks/apply/{variant}/{split}/predict.tsv"
     conda:
         ENV
     threads: 1
-    benchmark:
-        "benchmarks/apply/{variant}/{split}/predict.tsv"
+    params:
+        seeds=SEEDS,
     script:
         "../workflow/scripts/apply_best_model.py"
 
@@ -51,14 +51,14 @@ rule export_predictions:
         export=_apply_export_dir("results/apply/{variant}/{split}/export"),
     log:
         "logs/apply/{variant}/{split}/export.log",
-    params:
-        chunk_frames=config["evaluation"]["chunk_frames"],
-        compression=APPLY["compression"],
+    benchmark:
+        "benchmarks/apply/{variant}/{split}/export.tsv"
     conda:
         ENV
     threads: 1
-    benchmark:
-        "benchmarks/apply/{variant}/{split}/export.tsv"
+    params:
+        chunk_frames=config["evaluation"]["chunk_frames"],
+        compression=APPLY["compression"],
     script:
         "../workflow/scripts/export_predictions.py"
 
@@ -75,11 +75,11 @@ rule score_exports:
         summary="results/apply/{variant}/{split}/scores.json",
     log:
         "logs/apply/{variant}/{split}/scores.log",
+    benchmark:
+        "benchmarks/apply/{variant}/{split}/score.tsv"
     conda:
         ENV
     threads: 1
-    benchmark:
-        "benchmarks/apply/{variant}/{split}/score.tsv"
     script:
         "../workflow/scripts/score_exports.py"
 
@@ -97,17 +97,21 @@ rule tabulate_apply_scores:
         f"logs/tables/tusrec_{APPLY_SPLIT}_scores.log",
     benchmark:
         f"benchmarks/tables/tusrec_{APPLY_SPLIT}_scores.tsv"
-    params:
-        variants=VARIANTS,
     conda:
         ENV
     threads: 1
+    params:
+        variants=VARIANTS,
     script:
         "../workflow/scripts/tabulate_apply_scores.py"
 
 
 register_final(
-    *expand("results/apply/{variant}/{split}/{name}", variant=VARIANTS, split=APPLY_SPLIT,
-            name=["summary.csv", "scores.csv", "scores.json"]),
+    *expand(
+        "results/apply/{variant}/{split}/{name}",
+        variant=VARIANTS,
+        split=APPLY_SPLIT,
+        name=["summary.csv", "scores.csv", "scores.json"],
+    ),
     f"reports/tables/tusrec_{APPLY_SPLIT}_scores.csv",
 )

@@ -16,13 +16,13 @@ rule pretrain_contrastive:
         curve="results/contrastive/loss.csv",
     log:
         "logs/contrastive/encoder.log",
-    params:
-        contrastive=config["contrastive"],
+    benchmark:
+        "benchmarks/contrastive/encoder.tsv"
     conda:
         ENV
     threads: 1
-    benchmark:
-        "benchmarks/contrastive/encoder.tsv"
+    params:
+        contrastive=config["contrastive"],
     script:
         "../workflow/scripts/pretrain_contrastive.py"
 
@@ -53,12 +53,12 @@ rule group_frames:
         "logs/groups/{split}.log",
     benchmark:
         "benchmarks/groups/{split}.tsv"
-    params:
-        eps=config["grouping"]["eps"],
-        min_samples=config["grouping"]["min_samples"],
     conda:
         ENV
     threads: 1
+    params:
+        eps=config["grouping"]["eps"],
+        min_samples=config["grouping"]["min_samples"],
     script:
         "../workflow/scripts/group_frames.py"
 
@@ -80,12 +80,12 @@ rule score_motion_phases:
         "logs/groups/phase_agreement.log",
     benchmark:
         "benchmarks/groups/phase_agreement.tsv"
-    params:
-        splits=SPLITS,
-        grouping={k: v for k, v in config["grouping"].items() if k != "figure_scan"},
     conda:
         ENV
     threads: 1
+    params:
+        splits=SPLITS,
+        grouping={k: v for k, v in config["grouping"].items() if k != "figure_scan"},
     script:
         "../workflow/scripts/score_motion_phases.py"
 
@@ -106,11 +106,11 @@ rule plot_embeddings:
         "logs/figures/embeddings.log",
     benchmark:
         "benchmarks/figures/embeddings.tsv"
-    params:
-        grouping=config["grouping"],
     conda:
         ENV
     threads: 1
+    params:
+        grouping=config["grouping"],
     script:
         "../workflow/scripts/plot_embeddings.py"
 

@@ -10,15 +10,15 @@ rule validate_dataset:
         report="results/validation/report.json",
     log:
         "logs/validation/report.log",
+    benchmark:
+        "benchmarks/validation/report.tsv"
+    conda:
+        ENV
+    threads: 1
     params:
         min_frames=config["data"]["min_frames"],
         skip_bad=config["data"]["skip_bad_scans"],
         rotation_tol=config["data"]["rotation_tol"],
-    conda:
-        ENV
-    threads: 1
-    benchmark:
-        "benchmarks/validation/report.tsv"
     script:
         "../workflow/scripts/validate_dataset.py"
 
@@ -32,11 +32,11 @@ rule split_subjects:
         "logs/splits/split.log",
     benchmark:
         "benchmarks/splits/split.tsv"
-    params:
-        split=config["split"],
     conda:
         ENV
     threads: 1
+    params:
+        split=config["split"],
     script:
         "../workflow/scripts/split_subjects.py"
 
@@ -49,14 +49,14 @@ rule preprocess:
         cache="results/cache/{split}.h5",
     log:
         "logs/cache/{split}.log",
-    params:
-        image_size=config["preprocess"]["image_size"],
-        dataset=config["data"]["name"],
+    benchmark:
+        "benchmarks/cache/{split}.tsv"
     conda:
         ENV
     threads: 1
-    benchmark:
-        "benchmarks/cache/{split}.tsv"
+    params:
+        image_size=config["preprocess"]["image_size"],
+        dataset=config["data"]["name"],
     script:
         "../workflow/scripts/preprocess.py"
 

@@ -10,13 +10,13 @@ rule precompute_flow:
         throughput="benchmarks/flow/{split}.json",
     log:
         "logs/flow/{split}.log",
-    params:
-        flow=config["flow"],
+    benchmark:
+        "benchmarks/flow/{split}.tsv"
     conda:
         ENV
     threads: 1
-    benchmark:
-        "benchmarks/flow/{split}.tsv"
+    params:
+        flow=config["flow"],
     script:
         "../workflow/scripts/precompute_flow.py"
 

@@ -22,14 +22,14 @@ rule predict_uncertainty:
         predictions="results/uncertainty/{variant}/seed{seed}/{split}.h5",
     log:
         "logs/uncertainty/{variant}/seed{seed}/{split}.log",
-    params:
-        uncertainty=config["uncertainty"],
-        predict=config["training"]["predict"],
+    benchmark:
+        "benchmarks/uncertainty/{variant}/seed{seed}/{split}.tsv"
     conda:
         ENV
     threads: 1
-    benchmark:
-        "benchmarks/uncertainty/{variant}/seed{seed}/{split}.tsv"
+    params:
+        uncertainty=config["uncertainty"],
+        predict=config["training"]["predict"],
     script:
         "../workflow/scripts/predict_uncertainty.py"
 
@@ -49,11 +49,11 @@ rule calibrate_uncertainty:
         "logs/uncertainty/{variant}/seed{seed}/calibrate.log",
     benchmark:
         "benchmarks/uncertainty/{variant}/seed{seed}/calibrate.tsv"
-    params:
-        calibration=config["uncertainty"]["calibration"],
     conda:
         ENV
     threads: 1
+    params:
+        calibration=config["uncertainty"]["calibration"],
     script:
         "../workflow/scripts/calibrate_uncertainty.py"
 
@@ -62,8 +62,16 @@ rule summarize_uncertainty:
     input:
         reports=expand("results/uncertainty/{variant}/seed{seed}/test_report.json", variant=HITL_VARIANTS, seed=SEEDS),
     output:
-        table=report("reports/tables/uncertainty_calibration.csv", caption="../workflow/report/uncertainty_reliability.rst", category="Uncertainty"),
-        png=report("reports/figures/uncertainty_reliability.png", caption="../workflow/report/uncertainty_reliability.rst", category="Uncertainty"),
+        table=report(
+            "reports/tables/uncertainty_calibration.csv",
+            caption="../workflow/report/uncertainty_reliability.rst",
+            category="Uncertainty",
+        ),
+        png=report(
+            "reports/figures/uncertainty_reliability.png",
+            caption="../workflow/report/uncertainty_reliability.rst",
+            category="Uncertainty",
+        ),
         pdf="reports/figures/uncertainty_reliability.pdf",
     log:
         "logs/reports/uncertainty_reliability.log",
@@ -91,11 +99,11 @@ rule evaluate_prompts:
         "logs/hitl/prompts/{variant}/seed{seed}/evaluate.log",
     benchmark:
         "benchmarks/hitl/prompts/{variant}/seed{seed}/evaluate.tsv"
-    params:
-        prompts=config["hitl"]["prompts"],
     conda:
         ENV
     threads: 1
+    params:
+        prompts=config["hitl"]["prompts"],
     script:
         "../workflow/scripts/evaluate_prompts.py"
 
@@ -105,8 +113,16 @@ rule plot_prompt_confusion:
         confusions=expand("results/hitl/prompts/{variant}/seed{seed}/confusion.csv", variant=HITL_VARIANTS, seed=SEEDS),
         summaries=expand("results/hitl/prompts/{variant}/seed{seed}/summary.json", variant=HITL_VARIANTS, seed=SEEDS),
     output:
-        table=report("reports/tables/prompt_accuracy.csv", caption="../workflow/report/prompt_confusion.rst", category="Uncertainty"),
-        png=report("reports/figures/prompt_confusion.png", caption="../workflow/report/prompt_confusion.rst", category="Uncertainty"),
+        table=report(
+            "reports/tables/prompt_accuracy.csv",
+            caption="../workflow/report/prompt_confusion.rst",
+            category="Uncertainty",
+        ),
+        png=report(
+            "reports/figures/prompt_confusion.png",
+            caption="../workflow/report/prompt_confusion.rst",
+            category="Uncertainty",
+        ),
         pdf="reports/figures/prompt_confusion.pdf",
     log:
         "logs/reports/prompt_confusion.log",
@@ -123,19 +139,23 @@ rule explain_saliency:
     input:
         unpack(lambda wc: hitl_plan.saliency_inputs(config, SEEDS)),
     output:
-        png=report("reports/figures/saliency_examples.png", caption="../workflow/report/saliency_examples.rst", category="Uncertainty"),
+        png=report(
+            "reports/figures/saliency_examples.png",
+            caption="../workflow/report/saliency_examples.rst",
+            category="Uncertainty",
+        ),
         pdf="reports/figures/saliency_examples.pdf",
     log:
         "logs/reports/saliency_examples.log",
+    benchmark:
+        "benchmarks/reports/saliency_examples.tsv"
+    conda:
+        ENV
+    threads: 1
     params:
         variant=HITL_VARIANTS[0] if HITL_VARIANTS else None,
         seed=SEEDS[0],
         saliency=config["hitl"]["saliency"],
-    conda:
-        ENV
-    threads: 1
-    benchmark:
-        "benchmarks/reports/saliency_examples.tsv"
     script:
         "../workflow/scripts/explain_saliency.py"
 
@@ -148,14 +168,14 @@ rule reacquire_critical:
         summary="results/hitl/reacquisition/{variant}/seed{seed}/summary.json",
     log:
         "logs/hitl/reacquisition/{variant}/seed{seed}/reacquire.log",
-    params:
-        uncertainty=config["uncertainty"],
-        reacquisition=config["hitl"]["reacquisition"],
+    benchmark:
+        "benchmarks/hitl/reacquisition/{variant}/seed{seed}/reacquire.tsv"
     conda:
         ENV
     threads: 1
-    benchmark:
-        "benchmarks/hitl/reacquisition/{variant}/seed{seed}/reacquire.tsv"
+    params:
+        uncertainty=config["uncertainty"],
+        reacquisition=config["hitl"]["reacquisition"],
     script:
         "../workflow/scripts/reacquire_critical.py"
 
@@ -164,8 +184,16 @@ rule plot_reacquisition:
     input:
         tables=expand("results/hitl/reacquisition/{variant}/seed{seed}/per_scan.csv", variant=HITL_VARIANTS, seed=SEEDS),
     output:
-        table=report("reports/tables/reacquisition.csv", caption="../workflow/report/reacquisition_drift.rst", category="Uncertainty"),
-        png=report("reports/figures/reacquisition_drift.png", caption="../workflow/report/reacquisition_drift.rst", category="Uncertainty"),
+        table=report(
+            "reports/tables/reacquisition.csv",
+            caption="../workflow/report/reacquisition_drift.rst",
+            category="Uncertainty",
+        ),
+        png=report(
+            "reports/figures/reacquisition_drift.png",
+            caption="../workflow/report/reacquisition_drift.rst",
+            category="Uncertainty",
+        ),
         pdf="reports/figures/reacquisition_drift.pdf",
     log:
         "logs/reports/reacquisition_drift.log",

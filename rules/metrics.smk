@@ -11,13 +11,13 @@ rule benchmark_metrics:
         "logs/benchmarks/metrics_tusrec.log",
     benchmark:
         "benchmarks/metrics_tusrec.tsv"
+    conda:
+        ENV
+    threads: 1
     params:
         chunk_frames=config["evaluation"]["chunk_frames"],
         n_frames=config["performance"]["metrics_scan_frames"],
         image_size=config["performance"]["metrics_image_size"],
-    conda:
-        ENV
-    threads: 1
     script:
         "../workflow/scripts/benchmark_metrics.py"
 

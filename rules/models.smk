@@ -20,6 +20,11 @@ rule train_model:
         stats="results/models/{variant}/seed{seed}/train_stats.json",
     log:
         "logs/models/{variant}/seed{seed}/model.log",
+    benchmark:
+        "benchmarks/models/{variant}/seed{seed}/train.tsv"
+    conda:
+        ENV
+    threads: 1
     params:
         # what the result depends on, so that changing it (and only it) retrains
         training={k: v for k, v in config["training"].items() if k != "predict"},
@@ -30,11 +35,6 @@ rule train_model:
             else None
         ),
         device=config["device"],
-    conda:
-        ENV
-    threads: 1
-    benchmark:
-        "benchmarks/models/{variant}/seed{seed}/train.tsv"
     script:
         "../workflow/scripts/train_model.py"
 
@@ -51,15 +51,15 @@ rule predict_scans:
         predictions="results/predictions/{variant}/seed{seed}/{split}.h5",
     log:
         "logs/predictions/{variant}/seed{seed}/{split}.log",
+    benchmark:
+        "benchmarks/predictions/{variant}/seed{seed}/{split}.tsv"
+    conda:
+        ENV
+    threads: 1
     params:
         predict=config["training"]["predict"],
         window=config["training"]["predict"]["window"] or config["training"]["curriculum"]["end"],
         device=config["device"],
-    conda:
-        ENV
-    threads: 1
-    benchmark:
-        "benchmarks/predictions/{variant}/seed{seed}/{split}.tsv"
     script:
         "../workflow/scripts/predict_scans.py"
 
@@ -74,13 +74,13 @@ rule evaluate_predictions:
         summary="results/metrics/{variant}/seed{seed}/{split}_summary.json",
     log:
         "logs/metrics/{variant}/seed{seed}/{split}.log",
-    params:
-        evaluation=config["evaluation"],
+    benchmark:
+        "benchmarks/metrics/{variant}/seed{seed}/{split}.tsv"
     conda:
         ENV
     threads: 1
-    benchmark:
-        "benchmarks/metrics/{variant}/seed{seed}/{split}.tsv"
+    params:
+        evaluation=config["evaluation"],
     script:
         "../workflow/scripts/evaluate_predictions.py"
 

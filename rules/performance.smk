@@ -31,11 +31,11 @@ rule benchmark_sequence_scaling:
         "logs/benchmarks/performance/sequence_scaling.log",
     benchmark:
         "benchmarks/performance/sequence_scaling.tsv"
-    params:
-        settings=perf_plan.scaling_settings(config, FULL_VARIANT),
-    threads: 2
     conda:
         ENV
+    threads: 2
+    params:
+        settings=perf_plan.scaling_settings(config, FULL_VARIANT),
     script:
         "../workflow/scripts/benchmark_sequence_scaling.py"
 
@@ -57,11 +57,11 @@ rule benchmark_streaming:
         "logs/benchmarks/performance/streaming_{variant}.log",
     benchmark:
         "benchmarks/performance/streaming_{variant}.tsv"
-    params:
-        settings=perf_plan.streaming_settings(config),
-    threads: 2
     conda:
         ENV
+    threads: 2
+    params:
+        settings=perf_plan.streaming_settings(config),
     script:
         "../workflow/scripts/benchmark_streaming.py"
 
@@ -78,13 +78,13 @@ rule collect_benchmarks:
         json=RUNTIME_OUTPUTS["json"],
     log:
         "logs/reports/tables/runtime.log",
+    conda:
+        ENV
+    threads: 1
     params:
         patterns=lambda wc: perf_plan.benchmark_patterns(workflow.rules),
         constraints={"variant": VARIANTS, "seed": SEEDS, "split": SPLITS},
         budget_s=30 * 60,
-    threads: 1
-    conda:
-        ENV
     script:
         "../workflow/scripts/collect_benchmarks.py"
 

@@ -42,12 +42,12 @@ rule make_tables:
         "logs/reports/tables/metric_tables.log",
     benchmark:
         "benchmarks/reports/tables/metric_tables.tsv"
-    params:
-        runs=REPORT_RUNS,
-        labels=REPORT_LABELS,
     conda:
         ENV
     threads: 1
+    params:
+        runs=REPORT_RUNS,
+        labels=REPORT_LABELS,
     script:
         "../workflow/scripts/make_tables.py"
 
@@ -67,13 +67,13 @@ rule plot_ablation:
         "logs/reports/figures/ablation.log",
     benchmark:
         "benchmarks/reports/figures/ablation.tsv"
+    conda:
+        ENV
+    threads: 1
     params:
         runs=REPORT_RUNS,
         metrics=REPORT_CFG["ablation_metrics"],
         labels=REPORT_LABELS,
-    conda:
-        ENV
-    threads: 1
     script:
         "../workflow/scripts/plot_ablation.py"
 
@@ -92,12 +92,12 @@ rule plot_training_curves:
         "logs/reports/figures/training_curves.log",
     benchmark:
         "benchmarks/reports/figures/training_curves.tsv"
-    params:
-        runs=REPORT_RUNS,
-        labels=REPORT_LABELS,
     conda:
         ENV
     threads: 1
+    params:
+        runs=REPORT_RUNS,
+        labels=REPORT_LABELS,
     script:
         "../workflow/scripts/plot_training_curves.py"
 
@@ -120,6 +120,9 @@ rule plot_trajectories:
         "logs/reports/figures/trajectories.log",
     benchmark:
         "benchmarks/reports/figures/trajectories.tsv"
+    conda:
+        ENV
+    threads: 1
     params:
         variants=TRAJECTORY_VARIANTS,
         seed=TRAJECTORY_SEED,
@@ -127,9 +130,6 @@ rule plot_trajectories:
         scans=_REPORT_TRAJ["scans"],
         equal_axes=_REPORT_TRAJ["equal_axes"],
         labels=REPORT_LABELS,
-    conda:
-        ENV
-    threads: 1
     script:
         "../workflow/scripts/plot_trajectories.py"
 
@@ -178,12 +178,12 @@ rule make_hitl_table:
         "logs/reports/tables/hitl.log",
     benchmark:
         "benchmarks/reports/tables/hitl.tsv"
-    params:
-        runs=[[v, s] for v in HITL_VARIANTS for s in SEEDS],
-        labels=REPORT_LABELS,
     conda:
         ENV
     threads: 1
+    params:
+        runs=[[v, s] for v in HITL_VARIANTS for s in SEEDS],
+        labels=REPORT_LABELS,
     script:
         "../workflow/scripts/make_hitl_table.py"
 
@@ -219,6 +219,11 @@ rule plot_safety_loop:
         pdf="reports/figures/safety_loop.pdf",
     log:
         "logs/reports/figures/safety_loop.log",
+    benchmark:
+        "benchmarks/reports/figures/safety_loop.tsv"
+    conda:
+        ENV
+    threads: 1
     params:
         variant=HITL_VARIANTS[0] if HITL_VARIANTS else None,
         seed=SEEDS[0] if SEEDS else None,
@@ -228,11 +233,6 @@ rule plot_safety_loop:
         mc_seed=config["uncertainty"]["seed"],
         scan=REPORT_CFG["safety_loop"]["scan"],
         n_examples=REPORT_CFG["safety_loop"]["n_examples"],
-    conda:
-        ENV
-    threads: 1
-    benchmark:
-        "benchmarks/reports/figures/safety_loop.tsv"
     script:
         "../workflow/scripts/plot_safety_loop.py"
 

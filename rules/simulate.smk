@@ -13,13 +13,13 @@ if config["data"]["source"] == "synthetic":
             root=directory(DATA_ROOT),
         log:
             f"logs/data/{_DATA_NAME}.log",
-        params:
-            simulate=config["simulate"],
+        benchmark:
+            f"benchmarks/data/{_DATA_NAME}.tsv"
         conda:
             ENV
         threads: 2
-        benchmark:
-            f"benchmarks/data/{_DATA_NAME}.tsv"
+        params:
+            simulate=config["simulate"],
         script:
             "../workflow/scripts/simulate_dataset.py"
 

@@ -12,11 +12,11 @@ rule init_tracking:
         "logs/mlflow/initialised.log",
     benchmark:
         "benchmarks/mlflow/initialised.tsv"
-    params:
-        tracking=config["tracking"],
     conda:
         ENV
     threads: 1
+    params:
+        tracking=config["tracking"],
     script:
         "../workflow/scripts/init_tracking.py"
 

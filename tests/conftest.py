@@ -20,9 +20,10 @@ def _one_thread():
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
     """Directory of a finished tiny run of `rule all` (fails the dependent tests if the run fails)."""
-    from workflow_run import prepare_workdir, snakemake, tiny_config
+    from testkit.config import tiny_workflow_config
+    from testkit.workflow import prepare_workdir, snakemake
 
-    workdir = prepare_workdir(tmp_path_factory.mktemp("tiny_run"), tiny_config())
+    workdir = prepare_workdir(tmp_path_factory.mktemp("tiny_run"), tiny_workflow_config())
     proc = snakemake(workdir, "--cores", "2", "--quiet", "progress")
     (workdir / "snakemake.stdout").write_text(proc.stdout)
     (workdir / "snakemake.stderr").write_text(proc.stderr)

@@ -1,2 +1,3 @@
 """UltrasODM reproduction package."""
+
 __version__ = "0.1.0"

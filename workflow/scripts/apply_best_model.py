@@ -1,11 +1,12 @@
 """Rule apply_best_model: predict the raw held-out scans with the chosen seed (ultrasodm predict's path)."""
+
 import sys
 from pathlib import Path
 
 sys.stderr = open(snakemake.log[0], "w")
 
-from ultrasodm.submission.apply import PREDICTIONS_FILE, SUMMARY_FILE, apply_best_model
 from ultrasodm.core.errors import ConfigError, DataError
+from ultrasodm.submission.apply import PREDICTIONS_FILE, SUMMARY_FILE, apply_best_model
 
 inp, out = snakemake.input, snakemake.output
 out_dir = Path(out.predictions).parent
@@ -13,9 +14,20 @@ assert Path(out.predictions).name == PREDICTIONS_FILE and Path(out.summary) == o
 try:
     seeds = snakemake.params.seeds
     calibrations = dict(zip(seeds, inp.calibrations)) if "calibrations" in inp.keys() else None
-    apply_best_model(snakemake.config, snakemake.wildcards.variant, inp.best, dict(zip(seeds, inp.models)),
-                     inp.root, inp.split, snakemake.wildcards.split, out_dir, report_path=inp.report,
-                     encoder=inp.get("encoder"), calibrations=calibrations, threads=snakemake.threads)
+    apply_best_model(
+        snakemake.config,
+        snakemake.wildcards.variant,
+        inp.best,
+        dict(zip(seeds, inp.models)),
+        inp.root,
+        inp.split,
+        snakemake.wildcards.split,
+        out_dir,
+        report_path=inp.report,
+        encoder=inp.get("encoder"),
+        calibrations=calibrations,
+        threads=snakemake.threads,
+    )
 except (DataError, ConfigError) as exc:
     print(exc, file=sys.stderr)
     sys.exit(1)

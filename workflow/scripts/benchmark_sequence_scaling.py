@@ -1,4 +1,5 @@
 """Rule benchmark_sequence_scaling: Mamba vs transformer time and peak memory for L = 64 ... 4096."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

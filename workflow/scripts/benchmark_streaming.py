@@ -1,4 +1,5 @@
 """Rule benchmark_streaming: per-frame streaming vs re-running the window, full model, K MC passes."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

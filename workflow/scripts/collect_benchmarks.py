@@ -1,4 +1,5 @@
 """Rule collect_benchmarks: every benchmarks/**/*.tsv of this workflow in one table and figure."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

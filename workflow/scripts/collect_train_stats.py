@@ -1,4 +1,5 @@
 """Rule collect_train_stats: one table of parameters, samples/s and peak memory per (variant, seed)."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

@@ -1,4 +1,5 @@
 """Rule init_tracking: create the MLflow schema and experiment once; write the marker."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

@@ -1,4 +1,5 @@
 """Rule make_hitl_table: AUROC, prompt accuracy and drift before / after reacquisition per variant."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

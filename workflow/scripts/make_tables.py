@@ -1,4 +1,5 @@
 """Rule make_tables: Table 1, Table 2 and the TUS-REC table (CSV, Markdown, LaTeX, HTML)."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

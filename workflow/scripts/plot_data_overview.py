@@ -1,4 +1,5 @@
 """Rule plot_data_overview: a few frames of the dataset beside their 3-D trajectories."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

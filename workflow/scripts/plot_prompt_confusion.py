@@ -1,4 +1,5 @@
 """Rule plot_prompt_confusion: confusion matrices over seeds and the prompt-accuracy table."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

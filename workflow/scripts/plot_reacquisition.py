@@ -1,4 +1,5 @@
 """Rule plot_reacquisition: drift before / after reacquisition over seeds, table and figure."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

@@ -1,4 +1,5 @@
 """Rule plot_training_curves: training and validation loss per epoch of every variant and seed."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")
@@ -8,8 +9,11 @@ from ultrasodm.reporting.collect import run_paths
 from ultrasodm.reporting.jobs import plot_training_curves
 
 try:
-    plot_training_curves(run_paths(snakemake.input.stats, snakemake.params.runs),
-                         [snakemake.output.png, snakemake.output.pdf], snakemake.params.labels)
+    plot_training_curves(
+        run_paths(snakemake.input.stats, snakemake.params.runs),
+        [snakemake.output.png, snakemake.output.pdf],
+        snakemake.params.labels,
+    )
 except (DataError, ConfigError) as exc:
     print(exc, file=sys.stderr)
     sys.exit(1)

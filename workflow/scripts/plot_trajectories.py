@@ -1,4 +1,5 @@
 """Rule plot_trajectories: 3-D frame-centre trajectories, ground truth vs each method, test scans."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")
@@ -8,9 +9,15 @@ from ultrasodm.reporting.jobs import plot_trajectories
 
 p = snakemake.params
 try:
-    plot_trajectories(snakemake.input.cache, dict(zip(p.variants, snakemake.input.predictions)),
-                      [snakemake.output.png, snakemake.output.pdf], n_scans=p.n_scans, scans=p.scans,
-                      equal_axes=p.equal_axes, labels=p.labels)
+    plot_trajectories(
+        snakemake.input.cache,
+        dict(zip(p.variants, snakemake.input.predictions)),
+        [snakemake.output.png, snakemake.output.pdf],
+        n_scans=p.n_scans,
+        scans=p.scans,
+        equal_axes=p.equal_axes,
+        labels=p.labels,
+    )
 except (DataError, ConfigError) as exc:
     print(exc, file=sys.stderr)
     sys.exit(1)

@@ -1,4 +1,5 @@
 """Rule score_motion_phases: agreement (ARI) of the DBSCAN groups with ground-truth motion phases."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")
@@ -10,9 +11,12 @@ try:
     score_motion_phases(
         dict(zip(snakemake.params.splits, snakemake.input.caches)),
         dict(zip(snakemake.params.splits, snakemake.input.groups)),
-        snakemake.output.table, snakemake.output.summary, snakemake.params.grouping,
+        snakemake.output.table,
+        snakemake.output.summary,
+        snakemake.params.grouping,
         embedding_paths=dict(zip(snakemake.params.splits, snakemake.input.embeddings)),
-        tracking_cfg=snakemake.config["tracking"], run_config=snakemake.config,
+        tracking_cfg=snakemake.config["tracking"],
+        run_config=snakemake.config,
         dataset=snakemake.config["data"]["name"],
     )
 except DataError as exc:

@@ -1,4 +1,5 @@
 """Rule split_subjects: subject-level folds (TUS-REC baseline shuffle) -> split.json."""
+
 import json
 import sys
 

@@ -1,4 +1,5 @@
 """Rule summarize_uncertainty: calibration table over variants and seeds, reliability figure."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

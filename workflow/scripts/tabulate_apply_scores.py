@@ -1,4 +1,5 @@
 """Rule tabulate_apply_scores: one row per variant of the held-out TUS-REC scores."""
+
 import sys
 
 sys.stderr = open(snakemake.log[0], "w")

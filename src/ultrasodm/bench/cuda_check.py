@@ -27,7 +27,6 @@ from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.core.utils import seed_everything, set_threads, write_json
 
 
-
 def random_batch(B: int, T: int, image_size, embedding_dim: int | None, device, seed: int = 0) -> dict:
     """A training batch of the model contract with random content: frames (B, T, h, w) in [0, 1],
     flow (B, T-1, 2, h, w), embedding (B, T, E), group (B, T), targets local / local_params."""
@@ -53,8 +52,16 @@ def _sync(device) -> None:
         torch.cuda.synchronize(device)
 
 
-def training_steps(cfg: Mapping[str, Any], variant: str, device, steps: int, batch_size: int, window: int,
-                   checkpointing: bool, seed: int = 0) -> tuple[dict, torch.nn.Module]:
+def training_steps(
+    cfg: Mapping[str, Any],
+    variant: str,
+    device,
+    steps: int,
+    batch_size: int,
+    window: int,
+    checkpointing: bool,
+    seed: int = 0,
+) -> tuple[dict, torch.nn.Module]:
     """``steps`` optimiser steps of the trainer's step (AdamW, bfloat16 autocast on CUDA when
     ``training.mixed_precision``, the encoder recomputed in backward when ``checkpointing``, global
     gradient clipping); seconds per step after the first, peak CUDA memory, losses."""
@@ -112,8 +119,8 @@ def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int
     """Stream ``n_frames`` random frames through the full model with K MC passes; the same frames
     with the window re-run per frame; fps, latency percentiles and the largest difference."""
     from ultrasodm.bench.streaming import latency_summary
-    from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
     from ultrasodm.predict.streaming import StreamingPredictor
+    from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 
     model.eval()
     model.gradient_checkpointing = False
@@ -132,8 +139,9 @@ def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int
     predictor = StreamingPredictor(model, window, k=k, seed=seed)
 
     def push(t):
-        return predictor.push(frames[t], flow=flows[t - 1] if t else None,
-                              embedding=emb[t] if E else None, group=grp[t] if E else None)
+        return predictor.push(
+            frames[t], flow=flows[t - 1] if t else None, embedding=emb[t] if E else None, group=grp[t] if E else None
+        )
 
     stream_s, window_s, diffs = [], [], []
     for t in range(n_frames):
@@ -145,8 +153,10 @@ def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int
             continue
         stream_s.append(time.perf_counter() - start)
         s = max(0, t - window + 1)
-        batch = {"frames": torch.from_numpy(frames[s : t + 1].astype(np.float32) / 255.0)[None].to(device),
-                 "flow": torch.from_numpy(flows[s:t])[None].to(device)}
+        batch = {
+            "frames": torch.from_numpy(frames[s : t + 1].astype(np.float32) / 255.0)[None].to(device),
+            "flow": torch.from_numpy(flows[s:t])[None].to(device),
+        }
         if E:
             batch["embedding"] = torch.from_numpy(emb[s : t + 1])[None].to(device)
             batch["group"] = torch.from_numpy(grp[s : t + 1])[None].to(device)
@@ -167,9 +177,18 @@ def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int
     }
 
 
-def run_cuda_check(configfile, device_name: str = "auto", variant: str = "ultrasodm", steps: int = 5,
-                   batch_size: int | None = None, window: int | None = None, stream_frames: int = 64,
-                   k: int | None = None, threads: int = 2, seed: int = 0) -> dict:
+def run_cuda_check(
+    configfile,
+    device_name: str = "auto",
+    variant: str = "ultrasodm",
+    steps: int = 5,
+    batch_size: int | None = None,
+    window: int | None = None,
+    stream_frames: int = 64,
+    k: int | None = None,
+    threads: int = 2,
+    seed: int = 0,
+) -> dict:
     from ultrasodm.core.utils import resolve_device
 
     set_threads(threads)
@@ -198,15 +217,21 @@ def run_cuda_check(configfile, device_name: str = "auto", variant: str = "ultras
     for checkpointing in dict.fromkeys([configured, False]):
         result, model = training_steps(cfg, variant, device, steps, B, T, checkpointing, seed)
         runs.append(result)
-        print(f"  checkpointing={checkpointing}: {result['step_s'] * 1e3:.0f} ms/step, "
-              f"peak {result['peak_cuda_mb']} MB, losses {result['losses']}", file=sys.stderr)
+        print(
+            f"  checkpointing={checkpointing}: {result['step_s'] * 1e3:.0f} ms/step, "
+            f"peak {result['peak_cuda_mb']} MB, losses {result['losses']}",
+            file=sys.stderr,
+        )
         if device.type == "cuda":
             del model
             torch.cuda.empty_cache()
     _, model = training_steps(cfg, variant, device, 1, 1, T, False, seed)  # weights for streaming
     stream = streaming_check(model, cfg, device, stream_frames, K, T, seed)
-    print(f"  streaming {stream['stream']['fps']:.1f} fps (p99 {stream['stream']['p99_ms']:.1f} ms), window re-run "
-          f"{stream['window_rerun']['fps']:.1f} fps", file=sys.stderr)
+    print(
+        f"  streaming {stream['stream']['fps']:.1f} fps (p99 {stream['stream']['p99_ms']:.1f} ms), window re-run "
+        f"{stream['window_rerun']['fps']:.1f} fps",
+        file=sys.stderr,
+    )
     return {**info, "training": runs, "streaming": stream}
 
 
@@ -227,8 +252,9 @@ def main(argv=None) -> int:
         print("cuda_check: need --steps >= 1 and --stream-frames >= 5", file=sys.stderr)
         return 2
     try:
-        result = run_cuda_check(a.configfile, a.device, a.variant, a.steps, a.batch_size, a.window,
-                                a.stream_frames, a.k, a.threads)
+        result = run_cuda_check(
+            a.configfile, a.device, a.variant, a.steps, a.batch_size, a.window, a.stream_frames, a.k, a.threads
+        )
     except (ConfigError, DataError) as exc:
         print(f"cuda_check: {exc}", file=sys.stderr)
         return 1

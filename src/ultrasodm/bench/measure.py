@@ -28,8 +28,9 @@ class Timing:
     repeats: int
 
 
-def time_call(fn: Callable[[], object], repeats: int = 3, warmup: int = 1, min_total_s: float = 0.0,
-              max_repeats: int = 50) -> Timing:
+def time_call(
+    fn: Callable[[], object], repeats: int = 3, warmup: int = 1, min_total_s: float = 0.0, max_repeats: int = 50
+) -> Timing:
     """Call ``fn`` ``warmup`` times untimed, then at least ``repeats`` times timed, and more (up to
     ``max_repeats``) until the timed calls add up to ``min_total_s``: fast calls get many samples,
     whose minimum is robust to the odd slow one. Returns the median and the minimum."""
@@ -61,9 +62,7 @@ def peak_memory_bytes(fn: Callable[[], object]) -> int:
     except AttributeError as exc:  # pragma: no cover - only if a torch release renames it
         raise RuntimeError(f"this torch ({torch.__version__}) hides the profiler's memory events") from exc
     memory = sorted(
-        (e.start_ns(), e.nbytes())
-        for e in events
-        if e.name() == "[memory]" and str(e.device_type()).endswith("CPU")
+        (e.start_ns(), e.nbytes()) for e in events if e.name() == "[memory]" and str(e.device_type()).endswith("CPU")
     )
     if not memory:
         return 0

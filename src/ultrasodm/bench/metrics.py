@@ -26,9 +26,9 @@ from scipy.ndimage import uniform_filter1d
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import chain_local, params_to_matrix
+from ultrasodm.core.utils import write_json
 from ultrasodm.metrics.ddf import DEFAULT_CHUNK_FRAMES
 from ultrasodm.metrics.tusrec import tusrec_metrics
-from ultrasodm.core.utils import write_json
 
 # The public TUS-REC pixel -> mm scaling (tusrec_format.md) for a 480 x 640 image.
 TUSREC_S = np.diag([0.229389190673828, 0.220979690551758, 1.0, 1.0])

@@ -22,8 +22,13 @@ def scaling_settings(cfg: Mapping[str, Any], variant: str) -> dict:
     }
     if variant in (cfg.get("variants") or {}):
         arch = variant_spec(cfg, variant)["architecture"]
-        settings.update(d_model=arch["dim"], n_layers=arch["mamba"]["n_layers"], d_state=arch["mamba"]["d_state"],
-                        expand_factor=arch["mamba"]["expand"], n_heads=arch["heads"])
+        settings.update(
+            d_model=arch["dim"],
+            n_layers=arch["mamba"]["n_layers"],
+            d_state=arch["mamba"]["d_state"],
+            expand_factor=arch["mamba"]["expand"],
+            n_heads=arch["heads"],
+        )
     return settings
 
 

@@ -28,8 +28,8 @@ import numpy as np
 import pandas as pd
 
 from ultrasodm.core.errors import DataError
-from ultrasodm.reporting.figures import save_figure
 from ultrasodm.core.utils import atomic_path, write_json
+from ultrasodm.reporting.figures import save_figure
 
 BUDGET_S = 30 * 60  # the default reproduction's budget on a 2-core machine
 
@@ -81,13 +81,20 @@ def read_benchmark(path: str | os.PathLike) -> dict:
         v = pd.to_numeric(table[name], errors="coerce").dropna()
         return float(getattr(v, how)()) if len(v) else math.nan
 
-    return {"s": col("s", "mean"), "max_rss_mb": col("max_rss", "max"), "cpu_time_s": col("cpu_time", "mean"),
-            "repeats": int(len(table))}
+    return {
+        "s": col("s", "mean"),
+        "max_rss_mb": col("max_rss", "max"),
+        "cpu_time_s": col("cpu_time", "mean"),
+        "repeats": int(len(table)),
+    }
 
 
-def collect_benchmarks(root: str | os.PathLike, patterns: Mapping[str, str],
-                       constraints: Mapping[str, Sequence[str]] | None = None,
-                       base: str | os.PathLike = ".") -> tuple[pd.DataFrame, list[str]]:
+def collect_benchmarks(
+    root: str | os.PathLike,
+    patterns: Mapping[str, str],
+    constraints: Mapping[str, Sequence[str]] | None = None,
+    base: str | os.PathLike = ".",
+) -> tuple[pd.DataFrame, list[str]]:
     """Every ``root/**/*.tsv`` matched to its rule: one row per job (rule, wildcards, s, max_rss_mb,
     cpu_time_s, end_time), and the paths left out. Patterns are relative to ``base`` (the
     workflow's working directory)."""
@@ -100,10 +107,18 @@ def collect_benchmarks(root: str | os.PathLike, patterns: Mapping[str, str],
             skipped.append(rel)
             continue
         rule, wildcards = hit
-        rows.append({"rule": rule, "wildcards": ", ".join(f"{k}={v}" for k, v in wildcards.items()),
-                     **read_benchmark(path), "end_time": path.stat().st_mtime, "path": rel})
-    table = pd.DataFrame(rows, columns=["rule", "wildcards", "s", "max_rss_mb", "cpu_time_s", "repeats",
-                                        "end_time", "path"])
+        rows.append(
+            {
+                "rule": rule,
+                "wildcards": ", ".join(f"{k}={v}" for k, v in wildcards.items()),
+                **read_benchmark(path),
+                "end_time": path.stat().st_mtime,
+                "path": rel,
+            }
+        )
+    table = pd.DataFrame(
+        rows, columns=["rule", "wildcards", "s", "max_rss_mb", "cpu_time_s", "repeats", "end_time", "path"]
+    )
     return table.sort_values(["rule", "wildcards"], ignore_index=True), skipped
 
 
@@ -114,16 +129,23 @@ def runtime_totals(table: pd.DataFrame, budget_s: float = BUDGET_S) -> dict:
     start = (table["end_time"] - table["s"]).min()
     span = float(table["end_time"].max() - start)
     total = float(table["s"].sum())
-    return {"jobs": int(len(table)), "sum_s": total, "span_s": span, "budget_s": float(budget_s),
-            "sum_share_of_budget": total / budget_s, "span_share_of_budget": span / budget_s,
-            "within_budget": bool(span <= budget_s)}
+    return {
+        "jobs": int(len(table)),
+        "sum_s": total,
+        "span_s": span,
+        "budget_s": float(budget_s),
+        "sum_share_of_budget": total / budget_s,
+        "span_share_of_budget": span / budget_s,
+        "within_budget": bool(span <= budget_s),
+    }
 
 
 def per_rule(table: pd.DataFrame) -> pd.DataFrame:
     """Per rule: jobs, total / max seconds, max RSS, share of the summed job time."""
     g = table.groupby("rule")
-    out = pd.DataFrame({"jobs": g.size(), "total_s": g["s"].sum(), "max_job_s": g["s"].max(),
-                        "max_rss_mb": g["max_rss_mb"].max()})
+    out = pd.DataFrame(
+        {"jobs": g.size(), "total_s": g["s"].sum(), "max_job_s": g["s"].max(), "max_rss_mb": g["max_rss_mb"].max()}
+    )
     out["share"] = out["total_s"] / max(out["total_s"].sum(), 1e-12)
     return out.sort_values("total_s", ascending=False).reset_index()
 
@@ -140,8 +162,9 @@ def _markdown(df: pd.DataFrame, floats: str = "{:.1f}") -> str:
     return "\n".join(lines)
 
 
-def write_runtime_tables(table: pd.DataFrame, totals: dict, csv_path, md_path, json_path=None,
-                         skipped: Sequence[str] = ()) -> None:
+def write_runtime_tables(
+    table: pd.DataFrame, totals: dict, csv_path, md_path, json_path=None, skipped: Sequence[str] = ()
+) -> None:
     """reports/tables/runtime.csv (one row per job) and runtime.md (per rule, then the totals)."""
     jobs = table[["rule", "wildcards", "s", "max_rss_mb", "cpu_time_s"]]
     with atomic_path(csv_path) as tmp:
@@ -149,9 +172,18 @@ def write_runtime_tables(table: pd.DataFrame, totals: dict, csv_path, md_path, j
     rules = per_rule(table) if not table.empty else pd.DataFrame(columns=["rule", "jobs", "total_s", "share"])
     rules = rules.assign(share=100 * rules["share"].astype(float))
     text = [
-        "# Wall time of the benchmarked jobs", "",
-        _markdown(rules.rename(columns={"total_s": "total s", "max_job_s": "longest job s",
-                                        "max_rss_mb": "max RSS MB", "share": "% of sum"})),
+        "# Wall time of the benchmarked jobs",
+        "",
+        _markdown(
+            rules.rename(
+                columns={
+                    "total_s": "total s",
+                    "max_job_s": "longest job s",
+                    "max_rss_mb": "max RSS MB",
+                    "share": "% of sum",
+                }
+            )
+        ),
         "",
         f"- jobs: {totals['jobs']}",
         f"- sum of job wall times: {totals['sum_s']:.0f} s ({totals['sum_s'] / 60:.1f} min)",
@@ -164,8 +196,14 @@ def write_runtime_tables(table: pd.DataFrame, totals: dict, csv_path, md_path, j
     with atomic_path(md_path) as tmp:
         tmp.write_text("\n".join(text) + "\n")
     if json_path is not None:
-        write_json(json_path, {"totals": totals, "per_rule": per_rule(table).to_dict(orient="records")
-                               if not table.empty else [], "skipped": list(skipped)})
+        write_json(
+            json_path,
+            {
+                "totals": totals,
+                "per_rule": per_rule(table).to_dict(orient="records") if not table.empty else [],
+                "skipped": list(skipped),
+            },
+        )
 
 
 def plot_runtime(table: pd.DataFrame, totals: dict, png_path, pdf_path) -> None:
@@ -175,7 +213,9 @@ def plot_runtime(table: pd.DataFrame, totals: dict, png_path, pdf_path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rules = per_rule(table) if not table.empty else pd.DataFrame({"rule": [], "total_s": [], "max_rss_mb": [], "jobs": []})
+    rules = (
+        per_rule(table) if not table.empty else pd.DataFrame({"rule": [], "total_s": [], "max_rss_mb": [], "jobs": []})
+    )
     n = max(len(rules), 1)
     fig, (ax_t, ax_m) = plt.subplots(1, 2, figsize=(11, 0.35 * n + 1.8), sharey=True)
     y = np.arange(len(rules))
@@ -201,8 +241,18 @@ def plot_runtime(table: pd.DataFrame, totals: dict, png_path, pdf_path) -> None:
     save_figure(fig, [png_path, pdf_path])
 
 
-def collect_runtime(root, patterns: Mapping[str, str], constraints, csv_path, md_path, png_path, pdf_path,
-                    json_path=None, budget_s: float = BUDGET_S, base=".") -> dict:
+def collect_runtime(
+    root,
+    patterns: Mapping[str, str],
+    constraints,
+    csv_path,
+    md_path,
+    png_path,
+    pdf_path,
+    json_path=None,
+    budget_s: float = BUDGET_S,
+    base=".",
+) -> dict:
     """The rule ``collect_benchmarks``: table, markdown, figure; returns the totals."""
     table, skipped = collect_benchmarks(root, patterns, constraints, base)
     totals = runtime_totals(table, budget_s)

@@ -32,9 +32,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ultrasodm.reporting.figures import save_figure
-from ultrasodm.core.utils import atomic_path, seed_everything, write_json
 from ultrasodm.bench.measure import peak_memory_bytes, time_call
+from ultrasodm.core.utils import atomic_path, seed_everything, write_json
+from ultrasodm.reporting.figures import save_figure
 
 MODES = ("forward", "forward_backward", "step")
 
@@ -271,7 +271,7 @@ def run_scaling(settings: ScalingSettings = ScalingSettings(), log=print) -> Sca
                 if mode == "forward_backward" and length > settings.max_backward_length:
                     continue
                 row = measure_one(module, kind, mode, length, settings)
-                log(f"{kind:12s} {mode:17s} L={length:5d} {row['seconds']*1e3:9.2f} ms {row['peak_mb']:9.2f} MB")
+                log(f"{kind:12s} {mode:17s} L={length:5d} {row['seconds'] * 1e3:9.2f} ms {row['peak_mb']:9.2f} MB")
                 rows.append(row)
     return ScalingResult(settings, rows, fit_all(rows, settings.fit_min_length), parameters, machine_info())
 
@@ -339,7 +339,9 @@ def plot_scaling(result: ScalingResult, png_path, pdf_path) -> None:
     save_figure(fig, [png_path, pdf_path])
 
 
-def benchmark_sequence_scaling(settings: ScalingSettings, json_path, csv_path, png_path, pdf_path, threads=1) -> ScalingResult:
+def benchmark_sequence_scaling(
+    settings: ScalingSettings, json_path, csv_path, png_path, pdf_path, threads=1
+) -> ScalingResult:
     """The whole benchmark, as the rule runs it: measure, write JSON + CSV, draw the figure."""
     import sys
 

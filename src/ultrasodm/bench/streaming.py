@@ -28,10 +28,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.reporting.figures import save_figure
-from ultrasodm.core.utils import atomic_path, set_threads, write_json
 from ultrasodm.bench.scaling import machine_info
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import atomic_path, set_threads, write_json
+from ultrasodm.reporting.figures import save_figure
 
 
 @dataclass(frozen=True)
@@ -80,8 +80,9 @@ def _scan_arrays(data, max_frames: int) -> tuple[str, dict]:
     """The first scan of the split (key order), cut to ``max_frames`` frames."""
     scan = sorted(data.scans, key=lambda s: s.key)[0]
     n = min(scan.n_frames, max_frames)
-    arrays = {name: scan.read(name, 0, n if name not in ("flow", "local", "local_params") else n - 1)
-              for name in scan.arrays}
+    arrays = {
+        name: scan.read(name, 0, n if name not in ("flow", "local", "local_params") else n - 1) for name in scan.arrays
+    }
     return scan.key, arrays
 
 
@@ -141,22 +142,26 @@ def _interleaved(predictor, model, arrays, has, T, settings, flow_fn, encoder) -
     return out
 
 
-def run_streaming_benchmark(model_path, split_files, settings: StreamingSettings, thresholds_path=None,
-                            encoder_path=None, log=print) -> dict:
+def run_streaming_benchmark(
+    model_path, split_files, settings: StreamingSettings, thresholds_path=None, encoder_path=None, log=print
+) -> dict:
     """Stream one test scan and re-run its windows; returns the JSON-ready result (with a
     ``per_frame`` table)."""
-    from ultrasodm.uncertainty.gate import load_thresholds
     from ultrasodm.models.registry import load_model
     from ultrasodm.models.variants import needs_flow, needs_priors
     from ultrasodm.predict.streaming import StreamingPredictor
     from ultrasodm.training.data import SplitFiles, load_split
+    from ultrasodm.uncertainty.gate import load_thresholds
 
     model, record = load_model(model_path)
     spec = record["spec"]
     has = {"flow": needs_flow(spec), "embedding": needs_priors(spec), "group": needs_priors(spec)}
-    files = SplitFiles(split_files["cache"], split_files.get("flow") if has["flow"] else None,
-                       split_files.get("embedding") if has["embedding"] else None,
-                       split_files.get("group") if has["group"] else None)
+    files = SplitFiles(
+        split_files["cache"],
+        split_files.get("flow") if has["flow"] else None,
+        split_files.get("embedding") if has["embedding"] else None,
+        split_files.get("group") if has["group"] else None,
+    )
     key, arrays = _scan_arrays(load_split(files), settings.max_frames)
     n = len(arrays["frames"])
     if n < 3:
@@ -177,18 +182,27 @@ def run_streaming_benchmark(model_path, split_files, settings: StreamingSettings
         encoder, _ = load_encoder(encoder_path)
 
     if settings.warmup_frames > 0:
-        warm = {name: v[: settings.warmup_frames + (0 if name in ("flow", "local", "local_params") else 1)]
-                for name, v in arrays.items()}
+        warm = {
+            name: v[: settings.warmup_frames + (0 if name in ("flow", "local", "local_params") else 1)]
+            for name, v in arrays.items()
+        }
         _interleaved(predictor, model, warm, has, T, settings, flow_fn, encoder)
     log(f"{n} frames of {key} (T={T}, K={settings.k}): streaming, window re-run and inputs, frame by frame")
     timed = _interleaved(predictor, model, arrays, has, T, settings, flow_fn, encoder)
     stream_s, window_s, inputs_s = timed["stream"], timed["window"], timed["inputs"]
 
-    methods = {"stream": stream_s, "window": window_s, "inputs": inputs_s, "stream+inputs": stream_s + inputs_s,
-               "window+inputs": window_s + inputs_s}
+    methods = {
+        "stream": stream_s,
+        "window": window_s,
+        "inputs": inputs_s,
+        "stream+inputs": stream_s + inputs_s,
+        "window+inputs": window_s + inputs_s,
+    }
     summary = {m: latency_summary(s, settings.acquisition_fps, settings.goal_factor) for m, s in methods.items()}
     diff = float(timed["max_abs_difference"])
-    per_frame = [{"frame": t + 1, "method": m, "seconds": float(s[t])} for m, s in methods.items() for t in range(n - 1)]
+    per_frame = [
+        {"frame": t + 1, "method": m, "seconds": float(s[t])} for m, s in methods.items() for t in range(n - 1)
+    ]
     return {
         "settings": asdict(settings) | {"window": T},
         "model": str(model_path),
@@ -214,8 +228,13 @@ def write_streaming(result: dict, json_path, csv_path) -> None:
         pd.DataFrame(result["per_frame"]).to_csv(tmp, index=False, float_format="%.6g")
 
 
-_COLORS = {"stream": "tab:blue", "window": "tab:red", "stream+inputs": "tab:cyan", "window+inputs": "tab:orange",
-           "inputs": "tab:gray"}
+_COLORS = {
+    "stream": "tab:blue",
+    "window": "tab:red",
+    "stream+inputs": "tab:cyan",
+    "window+inputs": "tab:orange",
+    "inputs": "tab:gray",
+}
 
 
 def plot_streaming(result: dict, png_path, pdf_path) -> None:
@@ -247,8 +266,14 @@ def plot_streaming(result: dict, png_path, pdf_path) -> None:
     fps = [summ[m]["fps"] for m in names]
     bars = ax_r.bar(range(len(names)), fps, color=[_COLORS[m] for m in names])
     for b, m in zip(bars, names):
-        ax_r.text(b.get_x() + b.get_width() / 2, b.get_height(), f"{summ[m]['fps']:.3g}\np99 {summ[m]['p99_ms']:.0f} ms",
-                  ha="center", va="bottom", fontsize=7)
+        ax_r.text(
+            b.get_x() + b.get_width() / 2,
+            b.get_height(),
+            f"{summ[m]['fps']:.3g}\np99 {summ[m]['p99_ms']:.0f} ms",
+            ha="center",
+            va="bottom",
+            fontsize=7,
+        )
     ax_r.axhline(s["acquisition_fps"], color="k", ls="--", lw=0.8, label="real time")
     ax_r.axhline(s["goal_factor"] * s["acquisition_fps"], color="k", ls=":", lw=0.8, label="goal")
     ax_r.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
@@ -265,16 +290,34 @@ def plot_streaming(result: dict, png_path, pdf_path) -> None:
     save_figure(fig, [png_path, pdf_path])
 
 
-def benchmark_streaming(model_path, split_files: dict, settings: StreamingSettings, json_path, csv_path,
-                        png_path, pdf_path, thresholds_path=None, encoder_path=None, threads: int = 1) -> dict:
+def benchmark_streaming(
+    model_path,
+    split_files: dict,
+    settings: StreamingSettings,
+    json_path,
+    csv_path,
+    png_path,
+    pdf_path,
+    thresholds_path=None,
+    encoder_path=None,
+    threads: int = 1,
+) -> dict:
     """The rule ``benchmark_streaming``: run, write JSON + per-frame CSV, draw the figure."""
     set_threads(threads)
-    result = run_streaming_benchmark(model_path, split_files, settings, thresholds_path, encoder_path,
-                                     log=lambda line: print(line, file=sys.stderr, flush=True))
+    result = run_streaming_benchmark(
+        model_path,
+        split_files,
+        settings,
+        thresholds_path,
+        encoder_path,
+        log=lambda line: print(line, file=sys.stderr, flush=True),
+    )
     write_streaming(result, json_path, csv_path)
     plot_streaming(result, png_path, pdf_path)
     summ = result["summary"]
-    print(f"stream {summ['stream']['fps']:.1f} fps (p99 {summ['stream']['p99_ms']:.1f} ms), window re-run "
-          f"{summ['window']['fps']:.1f} fps; max |stream - window| {result['max_abs_difference_stream_vs_window']:.2g}",
-          file=sys.stderr)
+    print(
+        f"stream {summ['stream']['fps']:.1f} fps (p99 {summ['stream']['p99_ms']:.1f} ms), window re-run "
+        f"{summ['window']['fps']:.1f} fps; max |stream - window| {result['max_abs_difference_stream_vs_window']:.2g}",
+        file=sys.stderr,
+    )
     return result

@@ -38,36 +38,69 @@ def _child(step: str, args: dict) -> dict:
     if step == "export":
         from ultrasodm.submission.export import write_scan_ddfs
 
-        write_scan_ddfs(args["path"], T_pred, S, args["image_size"], landmarks, key="benchmark",
-                        chunk_frames=args["chunk_frames"], compression=args["compression"])
+        write_scan_ddfs(
+            args["path"],
+            T_pred,
+            S,
+            args["image_size"],
+            landmarks,
+            key="benchmark",
+            chunk_frames=args["chunk_frames"],
+            compression=args["compression"],
+        )
     else:
         from ultrasodm.submission.score import score_export
 
-        out["scores"] = score_export(args["path"], T_gt, S, args["image_size"], landmarks,
-                                     chunk_frames=args["chunk_frames"])
-    out.update(wall_s=time.perf_counter() - wall, peak_rss_before_mb=rss0,
-               peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+        out["scores"] = score_export(
+            args["path"], T_gt, S, args["image_size"], landmarks, chunk_frames=args["chunk_frames"]
+        )
+    out.update(
+        wall_s=time.perf_counter() - wall,
+        peak_rss_before_mb=rss0,
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    )
     if step == "score":
         from ultrasodm.metrics import tusrec_metrics
 
         direct = tusrec_metrics(T_gt, T_pred, S, args["image_size"], landmarks, chunk_frames=args["chunk_frames"])
         out["max_rel_diff_vs_tusrec_metrics"] = max(
-            abs(out["scores"][k] - direct[k]) / max(abs(direct[k]), 1e-12) for k in direct)
+            abs(out["scores"][k] - direct[k]) / max(abs(direct[k]), 1e-12) for k in direct
+        )
     return out
 
 
-def run_benchmark(out, *, n_frames: int = 1600, image_size=(480, 640), n_landmarks: int = 100,
-                  chunk_frames: int = 2, compression: str = "lzf", seed: int = 0, workdir=None) -> dict:
+def run_benchmark(
+    out,
+    *,
+    n_frames: int = 1600,
+    image_size=(480, 640),
+    n_landmarks: int = 100,
+    chunk_frames: int = 2,
+    compression: str = "lzf",
+    seed: int = 0,
+    workdir=None,
+) -> dict:
     """Export then score in two fresh subprocesses (one thread each); write the JSON ``out``."""
     env = {**os.environ, **{v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}}
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        args = {"n_frames": int(n_frames), "image_size": [int(v) for v in image_size], "n_landmarks": int(n_landmarks),
-                "chunk_frames": int(chunk_frames), "compression": compression, "seed": int(seed),
-                "path": str(Path(tmp) / "benchmark.h5")}
+        args = {
+            "n_frames": int(n_frames),
+            "image_size": [int(v) for v in image_size],
+            "n_landmarks": int(n_landmarks),
+            "chunk_frames": int(chunk_frames),
+            "compression": compression,
+            "seed": int(seed),
+            "path": str(Path(tmp) / "benchmark.h5"),
+        }
         steps = {}
         for step in ("export", "score"):
-            child = subprocess.run([sys.executable, "-m", "ultrasodm.bench.submission", "--child", step, json.dumps(args)],
-                                   env=env, capture_output=True, text=True, check=False)
+            child = subprocess.run(
+                [sys.executable, "-m", "ultrasodm.bench.submission", "--child", step, json.dumps(args)],
+                env=env,
+                capture_output=True,
+                text=True,
+                check=False,
+            )
             if child.returncode != 0:
                 raise RuntimeError(f"benchmark step {step} failed: {child.stderr.strip().splitlines()[-1:]}")
             steps[step] = json.loads(child.stdout.strip().splitlines()[-1])
@@ -98,11 +131,25 @@ def main(argv=None) -> int:
     if a.child:
         print(json.dumps(_child(a.child[0], json.loads(a.child[1]))))
         return 0
-    doc = run_benchmark(a.out, n_frames=a.n_frames, image_size=a.image_size, chunk_frames=a.chunk_frames,
-                        compression=a.compression, workdir=a.workdir)
-    print(json.dumps({k: doc[k] for k in ("n_frames", "file_mb")} | {
-        "export_s": doc["export"]["wall_s"], "export_peak_rss_mb": doc["export"]["peak_rss_mb"],
-        "score_s": doc["score"]["wall_s"], "score_peak_rss_mb": doc["score"]["peak_rss_mb"]}))
+    doc = run_benchmark(
+        a.out,
+        n_frames=a.n_frames,
+        image_size=a.image_size,
+        chunk_frames=a.chunk_frames,
+        compression=a.compression,
+        workdir=a.workdir,
+    )
+    print(
+        json.dumps(
+            {k: doc[k] for k in ("n_frames", "file_mb")}
+            | {
+                "export_s": doc["export"]["wall_s"],
+                "export_peak_rss_mb": doc["export"]["peak_rss_mb"],
+                "score_s": doc["score"]["wall_s"],
+                "score_peak_rss_mb": doc["score"]["peak_rss_mb"],
+            }
+        )
+    )
     return 0
 
 

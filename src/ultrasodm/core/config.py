@@ -57,7 +57,10 @@ def load_config(
         validate(cfg, str(schema), set_default=True)
     except WorkflowError as exc:  # wraps the jsonschema error: name the key and the problem
         cause = exc.__context__ if isinstance(exc.__context__, jsonschema.ValidationError) else None
-        detail = (f"{'.'.join(map(str, cause.absolute_path)) or 'top level'}: {cause.message}" if cause
-                  else str(exc).splitlines()[0])
+        detail = (
+            f"{'.'.join(map(str, cause.absolute_path)) or 'top level'}: {cause.message}"
+            if cause
+            else str(exc).splitlines()[0]
+        )
         raise ConfigError(f"{configfile or base}: invalid config: {detail}") from None
     return cfg

@@ -50,8 +50,7 @@ def _warn(what: str, exc: BaseException) -> None:
     if len(msg) > 300:
         msg = msg[:300] + "..."
     print(
-        f"WARNING: MLflow tracking failed ({what}: {type(exc).__name__}: {msg}); "
-        "the run goes on without tracking",
+        f"WARNING: MLflow tracking failed ({what}: {type(exc).__name__}: {msg}); the run goes on without tracking",
         file=sys.stderr,
         flush=True,
     )
@@ -150,9 +149,7 @@ def flatten_config(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
 def git_commit(cwd: str | os.PathLike | None = None) -> str:
     """``git rev-parse HEAD`` of ``cwd`` (default: the current directory), or ``"unknown"``."""
     try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10
-        )
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     sha = out.stdout.strip()
@@ -230,9 +227,7 @@ class RunTracker:
     def log_artifact(self, path: str | os.PathLike, artifact_path: str | None = None) -> None:
         """Copy a file (e.g. a loss-curve CSV) into the run's artifacts."""
         if self.active:
-            self._guard(
-                "log_artifact", lambda: self._client.log_artifact(self.run_id, str(path), artifact_path)
-            )
+            self._guard("log_artifact", lambda: self._client.log_artifact(self.run_id, str(path), artifact_path))
 
     def log_dict(self, obj: Any, name: str) -> None:
         """Store a small dict as a JSON (``name.json``) or YAML (``name.yaml``) artifact."""

@@ -34,9 +34,9 @@ import h5py
 import numpy as np
 
 from ultrasodm.core import geometry
-from ultrasodm.data import io
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path
+from ultrasodm.data import io
 from ultrasodm.data.validate import validated_refs
 
 SCAN_FIELDS = ("frames", "tforms", "global", "local", "local_params", "landmarks", "events")
@@ -65,8 +65,11 @@ def model_scaling(S: np.ndarray, orig_size: Sequence[int], image_size: Sequence[
 def scan_labels(tforms: np.ndarray, C: np.ndarray) -> dict[str, np.ndarray]:
     """``global`` (N, 4, 4), ``local`` (N-1, 4, 4), ``local_params`` (N-1, 6) of one scan."""
     local = geometry.local_transforms(tforms, C)
-    return {"global": geometry.global_transforms(tforms, C), "local": local,
-            "local_params": geometry.matrix_to_params(local)}
+    return {
+        "global": geometry.global_transforms(tforms, C),
+        "local": local,
+        "local_params": geometry.matrix_to_params(local),
+    }
 
 
 # --------------------------------------------------------------------------- writing
@@ -101,8 +104,10 @@ def write_cache(
                 if image_size is None:
                     image_size = frames.shape[1:]
                 if frames.dtype != np.uint8 or frames.shape[1:] != tuple(image_size):
-                    raise ValueError(f"{item['key']}: frames must be uint8 [N,{image_size[0]},{image_size[1]}], "
-                                     f"got {frames.dtype} {list(frames.shape)}")
+                    raise ValueError(
+                        f"{item['key']}: frames must be uint8 [N,{image_size[0]},{image_size[1]}], "
+                        f"got {frames.dtype} {list(frames.shape)}"
+                    )
                 if len(tforms) != len(frames) or len(frames) < 2:
                     raise ValueError(f"{item['key']}: need >= 2 frames and one pose per frame")
                 g = group.create_group(item["key"])
@@ -118,14 +123,21 @@ def write_cache(
                 n += 1
             if image_size is None:
                 raise ValueError(f"{path}: no scans to write")
-            f.attrs.update(image_size=np.asarray(image_size, dtype=np.int64), orig_size=np.asarray(orig_size, dtype=np.int64),
-                           S_orig=S_orig, S_model=model_scaling(S_orig, orig_size, image_size), C=C,
-                           split=split, dataset=dataset)
+            f.attrs.update(
+                image_size=np.asarray(image_size, dtype=np.int64),
+                orig_size=np.asarray(orig_size, dtype=np.int64),
+                S_orig=S_orig,
+                S_model=model_scaling(S_orig, orig_size, image_size),
+                C=C,
+                split=split,
+                dataset=dataset,
+            )
     return n
 
 
-def preprocess_split(report_path, split_path, split: str, out_path, image_size: Sequence[int],
-                     dataset: str = "synthetic-tusrec") -> int:
+def preprocess_split(
+    report_path, split_path, split: str, out_path, image_size: Sequence[int], dataset: str = "synthetic-tusrec"
+) -> int:
     """Workflow entry point: cache every valid scan (validation report) of the split's subjects
     (split.json), resized to ``image_size`` (h, w). Returns the number of scans."""
     report = json.loads(Path(report_path).read_text())
@@ -144,12 +156,26 @@ def preprocess_split(report_path, split_path, split: str, out_path, image_size: 
             scan = io.load_scan(ref)
             if scan.frames.shape[1:] != orig_size:
                 raise DataError(f"{ref.frames_path}: frames are {scan.frames.shape[1:]}, the report says {orig_size}")
-            yield {"key": ref.key, "subject": ref.subject, "scan": ref.scan,
-                   "frames": resize_frames(scan.frames, image_size), "tforms": scan.tforms,
-                   "landmarks": scan.landmarks, "events": scan.events}
+            yield {
+                "key": ref.key,
+                "subject": ref.subject,
+                "scan": ref.scan,
+                "frames": resize_frames(scan.frames, image_size),
+                "tforms": scan.tforms,
+                "landmarks": scan.landmarks,
+                "events": scan.events,
+            }
 
-    return write_cache(out_path, items(), S_orig=S, C=C, orig_size=orig_size, image_size=tuple(image_size),
-                       split=split, dataset=dataset)
+    return write_cache(
+        out_path,
+        items(),
+        S_orig=S,
+        C=C,
+        orig_size=orig_size,
+        image_size=tuple(image_size),
+        split=split,
+        dataset=dataset,
+    )
 
 
 # --------------------------------------------------------------------------- reading
@@ -195,8 +221,12 @@ class Cache:
         if key not in self.file["scans"]:
             raise DataError(f"{self.path}: no scan '{key}'")
         g = self.file["scans"][key]
-        out = {"key": key, "subject": str(g.attrs["subject"]), "scan": str(g.attrs["scan"]),
-               "n_frames": int(g.attrs["n_frames"])}
+        out = {
+            "key": key,
+            "subject": str(g.attrs["subject"]),
+            "scan": str(g.attrs["scan"]),
+            "n_frames": int(g.attrs["n_frames"]),
+        }
         for name in fields or SCAN_FIELDS:
             if name not in SCAN_FIELDS:
                 raise ValueError(f"unknown cache field {name!r}; known: {SCAN_FIELDS}")

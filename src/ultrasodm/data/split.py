@@ -34,7 +34,7 @@ def make_folds(subjects: Sequence[str], n_folds: int = 5, seed: int = 4) -> list
     random.Random(seed).shuffle(order)  # positions, as the baseline does, not the names
     folds, start = [], 0
     for size in sizes:
-        folds.append(sorted(subjects[i] for i in order[start:start + size]))
+        folds.append(sorted(subjects[i] for i in order[start : start + size]))
         start += size
     return folds
 
@@ -61,8 +61,9 @@ def split_subjects(
             seen[k] = name
     folds = make_folds(subjects, n_folds, seed)
     out = {name: sorted(s for k in idx for s in folds[k]) for name, idx in chosen.items()}
-    out.update(folds=folds, seed=int(seed), n_folds=int(n_folds),
-               fold_of_split={name: idx for name, idx in chosen.items()})
+    out.update(
+        folds=folds, seed=int(seed), n_folds=int(n_folds), fold_of_split={name: idx for name, idx in chosen.items()}
+    )
     return out
 
 

@@ -22,9 +22,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ultrasodm.data import io
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import write_json
+from ultrasodm.data import io
 
 # max |R^T R - I|. Measured tracker poses are not exactly orthonormal (docs tusrec_format.md), so
 # the default allows 1 % (a 0.5 % scale error of an axis); corrupted matrices are far off.
@@ -49,22 +49,30 @@ def tforms_problems(tforms: np.ndarray, ortho_tol: float = ORTHO_TOL) -> list[st
     out = []
     finite = np.isfinite(tforms).all(axis=(1, 2))
     if not finite.all():
-        out.append(f"'tforms' has non-finite values in {int((~finite).sum())} frames (first: frame {int(np.argmin(finite))})")
+        out.append(
+            f"'tforms' has non-finite values in {int((~finite).sum())} frames (first: frame {int(np.argmin(finite))})"
+        )
         tforms = tforms[finite]
         if len(tforms) == 0:
             return out
     bad_row = np.abs(tforms[:, 3, :] - [0, 0, 0, 1]).max(axis=1) > LAST_ROW_TOL
     if bad_row.any():
-        out.append(f"'tforms' last row is not (0, 0, 0, 1) in {int(bad_row.sum())} frames (first: frame {int(np.argmax(bad_row))})")
+        out.append(
+            f"'tforms' last row is not (0, 0, 0, 1) in {int(bad_row.sum())} frames (first: frame {int(np.argmax(bad_row))})"
+        )
     R = tforms[:, :3, :3]
     dev = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
     if (dev > ortho_tol).any():
         k = int(np.argmax(dev))
-        out.append(f"'tforms' rotation not orthonormal in {int((dev > ortho_tol).sum())} frames "
-                   f"(worst: frame {k}, |R^T R - I| = {dev[k]:.3g} > {ortho_tol:g})")
+        out.append(
+            f"'tforms' rotation not orthonormal in {int((dev > ortho_tol).sum())} frames "
+            f"(worst: frame {k}, |R^T R - I| = {dev[k]:.3g} > {ortho_tol:g})"
+        )
     det = np.linalg.det(R)
     if (det <= 0).any():
-        out.append(f"'tforms' rotation has det <= 0 (a reflection) in {int((det <= 0).sum())} frames (first: frame {int(np.argmax(det <= 0))})")
+        out.append(
+            f"'tforms' rotation has det <= 0 (a reflection) in {int((det <= 0).sum())} frames (first: frame {int(np.argmax(det <= 0))})"
+        )
     return out
 
 
@@ -75,11 +83,15 @@ def landmark_problems(landmarks: np.ndarray, n_frames: int, image_size: tuple[in
     out = []
     bad_f = (frame < 1) | (frame >= n_frames)
     if bad_f.any():
-        out.append(f"{int(bad_f.sum())} landmarks with frame outside 1..{n_frames - 1} (first: row {int(np.argmax(bad_f))}, frame {int(frame[bad_f][0])})")
+        out.append(
+            f"{int(bad_f.sum())} landmarks with frame outside 1..{n_frames - 1} (first: row {int(np.argmax(bad_f))}, frame {int(frame[bad_f][0])})"
+        )
     bad_xy = (x < 1) | (x > W) | (y < 1) | (y > H)
     if bad_xy.any():
         r = int(np.argmax(bad_xy))
-        out.append(f"{int(bad_xy.sum())} landmarks outside the {H}x{W} image (first: row {r}, x={int(x[r])}, y={int(y[r])})")
+        out.append(
+            f"{int(bad_xy.sum())} landmarks outside the {H}x{W} image (first: row {r}, x={int(x[r])}, y={int(y[r])})"
+        )
     return out
 
 
@@ -113,8 +125,15 @@ def _check_frames_file(chk: ScanCheck) -> None:
                 ds[0], ds[-1]  # a truncated file fails here, not in training
             if io.EVENTS_KEY in f:
                 ev = f[io.EVENTS_KEY][()]
-                if ev.shape != (chk.n_frames,) or not np.issubdtype(ev.dtype, np.integer) or ev.min() < 0 or ev.max() >= N_EVENT_CODES:
-                    chk.problems.append(f"{path}: '{io.EVENTS_KEY}' must be integer codes 0..{N_EVENT_CODES - 1} of shape [{chk.n_frames}]")
+                if (
+                    ev.shape != (chk.n_frames,)
+                    or not np.issubdtype(ev.dtype, np.integer)
+                    or ev.min() < 0
+                    or ev.max() >= N_EVENT_CODES
+                ):
+                    chk.problems.append(
+                        f"{path}: '{io.EVENTS_KEY}' must be integer codes 0..{N_EVENT_CODES - 1} of shape [{chk.n_frames}]"
+                    )
     except OSError as exc:
         chk.problems.append(f"{path}: cannot open or read as HDF5 ({exc})")
 
@@ -158,8 +177,10 @@ def _check_landmarks(root: Path, checks: list[ScanCheck], problems: list[str], w
             if chk.ref.scan not in landmarks:
                 warnings.append(f"{lm_path}: no landmarks for scan '{chk.ref.scan}'")
             elif chk.n_frames is not None and chk.image_size is not None:
-                chk.problems += [f"{lm_path}: '{chk.ref.scan}': {p}"
-                                 for p in landmark_problems(landmarks[chk.ref.scan], chk.n_frames, chk.image_size)]
+                chk.problems += [
+                    f"{lm_path}: '{chk.ref.scan}': {p}"
+                    for p in landmark_problems(landmarks[chk.ref.scan], chk.n_frames, chk.image_size)
+                ]
 
 
 def validate_dataset(root, min_frames: int = 16, skip_bad: bool = False, ortho_tol: float = ORTHO_TOL) -> dict:
@@ -169,8 +190,19 @@ def validate_dataset(root, min_frames: int = 16, skip_bad: bool = False, ortho_t
     Raises nothing for bad data (only for programming errors).
     """
     root = Path(root)
-    report = {"root": str(root), "layout": None, "rotation_tol": float(ortho_tol), "calib": None, "image_size": None, "min_frames": int(min_frames),
-              "subjects": [], "scans": [], "skipped": [], "problems": [], "warnings": []}
+    report = {
+        "root": str(root),
+        "layout": None,
+        "rotation_tol": float(ortho_tol),
+        "calib": None,
+        "image_size": None,
+        "min_frames": int(min_frames),
+        "subjects": [],
+        "scans": [],
+        "skipped": [],
+        "problems": [],
+        "warnings": [],
+    }
     problems: list[str] = report["problems"]
     try:
         report["layout"] = io.detect_layout(root)
@@ -197,7 +229,9 @@ def validate_dataset(root, min_frames: int = 16, skip_bad: bool = False, ortho_t
         _check_frames_file(chk)
         _check_tforms_file(chk)
         if chk.n_frames is not None and chk.n_frames < min_frames:
-            chk.problems.append(f"{chk.ref.frames_path}: {chk.n_frames} frames, fewer than the {min_frames} the window needs")
+            chk.problems.append(
+                f"{chk.ref.frames_path}: {chk.n_frames} frames, fewer than the {min_frames} the window needs"
+            )
     _check_landmarks(root, checks, problems, report["warnings"])
 
     # One calibration S serves the whole dataset, so every scan must share one image size:
@@ -208,16 +242,27 @@ def validate_dataset(root, min_frames: int = 16, skip_bad: bool = False, ortho_t
         report["image_size"] = list(common)
         for chk in checks:
             if chk.image_size is not None and chk.image_size != common:
-                chk.problems.append(f"{chk.ref.frames_path}: frames are {chk.image_size[0]}x{chk.image_size[1]}, "
-                                    f"the dataset's are {common[0]}x{common[1]}")
+                chk.problems.append(
+                    f"{chk.ref.frames_path}: frames are {chk.image_size[0]}x{chk.image_size[1]}, "
+                    f"the dataset's are {common[0]}x{common[1]}"
+                )
 
     for chk in checks:
         if not chk.problems:
-            report["scans"].append({"key": chk.ref.key, "subject": chk.ref.subject, "scan": chk.ref.scan,
-                                    "path": str(chk.ref.frames_path), "tforms_path": str(chk.ref.tforms_path),
-                                    "n_frames": chk.n_frames})
+            report["scans"].append(
+                {
+                    "key": chk.ref.key,
+                    "subject": chk.ref.subject,
+                    "scan": chk.ref.scan,
+                    "path": str(chk.ref.frames_path),
+                    "tforms_path": str(chk.ref.tforms_path),
+                    "n_frames": chk.n_frames,
+                }
+            )
         elif skip_bad:
-            report["skipped"].append({"key": chk.ref.key, "path": str(chk.ref.frames_path), "reason": "; ".join(chk.problems)})
+            report["skipped"].append(
+                {"key": chk.ref.key, "path": str(chk.ref.frames_path), "reason": "; ".join(chk.problems)}
+            )
         else:
             problems += chk.problems
     if not report["scans"] and not problems:
@@ -236,7 +281,9 @@ def validated_refs(report: dict) -> list[io.ScanRef]:
     return out
 
 
-def run_validation(root, report_path, min_frames: int = 16, skip_bad: bool = False, ortho_tol: float = ORTHO_TOL) -> dict:
+def run_validation(
+    root, report_path, min_frames: int = 16, skip_bad: bool = False, ortho_tol: float = ORTHO_TOL
+) -> dict:
     """Workflow entry point: write the report when the dataset is usable, else raise one DataError
     whose message holds one line per problem (nothing is written, so the run stops here)."""
     report = validate_dataset(root, min_frames=min_frames, skip_bad=skip_bad, ortho_tol=ortho_tol)
@@ -250,10 +297,16 @@ def run_validation(root, report_path, min_frames: int = 16, skip_bad: bool = Fal
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("root", help="dataset root (training or validation/test layout)")
     parser.add_argument("--window", type=int, default=16, help="minimum frames per scan (default 16)")
-    parser.add_argument("--skip-bad", action="store_true", help="skip bad scans (listed in the report) instead of failing")
+    parser.add_argument(
+        "--skip-bad", action="store_true", help="skip bad scans (listed in the report) instead of failing"
+    )
     parser.add_argument("--report", help="write the JSON report here (also when problems are found)")
-    parser.add_argument("--rotation-tol", type=float, default=ORTHO_TOL,
-                        help=f"largest |R^T R - I| accepted for a pose (default {ORTHO_TOL:g})")
+    parser.add_argument(
+        "--rotation-tol",
+        type=float,
+        default=ORTHO_TOL,
+        help=f"largest |R^T R - I| accepted for a pose (default {ORTHO_TOL:g})",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -266,6 +319,8 @@ def main(args: argparse.Namespace) -> int:
         print(line, file=sys.stderr)
     for s in report["skipped"]:
         print(f"skipped {s['reason']}", file=sys.stderr)
-    print(f"{args.root}: {len(report['scans'])} valid scans, {len(report['skipped'])} skipped, "
-          f"{len(report['problems'])} problems")
+    print(
+        f"{args.root}: {len(report['scans'])} valid scans, {len(report['skipped'])} skipped, "
+        f"{len(report['problems'])} problems"
+    )
     return 1 if report["problems"] else 0

@@ -102,8 +102,9 @@ class CausalBaseline:
         return rel
 
 
-def relative_features(frames: np.ndarray, flow: np.ndarray, history: int = 30, speed_floor: float = 0.05,
-                      pixel_mm=(1.0, 1.0)) -> dict[str, np.ndarray]:
+def relative_features(
+    frames: np.ndarray, flow: np.ndarray, history: int = 30, speed_floor: float = 0.05, pixel_mm=(1.0, 1.0)
+) -> dict[str, np.ndarray]:
     """Whole scan: (N, h, w) frames, (N-1, 2, h, w) flow (px) -> {raw and relative feature: (N,)}."""
     n = len(frames)
     if flow.shape[0] != n - 1:

@@ -72,8 +72,15 @@ def confusion_figure(panels: Sequence[tuple[str, np.ndarray]], rows: Sequence[st
         im = ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
         for i in range(mat.shape[0]):
             for j in range(mat.shape[1]):
-                ax.text(j, i, f"{int(mat[i, j])}", ha="center", va="center", fontsize=7,
-                        color="white" if share[i, j] > 0.6 else "black")
+                ax.text(
+                    j,
+                    i,
+                    f"{int(mat[i, j])}",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="white" if share[i, j] > 0.6 else "black",
+                )
         ax.set_xticks(range(len(cols)), cols, fontsize=7, rotation=35, ha="right", rotation_mode="anchor")
         ax.set_yticks(range(len(rows)), rows, fontsize=8)
         ax.set_xlabel("prompt issued")
@@ -117,7 +124,15 @@ def reacquisition_figure(summary: Sequence[Mapping]):
         sds = [s[f"{metric}_sd"] for s in summary]
         bars = ax.bar(range(len(names)), means, yerr=sds, capsize=3, color=[f"C{i}" for i in range(len(names))])
         for b, s in zip(bars, summary):
-            ax.text(b.get_x() + b.get_width() / 2, 0, f"n={s['reacquired_frames']}", ha="center", va="bottom", fontsize=6, rotation=90)
+            ax.text(
+                b.get_x() + b.get_width() / 2,
+                0,
+                f"n={s['reacquired_frames']}",
+                ha="center",
+                va="bottom",
+                fontsize=6,
+                rotation=90,
+            )
         ax.set_xticks(range(len(names)), [n.replace("_", "\n") for n in names], fontsize=7)
         ax.set_ylabel(f"{metric} (mm)")
     fig.suptitle("Drift before / after closed-loop reacquisition (n = re-rendered frames)", fontsize=9)

@@ -8,17 +8,15 @@ a flow file is given, the relative diagnostics of ``ultrasodm.hitl.diagnostics``
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import h5py
 import numpy as np
 import pandas as pd
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import global_to_local
-from ultrasodm.uncertainty.calibration import local_point_error
 from ultrasodm.hitl.diagnostics import relative_features
 from ultrasodm.predict.mc import read_uncertainty_predictions
+from ultrasodm.uncertainty.calibration import local_point_error
 
 
 def _flow_of(f: h5py.File | None, path, key: str, n_frames: int) -> np.ndarray | None:
@@ -50,11 +48,17 @@ def frame_table(pred_path, cache_path, flow_path=None, history: int = 30) -> pd.
                 n = scan["n_frames"]
                 if p["global_pred"].shape != scan["global"].shape or len(p["sigma2"]) != n:
                     raise DataError(f"{pred_path}: scan {key} has {len(p['sigma2'])} frames, the cache {n}")
-                err = local_point_error(global_to_local(p["global_pred"]), global_to_local(scan["global"]),
-                                        cache.S_orig, cache.orig_size)  # (N-1,)
+                err = local_point_error(
+                    global_to_local(p["global_pred"]), global_to_local(scan["global"]), cache.S_orig, cache.orig_size
+                )  # (N-1,)
                 events = scan["events"] if scan["events"] is not None else np.full(n, -1)
-                table = {"key": key, "frame": np.arange(1, n), "sigma2": p["sigma2"][1:], "error_mm": err,
-                         "event": np.asarray(events, dtype=np.int64)[1:]}
+                table = {
+                    "key": key,
+                    "frame": np.arange(1, n),
+                    "sigma2": p["sigma2"][1:],
+                    "error_mm": err,
+                    "event": np.asarray(events, dtype=np.int64)[1:],
+                }
                 flow = _flow_of(flow_file, flow_path, key, n)
                 if flow is not None:
                     pixel_mm = (cache.S_model[0, 0], cache.S_model[1, 1])  # mm per model-resolution pixel

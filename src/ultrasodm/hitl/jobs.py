@@ -28,8 +28,9 @@ def _track(cfg: Mapping[str, Any], rule: str, variant: str | None, seed: int | N
     if not cfg.get("tracking"):
         return contextlib.nullcontext(RunTracker())
     name = rule if variant is None else f"{rule} {variant} seed{seed}"
-    return tracked_run(cfg["tracking"], run_name=name, rule=rule, dataset=cfg["data"]["name"], config=cfg,
-                       variant=variant, seed=seed)
+    return tracked_run(
+        cfg["tracking"], run_name=name, rule=rule, dataset=cfg["data"]["name"], config=cfg, variant=variant, seed=seed
+    )
 
 
 # --------------------------------------------------------------------------- predict_uncertainty
@@ -39,29 +40,51 @@ def predict_uncertainty_job(cfg: Mapping[str, Any], model_path, files, out_path,
 
     unc, predict = cfg["uncertainty"], cfg["training"]["predict"]
     return mc_predict_split(
-        model_path, files, out_path, k=unc["k"], seed=unc["seed"], passes_per_call=unc["passes_per_call"],
-        window=predict.get("window") or cfg["training"]["curriculum"]["end"], stride=predict.get("stride", 1),
-        batch_size=predict.get("batch_size", 16), device=cfg.get("device", "cpu"), threads=threads, split=split,
+        model_path,
+        files,
+        out_path,
+        k=unc["k"],
+        seed=unc["seed"],
+        passes_per_call=unc["passes_per_call"],
+        window=predict.get("window") or cfg["training"]["curriculum"]["end"],
+        stride=predict.get("stride", 1),
+        batch_size=predict.get("batch_size", 16),
+        device=cfg.get("device", "cpu"),
+        threads=threads,
+        split=split,
     )
 
 
 # --------------------------------------------------------------------------- calibrate_uncertainty
 def calibrate_uncertainty_job(
-    cfg: Mapping[str, Any], variant: str, seed: int, val_pred, val_cache, test_pred, test_cache,
-    thresholds_out, report_out, frames_out, threads: int = 1,
+    cfg: Mapping[str, Any],
+    variant: str,
+    seed: int,
+    val_pred,
+    val_cache,
+    test_pred,
+    test_cache,
+    thresholds_out,
+    report_out,
+    frames_out,
+    threads: int = 1,
 ) -> dict:
     """Rule ``calibrate_uncertainty``: tau1, tau2 on the validation split, their evaluation on the
     test split (``ultrasodm.uncertainty.calibration``); per-frame test table with each frame's level."""
-    from ultrasodm.uncertainty.calibration import calibrate, evaluate_thresholds
     from ultrasodm.hitl.frames import frame_table
+    from ultrasodm.uncertainty.calibration import calibrate, evaluate_thresholds
     from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, level_shares, save_thresholds
 
     set_threads(threads)
     cal = cfg["uncertainty"]["calibration"]
     val = frame_table(val_pred, val_cache)
     th = calibrate(val["sigma2"].to_numpy(), val["error_mm"].to_numpy(), cal)
-    th.details.update(variant=variant, seed=int(seed), k=cfg["uncertainty"]["k"],
-                      validation_shares=level_shares(gate_levels(val["sigma2"], th.tau1, th.tau2)))
+    th.details.update(
+        variant=variant,
+        seed=int(seed),
+        k=cfg["uncertainty"]["k"],
+        validation_shares=level_shares(gate_levels(val["sigma2"], th.tau1, th.tau2)),
+    )
     save_thresholds(thresholds_out, th)
     test = frame_table(test_pred, test_cache)
     report = evaluate_thresholds(test["sigma2"].to_numpy(), test["error_mm"].to_numpy(), th, cal["n_bins"])
@@ -70,14 +93,21 @@ def calibrate_uncertainty_job(
     test["level"] = [LEVEL_NAMES[c] for c in gate_levels(test["sigma2"], th.tau1, th.tau2)]
     _write_csv(test, frames_out)
     with _track(cfg, "calibrate_uncertainty", variant, int(seed)) as tracker:
-        tracker.log_metrics({f"test_{k}": v for k, v in report.items()
-                             if k in ("auroc_unacceptable", "auroc_critical_error", "spearman_rho", "tau1", "tau2")
-                             and v is not None})
+        tracker.log_metrics(
+            {
+                f"test_{k}": v
+                for k, v in report.items()
+                if k in ("auroc_unacceptable", "auroc_critical_error", "spearman_rho", "tau1", "tau2") and v is not None
+            }
+        )
         tracker.log_metrics({f"test_share_{k}": v for k, v in report["shares"].items()})
         tracker.log_artifact(thresholds_out)
         tracker.log_artifact(report_out)
-    print(f"calibrate {variant} seed{seed}: tau1 {th.tau1:.4g} tau2 {th.tau2:.4g}; test AUROC "
-          f"{report['auroc_unacceptable']} Spearman {report['spearman_rho']}", file=sys.stderr)
+    print(
+        f"calibrate {variant} seed{seed}: tau1 {th.tau1:.4g} tau2 {th.tau2:.4g}; test AUROC "
+        f"{report['auroc_unacceptable']} Spearman {report['spearman_rho']}",
+        file=sys.stderr,
+    )
     return report
 
 
@@ -89,16 +119,24 @@ def summarize_uncertainty_job(reports: Mapping[str, str], table_out, png_out, pd
     loaded = {name: json.loads(Path(p).read_text()) for name, p in reports.items()}
     rows = []
     for name, rep in loaded.items():
-        rows.append({
-            "variant": rep["variant"], "seed": rep["seed"], "n_frames": rep["n_frames"],
-            "tau1": rep["tau1"], "tau2": rep["tau2"],
-            "acceptable_error_mm": rep["acceptable_error_mm"], "critical_error_mm": rep["critical_error_mm"],
-            "auroc_unacceptable": rep["auroc_unacceptable"], "auroc_critical_error": rep["auroc_critical_error"],
-            "spearman_rho": rep["spearman_rho"], "gate_sensitivity": rep["gate_sensitivity"],
-            "gate_specificity": rep["gate_specificity"],
-            **{f"share_{k}": v for k, v in rep["shares"].items()},
-            **{f"error_{k}_mm": v for k, v in rep["mean_error_by_level_mm"].items()},
-        })
+        rows.append(
+            {
+                "variant": rep["variant"],
+                "seed": rep["seed"],
+                "n_frames": rep["n_frames"],
+                "tau1": rep["tau1"],
+                "tau2": rep["tau2"],
+                "acceptable_error_mm": rep["acceptable_error_mm"],
+                "critical_error_mm": rep["critical_error_mm"],
+                "auroc_unacceptable": rep["auroc_unacceptable"],
+                "auroc_critical_error": rep["auroc_critical_error"],
+                "spearman_rho": rep["spearman_rho"],
+                "gate_sensitivity": rep["gate_sensitivity"],
+                "gate_specificity": rep["gate_specificity"],
+                **{f"share_{k}": v for k, v in rep["shares"].items()},
+                **{f"error_{k}_mm": v for k, v in rep["mean_error_by_level_mm"].items()},
+            }
+        )
     table = pd.DataFrame(rows)
     numeric = table.drop(columns=["variant", "seed"]).apply(pd.to_numeric, errors="coerce")
     for stat in ("mean", "std"):
@@ -107,24 +145,35 @@ def summarize_uncertainty_job(reports: Mapping[str, str], table_out, png_out, pd
         table = pd.concat([table, agg], ignore_index=True)
     _write_csv(table, table_out)
     variants = sorted({r["variant"] for r in loaded.values()})
-    fig = reliability_figure({f"{r['variant']} seed {r['seed']}": r for r in loaded.values()},
-                             title=f"Reliability on the test split ({', '.join(variants)})")
+    fig = reliability_figure(
+        {f"{r['variant']} seed {r['seed']}": r for r in loaded.values()},
+        title=f"Reliability on the test split ({', '.join(variants)})",
+    )
     save_figure(fig, png_out, pdf_out)
     return table
 
 
 # --------------------------------------------------------------------------- evaluate_prompts
 def evaluate_prompts_job(
-    cfg: Mapping[str, Any], variant: str, seed: int, test_pred, test_cache, test_flow, thresholds_path,
-    confusion_out, summary_out, frames_out, threads: int = 1,
+    cfg: Mapping[str, Any],
+    variant: str,
+    seed: int,
+    test_pred,
+    test_cache,
+    test_flow,
+    thresholds_path,
+    confusion_out,
+    summary_out,
+    frames_out,
+    threads: int = 1,
 ) -> dict:
     """Rule ``evaluate_prompts``: prompts of every test frame (``ultrasodm.hitl.prompts``) against
     the injected events, gated (prompts only at caution / critical, as the paper) and ungated (the
     diagnostic rules on every frame, to separate the rules from the gate)."""
     from ultrasodm.core.errors import DataError
     from ultrasodm.hitl.frames import frame_table
-    from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, load_thresholds
     from ultrasodm.hitl.prompts import NO_PROMPT, confusion_matrix, prompt_accuracy, scan_prompts
+    from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, load_thresholds
 
     set_threads(threads)
     pcfg = cfg["hitl"]["prompts"]
@@ -140,24 +189,37 @@ def evaluate_prompts_job(
         table[f"prompt_{mode}"] = [NO_PROMPT if p is None else p for p in prompts]
         mat, rows, cols = confusion_matrix(table["event"].to_numpy(), prompts)
         summary[mode] = prompt_accuracy(mat)
-        long_rows += [{"mode": mode, "event": r, "prompt": c, "count": int(mat[i, j])}
-                      for i, r in enumerate(rows) for j, c in enumerate(cols)]
+        long_rows += [
+            {"mode": mode, "event": r, "prompt": c, "count": int(mat[i, j])}
+            for i, r in enumerate(rows)
+            for j, c in enumerate(cols)
+        ]
     table["level"] = [LEVEL_NAMES[c] for c in levels]
     _write_csv(pd.DataFrame(long_rows), confusion_out)
     _write_csv(table, frames_out)
     write_json(summary_out, summary)
     with _track(cfg, "evaluate_prompts", variant, int(seed)) as tracker:
-        tracker.log_metrics({f"prompt_{mode}_{k}": summary[mode][k] for mode in ("gated", "ungated")
-                             for k in ("accuracy", "accuracy_when_prompted", "false_prompt_rate")
-                             if summary[mode][k] is not None})
+        tracker.log_metrics(
+            {
+                f"prompt_{mode}_{k}": summary[mode][k]
+                for mode in ("gated", "ungated")
+                for k in ("accuracy", "accuracy_when_prompted", "false_prompt_rate")
+                if summary[mode][k] is not None
+            }
+        )
         tracker.log_artifact(confusion_out)
         tracker.log_artifact(summary_out)
-    print(f"prompts {variant} seed{seed}: accuracy gated {summary['gated']['accuracy']}, "
-          f"ungated {summary['ungated']['accuracy']}", file=sys.stderr)
+    print(
+        f"prompts {variant} seed{seed}: accuracy gated {summary['gated']['accuracy']}, "
+        f"ungated {summary['ungated']['accuracy']}",
+        file=sys.stderr,
+    )
     return summary
 
 
-def plot_prompts_job(confusions: Mapping[str, str], summaries: Mapping[str, str], table_out, png_out, pdf_out) -> pd.DataFrame:
+def plot_prompts_job(
+    confusions: Mapping[str, str], summaries: Mapping[str, str], table_out, png_out, pdf_out
+) -> pd.DataFrame:
     """Rule ``plot_prompt_confusion``: confusion matrices summed over seeds (gated / ungated) and a
     table of the accuracies per seed with their mean and SD."""
     from ultrasodm.hitl.figures import confusion_figure, save_figure
@@ -167,20 +229,37 @@ def plot_prompts_job(confusions: Mapping[str, str], summaries: Mapping[str, str]
     cols = [NO_PROMPT, *PROMPTS]
     panels = []
     for mode in ("gated", "ungated"):
-        pivot = (counts[counts["mode"] == mode].groupby(["event", "prompt"])["count"].sum().unstack(fill_value=0)
-                 .reindex(index=list(EVENT_NAMES), columns=cols, fill_value=0))
-        title = ("gated: prompts at caution / critical (the paper)" if mode == "gated"
-                 else "ungated: the diagnostic rules on every frame")
+        pivot = (
+            counts[counts["mode"] == mode]
+            .groupby(["event", "prompt"])["count"]
+            .sum()
+            .unstack(fill_value=0)
+            .reindex(index=list(EVENT_NAMES), columns=cols, fill_value=0)
+        )
+        title = (
+            "gated: prompts at caution / critical (the paper)"
+            if mode == "gated"
+            else "ungated: the diagnostic rules on every frame"
+        )
         panels.append((f"{title}; test frames of all seeds", pivot.to_numpy()))
     save_figure(confusion_figure(panels, list(EVENT_NAMES), cols), png_out, pdf_out)
     rows = []
     for name, path in summaries.items():
         s = json.loads(Path(path).read_text())
         for mode in ("gated", "ungated"):
-            row = {"variant": s["variant"], "seed": s["seed"], "mode": mode,
-                   **{k: s[mode][k] for k in ("accuracy", "accuracy_when_prompted", "false_prompt_rate")}}
-            row.update({f"{ev}_expected_share": v["share_expected_prompt"] for ev, v in s[mode]["per_event"].items()
-                        if v["expected_prompt"]})
+            row = {
+                "variant": s["variant"],
+                "seed": s["seed"],
+                "mode": mode,
+                **{k: s[mode][k] for k in ("accuracy", "accuracy_when_prompted", "false_prompt_rate")},
+            }
+            row.update(
+                {
+                    f"{ev}_expected_share": v["share_expected_prompt"]
+                    for ev, v in s[mode]["per_event"].items()
+                    if v["expected_prompt"]
+                }
+            )
             rows.append(row)
     table = pd.DataFrame(rows)
     stats = table.drop(columns=["seed"]).groupby(["variant", "mode"])
@@ -221,13 +300,20 @@ def pick_examples(frames: pd.DataFrame, n: int) -> pd.DataFrame:
 
 
 def explain_saliency_job(
-    cfg: Mapping[str, Any], variant: str, seed: int, model_path, files, frames_csv, png_out, pdf_out,
+    cfg: Mapping[str, Any],
+    variant: str,
+    seed: int,
+    model_path,
+    files,
+    frames_csv,
+    png_out,
+    pdf_out,
     threads: int = 1,
 ) -> list[dict]:
     """Rule ``explain_saliency``: pose saliency and uncertainty heatmap of example caution /
     critical test frames (``ultrasodm.hitl.saliency``), as one figure."""
     from ultrasodm.core.errors import DataError
-    from ultrasodm.hitl.figures import save_figure, saliency_figure
+    from ultrasodm.hitl.figures import saliency_figure, save_figure
     from ultrasodm.hitl.prompts import EVENT_NAMES
     from ultrasodm.hitl.saliency import explain_frame
     from ultrasodm.models.registry import load_model
@@ -251,30 +337,46 @@ def explain_saliency_job(
         ex = explain_frame(model, scans[row["key"]], data.has, t, T, scfg["ig_steps"], unc["k"], unc["seed"])
         event = EVENT_NAMES[int(row["event"])] if 0 <= int(row["event"]) < len(EVENT_NAMES) else "n/a"
         prompt = row.get("prompt_gated", "")
-        shown.append({
-            "frame": ex["frame"], "saliency": ex["saliency"], "heatmap": ex["heatmap"],
-            "title": f"{row['key']} #{t}\nevent: {event}\n{row['level']}, $\\sigma^2$={row['sigma2']:.3g}\n{prompt}",
-            "key": row["key"], "t": t, "event": event, "level": row["level"], "sigma2_window": ex["sigma2"],
-        })
+        shown.append(
+            {
+                "frame": ex["frame"],
+                "saliency": ex["saliency"],
+                "heatmap": ex["heatmap"],
+                "title": f"{row['key']} #{t}\nevent: {event}\n{row['level']}, $\\sigma^2$={row['sigma2']:.3g}\n{prompt}",
+                "key": row["key"],
+                "t": t,
+                "event": event,
+                "level": row["level"],
+                "sigma2_window": ex["sigma2"],
+            }
+        )
     save_figure(saliency_figure(shown), png_out, pdf_out)
     return [{k: v for k, v in ex.items() if k in ("key", "t", "event", "level", "sigma2_window")} for ex in shown]
 
 
 # --------------------------------------------------------------------------- reacquire_critical
 def reacquire_job(
-    cfg: Mapping[str, Any], variant: str, seed: int, model_path, thresholds_path, test_cache, encoder_path,
-    table_out, summary_out, threads: int = 1,
+    cfg: Mapping[str, Any],
+    variant: str,
+    seed: int,
+    model_path,
+    thresholds_path,
+    test_cache,
+    encoder_path,
+    table_out,
+    summary_out,
+    threads: int = 1,
 ) -> dict:
     """Rule ``reacquire_critical``: closed-loop reacquisition of the test scans
     (``ultrasodm.hitl.reacquisition``); per scan and condition FD, DE and the re-rendered frames."""
     import zlib
 
     from ultrasodm.data import io
-    from ultrasodm.submission.apply import ScanPredictor, select_refs, settings_from_config
+    from ultrasodm.data.preprocess import open_cache
     from ultrasodm.hitl.reacquisition import CONDITIONS, critical_frames, random_frames, replace_frames, true_poses
     from ultrasodm.metrics import trajectory_metrics
-    from ultrasodm.data.preprocess import open_cache
     from ultrasodm.simulate import load_phantom, render
+    from ultrasodm.submission.apply import ScanPredictor, select_refs, settings_from_config
 
     set_threads(threads)
     root = cfg["data"]["root"]
@@ -308,23 +410,38 @@ def reacquire_job(
                 clean = render(phantom, poses[idx], frames.shape[1:], S) if len(idx) else frames[:0]
                 pred = predictor.predict(replace_frames(frames, idx, clean), key=ref.key)
             m = trajectory_metrics(gts[ref.key], pred.global_pred, S_orig, orig_size)
-            rows.append({
-                "variant": variant, "seed": int(seed), "key": ref.key, "condition": condition,
-                "reacquired_frames": int(len(idx)),
-                "reacquired_event_frames": int(np.count_nonzero(events[idx])) if len(idx) else 0,
-                "critical_frames": int(len(critical_frames(pred.level))),
-                "FD": m["FD"], "DE": m["DE"], "MD": m["MD"],
-            })
-        print(f"reacquire {ref.key}: {len(chosen['reacquired'])} critical frames, FD "
-              + ", ".join(f"{r['condition']} {r['FD']:.2f}" for r in rows if r["key"] == ref.key), file=sys.stderr)
+            rows.append(
+                {
+                    "variant": variant,
+                    "seed": int(seed),
+                    "key": ref.key,
+                    "condition": condition,
+                    "reacquired_frames": int(len(idx)),
+                    "reacquired_event_frames": int(np.count_nonzero(events[idx])) if len(idx) else 0,
+                    "critical_frames": int(len(critical_frames(pred.level))),
+                    "FD": m["FD"],
+                    "DE": m["DE"],
+                    "MD": m["MD"],
+                }
+            )
+        print(
+            f"reacquire {ref.key}: {len(chosen['reacquired'])} critical frames, FD "
+            + ", ".join(f"{r['condition']} {r['FD']:.2f}" for r in rows if r["key"] == ref.key),
+            file=sys.stderr,
+        )
     table = pd.DataFrame(rows)
     _write_csv(table, table_out)
-    summary = {"variant": variant, "seed": int(seed), "scans": int(table["key"].nunique()),
-               "conditions": reacquisition_summary(table)}
+    summary = {
+        "variant": variant,
+        "seed": int(seed),
+        "scans": int(table["key"].nunique()),
+        "conditions": reacquisition_summary(table),
+    }
     write_json(summary_out, summary)
     with _track(cfg, "reacquire_critical", variant, int(seed)) as tracker:
-        tracker.log_metrics({f"reacq_{c['condition']}_{m}": c[f"{m}_mean"] for c in summary["conditions"]
-                             for m in ("FD", "DE")})
+        tracker.log_metrics(
+            {f"reacq_{c['condition']}_{m}": c[f"{m}_mean"] for c in summary["conditions"] for m in ("FD", "DE")}
+        )
         tracker.log_artifact(table_out)
     return summary
 
@@ -335,9 +452,13 @@ def reacquisition_summary(table: pd.DataFrame) -> list[dict]:
     out = []
     base = table[table["condition"] == "before"].set_index(["seed", "key"])
     for condition, g in table.groupby("condition", sort=False):
-        row = {"condition": condition, "scans": int(len(g)), "reacquired_frames": int(g["reacquired_frames"].sum()),
-               "reacquired_event_frames": int(g["reacquired_event_frames"].sum()),
-               "critical_frames_after": int(g["critical_frames"].sum())}
+        row = {
+            "condition": condition,
+            "scans": int(len(g)),
+            "reacquired_frames": int(g["reacquired_frames"].sum()),
+            "reacquired_event_frames": int(g["reacquired_event_frames"].sum()),
+            "critical_frames_after": int(g["critical_frames"].sum()),
+        }
         paired = g.set_index(["seed", "key"])
         for m in ("FD", "DE"):
             row[f"{m}_mean"] = float(g[m].mean())

@@ -30,10 +30,16 @@ def saliency_inputs(cfg: Mapping[str, Any], seeds: list[str]) -> dict[str, str]:
     if not variants or not seeds:
         return {}
     variant, seed = variants[0], seeds[0]
-    frames = (f"results/hitl/prompts/{variant}/seed{seed}/test_frames.csv" if is_synthetic(cfg)
-              else f"results/uncertainty/{variant}/seed{seed}/test_frames.csv")
-    return {"model": f"results/models/{variant}/seed{seed}/model.pt", "frames": frames,
-            **variant_inputs(cfg, variant, "test")}
+    frames = (
+        f"results/hitl/prompts/{variant}/seed{seed}/test_frames.csv"
+        if is_synthetic(cfg)
+        else f"results/uncertainty/{variant}/seed{seed}/test_frames.csv"
+    )
+    return {
+        "model": f"results/models/{variant}/seed{seed}/model.pt",
+        "frames": frames,
+        **variant_inputs(cfg, variant, "test"),
+    }
 
 
 def reacquire_inputs(cfg: Mapping[str, Any], variant: str, seed: str, data_root: str, tracking_marker) -> dict:

@@ -61,7 +61,10 @@ def choose_prompt(rel: Mapping[str, float], level: int, rules: Mapping[str, floa
     """Prompt for one frame from its relative features and gate level (None: no prompt)."""
     if gated and level == SAFE:
         return None
-    if abs(rel["side_asymmetry"]) >= rules["contact_asymmetry"] and rel["brightness_ratio"] <= rules["contact_brightness_ratio"]:
+    if (
+        abs(rel["side_asymmetry"]) >= rules["contact_asymmetry"]
+        and rel["brightness_ratio"] <= rules["contact_brightness_ratio"]
+    ):
         return CONTACT
     if rel["sharpness_ratio"] <= rules["blur_sharpness_ratio"]:
         return SLOW_DOWN
@@ -74,7 +77,9 @@ def choose_prompt(rel: Mapping[str, float], level: int, rules: Mapping[str, floa
     return None  # ungated evaluation of the diagnostic rules alone: no cause, no prompt
 
 
-def scan_prompts(rel: Mapping[str, np.ndarray], levels: np.ndarray, rules: Mapping[str, float], gated: bool = True) -> list[str | None]:
+def scan_prompts(
+    rel: Mapping[str, np.ndarray], levels: np.ndarray, rules: Mapping[str, float], gated: bool = True
+) -> list[str | None]:
     """Prompts of many frames: relative features {name: (N,)} (a dict or a DataFrame holding the
     ``RELATIVE_FEATURES`` columns) and levels (N,) -> N prompts."""
     cols = {k: np.asarray(rel[k], dtype=np.float64) for k in RELATIVE_FEATURES}  # extra columns are ignored

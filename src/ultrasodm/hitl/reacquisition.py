@@ -51,7 +51,9 @@ def replace_frames(frames: np.ndarray, idx: np.ndarray, new: np.ndarray) -> np.n
     return out
 
 
-def true_poses(root, subject: str, scan: str, tforms: np.ndarray | None = None, C: np.ndarray | None = None) -> np.ndarray:
+def true_poses(
+    root, subject: str, scan: str, tforms: np.ndarray | None = None, C: np.ndarray | None = None
+) -> np.ndarray:
     """True image-mm -> world poses (N, 4, 4) of a simulated scan, rebuilt from the simulator's
     seeds (the stored tforms carry tracker noise). With ``tforms`` and ``C`` the rebuild is checked
     against the stored poses: more than 2 mm apart means the root was simulated differently."""
@@ -61,7 +63,9 @@ def true_poses(root, subject: str, scan: str, tforms: np.ndarray | None = None, 
     poses = scan_sweep(load_phantom(root, subject), Protocol.parse(scan), cfg, int(subject)).poses
     if tforms is not None and C is not None:
         if len(tforms) != len(poses):
-            raise DataError(f"{root}: scan {subject}/{scan} has {len(tforms)} frames, the simulator rebuilds {len(poses)}")
+            raise DataError(
+                f"{root}: scan {subject}/{scan} has {len(tforms)} frames, the simulator rebuilds {len(poses)}"
+            )
         gap = np.abs((tforms @ C)[:, :3, 3] - poses[:, :3, 3]).max()
         if gap > 2.0:
             raise DataError(f"{root}: scan {subject}/{scan}: rebuilt poses are {gap:.1f} mm from the stored ones")

@@ -158,8 +158,9 @@ def smooth_map(m: np.ndarray, sigma_px: float = 1.5) -> np.ndarray:
     return (m / top if top > 0 else m).astype(np.float64)
 
 
-def explain_frame(model: nn.Module, scan, has: Mapping[str, bool], t: int, window: int, ig_steps: int,
-                  k: int, seed: int) -> dict:
+def explain_frame(
+    model: nn.Module, scan, has: Mapping[str, bool], t: int, window: int, ig_steps: int, k: int, seed: int
+) -> dict:
     """Frame t (>= 1) of a ``training.data.Scan`` explained on the trailing window of ``window``
     frames ending at t: {"frame" (h, w) uint8, "saliency" and "heatmap" (display-smoothed, [0, 1]),
     "sigma2" of the window's MC passes}."""
@@ -171,5 +172,9 @@ def explain_frame(model: nn.Module, scan, has: Mapping[str, bool], t: int, windo
     batch = {name: v for name, v in batch.items() if name not in ("local", "local_params")}
     sal = pose_saliency(model, batch, t - start, steps=ig_steps)
     heat = uncertainty_heatmap(model, batch, t - start, k=k, seed=seed)
-    return {"frame": scan.read("frames", t, t + 1)[0], "saliency": smooth_map(sal["saliency"]),
-            "heatmap": smooth_map(heat["heatmap"]), "sigma2": heat["sigma2"]}
+    return {
+        "frame": scan.read("frames", t, t + 1)[0],
+        "saliency": smooth_map(sal["saliency"]),
+        "heatmap": smooth_map(heat["heatmap"]),
+        "sigma2": heat["sigma2"],
+    }

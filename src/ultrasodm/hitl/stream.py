@@ -21,8 +21,8 @@ import numpy as np
 from torch import nn
 
 from ultrasodm.hitl.diagnostics import CausalBaseline, frame_features
-from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds
 from ultrasodm.hitl.prompts import DEFAULT_RULES, choose_prompt
+from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds
 
 
 @dataclass
@@ -41,23 +41,37 @@ class HITLFrame:
 class HITLStream:
     """Push frames (uint8 (h, w) at model resolution) one by one; get a :class:`HITLFrame` each."""
 
-    def __init__(self, model: nn.Module, thresholds: Thresholds, *, window: int, k: int, pixel_mm,
-                 seed: int = 0, passes_per_call: int | None = None, rules: Mapping[str, float] | None = None,
-                 history: int = 30, flow_cfg: Mapping | None = None):
+    def __init__(
+        self,
+        model: nn.Module,
+        thresholds: Thresholds,
+        *,
+        window: int,
+        k: int,
+        pixel_mm,
+        seed: int = 0,
+        passes_per_call: int | None = None,
+        rules: Mapping[str, float] | None = None,
+        history: int = 30,
+        flow_cfg: Mapping | None = None,
+    ):
         """``pixel_mm``: (x, y) spacing in mm of a model-resolution pixel (the cache's S_model diagonal)."""
-        from ultrasodm.priors.flow import flow_estimator
         from ultrasodm.predict.streaming import StreamingPredictor
+        from ultrasodm.priors.flow import flow_estimator
 
         if k < 2:
             raise ValueError(f"the gate needs a variance: k >= 2 MC-dropout passes, got {k}")
-        self.predictor = StreamingPredictor(model, window, k=k, seed=seed, passes_per_call=passes_per_call,
-                                            thresholds=thresholds)
+        self.predictor = StreamingPredictor(
+            model, window, k=k, seed=seed, passes_per_call=passes_per_call, thresholds=thresholds
+        )
         self.thresholds = thresholds
         self.rules = dict(DEFAULT_RULES if rules is None else rules)
         self.history = int(history)
         self.pixel_mm = (float(pixel_mm[0]), float(pixel_mm[1]))
         fc = dict(flow_cfg or {})
-        self._flow = flow_estimator(fc.get("method", "dis"), fc.get("dis_preset", "medium"), fc.get("dis_finest_scale", 0))
+        self._flow = flow_estimator(
+            fc.get("method", "dis"), fc.get("dis_preset", "medium"), fc.get("dis_finest_scale", 0)
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -79,5 +93,12 @@ class HITLStream:
         if res is None:  # frame 0: the reference, nothing to estimate
             return HITLFrame(0, np.eye(4), np.zeros(6), 0.0, LEVEL_NAMES[SAFE], None, rel)
         level = int(res.immediate.level)
-        return HITLFrame(t, res.pose, res.immediate.params, float(res.immediate.sigma2), LEVEL_NAMES[level],
-                         choose_prompt(rel, level, self.rules), rel)
+        return HITLFrame(
+            t,
+            res.pose,
+            res.immediate.params,
+            float(res.immediate.sigma2),
+            LEVEL_NAMES[level],
+            choose_prompt(rel, level, self.rules),
+            rel,
+        )

@@ -37,9 +37,7 @@ def scan_metrics(
 ) -> dict:
     """Every metric of one scan: ``trajectory_metrics`` and ``tusrec_metrics`` in one dict
     (their keys do not overlap), ready to be a row of the per-scan table."""
-    out = trajectory_metrics(
-        T_gt, T_pred, S, image_size, drift_points=drift_points, rate_denominator=rate_denominator
-    )
+    out = trajectory_metrics(T_gt, T_pred, S, image_size, drift_points=drift_points, rate_denominator=rate_denominator)
     out.update(tusrec_metrics(T_gt, T_pred, S, image_size, landmarks, chunk_frames=chunk_frames))
     return out
 

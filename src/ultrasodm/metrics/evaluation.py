@@ -41,8 +41,8 @@ def evaluate_predictions(
     mm (``S_orig``, ``orig_size``; landmarks when present): ``ultrasodm.metrics.scan_metrics``.
     Writes the per-scan CSV and the summary JSON (mean / SD over scans, plus ``meta`` such as
     variant, seed, split); returns the summary."""
-    from ultrasodm.metrics import scan_metrics, summarise, write_per_scan_table, write_summary
     from ultrasodm.data.preprocess import open_cache
+    from ultrasodm.metrics import scan_metrics, summarise, write_per_scan_table, write_summary
 
     ev = dict(evaluation or {})
     options = {k: ev[k] for k in ("drift_points", "rate_denominator", "chunk_frames") if k in ev}
@@ -56,8 +56,9 @@ def evaluate_predictions(
             scan = cache.read(key, ("global", "landmarks"))
             T_gt, T_pred = scan["global"], predicted[key]
             if T_pred.shape != T_gt.shape:
-                raise DataError(f"{pred_path}: scan {key} has {T_pred.shape[0]} predicted frames, "
-                                f"the cache {T_gt.shape[0]}")
+                raise DataError(
+                    f"{pred_path}: scan {key} has {T_pred.shape[0]} predicted frames, the cache {T_gt.shape[0]}"
+                )
             row = {"key": key, "subject": scan["subject"], "scan": scan["scan"], "n_frames": scan["n_frames"]}
             row.update(scan_metrics(T_gt, T_pred, cache.S_orig, cache.orig_size, scan["landmarks"], **options))
             rows.append(row)
@@ -66,7 +67,14 @@ def evaluate_predictions(
 
 
 def evaluate_predictions_job(
-    cfg: Mapping, variant: str, seed: int, pred_path, cache_path, table_out, summary_out, split: str = "test",
+    cfg: Mapping,
+    variant: str,
+    seed: int,
+    pred_path,
+    cache_path,
+    table_out,
+    summary_out,
+    split: str = "test",
     threads: int = 1,
 ) -> dict:
     """Rule ``evaluate_predictions``: score, then log the summary to one tagged MLflow run
@@ -75,15 +83,31 @@ def evaluate_predictions_job(
     from ultrasodm.core.tracking import tracked_run
 
     set_threads(threads)
-    summary = evaluate_predictions(pred_path, cache_path, table_out, summary_out, cfg.get("evaluation"),
-                                   variant=variant, seed=int(seed), split=split)
+    summary = evaluate_predictions(
+        pred_path,
+        cache_path,
+        table_out,
+        summary_out,
+        cfg.get("evaluation"),
+        variant=variant,
+        seed=int(seed),
+        split=split,
+    )
     # The split is in the run name and a tag: validation runs (model selection) and test runs of the
     # same (variant, seed) stay apart in the MLflow UI.
-    with tracked_run(cfg["tracking"], run_name=f"evaluate {variant} seed{seed} {split}", rule="evaluate_predictions",
-                     variant=variant, seed=int(seed), dataset=cfg["data"]["name"], config=cfg) as tracker:
+    with tracked_run(
+        cfg["tracking"],
+        run_name=f"evaluate {variant} seed{seed} {split}",
+        rule="evaluate_predictions",
+        variant=variant,
+        seed=int(seed),
+        dataset=cfg["data"]["name"],
+        config=cfg,
+    ) as tracker:
         tracker.set_tags({"split": split})
-        tracker.log_metrics({f"{split}_{name}": m["mean"] for name, m in summary["metrics"].items()
-                             if m["mean"] is not None})
+        tracker.log_metrics(
+            {f"{split}_{name}": m["mean"] for name, m in summary["metrics"].items() if m["mean"] is not None}
+        )
         tracker.log_artifact(table_out)
         tracker.log_artifact(summary_out)
     return summary

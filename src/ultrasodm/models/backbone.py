@@ -135,4 +135,3 @@ def build_encoder(kind: str, in_channels: int, arch: dict) -> nn.Module:
     if kind == "cnn":
         return SmallCNN(in_channels, arch["cnn"]["widths"])
     raise ValueError(f"unknown encoder {kind!r} (efficientnet, resnet, cnn)")
-

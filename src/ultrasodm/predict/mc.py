@@ -27,8 +27,8 @@ import numpy as np
 import torch
 
 from ultrasodm.core.errors import DataError
-from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
 from ultrasodm.core.utils import atomic_path, set_threads
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
 
 
 def mc_predict_split(
@@ -49,8 +49,8 @@ def mc_predict_split(
     """Predict every scan of a split (``training.data.SplitFiles``) with K MC-dropout passes per
     window; write the file described in the module docstring. Returns a small summary."""
     from ultrasodm.core.utils import resolve_device
-    from ultrasodm.predict.window import params_to_global, predict_scan_params
     from ultrasodm.models.registry import load_model
+    from ultrasodm.predict.window import params_to_global, predict_scan_params
     from ultrasodm.training.data import load_split
 
     set_threads(threads)
@@ -72,8 +72,15 @@ def mc_predict_split(
     t0 = time.perf_counter()
     n_frames = 0
     with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as f:
-        f.attrs.update(variant=record["variant"], split=split, window=T, stride=int(stride), mc_samples=int(k),
-                       mc_seed=int(seed), model=str(model_path))
+        f.attrs.update(
+            variant=record["variant"],
+            split=split,
+            window=T,
+            stride=int(stride),
+            mc_samples=int(k),
+            mc_seed=int(seed),
+            model=str(model_path),
+        )
         for scan in data.scans:
             merged = predict_scan_params(predict, scan, data.has, T, stride, batch_size, dev)  # (N-1, 7)
             g = f.create_group(f"scans/{scan.key}")
@@ -82,8 +89,11 @@ def mc_predict_split(
             g["sigma2"] = scan_sigma2(merged[:, 6])
             n_frames += scan.n_frames
     seconds = time.perf_counter() - t0
-    print(f"MC-dropout ({k} passes) predicted {len(data.scans)} scans ({n_frames} frames) of {files.cache} "
-          f"in {seconds:.1f} s", file=sys.stderr)
+    print(
+        f"MC-dropout ({k} passes) predicted {len(data.scans)} scans ({n_frames} frames) of {files.cache} "
+        f"in {seconds:.1f} s",
+        file=sys.stderr,
+    )
     return {"scans": len(data.scans), "frames": n_frames, "window": T, "k": int(k), "seconds": round(seconds, 2)}
 
 

@@ -128,10 +128,17 @@ class StreamingPredictor:
     gate levels (needs k >= 1).
     """
 
-    def __init__(self, model: nn.Module, window: int, k: int = 0, seed: int = 0,
-                 passes_per_call: int | None = None, thresholds=None):
-        from ultrasodm.uncertainty.mc_dropout import stochastic_part
+    def __init__(
+        self,
+        model: nn.Module,
+        window: int,
+        k: int = 0,
+        seed: int = 0,
+        passes_per_call: int | None = None,
+        thresholds=None,
+    ):
         from ultrasodm.models.embedding import VideoPatchEmbedding
+        from ultrasodm.uncertainty.mc_dropout import stochastic_part
 
         if not hasattr(model, "encoder") or not hasattr(model, "regressor"):
             raise ValueError(f"streaming needs a network (PoseNet), got {type(model).__name__}")
@@ -143,8 +150,10 @@ class StreamingPredictor:
             raise ValueError("gate levels need MC-dropout: k >= 1 with thresholds")
         stochastic = stochastic_part(model)
         if k > 0 and stochastic is None:
-            raise ValueError("streaming MC-dropout needs every nn.Dropout in the model's token dropout or "
-                             "regressor (the per-pair features are cached and must not be stochastic)")
+            raise ValueError(
+                "streaming MC-dropout needs every nn.Dropout in the model's token dropout or "
+                "regressor (the per-pair features are cached and must not be stochastic)"
+            )
         self.model = model.eval()
         self.stochastic_tokens = stochastic == "tokens"  # else only the regressor samples
         # MC mode = eval everywhere, these layers sampling. Toggling only them per window (instead
@@ -287,8 +296,7 @@ class StreamingPredictor:
                 raise DataError(f"frame {t}: this variant needs the optical flow from frame {t - 1}")
             flow_t = torch.as_tensor(np.asarray(flow, dtype=np.float32), device=self.device)
             if tuple(flow_t.shape) != (2, *cur["frame"].shape):
-                raise DataError(f"frame {t}: flow has shape {tuple(flow_t.shape)}, "
-                                f"expected {(2, *cur['frame'].shape)}")
+                raise DataError(f"frame {t}: flow has shape {tuple(flow_t.shape)}, expected {(2, *cur['frame'].shape)}")
         return cur, flow_t
 
     def push_from(self, arrays: Mapping[str, np.ndarray], t: int) -> FrameResult | None:

@@ -23,9 +23,9 @@ import numpy as np
 import torch
 
 from ultrasodm.core.geometry import chain_local, params_to_matrix
+from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
 from ultrasodm.models.registry import load_model
 from ultrasodm.training.data import Scan, SplitFiles, load_split, scan_window
-from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
 
 
 def window_starts(n_frames: int, window: int, stride: int) -> list[int]:
@@ -41,8 +41,9 @@ def window_starts(n_frames: int, window: int, stride: int) -> list[int]:
     return starts
 
 
-def iter_window_batches(scan: Scan, has: Mapping[str, bool], window: int, stride: int, batch_size: int
-                        ) -> Iterator[tuple[list[int], dict[str, torch.Tensor]]]:
+def iter_window_batches(
+    scan: Scan, has: Mapping[str, bool], window: int, stride: int, batch_size: int
+) -> Iterator[tuple[list[int], dict[str, torch.Tensor]]]:
     """(starts, batch) over the sliding windows of one scan; batch tensors are [b, T, ...]."""
     T = min(window, scan.n_frames)
     starts = window_starts(scan.n_frames, T, stride)
@@ -67,8 +68,13 @@ def average_over_windows(n_pairs: int, starts: list[int], values: np.ndarray) ->
 
 @torch.no_grad()
 def predict_scan_params(
-    predict: Callable[[dict], torch.Tensor], scan: Scan, has: Mapping[str, bool], window: int, stride: int,
-    batch_size: int, device: torch.device | str = "cpu",
+    predict: Callable[[dict], torch.Tensor],
+    scan: Scan,
+    has: Mapping[str, bool],
+    window: int,
+    stride: int,
+    batch_size: int,
+    device: torch.device | str = "cpu",
 ) -> np.ndarray:
     """Local 6-DoF of every pair of a scan, (N-1, 6) float64; ``predict(batch) -> (b, T-1, 6)``."""
     starts_all, values = [], []
@@ -110,8 +116,14 @@ def predict_scans(
     predict = lambda batch: model(batch)["params"]  # noqa: E731
     n_frames = 0
     with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as f:
-        f.attrs.update(variant=record["variant"], split=split, window=T, stride=int(stride),
-                       model=str(model_path), seed=-1 if seed is None else int(seed))
+        f.attrs.update(
+            variant=record["variant"],
+            split=split,
+            window=T,
+            stride=int(stride),
+            model=str(model_path),
+            seed=-1 if seed is None else int(seed),
+        )
         for scan in data.scans:
             params = predict_scan_params(predict, scan, data.has, T, stride, batch_size, dev)
             g = f.create_group(f"scans/{scan.key}")

@@ -31,8 +31,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from ultrasodm.core.errors import ConfigError, DataError
-from ultrasodm.data.preprocess import open_cache
 from ultrasodm.core.utils import atomic_path, config_hash, resolve_device, seed_everything, set_threads
+from ultrasodm.data.preprocess import open_cache
 
 
 # --------------------------------------------------------------------------- configuration
@@ -66,9 +66,7 @@ class ContrastiveConfig:
             raise ConfigError(f"contrastive.delta: must be >= 1, got {cfg.delta}")
         if cfg.delta_neg <= cfg.delta:
             # Otherwise one frame could be both a positive and a negative of the same anchor.
-            raise ConfigError(
-                f"contrastive.delta_neg: must be > delta ({cfg.delta}), got {cfg.delta_neg}"
-            )
+            raise ConfigError(f"contrastive.delta_neg: must be > delta ({cfg.delta}), got {cfg.delta_neg}")
         return cfg
 
 
@@ -239,8 +237,8 @@ def evaluate_triplets(model: nn.Module, source: CacheFrames, triplets: np.ndarra
     model.eval()
     losses, correct = [], []
     for i in range(0, len(triplets), batch):
-        l, c = _triplet_batch(model, source, triplets[i : i + batch], margin)
-        losses.append(l)
+        loss, c = _triplet_batch(model, source, triplets[i : i + batch], margin)
+        losses.append(loss)
         correct.append(c)
     model.train(was_training)
     return float(torch.cat(losses).mean()), float(torch.cat(correct).float().mean())
@@ -297,7 +295,9 @@ def train_encoder(
 
 
 # --------------------------------------------------------------------------- save / load / embed
-def save_encoder(path: str | os.PathLike, model: FrameEncoder, cfg: ContrastiveConfig, image_size, extra: dict | None = None) -> None:
+def save_encoder(
+    path: str | os.PathLike, model: FrameEncoder, cfg: ContrastiveConfig, image_size, extra: dict | None = None
+) -> None:
     """State dict + config, loadable with ``torch.load(path, weights_only=True)``."""
     ckpt = {
         "state_dict": model.state_dict(),
@@ -317,7 +317,9 @@ def load_encoder(path: str | os.PathLike) -> tuple[FrameEncoder, dict]:
         model = FrameEncoder(**ckpt["encoder"])
         model.load_state_dict(ckpt["state_dict"])
     except (OSError, KeyError, RuntimeError, TypeError) as exc:
-        raise DataError(f"{path}: not a frame-encoder checkpoint ({type(exc).__name__}: {exc})".splitlines()[0]) from exc
+        raise DataError(
+            f"{path}: not a frame-encoder checkpoint ({type(exc).__name__}: {exc})".splitlines()[0]
+        ) from exc
     model.eval()
     return model, ckpt
 

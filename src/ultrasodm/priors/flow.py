@@ -22,8 +22,8 @@ import h5py
 import numpy as np
 
 from ultrasodm.core.errors import DataError
-from ultrasodm.data.preprocess import open_cache
 from ultrasodm.core.utils import atomic_path, write_json
+from ultrasodm.data.preprocess import open_cache
 
 FLOW_METHODS = ("dis", "farneback")
 DIS_PRESETS = {

@@ -33,8 +33,8 @@ from sklearn.cluster import DBSCAN
 from sklearn.metrics import adjusted_rand_score
 
 from ultrasodm.core.errors import DataError
-from ultrasodm.data.preprocess import open_cache
 from ultrasodm.core.utils import atomic_path, write_json
+from ultrasodm.data.preprocess import open_cache
 
 FORWARD, BACKWARD, TRANSITION = 0, 1, 2
 PHASE_NAMES = ("forward", "backward", "transition")
@@ -172,6 +172,7 @@ def scan_agreement(groups: np.ndarray, phases: np.ndarray) -> dict:
 def summarise_agreement(table: pd.DataFrame) -> dict:
     """Mean / SD / median ARI over scans, over scans with >= 2 phases, frame-weighted, and the
     contiguous reference."""
+
     def stats(df: pd.DataFrame) -> dict:
         if len(df) == 0:
             return {"n_scans": 0}
@@ -221,19 +222,23 @@ def eps_sensitivity(cache_path, embeddings_path, grouping_cfg=None, eps_grid: Se
         scans = [
             (
                 _dataset(ef, embeddings_path, key, "embedding"),
-                motion_phases(cache.read(key, ["global"])["global"], point, cfg["phase_smooth"], cfg["phase_speed_frac"]),
+                motion_phases(
+                    cache.read(key, ["global"])["global"], point, cfg["phase_smooth"], cfg["phase_speed_frac"]
+                ),
             )
             for key in cache.keys
         ]
     rows = []
     for eps in eps_grid:
         got = [scan_agreement(dbscan_groups(emb, eps, cfg["min_samples"]), phases) for emb, phases in scans]
-        rows.append({
-            "eps": float(eps),
-            "ari_mean": float(np.mean([g["ari"] for g in got])),
-            "groups_per_scan_mean": float(np.mean([g["n_groups"] for g in got])),
-            "noise_frac_mean": float(np.mean([g["noise_frac"] for g in got])),
-        })
+        rows.append(
+            {
+                "eps": float(eps),
+                "ari_mean": float(np.mean([g["ari"] for g in got])),
+                "groups_per_scan_mean": float(np.mean([g["n_groups"] for g in got])),
+                "noise_frac_mean": float(np.mean([g["noise_frac"] for g in got])),
+            }
+        )
     return rows
 
 
@@ -257,9 +262,7 @@ def score_motion_phases(
     from ultrasodm.core.tracking import tracked_run
 
     cfg = _cfg(grouping_cfg)
-    table = pd.concat(
-        [phase_table(cache_paths[s], group_paths[s], cfg) for s in cache_paths], ignore_index=True
-    )
+    table = pd.concat([phase_table(cache_paths[s], group_paths[s], cfg) for s in cache_paths], ignore_index=True)
     summary = {
         "phase_rule": PHASE_RULE,
         "grouping": {k: cfg[k] for k in ("eps", "min_samples", "phase_smooth", "phase_speed_frac")},
@@ -267,7 +270,9 @@ def score_motion_phases(
         "overall": summarise_agreement(table),
     }
     if embedding_paths:
-        summary["eps_sensitivity"] = {s: eps_sensitivity(cache_paths[s], embedding_paths[s], cfg) for s in embedding_paths}
+        summary["eps_sensitivity"] = {
+            s: eps_sensitivity(cache_paths[s], embedding_paths[s], cfg) for s in embedding_paths
+        }
     with atomic_path(csv_path) as tmp:
         table.to_csv(tmp, index=False, float_format="%.6g")
     write_json(json_path, summary)
@@ -300,12 +305,16 @@ def pick_figure_scan(cache_path, grouping_cfg: Mapping[str, Any] | None = None) 
     with open_cache(cache_path) as cache:
         if cfg["figure_scan"] is not None:
             if cfg["figure_scan"] not in cache:
-                raise DataError(f"{cache_path}: grouping.figure_scan {cfg['figure_scan']!r} is not a scan of this split")
+                raise DataError(
+                    f"{cache_path}: grouping.figure_scan {cfg['figure_scan']!r} is not a scan of this split"
+                )
             return cfg["figure_scan"]
         point = centre_point_mm(cache.S_orig, cache.orig_size)
         best, best_h = cache.keys[0], -1.0
         for key in cache.keys:
-            phases = motion_phases(cache.read(key, ["global"])["global"], point, cfg["phase_smooth"], cfg["phase_speed_frac"])
+            phases = motion_phases(
+                cache.read(key, ["global"])["global"], point, cfg["phase_smooth"], cfg["phase_speed_frac"]
+            )
             p = np.bincount(phases, minlength=3) / max(len(phases), 1)
             h = float(-(p[p > 0] * np.log(p[p > 0])).sum())
             if h > best_h + 1e-12:
@@ -326,7 +335,9 @@ def plot_embeddings(cache_path, embeddings_path, groups_path, png_path, pdf_path
     key = pick_figure_scan(cache_path, cfg)
     with open_cache(cache_path) as cache:
         point = centre_point_mm(cache.S_orig, cache.orig_size)
-        phases = motion_phases(cache.read(key, ["global"])["global"], point, cfg["phase_smooth"], cfg["phase_speed_frac"])
+        phases = motion_phases(
+            cache.read(key, ["global"])["global"], point, cfg["phase_smooth"], cfg["phase_speed_frac"]
+        )
     with _open_h5(embeddings_path) as ef, _open_h5(groups_path) as gf:
         emb = _dataset(ef, embeddings_path, key, "embedding")  # (N, E)
         groups = _dataset(gf, groups_path, key, "group")  # (N,)
@@ -350,7 +361,9 @@ def plot_embeddings(cache_path, embeddings_path, groups_path, png_path, pdf_path
     for p, name in enumerate(PHASE_NAMES):
         m = phases == p
         if m.any():
-            axes[1].scatter(xy[m, 0], xy[m, 1], s=12, color=phase_colours[p], label=f"{name} ({int(m.sum())})", zorder=2)
+            axes[1].scatter(
+                xy[m, 0], xy[m, 1], s=12, color=phase_colours[p], label=f"{name} ({int(m.sum())})", zorder=2
+            )
     axes[1].set_title("true motion phase (ground-truth trajectory)")
     for ax in axes:
         handles, labels = ax.get_legend_handles_labels()

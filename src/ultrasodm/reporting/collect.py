@@ -95,8 +95,11 @@ def training_histories(stats: RunPaths) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
-def hitl_per_seed(uncertainty_reports: RunPaths, prompt_summaries: RunPaths | None = None,
-                  reacquisition_summaries: RunPaths | None = None) -> pd.DataFrame:
+def hitl_per_seed(
+    uncertainty_reports: RunPaths,
+    prompt_summaries: RunPaths | None = None,
+    reacquisition_summaries: RunPaths | None = None,
+) -> pd.DataFrame:
     """One row per (variant, seed) of the HITL layer on the test split, the keys of
     ``tables.HITL_TABLE``:
 
@@ -111,6 +114,7 @@ def hitl_per_seed(uncertainty_reports: RunPaths, prompt_summaries: RunPaths | No
 
     Prompts and reacquisition exist only on the synthetic data; without them those columns are NaN.
     """
+
     def number(value) -> float:
         return float(value) if value is not None else np.nan
 
@@ -118,12 +122,17 @@ def hitl_per_seed(uncertainty_reports: RunPaths, prompt_summaries: RunPaths | No
     for (variant, seed), path in uncertainty_reports.items():
         rep = _read_json(path)
         try:
-            row = {"variant": str(variant), "seed": str(seed), "auroc": number(rep["auroc_unacceptable"]),
-                   "spearman_rho": number(rep["spearman_rho"])}
+            row = {
+                "variant": str(variant),
+                "seed": str(seed),
+                "auroc": number(rep["auroc_unacceptable"]),
+                "spearman_rho": number(rep["spearman_rho"]),
+            }
         except KeyError as exc:
             raise DataError(f"{path}: uncertainty report has no {exc}") from None
-        row.update(prompt_accuracy=np.nan, false_prompt_rate=np.nan, FD_before=np.nan, FD_after=np.nan,
-                   FD_control=np.nan)
+        row.update(
+            prompt_accuracy=np.nan, false_prompt_rate=np.nan, FD_before=np.nan, FD_after=np.nan, FD_control=np.nan
+        )
         if prompt_summaries and (variant, seed) in prompt_summaries:
             p = prompt_summaries[(variant, seed)]
             gated = _read_json(p).get("gated")

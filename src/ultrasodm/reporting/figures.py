@@ -18,22 +18,30 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.colors  # noqa: E402
-import matplotlib.ticker  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from ultrasodm.core.utils import atomic_path  # noqa: E402
 from ultrasodm.reporting.tables import Column, header_text  # noqa: E402
 from ultrasodm.reporting.variants import ordered_variants, variant_label  # noqa: E402
-from ultrasodm.core.utils import atomic_path  # noqa: E402
 
 # Colour by role: earlier methods grey, the build-up towards UltrasODM blue, UltrasODM red,
 # its single-stream ablations orange, variants the paper does not have purple.
-_ROLE_COLOURS = {"prior": "#8c8c8c", "buildup": "#1f77b4", "ours": "#d62728", "ablation": "#ff7f0e",
-                 "extra": "#9467bd"}
-_ROLES = {"linear": "prior", "cnn_of": "prior", "dc2net": "prior", "ultrasom": "prior",
-          "baseline": "buildup", "flow": "buildup", "flow_mamba": "buildup", "ultrasodm": "ours",
-          "ultrasodm_fps_only": "ablation", "ultrasodm_nps_only": "ablation"}
+_ROLE_COLOURS = {"prior": "#8c8c8c", "buildup": "#1f77b4", "ours": "#d62728", "ablation": "#ff7f0e", "extra": "#9467bd"}
+_ROLES = {
+    "linear": "prior",
+    "cnn_of": "prior",
+    "dc2net": "prior",
+    "ultrasom": "prior",
+    "baseline": "buildup",
+    "flow": "buildup",
+    "flow_mamba": "buildup",
+    "ultrasodm": "ours",
+    "ultrasodm_fps_only": "ablation",
+    "ultrasodm_nps_only": "ablation",
+}
 
 
 def role_colour(variant: str) -> str:
@@ -41,9 +49,18 @@ def role_colour(variant: str) -> str:
 
 
 # Fixed line colours of the paper's variants (UltrasODM red, its ablations warm, the build-up cool).
-_LINE_COLOURS = {"linear": "#7f7f7f", "cnn_of": "#8c564b", "dc2net": "#e377c2", "ultrasom": "#bcbd22",
-                 "baseline": "#1f77b4", "flow": "#17becf", "flow_mamba": "#9467bd", "ultrasodm": "#d62728",
-                 "ultrasodm_fps_only": "#ff7f0e", "ultrasodm_nps_only": "#2ca02c"}
+_LINE_COLOURS = {
+    "linear": "#7f7f7f",
+    "cnn_of": "#8c564b",
+    "dc2net": "#e377c2",
+    "ultrasom": "#bcbd22",
+    "baseline": "#1f77b4",
+    "flow": "#17becf",
+    "flow_mamba": "#9467bd",
+    "ultrasodm": "#d62728",
+    "ultrasodm_fps_only": "#ff7f0e",
+    "ultrasodm_nps_only": "#2ca02c",
+}
 
 
 def variant_styles(variants: Sequence[str]) -> dict[str, dict]:
@@ -71,16 +88,18 @@ def save_figure(fig, paths: Sequence[str | os.PathLike], dpi: int = 150) -> None
         plt.close(fig)
 
 
-def ablation_figure(per_seed: pd.DataFrame, columns: Sequence[Column], labels: Mapping[str, str] | None = None,
-                    title: str = ""):
+def ablation_figure(
+    per_seed: pd.DataFrame, columns: Sequence[Column], labels: Mapping[str, str] | None = None, title: str = ""
+):
     """Horizontal bars (mean over seeds) per variant and metric, each seed a black dot.
 
     ``per_seed``: one row per (variant, seed) with the columns' keys (``collect.per_seed_means``).
     """
     variants = ordered_variants(per_seed["variant"])
     n_var = len(variants)
-    fig, axes = plt.subplots(1, len(columns), figsize=(2.6 * len(columns) + 2.2, 0.34 * n_var + 1.3),
-                             sharey=True, squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(columns), figsize=(2.6 * len(columns) + 2.2, 0.34 * n_var + 1.3), sharey=True, squeeze=False
+    )
     y = np.arange(n_var)
     for ax, col in zip(axes[0], columns):
         means, spreads = [], []
@@ -112,9 +131,11 @@ def ablation_figure(per_seed: pd.DataFrame, columns: Sequence[Column], labels: M
     return fig
 
 
-def training_curves_figure(history: pd.DataFrame, labels: Mapping[str, str] | None = None,
-                           metrics: Sequence[tuple[str, str]] = (("train_total", "training loss"),
-                                                                 ("val_total", "validation loss"))):
+def training_curves_figure(
+    history: pd.DataFrame,
+    labels: Mapping[str, str] | None = None,
+    metrics: Sequence[tuple[str, str]] = (("train_total", "training loss"), ("val_total", "validation loss")),
+):
     """Loss per epoch, one panel per (history column, title); one colour per variant.
 
     ``history``: long frame ``variant, seed, epoch, <columns>`` (``collect.training_histories``).
@@ -123,8 +144,15 @@ def training_curves_figure(history: pd.DataFrame, labels: Mapping[str, str] | No
     if history.empty:  # e.g. only the Linear row is configured: say so instead of failing the run
         fig, ax = plt.subplots(figsize=(6, 2))
         ax.axis("off")
-        ax.text(0.5, 0.5, "No training curves: no configured variant has a training loop\n"
-                "(the Linear row is the training set's mean motion).", ha="center", va="center", fontsize=10)
+        ax.text(
+            0.5,
+            0.5,
+            "No training curves: no configured variant has a training loop\n"
+            "(the Linear row is the training set's mean motion).",
+            ha="center",
+            va="center",
+            fontsize=10,
+        )
         return fig
     missing = [m for m, _ in metrics if m not in history]
     if missing:
@@ -139,8 +167,7 @@ def training_curves_figure(history: pd.DataFrame, labels: Mapping[str, str] | No
                 run = run.sort_values("epoch")
                 ax.plot(run["epoch"], run[metric], **styles[v], lw=0.7, alpha=0.35)
             mean = runs.groupby("epoch")[metric].mean()
-            ax.plot(mean.index, mean.to_numpy(), **styles[v], lw=1.8, marker="o", ms=3,
-                    label=variant_label(v, labels))
+            ax.plot(mean.index, mean.to_numpy(), **styles[v], lw=1.8, marker="o", ms=3, label=variant_label(v, labels))
         values = history[metric].to_numpy(dtype=np.float64)
         if np.all(values[np.isfinite(values)] > 0):
             ax.set_yscale("log")
@@ -156,7 +183,8 @@ def training_curves_figure(history: pd.DataFrame, labels: Mapping[str, str] | No
     handles, names = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, names, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
     n_seeds = history.groupby("variant")["seed"].nunique().max()
-    fig.suptitle(f"Training curves (bold: mean over {n_seeds} seed{'s' if n_seeds > 1 else ''}; thin: each seed)",
-                 fontsize=10)
+    fig.suptitle(
+        f"Training curves (bold: mean over {n_seeds} seed{'s' if n_seeds > 1 else ''}; thin: each seed)", fontsize=10
+    )
     fig.tight_layout()
     return fig

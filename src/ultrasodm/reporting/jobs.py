@@ -31,8 +31,11 @@ def table_outputs(output: Mapping[str, PathLike], specs: Sequence[TableSpec]) ->
     return out
 
 
-def make_metric_tables(per_scan: Mapping[tuple[str, str], PathLike], outputs: Mapping[str, Mapping[str, PathLike]],
-                       labels: Mapping[str, str] | None = None) -> dict:
+def make_metric_tables(
+    per_scan: Mapping[tuple[str, str], PathLike],
+    outputs: Mapping[str, Mapping[str, PathLike]],
+    labels: Mapping[str, str] | None = None,
+) -> dict:
     """Table 1, Table 2 and the TUS-REC table from the per-scan test metrics of every run.
     ``outputs``: ``{table name: {format: path}}``. Returns ``{table name: summary frame}``."""
     per_seed = collect.per_seed_means(per_scan, tables.metric_columns(METRIC_TABLES))
@@ -44,8 +47,12 @@ def make_metric_tables(per_scan: Mapping[tuple[str, str], PathLike], outputs: Ma
     return written
 
 
-def plot_ablation(per_scan: Mapping[tuple[str, str], PathLike], metrics: Sequence[str], outputs: Sequence[PathLike],
-                  labels: Mapping[str, str] | None = None) -> None:
+def plot_ablation(
+    per_scan: Mapping[tuple[str, str], PathLike],
+    metrics: Sequence[str],
+    outputs: Sequence[PathLike],
+    labels: Mapping[str, str] | None = None,
+) -> None:
     """Bars of ``metrics`` (keys of the metric tables' columns) per variant, seeds as dots."""
     from ultrasodm.reporting.figures import ablation_figure, save_figure
 
@@ -58,17 +65,25 @@ def plot_ablation(per_scan: Mapping[tuple[str, str], PathLike], metrics: Sequenc
     save_figure(ablation_figure(per_seed, columns, labels), outputs)
 
 
-def plot_training_curves(stats: Mapping[tuple[str, str], PathLike], outputs: Sequence[PathLike],
-                         labels: Mapping[str, str] | None = None) -> None:
+def plot_training_curves(
+    stats: Mapping[tuple[str, str], PathLike], outputs: Sequence[PathLike], labels: Mapping[str, str] | None = None
+) -> None:
     """Training / validation loss per epoch of every network variant and seed."""
     from ultrasodm.reporting.figures import save_figure, training_curves_figure
 
     save_figure(training_curves_figure(collect.training_histories(stats), labels), outputs)
 
 
-def plot_trajectories(cache: PathLike, predictions: Mapping[str, PathLike], outputs: Sequence[PathLike], *,
-                      n_scans: int = 3, scans: Sequence[str] | None = None, equal_axes: bool = False,
-                      labels: Mapping[str, str] | None = None) -> None:
+def plot_trajectories(
+    cache: PathLike,
+    predictions: Mapping[str, PathLike],
+    outputs: Sequence[PathLike],
+    *,
+    n_scans: int = 3,
+    scans: Sequence[str] | None = None,
+    equal_axes: bool = False,
+    labels: Mapping[str, str] | None = None,
+) -> None:
     """3-D frame-centre trajectories, ground truth against each method in ``predictions``
     (``{variant: prediction file of the test split}``, in display order)."""
     from ultrasodm.reporting.figures import save_figure
@@ -78,10 +93,13 @@ def plot_trajectories(cache: PathLike, predictions: Mapping[str, PathLike], outp
     save_figure(trajectory_figure(data, list(predictions), labels, equal_axes=equal_axes), outputs)
 
 
-def make_hitl_table(reports: Mapping[tuple[str, str], PathLike], outputs: Mapping[str, PathLike],
-                    prompts: Mapping[tuple[str, str], PathLike] | None = None,
-                    reacquisition: Mapping[tuple[str, str], PathLike] | None = None,
-                    labels: Mapping[str, str] | None = None):
+def make_hitl_table(
+    reports: Mapping[tuple[str, str], PathLike],
+    outputs: Mapping[str, PathLike],
+    prompts: Mapping[tuple[str, str], PathLike] | None = None,
+    reacquisition: Mapping[tuple[str, str], PathLike] | None = None,
+    labels: Mapping[str, str] | None = None,
+):
     """The HITL table (``tables.HITL_TABLE``) from the HITL stage's per-run outputs; ``outputs``:
     ``{format: path}``. The prompt columns are left out without ``prompts``, the drift columns
     without ``reacquisition`` (real data: no simulator to inject events or re-render frames), the
@@ -94,18 +112,41 @@ def make_hitl_table(reports: Mapping[tuple[str, str], PathLike], outputs: Mappin
         drop |= {"FD_before", "FD_after", "FD_control"}
     elif per_seed["FD_control"].isna().all():
         drop.add("FD_control")
-    spec = dataclasses.replace(tables.HITL_TABLE,
-                               columns=tuple(c for c in tables.HITL_TABLE.columns if c.key not in drop))
+    spec = dataclasses.replace(
+        tables.HITL_TABLE, columns=tuple(c for c in tables.HITL_TABLE.columns if c.key not in drop)
+    )
     summary = tables.summarise_over_seeds(per_seed, spec.columns)
     tables.write_table(summary, spec, outputs, labels)
     return summary
 
 
-def plot_safety_loop(model: PathLike, files, frames_csv: PathLike, thresholds: PathLike, outputs: Sequence[PathLike],
-                     *, window: int, ig_steps: int, k: int, seed: int, scan: str | None = None,
-                     n_examples: int = 3) -> dict:
+def plot_safety_loop(
+    model: PathLike,
+    files,
+    frames_csv: PathLike,
+    thresholds: PathLike,
+    outputs: Sequence[PathLike],
+    *,
+    window: int,
+    ig_steps: int,
+    k: int,
+    seed: int,
+    scan: str | None = None,
+    n_examples: int = 3,
+) -> dict:
     """The HITL safety loop on one test scan (``ultrasodm.reporting.safety_loop``)."""
     from ultrasodm.reporting.safety_loop import plot_safety_loop as _plot
 
-    return _plot(model, files, frames_csv, thresholds, outputs, window=window, ig_steps=ig_steps, k=k, seed=seed,
-                 scan=scan, n_examples=n_examples)
+    return _plot(
+        model,
+        files,
+        frames_csv,
+        thresholds,
+        outputs,
+        window=window,
+        ig_steps=ig_steps,
+        k=k,
+        seed=seed,
+        scan=scan,
+        n_examples=n_examples,
+    )

@@ -26,9 +26,9 @@ import pandas as pd  # noqa: E402
 
 from ultrasodm.core.errors import DataError  # noqa: E402
 from ultrasodm.hitl.figures import LEVEL_COLOURS  # noqa: E402
-from ultrasodm.uncertainty.gate import LEVEL_NAMES  # noqa: E402
 from ultrasodm.hitl.prompts import NO_PROMPT  # noqa: E402
 from ultrasodm.simulate.events import EVENT_NAMES  # noqa: E402
+from ultrasodm.uncertainty.gate import LEVEL_NAMES  # noqa: E402
 
 EVENT_COLOURS = {1: "#1f77b4", 2: "#9467bd", 3: "#8c564b", 4: "#e377c2", 5: "#17becf"}  # by event code
 REQUIRED = ("key", "frame", "sigma2", "level")
@@ -78,8 +78,9 @@ def choose_frames(scan_frames: pd.DataFrame, n: int = 3) -> list[int]:
     return sorted(picks)
 
 
-def explain_frames(model_path, files, key: str, frames: Sequence[int], window: int, ig_steps: int, k: int,
-                   seed: int) -> dict[int, dict]:
+def explain_frames(
+    model_path, files, key: str, frames: Sequence[int], window: int, ig_steps: int, k: int, seed: int
+) -> dict[int, dict]:
     """Frame, pose saliency and uncertainty heatmap (display-smoothed, in [0, 1]) of frames
     ``frames`` (t >= 1) of scan ``key``, each on the trailing window of ``window`` frames ending at t.
 
@@ -109,8 +110,9 @@ def _event_name(code) -> str:
     return EVENT_NAMES[code] if 0 <= code < len(EVENT_NAMES) else "n/a"
 
 
-def safety_loop_figure(scan_frames: pd.DataFrame, tau1: float, tau2: float, examples: Mapping[int, Mapping],
-                       title: str = ""):
+def safety_loop_figure(
+    scan_frames: pd.DataFrame, tau1: float, tau2: float, examples: Mapping[int, Mapping], title: str = ""
+):
     """The figure described in the module docstring. ``scan_frames``: the per-frame rows of one scan
     (``key, frame, sigma2, level`` and, when present, ``event``, ``error_mm``, ``prompt_gated``);
     ``examples``: frame -> {"frame", "saliency", "heatmap"} (``explain_frames``)."""
@@ -118,8 +120,9 @@ def safety_loop_figure(scan_frames: pd.DataFrame, tau1: float, tau2: float, exam
     f = scan_frames.sort_values("frame")
     n = len(examples)
     fig = plt.figure(figsize=(11.5, 2.9 + 2.25 * n))
-    gs = fig.add_gridspec(1 + n, 4, height_ratios=[1.35] + [1.0] * n, width_ratios=[1, 1, 1, 1.35],
-                          hspace=0.5, wspace=0.08)
+    gs = fig.add_gridspec(
+        1 + n, 4, height_ratios=[1.35] + [1.0] * n, width_ratios=[1, 1, 1, 1.35], hspace=0.5, wspace=0.08
+    )
     ax = fig.add_subplot(gs[0, :3])  # the legend goes into the space above the text column
     x, s2 = f["frame"].to_numpy(), f["sigma2"].to_numpy(dtype=np.float64)
     positive = s2[s2 > 0]
@@ -138,27 +141,53 @@ def safety_loop_figure(scan_frames: pd.DataFrame, tau1: float, tau2: float, exam
             if code > 0:
                 label = _event_name(code) if code not in seen else None
                 seen.add(code)
-                ax.axvspan(frame - 0.5, frame + 0.5, ymin=0, ymax=0.08, color=EVENT_COLOURS.get(int(code), "k"),
-                           alpha=0.8, lw=0, label=label)
+                ax.axvspan(
+                    frame - 0.5,
+                    frame + 0.5,
+                    ymin=0,
+                    ymax=0.08,
+                    color=EVENT_COLOURS.get(int(code), "k"),
+                    alpha=0.8,
+                    lw=0,
+                    label=label,
+                )
     if "prompt_gated" in f:
         prompted = f["prompt_gated"].fillna(NO_PROMPT).to_numpy() != NO_PROMPT
         if prompted.any():  # a row of triangles along the top edge (axes-fraction y, data x)
-            ax.scatter(x[prompted], np.full(prompted.sum(), 0.95), marker="v", s=18, color="black",
-                       transform=ax.get_xaxis_transform(), label=f"prompt issued ({prompted.sum()})",
-                       zorder=3, clip_on=False)
+            ax.scatter(
+                x[prompted],
+                np.full(prompted.sum(), 0.95),
+                marker="v",
+                s=18,
+                color="black",
+                transform=ax.get_xaxis_transform(),
+                label=f"prompt issued ({prompted.sum()})",
+                zorder=3,
+                clip_on=False,
+            )
     letters = "ABCDEFGH"
     for letter, t in zip(letters, sorted(examples)):
         ax.axvline(t, color="black", lw=0.7, ls=":")
-        ax.annotate(letter, (t, 0.86), xycoords=("data", "axes fraction"), xytext=(3, -4),
-                    textcoords="offset points", fontsize=9, weight="bold", va="top")
+        ax.annotate(
+            letter,
+            (t, 0.86),
+            xycoords=("data", "axes fraction"),
+            xytext=(3, -4),
+            textcoords="offset points",
+            fontsize=9,
+            weight="bold",
+            va="top",
+        )
     ax.set_xlim(x.min() - 1, x.max() + 1)
     ax.set_xlabel("frame")
     ax.set_ylabel(r"MC-dropout $\sigma_t^2$")
     lo, hi = ax.get_ylim()
     ax.set_ylim(lo, hi * (hi / lo) ** 0.25)  # head room for the prompt row and the letters
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.005, 1.0), frameon=False)
-    ax.set_title(title or f"Safety loop on test scan {f['key'].iloc[0]}: uncertainty -> gate -> "
-                 "explanation -> prompt", fontsize=10)
+    ax.set_title(
+        title or f"Safety loop on test scan {f['key'].iloc[0]}: uncertainty -> gate -> explanation -> prompt",
+        fontsize=10,
+    )
 
     rows = f.set_index("frame")
     for r, (letter, t) in enumerate(zip(letters, sorted(examples)), start=1):
@@ -172,11 +201,12 @@ def safety_loop_figure(scan_frames: pd.DataFrame, tau1: float, tau2: float, exam
         axes[2].imshow(ex["heatmap"], cmap="jet", alpha=0.45, vmin=0, vmax=1)
         axes[0].set_ylabel(f"{letter}: frame {t}", fontsize=9)
         if r == 1:
-            for a, name in zip(axes, ("frame", "pose saliency (IG)", r"uncertainty heatmap ($\partial\sigma^2$)",
-                                      "what the loop does")):
+            for a, name in zip(
+                axes, ("frame", "pose saliency (IG)", r"uncertainty heatmap ($\partial\sigma^2$)", "what the loop does")
+            ):
                 a.set_title(name, fontsize=9)
         level = info["level"]
-        relation = {"safe": rf"< $\tau_1$", "caution": rf"in [$\tau_1$, $\tau_2$)", "critical": rf"$\geq \tau_2$"}[level]
+        relation = {"safe": r"< $\tau_1$", "caution": r"in [$\tau_1$, $\tau_2$)", "critical": r"$\geq \tau_2$"}[level]
         lines = [f"level: {level.upper()}", rf"$\sigma^2$ = {info['sigma2']:.3g} {relation}"]
         if "error_mm" in info:
             lines.append(f"true local error: {info['error_mm']:.2f} mm")
@@ -188,18 +218,36 @@ def safety_loop_figure(scan_frames: pd.DataFrame, tau1: float, tau2: float, exam
         else:
             lines.append("prompt: " + ("(frame accepted)" if level == "safe" else "(caution / critical: check)"))
         axes[3].axis("off")
-        axes[3].text(0.04, 0.5, "\n".join(lines), transform=axes[3].transAxes, va="center", fontsize=8.5,
-                     bbox={"boxstyle": "round", "facecolor": LEVEL_COLOURS[level], "alpha": 0.18, "lw": 0})
+        axes[3].text(
+            0.04,
+            0.5,
+            "\n".join(lines),
+            transform=axes[3].transAxes,
+            va="center",
+            fontsize=8.5,
+            bbox={"boxstyle": "round", "facecolor": LEVEL_COLOURS[level], "alpha": 0.18, "lw": 0},
+        )
     return fig
 
 
-def plot_safety_loop(model_path, files, frames_csv: str | os.PathLike, thresholds_path, outputs: Sequence,
-                     *, window: int, ig_steps: int, k: int, seed: int, scan: str | None = None,
-                     n_examples: int = 3) -> dict:
+def plot_safety_loop(
+    model_path,
+    files,
+    frames_csv: str | os.PathLike,
+    thresholds_path,
+    outputs: Sequence,
+    *,
+    window: int,
+    ig_steps: int,
+    k: int,
+    seed: int,
+    scan: str | None = None,
+    n_examples: int = 3,
+) -> dict:
     """Rule ``plot_safety_loop``: pick the scan and frames, explain them, draw, save PNG + PDF.
     Returns ``{"scan", "frames"}``."""
-    from ultrasodm.uncertainty.gate import load_thresholds
     from ultrasodm.reporting.figures import save_figure
+    from ultrasodm.uncertainty.gate import load_thresholds
 
     frames = pd.read_csv(frames_csv, dtype={"key": str})
     _check(frames, str(frames_csv))

@@ -24,8 +24,8 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from ultrasodm.reporting.variants import ordered_variants, variant_label
 from ultrasodm.core.utils import atomic_path
+from ultrasodm.reporting.variants import ordered_variants, variant_label
 
 DASH = "\u2013"  # shown where a value is undefined (e.g. GLE without landmarks)
 
@@ -199,8 +199,18 @@ def header_text(col: Column, direction: bool = True) -> str:
     return text
 
 
-_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "_": r"\_", "#": r"\#",
-                  "$": r"\$", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\^{}"}
+_LATEX_SPECIAL = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "_": r"\_",
+    "#": r"\#",
+    "$": r"\$",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\^{}",
+}
 
 
 def _latex_escape(text: str) -> str:
@@ -235,8 +245,7 @@ def to_markdown(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str
     return "\n".join(lines) + "\n"
 
 
-def to_latex(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] | None = None,
-             caption: str = "") -> str:
+def to_latex(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] | None = None, caption: str = "") -> str:
     def bold_mean(text: str) -> str:  # bold the mean only, as papers do: \textbf{7.12} (0.31)
         mean, _, rest = text.partition(" ")
         return rf"\textbf{{{mean}}}" + (f" {rest}" if rest else "")
@@ -274,12 +283,13 @@ def to_html(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] | 
     head = "".join(f"<th>{html.escape(header_text(c))}</th>" for c in spec.columns)
     body = []
     for variant, cells in _cells(summary, spec).items():
-        tds = "".join(f"<td><b>{html.escape(t)}</b></td>" if bold else f"<td>{html.escape(t)}</td>"
-                      for t, bold in cells)
+        tds = "".join(
+            f"<td><b>{html.escape(t)}</b></td>" if bold else f"<td>{html.escape(t)}</td>" for t, bold in cells
+        )
         body.append(f"<tr><td>{html.escape(variant_label(variant, labels))}</td>{tds}</tr>")
     note_html = f'<p class="note">{html.escape(note)}</p>' if note else ""
     return (
-        "<!doctype html>\n<html><head><meta charset=\"utf-8\">"
+        '<!doctype html>\n<html><head><meta charset="utf-8">'
         f"<title>{html.escape(spec.heading)}</title><style>{_HTML_STYLE}</style></head><body>\n"
         f"<table><caption>{html.escape(spec.heading)}</caption>\n<thead><tr><th>Method</th>{head}</tr></thead>\n"
         f"<tbody>\n" + "\n".join(body) + "\n</tbody></table>\n" + note_html + "\n</body></html>\n"
@@ -287,11 +297,13 @@ def to_html(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] | 
 
 
 def to_csv_frame(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] | None = None) -> pd.DataFrame:
-    out = pd.DataFrame({
-        "variant": summary.index,
-        "method": [variant_label(v, labels) for v in summary.index],
-        "n_seeds": summary["n_seeds"].to_numpy(),
-    })
+    out = pd.DataFrame(
+        {
+            "variant": summary.index,
+            "method": [variant_label(v, labels) for v in summary.index],
+            "n_seeds": summary["n_seeds"].to_numpy(),
+        }
+    )
     for c in spec.columns:
         out[f"{c.key}_mean"] = summary[f"{c.key}_mean"].to_numpy()
         out[f"{c.key}_sd"] = summary[f"{c.key}_sd"].to_numpy()
@@ -312,8 +324,12 @@ def table_paths(out_dir: str | os.PathLike, name: str) -> dict[str, str]:
     return {ext: os.path.join(str(out_dir), f"{name}.{ext}") for ext in ("csv", "md", "tex", "html")}
 
 
-def write_table(summary: pd.DataFrame, spec: TableSpec, paths: Mapping[str, str | os.PathLike],
-                labels: Mapping[str, str] | None = None) -> dict[str, str]:
+def write_table(
+    summary: pd.DataFrame,
+    spec: TableSpec,
+    paths: Mapping[str, str | os.PathLike],
+    labels: Mapping[str, str] | None = None,
+) -> dict[str, str]:
     """Write the table in every format named in ``paths`` (keys csv, md, tex, html), atomically."""
     note = seeds_note(summary, spec)
     writers = {

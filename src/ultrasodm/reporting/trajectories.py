@@ -16,15 +16,15 @@ from typing import Mapping, Sequence
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.ticker  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ultrasodm.core.errors import DataError  # noqa: E402
-from ultrasodm.metrics.evaluation import read_predictions  # noqa: E402
-from ultrasodm.metrics import trajectory_metrics  # noqa: E402
-from ultrasodm.metrics.trajectory import frame_points_mm  # noqa: E402
 from ultrasodm.data.preprocess import open_cache  # noqa: E402
+from ultrasodm.metrics import trajectory_metrics  # noqa: E402
+from ultrasodm.metrics.evaluation import read_predictions  # noqa: E402
+from ultrasodm.metrics.trajectory import frame_points_mm  # noqa: E402
 from ultrasodm.reporting.variants import variant_label  # noqa: E402
 
 GT_STYLE = {"color": "#2ca02c", "ls": "--", "lw": 1.6}
@@ -43,8 +43,10 @@ def choose_scans(keys: Sequence[str], n: int, explicit: Sequence[str] | None = N
     if explicit:
         unknown = [k for k in explicit if k not in keys]
         if unknown:
-            raise DataError(f"report.trajectory.scans: no test scan(s) {', '.join(unknown)} "
-                            f"(test scans: {', '.join(keys[:6])}{' ...' if len(keys) > 6 else ''})")
+            raise DataError(
+                f"report.trajectory.scans: no test scan(s) {', '.join(unknown)} "
+                f"(test scans: {', '.join(keys[:6])}{' ...' if len(keys) > 6 else ''})"
+            )
         return list(explicit)
     if not keys:
         raise DataError("no test scans to draw")
@@ -53,8 +55,12 @@ def choose_scans(keys: Sequence[str], n: int, explicit: Sequence[str] | None = N
     return [keys[i] for i in idx]
 
 
-def load_trajectories(cache_path: str | os.PathLike, predictions: Mapping[str, str | os.PathLike],
-                      keys: Sequence[str] | None = None, n_scans: int = 3) -> dict:
+def load_trajectories(
+    cache_path: str | os.PathLike,
+    predictions: Mapping[str, str | os.PathLike],
+    keys: Sequence[str] | None = None,
+    n_scans: int = 3,
+) -> dict:
     """Ground truth and every method's prediction for the chosen test scans.
 
     ``predictions``: ``{variant: prediction .h5}`` (one seed). Returns
@@ -74,8 +80,9 @@ def load_trajectories(cache_path: str | os.PathLike, predictions: Mapping[str, s
                     raise DataError(f"{predictions[v]}: no prediction for test scan {key}")
                 T_pred = scans[key]
                 if T_pred.shape != T_gt.shape:
-                    raise DataError(f"{predictions[v]}: scan {key} has {T_pred.shape[0]} frames, "
-                                    f"the cache {T_gt.shape[0]}")
+                    raise DataError(
+                        f"{predictions[v]}: scan {key} has {T_pred.shape[0]} frames, the cache {T_gt.shape[0]}"
+                    )
                 out["pred"][v][key] = centre_trajectory(T_pred, S, size)
                 m = trajectory_metrics(T_gt, T_pred, S, size)
                 out["metrics"][v][key] = {"DE": float(m["DE"]), "FD": float(m["FD"])}
@@ -97,8 +104,9 @@ def _set_limits(ax, points: np.ndarray, equal: bool) -> None:
     ax.set_box_aspect((1, 1, 1))
 
 
-def trajectory_figure(data: Mapping, variants: Sequence[str], labels: Mapping[str, str] | None = None,
-                      equal_axes: bool = False):
+def trajectory_figure(
+    data: Mapping, variants: Sequence[str], labels: Mapping[str, str] | None = None, equal_axes: bool = False
+):
     """Grid of 3-D axes: rows = scans, columns = ``variants``; GT green dashed, prediction red dashed.
 
     All panels of a row share limits (the union of the ground truth and every method's path), so
@@ -133,11 +141,11 @@ def trajectory_figure(data: Mapping, variants: Sequence[str], labels: Mapping[st
                 axis.labelpad = -2
             ax.view_init(elev=22, azim=-55)
             if c == 0:
-                ax.text2D(-0.12, 0.5, key, transform=ax.transAxes, rotation=90, va="center", ha="center",
-                          fontsize=8)
+                ax.text2D(-0.12, 0.5, key, transform=ax.transAxes, rotation=90, va="center", ha="center", fontsize=8)
     handles, names = fig.axes[0].get_legend_handles_labels()
     fig.suptitle("Frame-centre trajectories in frame-0 mm (test scans)", fontsize=10, y=1 - 0.12 / height)
-    fig.legend(handles, names, loc="upper center", ncol=4, fontsize=8, frameon=False,
-               bbox_to_anchor=(0.5, 1 - 0.38 / height))
+    fig.legend(
+        handles, names, loc="upper center", ncol=4, fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1 - 0.38 / height)
+    )
     fig.subplots_adjust(left=0.04, right=0.98, bottom=0.03, top=1 - header_in / height, wspace=0.15, hspace=0.25)
     return fig

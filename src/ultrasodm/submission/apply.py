@@ -44,9 +44,9 @@ import pandas as pd
 import torch
 from torch import nn
 
-from ultrasodm.data import io
 from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
+from ultrasodm.data import io
 from ultrasodm.submission.layout import PREDICTIONS_FILE, SUMMARY_FILE
 
 DEFAULT_WINDOW = 7  # when neither the caller nor the checkpoint names one (the curriculum's end)
@@ -85,8 +85,9 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
         record = torch.load(path, map_location="cpu", weights_only=True)
         expected = build_from_spec(record["spec"], record.get("embedding_dim")).state_dict()
         why = first_state_mismatch(expected, record["state_dict"]) or "weights do not load"
-        raise DataError(f"{path}: weights do not match the config of variant "
-                        f"'{record.get('variant', '?')}' stored with them: {why}") from None
+        raise DataError(
+            f"{path}: weights do not match the config of variant '{record.get('variant', '?')}' stored with them: {why}"
+        ) from None
     except KeyError as exc:
         raise DataError(f"{path}: checkpoint lacks {exc} (not a model.pt of train_model?)") from None
     except DataError as exc:  # torch's unpickling errors run over many lines: say it in one
@@ -136,8 +137,11 @@ def settings_from_config(cfg: Mapping[str, Any], *, mc: bool = False, **override
         if predict.get(name):
             kw[name] = int(predict[name])
     if mc:
-        kw.update(mc_samples=int(unc.get("k", 10)), mc_seed=int(unc.get("seed", 0)),
-                  passes_per_call=unc.get("passes_per_call"))
+        kw.update(
+            mc_samples=int(unc.get("k", 10)),
+            mc_seed=int(unc.get("seed", 0)),
+            passes_per_call=unc.get("passes_per_call"),
+        )
     kw.update({k: v for k, v in overrides.items() if v is not None})
     return ApplySettings(**kw)
 
@@ -166,8 +170,10 @@ class ScanPredictor:
         self.variant = str(self.record.get("variant", spec.get("name", "")))
         size = settings.image_size or self.record.get("image_size")
         if not size:
-            raise ConfigError(f"{checkpoint}: the checkpoint does not record its image size; "
-                              "give the model resolution (--image-size H W or preprocess.image_size)")
+            raise ConfigError(
+                f"{checkpoint}: the checkpoint does not record its image size; "
+                "give the model resolution (--image-size H W or preprocess.image_size)"
+            )
         self.image_size = (int(size[0]), int(size[1]))
         self.window = int(settings.window or self.record.get("window") or DEFAULT_WINDOW)
         self.has = {"flow": needs_flow(spec), "embedding": needs_priors(spec), "group": needs_priors(spec)}
@@ -188,22 +194,29 @@ class ScanPredictor:
         from ultrasodm.priors.flow import flow_estimator
 
         # The same keys and defaults as ultrasodm.priors.flow.precompute_flow.
-        return flow_estimator(flow_cfg.get("method", "dis"), flow_cfg.get("dis_preset", "medium"),
-                              flow_cfg.get("dis_finest_scale", 0))
+        return flow_estimator(
+            flow_cfg.get("method", "dis"), flow_cfg.get("dis_preset", "medium"), flow_cfg.get("dis_finest_scale", 0)
+        )
 
     def _encoder(self, path):
         from ultrasodm.priors.contrastive import load_encoder
 
         if path is None:
-            raise ConfigError(f"variant '{self.variant}' uses contrastive embeddings: give the frame encoder "
-                              "(--encoder results/contrastive/encoder.pt)")
+            raise ConfigError(
+                f"variant '{self.variant}' uses contrastive embeddings: give the frame encoder "
+                "(--encoder results/contrastive/encoder.pt)"
+            )
         encoder, ckpt = load_encoder(path)
         if [int(v) for v in ckpt["image_size"]] != list(self.image_size):
-            raise DataError(f"{path}: the encoder was trained on {ckpt['image_size']} px frames, "
-                            f"the model runs at {list(self.image_size)}")
+            raise DataError(
+                f"{path}: the encoder was trained on {ckpt['image_size']} px frames, "
+                f"the model runs at {list(self.image_size)}"
+            )
         if encoder.embedding_dim != self.record.get("embedding_dim"):
-            raise DataError(f"{path}: embeddings of size {encoder.embedding_dim}, the model "
-                            f"{self.checkpoint} expects {self.record.get('embedding_dim')}")
+            raise DataError(
+                f"{path}: embeddings of size {encoder.embedding_dim}, the model "
+                f"{self.checkpoint} expects {self.record.get('embedding_dim')}"
+            )
         return encoder
 
     # ------------------------------------------------------------------ inputs
@@ -235,9 +248,9 @@ class ScanPredictor:
     @torch.no_grad()
     def predict(self, frames: np.ndarray, key: str = "scan", progress=None) -> ScanPrediction:
         """Trajectory (and uncertainty) of one scan from its raw frames uint8 (N, H, W)."""
-        from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
         from ultrasodm.predict.window import average_over_windows, iter_window_batches, params_to_global
         from ultrasodm.training.data import Scan
+        from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
 
         if frames.ndim != 3 or len(frames) < 2:
             raise DataError(f"{key}: need uint8 frames [N,H,W] with N >= 2, got {list(frames.shape)}")
@@ -277,8 +290,12 @@ class ScanPredictor:
 def summary_row(key: str, pred: ScanPrediction) -> dict:
     """One row of summary.csv."""
     n = len(pred.global_pred)
-    row: dict[str, Any] = {"key": key, "n_frames": n, "seconds": round(pred.seconds, 4),
-                           "frames_per_s": round(n / pred.seconds, 2) if pred.seconds > 0 else None}
+    row: dict[str, Any] = {
+        "key": key,
+        "n_frames": n,
+        "seconds": round(pred.seconds, 4),
+        "frames_per_s": round(n / pred.seconds, 2) if pred.seconds > 0 else None,
+    }
     if pred.sigma2 is not None:
         s = pred.sigma2[1:]
         row.update(sigma2_mean=float(s.mean()), sigma2_median=float(np.median(s)), sigma2_max=float(s.max()))
@@ -289,7 +306,9 @@ def summary_row(key: str, pred: ScanPrediction) -> dict:
     return row
 
 
-def select_refs(data_root, subjects: Sequence[str] | None = None, keys: Sequence[str] | None = None) -> list[io.ScanRef]:
+def select_refs(
+    data_root, subjects: Sequence[str] | None = None, keys: Sequence[str] | None = None
+) -> list[io.ScanRef]:
     """The scans of ``data_root`` (sorted) of the given subjects ("050" or 50) and scan keys."""
     refs = io.list_scans(data_root)
     if subjects is not None:
@@ -301,7 +320,10 @@ def select_refs(data_root, subjects: Sequence[str] | None = None, keys: Sequence
         known = {r.key for r in refs}
         absent = [k for k in keys if k not in known]
         if absent:
-            raise DataError(f"{data_root}: scan '{absent[0]}' not found" + (f" (and {len(absent) - 1} more)" if len(absent) > 1 else ""))
+            raise DataError(
+                f"{data_root}: scan '{absent[0]}' not found"
+                + (f" (and {len(absent) - 1} more)" if len(absent) > 1 else "")
+            )
         wanted_keys = set(keys)
         refs = [r for r in refs if r.key in wanted_keys]
     return refs
@@ -332,15 +354,21 @@ def predict_root(
     if progress:
         from tqdm import tqdm
 
-
         # one tick per window, so a single 1600-frame scan shows its progress too
         total = sum(predictor.n_windows(io.frames_shape(ref)[0]) for ref in refs)
         bar = tqdm(total=total, desc=f"predict {predictor.variant}", unit="window", file=sys.stderr)
     with atomic_path(out_dir / PREDICTIONS_FILE) as tmp, h5py.File(tmp, "w") as f:
-        f.attrs.update(variant=predictor.variant, checkpoint=str(checkpoint), data_root=str(data_root),
-                       window=predictor.window, stride=settings.stride, mc_samples=settings.mc_samples,
-                       mc_seed=settings.mc_seed, image_size=np.asarray(predictor.image_size, dtype=np.int64),
-                       device=str(predictor.device))
+        f.attrs.update(
+            variant=predictor.variant,
+            checkpoint=str(checkpoint),
+            data_root=str(data_root),
+            window=predictor.window,
+            stride=settings.stride,
+            mc_samples=settings.mc_samples,
+            mc_seed=settings.mc_seed,
+            image_size=np.asarray(predictor.image_size, dtype=np.int64),
+            device=str(predictor.device),
+        )
         if predictor.thresholds is not None:
             f.attrs.update(tau1=predictor.thresholds.tau1, tau2=predictor.thresholds.tau2)
         for ref in refs:
@@ -349,8 +377,12 @@ def predict_root(
                 bar.set_postfix_str(ref.key)
             pred = predictor.predict(frames, ref.key, progress=bar)
             g = f.create_group(f"scans/{ref.key}")
-            g.attrs.update(subject=ref.subject, scan=ref.scan, n_frames=len(frames),
-                           image_size=np.asarray(frames.shape[1:], dtype=np.int64))
+            g.attrs.update(
+                subject=ref.subject,
+                scan=ref.scan,
+                n_frames=len(frames),
+                image_size=np.asarray(frames.shape[1:], dtype=np.int64),
+            )
             g.create_dataset("global_pred", data=pred.global_pred, track_times=False)
             g.create_dataset("local_params_pred", data=pred.local_params, track_times=False)
             if pred.sigma2 is not None:
@@ -390,8 +422,10 @@ def read_prediction_file(path: str | os.PathLike) -> dict[str, dict[str, np.ndar
 
 
 # --------------------------------------------------------------------------- the pipeline's rules
-SELECTION_RULE = ("the seed whose validation-split mean of the metric is best (highest for *_score "
-                  "metrics, lowest for errors); ties go to the seed listed first")
+SELECTION_RULE = (
+    "the seed whose validation-split mean of the metric is best (highest for *_score "
+    "metrics, lowest for errors); ties go to the seed listed first"
+)
 
 
 def higher_is_better(metric: str) -> bool:
@@ -468,18 +502,34 @@ def apply_best_model(
     if mc and calibrations and calibration is None:
         raise DataError(f"{best_path}: no gate thresholds for seed {seed} among {sorted(calibrations)}")
     settings = settings_from_config(cfg, mc=mc, encoder=encoder, calibration=calibration)
-    return predict_root(model_paths[seed], data_root, out_dir, settings, device=cfg.get("device", "cpu"),
-                        subjects=subjects, keys=keys, threads=threads)
+    return predict_root(
+        model_paths[seed],
+        data_root,
+        out_dir,
+        settings,
+        device=cfg.get("device", "cpu"),
+        subjects=subjects,
+        keys=keys,
+        threads=threads,
+    )
 
 
 def score_apply_job(
-    cfg: Mapping[str, Any], variant: str, split: str, best_path, pred_path, export_dir, data_root,
-    out_csv, out_json, threads: int = 1,
+    cfg: Mapping[str, Any],
+    variant: str,
+    split: str,
+    best_path,
+    pred_path,
+    export_dir,
+    data_root,
+    out_csv,
+    out_json,
+    threads: int = 1,
 ) -> dict:
     """Rule ``score_exports``: score the export of every predicted scan (all must be there), write
     the per-scan CSV and the summary (+ variant, seed, split), log the means to MLflow."""
-    from ultrasodm.submission.score import score_dir
     from ultrasodm.core.tracking import tracked_run
+    from ultrasodm.submission.score import score_dir
 
     set_threads(threads)
     best = json.loads(Path(best_path).read_text())
@@ -491,13 +541,26 @@ def score_apply_job(
     from ultrasodm.metrics import summarise, write_per_scan_table, write_summary
 
     write_per_scan_table(table.to_dict("records"), out_csv)
-    summary = write_summary(out_json, summarise(table), variant=variant, seed=int(best["seed"]), split=split,
-                            selected_by={k: best[k] for k in ("metric", "value", "rule")})
-    with tracked_run(cfg.get("tracking"), run_name=f"apply {variant} seed{best['seed']}", rule="score_exports",
-                     variant=variant, seed=int(best["seed"]), dataset=(cfg.get("data") or {}).get("name", ""),
-                     config=cfg) as tracker:
-        tracker.log_metrics({f"apply_{split}_{name}": m["mean"] for name, m in summary["metrics"].items()
-                             if m["mean"] is not None})
+    summary = write_summary(
+        out_json,
+        summarise(table),
+        variant=variant,
+        seed=int(best["seed"]),
+        split=split,
+        selected_by={k: best[k] for k in ("metric", "value", "rule")},
+    )
+    with tracked_run(
+        cfg.get("tracking"),
+        run_name=f"apply {variant} seed{best['seed']}",
+        rule="score_exports",
+        variant=variant,
+        seed=int(best["seed"]),
+        dataset=(cfg.get("data") or {}).get("name", ""),
+        config=cfg,
+    ) as tracker:
+        tracker.log_metrics(
+            {f"apply_{split}_{name}": m["mean"] for name, m in summary["metrics"].items() if m["mean"] is not None}
+        )
         tracker.log_artifact(out_csv)
     return summary
 
@@ -510,8 +573,12 @@ def tabulate_scores(summaries: Mapping[str, str | os.PathLike], out_csv) -> pd.D
     rows = []
     for variant, path in summaries.items():
         doc = json.loads(Path(path).read_text())
-        row: dict[str, Any] = {"variant": variant, "seed": doc.get("seed"), "n_scans": doc.get("n_scans"),
-                               "selected_by": (doc.get("selected_by") or {}).get("metric")}
+        row: dict[str, Any] = {
+            "variant": variant,
+            "seed": doc.get("seed"),
+            "n_scans": doc.get("n_scans"),
+            "selected_by": (doc.get("selected_by") or {}).get("metric"),
+        }
         for name in SCORE_COLUMNS:
             m = (doc.get("metrics") or {}).get(name) or {}
             row[f"{name}_mean"] = m.get("mean")
@@ -533,20 +600,41 @@ def load_config_file(path: str | os.PathLike | None) -> dict:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", required=True, help="trained model.pt (results/models/<variant>/seed<s>/model.pt)")
+    parser.add_argument(
+        "--checkpoint", required=True, help="trained model.pt (results/models/<variant>/seed<s>/model.pt)"
+    )
     parser.add_argument("--data", required=True, help="TUS-REC dataset root (training or validation/test layout)")
     parser.add_argument("--out", required=True, help="output folder (predictions.h5, summary.csv)")
-    parser.add_argument("--mc", type=int, default=0, metavar="K", help="MC-dropout passes (0: deterministic, no sigma^2)")
-    parser.add_argument("--mc-seed", type=int, default=None, help="seed of the MC-dropout passes (default: the config's uncertainty.seed, else 0)")
+    parser.add_argument(
+        "--mc", type=int, default=0, metavar="K", help="MC-dropout passes (0: deterministic, no sigma^2)"
+    )
+    parser.add_argument(
+        "--mc-seed",
+        type=int,
+        default=None,
+        help="seed of the MC-dropout passes (default: the config's uncertainty.seed, else 0)",
+    )
     parser.add_argument("--calibration", default=None, help="gate thresholds JSON (tau1, tau2): adds per-frame levels")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
-    parser.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), default=None,
-                        help="model resolution (default: the config's preprocess.image_size or the checkpoint's)")
-    parser.add_argument("--config", default=None, help="pipeline config YAML the model was trained with (flow, grouping, preprocess)")
+    parser.add_argument(
+        "--image-size",
+        type=int,
+        nargs=2,
+        metavar=("H", "W"),
+        default=None,
+        help="model resolution (default: the config's preprocess.image_size or the checkpoint's)",
+    )
+    parser.add_argument(
+        "--config", default=None, help="pipeline config YAML the model was trained with (flow, grouping, preprocess)"
+    )
     parser.add_argument("--encoder", default=None, help="contrastive frame encoder (variants with priors)")
     parser.add_argument("--window", type=int, default=None, help="frames per window (default: the checkpoint's)")
-    parser.add_argument("--stride", type=int, default=None, help="window stride in frames (default: the config's, else 1)")
-    parser.add_argument("--batch-size", type=int, default=None, help="windows per forward pass (default: the config's, else 16)")
+    parser.add_argument(
+        "--stride", type=int, default=None, help="window stride in frames (default: the config's, else 1)"
+    )
+    parser.add_argument(
+        "--batch-size", type=int, default=None, help="windows per forward pass (default: the config's, else 16)"
+    )
     parser.add_argument("--subjects", nargs="+", default=None, help="only these subject ids (e.g. 050 051)")
     parser.add_argument("--threads", type=int, default=None, help="torch / OpenCV threads")
 
@@ -554,11 +642,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     cfg = load_config_file(args.config)
     settings = settings_from_config(
-        cfg, mc=args.mc > 0, image_size=tuple(args.image_size) if args.image_size else None, window=args.window,
-        stride=args.stride, batch_size=args.batch_size, mc_samples=args.mc, mc_seed=args.mc_seed,
-        encoder=args.encoder, calibration=args.calibration)
-    table = predict_root(args.checkpoint, args.data, args.out, settings, device=args.device,
-                         subjects=args.subjects, threads=args.threads)
+        cfg,
+        mc=args.mc > 0,
+        image_size=tuple(args.image_size) if args.image_size else None,
+        window=args.window,
+        stride=args.stride,
+        batch_size=args.batch_size,
+        mc_samples=args.mc,
+        mc_seed=args.mc_seed,
+        encoder=args.encoder,
+        calibration=args.calibration,
+    )
+    table = predict_root(
+        args.checkpoint, args.data, args.out, settings, device=args.device, subjects=args.subjects, threads=args.threads
+    )
     print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print(f"wrote {Path(args.out) / PREDICTIONS_FILE} and {Path(args.out) / SUMMARY_FILE}", file=sys.stderr)
     return 0

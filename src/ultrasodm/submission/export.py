@@ -37,12 +37,12 @@ from typing import Sequence
 import h5py
 import numpy as np
 
-from ultrasodm.data import io
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import global_to_local
+from ultrasodm.core.utils import atomic_path
+from ultrasodm.data import io
 from ultrasodm.metrics import DEFAULT_CHUNK_FRAMES, ddf_chunks, landmark_ddf
 from ultrasodm.metrics._inputs import as_image_size, as_scale, as_transforms
-from ultrasodm.core.utils import atomic_path
 from ultrasodm.submission.layout import PREDICTIONS_FILE
 
 EXPORT_FORMAT = "tusrec-ddf"
@@ -98,15 +98,22 @@ def write_scan_ddfs(
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             for name, T, kind in (("GP", global_pred, "global"), ("LP", local_pred, "local")):
-                ds = f.create_dataset(name, shape=(n_rows, 3, n_pixels), dtype="f4",
-                                      chunks=(1, 3, n_pixels), track_times=False, **filters)
+                ds = f.create_dataset(
+                    name, shape=(n_rows, 3, n_pixels), dtype="f4", chunks=(1, 3, n_pixels), track_times=False, **filters
+                )
                 for rows, block in ddf_chunks(T, S, (H, W), chunk_frames, kind=kind):  # (n, 3, H*W)
                     ds[rows] = block
             f.create_dataset("GL", data=GL, dtype="f4", track_times=False)
             f.create_dataset("LL", data=LL, dtype="f4", track_times=False)
-            f.attrs.update(format=EXPORT_FORMAT, key=key, n_frames=n_rows + 1,
-                           image_size=np.array([H, W], dtype=np.int64), S=S, units="mm",
-                           chunk_frames=int(chunk_frames))
+            f.attrs.update(
+                format=EXPORT_FORMAT,
+                key=key,
+                n_frames=n_rows + 1,
+                image_size=np.array([H, W], dtype=np.int64),
+                S=S,
+                units="mm",
+                chunk_frames=int(chunk_frames),
+            )
     return path
 
 
@@ -212,8 +219,10 @@ def export_predictions(
     keys = sorted(predictions)
     unknown = [k for k in keys if k not in refs]
     if unknown:
-        raise DataError(f"{pred_file}: scan '{unknown[0]}' is not in {data_root}"
-                        + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""))
+        raise DataError(
+            f"{pred_file}: scan '{unknown[0]}' is not in {data_root}"
+            + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else "")
+        )
     if progress:
         from tqdm import tqdm
 
@@ -226,28 +235,40 @@ def export_predictions(
         if len(T) != n:
             raise DataError(f"{pred_file}: scan {key} has {len(T)} predicted poses, {ref.frames_path} has {n} frames")
         landmarks = io.read_landmarks(ref.landmarks_path).get(ref.scan) if ref.landmarks_path else None
-        written.append(write_scan_ddfs(export_path(out_dir, key), T, S, (H, W), landmarks, key=key,
-                                       chunk_frames=chunk_frames, compression=compression))
+        written.append(
+            write_scan_ddfs(
+                export_path(out_dir, key),
+                T,
+                S,
+                (H, W),
+                landmarks,
+                key=key,
+                chunk_frames=chunk_frames,
+                compression=compression,
+            )
+        )
     return written
 
 
 # --------------------------------------------------------------------------- command line
 def add_arguments(parser) -> None:
-    parser.add_argument("--pred", required=True,
-                        help="prediction file, or the folder of `ultrasodm predict` (its predictions.h5)")
+    parser.add_argument(
+        "--pred", required=True, help="prediction file, or the folder of `ultrasodm predict` (its predictions.h5)"
+    )
     parser.add_argument("--data", required=True, help="the TUS-REC dataset root the predictions are of")
     parser.add_argument("--out", required=True, help="folder for the export files <key>.h5")
     parser.add_argument("--chunk-frames", type=int, default=DEFAULT_CHUNK_FRAMES, help="frames per DDF chunk")
-    parser.add_argument("--compression", default="none", choices=COMPRESSIONS,
-                        help="HDF5 filter of GP/LP (gzip/lzf with byte shuffle)")
+    parser.add_argument(
+        "--compression", default="none", choices=COMPRESSIONS, help="HDF5 filter of GP/LP (gzip/lzf with byte shuffle)"
+    )
 
 
 def main(args) -> int:
     pred = Path(args.pred)
     if pred.is_dir():
-
         pred = pred / PREDICTIONS_FILE
-    written = export_predictions(pred, args.data, args.out, chunk_frames=args.chunk_frames,
-                                 compression=args.compression, progress=True)
+    written = export_predictions(
+        pred, args.data, args.out, chunk_frames=args.chunk_frames, compression=args.compression, progress=True
+    )
     print(f"wrote {len(written)} export file(s) to {args.out}", file=sys.stderr)
     return 0

@@ -26,19 +26,21 @@ import h5py
 import numpy as np
 import pandas as pd
 
-from ultrasodm.data import io
 from ultrasodm.core.errors import DataError
-from ultrasodm.submission.export import list_exports, open_export
 from ultrasodm.core.geometry import global_to_local, global_transforms
+from ultrasodm.core.utils import write_json
+from ultrasodm.data import io
 from ultrasodm.metrics import DEFAULT_CHUNK_FRAMES, ddf_chunks, landmark_ddf, summarise, write_per_scan_table
 from ultrasodm.metrics.tusrec import SCORED, scores_from_errors
-from ultrasodm.core.utils import write_json
+from ultrasodm.submission.export import list_exports, open_export
 
 SCORE_COLUMNS = [*SCORED, *(f"{n}_score" for n in SCORED), "final_score"]
 
 
 # --------------------------------------------------------------------------- pure scoring
-def _pixel_errors(gt_chunks: Iterable[tuple[slice, np.ndarray]], pred: h5py.Dataset | np.ndarray) -> tuple[float, float]:
+def _pixel_errors(
+    gt_chunks: Iterable[tuple[slice, np.ndarray]], pred: h5py.Dataset | np.ndarray
+) -> tuple[float, float]:
     """(mean ||D_gt - D_pred||, mean ||D_gt||) over frames and pixels; ``pred`` [N-1, 3, P] is read
     one chunk of rows at a time (an h5py dataset is never loaded whole)."""
     err_sum = identity_sum = 0.0
@@ -78,11 +80,15 @@ def score_export(
     with open_export(export_file) as ex:
         path = ex.path
         if ex.n_ddf_frames != T_gt.shape[0] - 1 or ex.n_pixels != H * W:
-            raise DataError(f"{path}: 'GP' is [{ex.n_ddf_frames},3,{ex.n_pixels}], the scan needs "
-                            f"[{T_gt.shape[0] - 1},3,{H * W}] ({T_gt.shape[0]} frames of {H} x {W})")
+            raise DataError(
+                f"{path}: 'GP' is [{ex.n_ddf_frames},3,{ex.n_pixels}], the scan needs "
+                f"[{T_gt.shape[0] - 1},3,{H * W}] ({T_gt.shape[0]} frames of {H} x {W})"
+            )
         errors = {
             "GPE": _pixel_errors(ddf_chunks(T_gt, S, (H, W), chunk_frames, kind="global", dtype=np.float64), ex["GP"]),
-            "LPE": _pixel_errors(ddf_chunks(local_gt, S, (H, W), chunk_frames, kind="local", dtype=np.float64), ex["LP"]),
+            "LPE": _pixel_errors(
+                ddf_chunks(local_gt, S, (H, W), chunk_frames, kind="local", dtype=np.float64), ex["LP"]
+            ),
         }
         n_lm = 0 if landmarks is None else len(landmarks)
         if n_lm:
@@ -129,8 +135,10 @@ def score_dir(
     refs = {ref.key: ref for ref in io.list_scans(data_root)}
     unknown = [k for k in exports if k not in refs]
     if unknown:
-        raise DataError(f"{exports[unknown[0]]}: scan '{unknown[0]}' is not in {data_root}"
-                        + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""))
+        raise DataError(
+            f"{exports[unknown[0]]}: scan '{unknown[0]}' is not in {data_root}"
+            + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else "")
+        )
     S, C = io.read_calib(io.calib_path(data_root))  # ORIGINAL S: the exports are at full size
     rows = []
     keys = list(exports)
@@ -149,8 +157,10 @@ def score_dir(
     if out_csv is not None:
         write_per_scan_table(table.to_dict("records"), out_csv)
     if out_json is not None:
-        write_json(out_json, {"pred_dir": str(pred_dir), "data_root": str(data_root),
-                              "missing_exports": missing, **summarise(table)})
+        write_json(
+            out_json,
+            {"pred_dir": str(pred_dir), "data_root": str(data_root), "missing_exports": missing, **summarise(table)},
+        )
     return table, missing
 
 
@@ -168,15 +178,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pred", required=True, help="folder of export files <key>.h5 (ultrasodm export)")
     parser.add_argument("--data", required=True, help="TUS-REC dataset root with the ground truth (either layout)")
     parser.add_argument("--out", default=None, help="per-scan CSV to write (default: <pred>/scores.csv)")
-    parser.add_argument("--chunk-frames", type=int, default=DEFAULT_CHUNK_FRAMES,
-                        help="frames per DDF chunk (memory vs speed)")
+    parser.add_argument(
+        "--chunk-frames", type=int, default=DEFAULT_CHUNK_FRAMES, help="frames per DDF chunk (memory vs speed)"
+    )
 
 
 def main(args: argparse.Namespace) -> int:
     out_csv = Path(args.out) if args.out else Path(args.pred) / "scores.csv"
-    table, missing = score_dir(args.pred, args.data, out_csv=out_csv,
-                               out_json=out_csv.with_suffix(".json"),
-                               chunk_frames=args.chunk_frames, progress=True)
+    table, missing = score_dir(
+        args.pred,
+        args.data,
+        out_csv=out_csv,
+        out_json=out_csv.with_suffix(".json"),
+        chunk_frames=args.chunk_frames,
+        progress=True,
+    )
     print(format_table(table))
     if missing:
         print(f"note: {len(missing)} scan(s) of {args.data} have no export (first: {missing[0]})", file=sys.stderr)

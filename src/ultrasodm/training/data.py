@@ -46,8 +46,9 @@ class SplitFiles:
             raise ConfigError(f"variant {spec['name']} uses optical flow but no flow file was given")
         if priors and (self.embedding is None or self.group is None):
             raise ConfigError(f"variant {spec['name']} uses contrastive priors but no embedding/group file was given")
-        return SplitFiles(self.cache, self.flow if flow else None,
-                          self.embedding if priors else None, self.group if priors else None)
+        return SplitFiles(
+            self.cache, self.flow if flow else None, self.embedding if priors else None, self.group if priors else None
+        )
 
 
 @dataclass
@@ -94,8 +95,14 @@ def load_split(files: SplitFiles, in_memory: bool = True) -> SplitData:
         handles.append(h)
         return h
 
-    attrs = {"image_size": cache.image_size, "orig_size": cache.orig_size, "S_orig": cache.S_orig,
-             "S_model": cache.S_model, "split": cache.split, "dataset": cache.dataset}
+    attrs = {
+        "image_size": cache.image_size,
+        "orig_size": cache.orig_size,
+        "S_orig": cache.S_orig,
+        "S_model": cache.S_model,
+        "split": cache.split,
+        "dataset": cache.dataset,
+    }
     optional = {"flow": files.flow, "embedding": files.embedding, "group": files.group}
     opened = {name: (open_h5(p), p) for name, p in optional.items() if p is not None}
     scans: list[Scan] = []
@@ -119,8 +126,10 @@ def load_split(files: SplitFiles, in_memory: bool = True) -> SplitData:
             if ds.shape[0] != expected:
                 raise DataError(f"{p}: scan {key} {name} has {ds.shape[0]} rows, expected {expected} ({n} frames)")
             if name == "flow" and tuple(ds.shape[1:]) != (2, *arrays["frames"].shape[1:]):
-                raise DataError(f"{p}: scan {key} flow has shape {ds.shape}, expected "
-                                f"[{n - 1},2,{arrays['frames'].shape[1]},{arrays['frames'].shape[2]}]")
+                raise DataError(
+                    f"{p}: scan {key} flow has shape {ds.shape}, expected "
+                    f"[{n - 1},2,{arrays['frames'].shape[1]},{arrays['frames'].shape[2]}]"
+                )
             if name == "embedding":
                 if ds.ndim != 2 or (embedding_dim is not None and ds.shape[1] != embedding_dim):
                     raise DataError(f"{p}: scan {key} embedding has shape {ds.shape}, others [N,{embedding_dim}]")

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Mapping
 
-from ultrasodm.training.data import SplitFiles
 from ultrasodm.core.utils import set_threads
+from ultrasodm.training.data import SplitFiles
 
 
 def train_model_job(
@@ -28,17 +28,32 @@ def train_model_job(
 
     set_threads(threads)
     files = {
-        split: SplitFiles(inputs[f"{split}_cache"], inputs.get(f"{split}_flow"),
-                          inputs.get(f"{split}_embedding"), inputs.get(f"{split}_group"))
+        split: SplitFiles(
+            inputs[f"{split}_cache"],
+            inputs.get(f"{split}_flow"),
+            inputs.get(f"{split}_embedding"),
+            inputs.get(f"{split}_group"),
+        )
         for split in ("train", "val")
     }
     with tracked_run(
-        cfg["tracking"], run_name=f"train {variant} seed{seed}", rule="train_model", variant=variant,
-        seed=int(seed), dataset=cfg["data"]["name"], config=cfg,
+        cfg["tracking"],
+        run_name=f"train {variant} seed{seed}",
+        rule="train_model",
+        variant=variant,
+        seed=int(seed),
+        dataset=cfg["data"]["name"],
+        config=cfg,
     ) as tracker:
-        stats = train_variant(cfg, variant, int(seed), files["train"], files["val"], model_out, stats_out,
-                              tracker=tracker)
-        tracker.log_metrics({k: stats[k] for k in ("samples_per_s", "pairs_per_s", "peak_rss_mb", "wall_s",
-                                                   "n_parameters") if stats.get(k) is not None})
+        stats = train_variant(
+            cfg, variant, int(seed), files["train"], files["val"], model_out, stats_out, tracker=tracker
+        )
+        tracker.log_metrics(
+            {
+                k: stats[k]
+                for k in ("samples_per_s", "pairs_per_s", "peak_rss_mb", "wall_s", "n_parameters")
+                if stats.get(k) is not None
+            }
+        )
         tracker.log_artifact(stats_out)
     return stats

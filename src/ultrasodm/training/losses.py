@@ -88,8 +88,7 @@ def velocity_loss(pred: torch.Tensor, true: torch.Tensor, lever_arm: float):
     return (torch.sqrt(((w * (d_pred - d_true)) ** 2).sum(dim=-1) + eps) - eps**0.5).mean()
 
 
-def correlation_loss(pred: torch.Tensor, true: torch.Tensor, scale: torch.Tensor | None = None,
-                     eps: float = 1e-6):
+def correlation_loss(pred: torch.Tensor, true: torch.Tensor, scale: torch.Tensor | None = None, eps: float = 1e-6):
     """L_corr = mean_k (1 - Pearson r_k) over all (batch, pair) samples of each parameter k.
 
     Both are divided by ``scale`` (the training set's SD per parameter) first: r does not change,
@@ -141,8 +140,13 @@ class PoseLoss(torch.nn.Module):
         self.lever_arm = float(lever_arm)
         self.register_buffer("points", torch.as_tensor(points_mm, dtype=torch.float32))
 
-    def forward(self, output: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor], weights=None,
-                scale: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    def forward(
+        self,
+        output: Mapping[str, torch.Tensor],
+        batch: Mapping[str, torch.Tensor],
+        weights=None,
+        scale: torch.Tensor | None = None,
+    ) -> dict[str, torch.Tensor]:
         """``weights``: (B, T') per-pair weights or None; ``scale``: (6,) training-set SD per parameter
         (standardises L_corr and L_rank)."""
         pred = output["params"].float()  # (B, T', 6)

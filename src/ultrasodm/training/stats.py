@@ -11,9 +11,25 @@ import pandas as pd
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path
 
-STATS_COLUMNS = ("variant", "seed", "n_parameters", "train_steps", "train_windows", "samples_per_s",
-                 "pairs_per_s", "samples_per_cpu_s", "train_s", "train_cpu_s", "wall_s", "peak_rss_mb", "peak_cuda_mb", "device", "threads",
-                 "final_train_loss", "final_val_loss")
+STATS_COLUMNS = (
+    "variant",
+    "seed",
+    "n_parameters",
+    "train_steps",
+    "train_windows",
+    "samples_per_s",
+    "pairs_per_s",
+    "samples_per_cpu_s",
+    "train_s",
+    "train_cpu_s",
+    "wall_s",
+    "peak_rss_mb",
+    "peak_cuda_mb",
+    "device",
+    "threads",
+    "final_train_loss",
+    "final_val_loss",
+)
 
 
 def collect_train_stats(stats_paths: Sequence[str], benchmark_paths: Sequence[str], out_path) -> pd.DataFrame:

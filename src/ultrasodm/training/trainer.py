@@ -37,11 +37,11 @@ import torch
 from tqdm import tqdm
 
 from ultrasodm.core.errors import ConfigError
+from ultrasodm.core.utils import atomic_path, config_hash, resolve_device, seed_everything, write_json
 from ultrasodm.models.registry import build_from_spec, count_parameters, model_record
 from ultrasodm.models.variants import variant_spec
 from ultrasodm.training.data import SplitData, SplitFiles, WindowDataset, epoch_order, evenly_spaced, load_split
 from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
-from ultrasodm.core.utils import atomic_path, config_hash, resolve_device, seed_everything, write_json
 
 CHECKPOINT_FORMAT = "ultrasodm-checkpoint/1"
 
@@ -96,12 +96,14 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
     if state["cuda"] and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
-    np.random.set_state({
-        "bit_generator": "MT19937",
-        "state": {"key": state["numpy_key"].numpy().astype(np.uint32), "pos": state["numpy_pos"]},
-        "has_gauss": state["numpy_has_gauss"],
-        "gauss": state["numpy_gauss"],
-    })
+    np.random.set_state(
+        {
+            "bit_generator": "MT19937",
+            "state": {"key": state["numpy_key"].numpy().astype(np.uint32), "pos": state["numpy_pos"]},
+            "has_gauss": state["numpy_has_gauss"],
+            "gauss": state["numpy_gauss"],
+        }
+    )
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
 
@@ -120,7 +122,8 @@ def _make_optimizer(model: torch.nn.Module, tc: Mapping[str, Any], total_steps: 
     optimizer = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc["weight_decay"])
     if tc["schedule"] == "plateau":
         return optimizer, torch.optim.lr_scheduler.ReduceLROnPlateau(
-            optimizer, factor=tc["plateau_factor"], patience=tc["plateau_patience"])
+            optimizer, factor=tc["plateau_factor"], patience=tc["plateau_patience"]
+        )
     warm, floor = tc["warmup_steps"], tc["min_lr_ratio"]
     if tc["schedule"] == "cosine":
         factor: Callable[[int], float] = lambda s: cosine_factor(s, total_steps, warm, floor)  # noqa: E731
@@ -176,7 +179,12 @@ def _train_epoch(loop: _Loop, loader, epoch: int, steps_per_epoch: int, bar) -> 
         bar.update(1)
         bar.set_postfix(loss=f"{terms['total']:.3g}", T=batch["frames"].shape[1], refresh=False)
     # CPU time too: what the run costs on a machine that others share
-    return {n: v / steps_per_epoch for n, v in sums.items()}, n_windows, time.perf_counter() - t0, time.process_time() - c0
+    return (
+        {n: v / steps_per_epoch for n, v in sums.items()},
+        n_windows,
+        time.perf_counter() - t0,
+        time.process_time() - c0,
+    )
 
 
 def _uncertainty_weighting(cfg: Mapping, spec: Mapping, model, seed: int):
@@ -187,7 +195,8 @@ def _uncertainty_weighting(cfg: Mapping, spec: Mapping, model, seed: int):
 
     wcfg = cfg["uncertainty"]["weighting"]
     return lambda batch, step: uncertainty_weights(  # its own seed per step: the loop's RNG is untouched
-        model, batch, wcfg["passes"], seed=seed * 1_000_003 + step, s0=wcfg["s0"])
+        model, batch, wcfg["passes"], seed=seed * 1_000_003 + step, s0=wcfg["s0"]
+    )
 
 
 def train_variant(
@@ -218,7 +227,9 @@ def train_variant(
     spec = variant_spec(cfg, variant)
     device = resolve_device(cfg.get("device", "cpu"))
     if not tc["in_memory"] and tc["num_workers"] > 0:
-        raise ConfigError("training.num_workers > 0 needs training.in_memory: true (HDF5 handles do not cross processes)")
+        raise ConfigError(
+            "training.num_workers > 0 needs training.in_memory: true (HDF5 handles do not cross processes)"
+        )
     seed_everything(seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
 
@@ -231,26 +242,50 @@ def train_variant(
     n_params = count_parameters(model)
     # What the weights depend on (training.predict does not change them): a checkpoint resumes only
     # under the same hash, so changing the prediction stride never discards a half-finished training.
-    run_hash = config_hash({"training": {k: v for k, v in tc.items() if k != "predict"}, "spec": spec,
-                            "seed": seed, "device": str(device)})
+    run_hash = config_hash(
+        {"training": {k: v for k, v in tc.items() if k != "predict"}, "spec": spec, "seed": seed, "device": str(device)}
+    )
     cur = tc["curriculum"]
     stats: dict[str, Any] = {
-        "variant": variant, "seed": int(seed), "device": str(device), "threads": torch.get_num_threads(),
-        "n_parameters": n_params["total"], "n_trainable": n_params["trainable"], "config_hash": run_hash,
+        "variant": variant,
+        "seed": int(seed),
+        "device": str(device),
+        "threads": torch.get_num_threads(),
+        "n_parameters": n_params["total"],
+        "n_trainable": n_params["trainable"],
+        "config_hash": run_hash,
     }
     if tracker is not None:
         tracker.log_params({"variant_spec": spec, "n_parameters": n_params["total"]})
     # the model resolution goes with the weights: `ultrasodm predict` then needs no --image-size
     image_size = [int(v) for v in train_data.attrs["image_size"]]
     save = lambda epochs_done: _save_model(  # noqa: E731
-        model_out, model, spec, E, mean, scale, run_hash, epochs_done=epochs_done, window=cur["end"],
-        image_size=image_size)
+        model_out,
+        model,
+        spec,
+        E,
+        mean,
+        scale,
+        run_hash,
+        epochs_done=epochs_done,
+        window=cur["end"],
+        image_size=image_size,
+    )
 
     if spec["model"] == "constant_motion":  # no network: the mean is the whole model
         save(0)
-        stats.update(train_steps=0, train_windows=0, train_pairs=0, samples_per_s=None, pairs_per_s=None,
-                     resumed_from_epoch=None, peak_rss_mb=peak_rss_mb(), peak_cuda_mb=None,
-                     wall_s=time.perf_counter() - wall_start, history=[])
+        stats.update(
+            train_steps=0,
+            train_windows=0,
+            train_pairs=0,
+            samples_per_s=None,
+            pairs_per_s=None,
+            resumed_from_epoch=None,
+            peak_rss_mb=peak_rss_mb(),
+            peak_cuda_mb=None,
+            wall_s=time.perf_counter() - wall_start,
+            history=[],
+        )
         if stats_out is not None:
             write_json(stats_out, stats)
         return stats
@@ -265,9 +300,13 @@ def train_variant(
     loop = _Loop(
         model=model,
         criterion=PoseLoss(spec["loss"], loss_points_mm(S, orig_size), lever_arm_mm(S, orig_size)).to(device),
-        optimizer=optimizer, scheduler=scheduler, device=device, amp=cuda and tc["mixed_precision"],
+        optimizer=optimizer,
+        scheduler=scheduler,
+        device=device,
+        amp=cuda and tc["mixed_precision"],
         scale=torch.as_tensor(scale, dtype=torch.float32, device=device).clamp_min(1e-6),
-        grad_clip=tc["grad_clip"], weighting=_uncertainty_weighting(cfg, spec, model, seed),
+        grad_clip=tc["grad_clip"],
+        weighting=_uncertainty_weighting(cfg, spec, model, seed),
     )
 
     ckpt_path = Path(checkpoint_path) if checkpoint_path else Path(model_out).with_name("checkpoint.pt")
@@ -286,20 +325,39 @@ def train_variant(
     val_batch = _collate([val_ds[i] for i in evenly_spaced(len(val_ds), tc["val_windows"])])
     train_time = train_cpu = 0.0
     windows_seen = pairs_seen = 0
-    bar = tqdm(total=epochs * steps_per_epoch, initial=start_epoch * steps_per_epoch, desc=f"{variant} s{seed}",
-               file=sys.stderr, mininterval=5.0, ascii=True, disable=not progress)
+    bar = tqdm(
+        total=epochs * steps_per_epoch,
+        initial=start_epoch * steps_per_epoch,
+        desc=f"{variant} s{seed}",
+        file=sys.stderr,
+        mininterval=5.0,
+        ascii=True,
+        disable=not progress,
+    )
     for epoch in range(start_epoch, epochs):
         T = curriculum_window(epoch, epochs, cur["start"], cur["end"])
         train_ds.set_window(T)
         bs = windows_per_step(tc, T)
         loader = torch.utils.data.DataLoader(
-            train_ds, batch_size=bs, sampler=epoch_order(len(train_ds), steps_per_epoch * bs, seed, epoch),
-            num_workers=tc["num_workers"], collate_fn=_collate, drop_last=False, pin_memory=cuda)
+            train_ds,
+            batch_size=bs,
+            sampler=epoch_order(len(train_ds), steps_per_epoch * bs, seed, epoch),
+            num_workers=tc["num_workers"],
+            collate_fn=_collate,
+            drop_last=False,
+            pin_memory=cuda,
+        )
         means, n_windows, wall, cpu = _train_epoch(loop, loader, epoch, steps_per_epoch, bar)
         train_time, train_cpu = train_time + wall, train_cpu + cpu
         windows_seen, pairs_seen = windows_seen + n_windows, pairs_seen + n_windows * (T - 1)
-        row = {"epoch": epoch + 1, "window": T, "batch_windows": bs, "lr": optimizer.param_groups[0]["lr"],
-               "epoch_s": wall, "samples_per_s": n_windows / max(wall, 1e-9)}
+        row = {
+            "epoch": epoch + 1,
+            "window": T,
+            "batch_windows": bs,
+            "lr": optimizer.param_groups[0]["lr"],
+            "epoch_s": wall,
+            "samples_per_s": n_windows / max(wall, 1e-9),
+        }
         row.update({f"train_{n}": v for n, v in means.items()})
         row.update({f"val_{n}": v for n, v in _evaluate(loop, val_batch).items()})
         if _per_epoch(scheduler):
@@ -307,8 +365,11 @@ def train_variant(
         history.append(row)
         if tracker is not None:
             tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=epoch + 1)
-        print(f"epoch {epoch + 1}/{epochs} T={T} train {row['train_total']:.4g} val {row['val_total']:.4g} "
-              f"(point {row['val_point']:.4g} mm^2) {row['samples_per_s']:.1f} windows/s", file=sys.stderr)
+        print(
+            f"epoch {epoch + 1}/{epochs} T={T} train {row['train_total']:.4g} val {row['val_total']:.4g} "
+            f"(point {row['val_point']:.4g} mm^2) {row['samples_per_s']:.1f} windows/s",
+            file=sys.stderr,
+        )
         _save_checkpoint(ckpt_path, run_hash, epoch + 1, model, optimizer, scheduler, history)
         if stop_after_epochs is not None and epoch + 1 - start_epoch >= stop_after_epochs and epoch + 1 < epochs:
             bar.close()
@@ -317,15 +378,19 @@ def train_variant(
 
     save(epochs)
     stats.update(
-        train_steps=epochs * steps_per_epoch, train_windows=windows_seen, train_pairs=pairs_seen,
+        train_steps=epochs * steps_per_epoch,
+        train_windows=windows_seen,
+        train_pairs=pairs_seen,
         samples_per_s=windows_seen / train_time if train_time > 0 else None,
         pairs_per_s=pairs_seen / train_time if train_time > 0 else None,
-        train_s=train_time, train_cpu_s=train_cpu,
+        train_s=train_time,
+        train_cpu_s=train_cpu,
         samples_per_cpu_s=windows_seen / train_cpu if train_cpu > 0 else None,
         resumed_from_epoch=start_epoch if resumed is not None else None,
         peak_rss_mb=peak_rss_mb(),
         peak_cuda_mb=torch.cuda.max_memory_allocated() / 2**20 if cuda else None,
-        wall_s=time.perf_counter() - wall_start, history=history,
+        wall_s=time.perf_counter() - wall_start,
+        history=history,
         final_train_loss=history[-1]["train_total"] if history else None,
         final_val_loss=history[-1]["val_total"] if history else None,
     )
@@ -354,18 +419,31 @@ def _evaluate(loop: _Loop, batch) -> dict[str, float]:
 
 
 def _save_model(path, model, spec, E, mean, scale, run_hash, epochs_done, window, image_size) -> None:
-    record = model_record(model, spec, E, target_mean=[float(x) for x in mean],
-                          target_scale=[float(x) for x in scale], config_hash=run_hash, epochs=epochs_done,
-                          window=int(window), image_size=list(image_size))
+    record = model_record(
+        model,
+        spec,
+        E,
+        target_mean=[float(x) for x in mean],
+        target_scale=[float(x) for x in scale],
+        config_hash=run_hash,
+        epochs=epochs_done,
+        window=int(window),
+        image_size=list(image_size),
+    )
     with atomic_path(path) as tmp:
         torch.save(record, tmp)
 
 
 def _save_checkpoint(path: Path, run_hash, epoch, model, optimizer, scheduler, history) -> None:
     state = {
-        "format": CHECKPOINT_FORMAT, "config_hash": run_hash, "epoch": int(epoch),
-        "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-        "rng": rng_state(), "history": history,
+        "format": CHECKPOINT_FORMAT,
+        "config_hash": run_hash,
+        "epoch": int(epoch),
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "rng": rng_state(),
+        "history": history,
     }
     with atomic_path(path) as tmp:
         torch.save(state, tmp)

@@ -30,7 +30,11 @@ def weights_from_sigma2(sigma2: torch.Tensor, s0: float | None = None, eps: floa
     """(B, T-1) sigma^2 -> (B, T-1) detached weights with mean 1 (formula in the module docstring)."""
     sigma2 = sigma2.detach()
     # torch.median returns the lower of the two middle values; quantile(0.5) is the usual median.
-    scale = torch.quantile(sigma2.flatten(), 0.5) if s0 is None else torch.as_tensor(float(s0), dtype=sigma2.dtype, device=sigma2.device)
+    scale = (
+        torch.quantile(sigma2.flatten(), 0.5)
+        if s0 is None
+        else torch.as_tensor(float(s0), dtype=sigma2.dtype, device=sigma2.device)
+    )
     w = 1.0 / (1.0 + sigma2 / scale.clamp_min(eps))
     return w / w.mean().clamp_min(eps)
 
@@ -55,5 +59,7 @@ def weighted_frame_mean(per_frame_loss: torch.Tensor, weights: torch.Tensor | No
     if weights is None:
         return per_frame_loss.mean()
     if weights.shape != per_frame_loss.shape:
-        raise ValueError(f"weights {tuple(weights.shape)} do not match the per-frame loss {tuple(per_frame_loss.shape)}")
+        raise ValueError(
+            f"weights {tuple(weights.shape)} do not match the per-frame loss {tuple(per_frame_loss.shape)}"
+        )
     return (per_frame_loss * weights).sum() / weights.sum()

@@ -1,0 +1,65 @@
+"""What the performance rules read from the config (ultrasodm.bench.plan)."""
+
+from types import SimpleNamespace
+
+from testkit.config import load_config
+from ultrasodm.bench.plan import (
+    benchmark_patterns,
+    runtime_inputs,
+    scaling_settings,
+    streaming_inputs,
+    streaming_settings,
+    streaming_variants,
+)
+from ultrasodm.bench.scaling import ScalingSettings
+from ultrasodm.bench.streaming import StreamingSettings
+
+
+def test_scaling_uses_the_full_models_mamba_size():
+    cfg = load_config(
+        {"training": {"architecture": {"dim": 48, "heads": 6, "mamba": {"n_layers": 3, "d_state": 4, "expand": 1}}}}
+    )
+    s = ScalingSettings.from_dict(scaling_settings(cfg, "ultrasodm"))
+    assert (s.d_model, s.n_layers, s.d_state, s.expand_factor, s.n_heads) == (48, 3, 4, 1, 6)
+    assert s.lengths[0] == 64 and s.lengths[-1] == 4096
+    # without that variant: the defaults
+    assert ScalingSettings.from_dict(scaling_settings(cfg, "not_configured")).d_model == ScalingSettings().d_model
+
+
+def test_streaming_inputs_follow_the_variants_needs():
+    cfg = load_config()
+    full = streaming_inputs(cfg, "ultrasodm", "0")
+    assert full == {
+        "model": "results/models/ultrasodm/seed0/model.pt",
+        "cache": "results/cache/test.h5",
+        "flow": "results/flow/test.h5",
+        "embedding": "results/embeddings/test.h5",
+        "group": "results/groups/test.h5",
+        "encoder": "results/contrastive/encoder.pt",
+        "thresholds": "results/uncertainty/ultrasodm/seed0/thresholds.json",
+    }
+    assert set(streaming_inputs(cfg, "flow_mamba", "1")) == {"model", "cache", "flow"}
+    settings = StreamingSettings.from_dict(streaming_settings(cfg))
+    assert streaming_variants(cfg) == ["ultrasodm"]  # ultrasodm_td is listed but not trained by default
+    only = load_config({"performance": {"streaming_variants": ["flow", "not_trained", "flow", "ultrasodm"]}})
+    assert streaming_variants(only) == ["flow", "ultrasodm"]
+    assert settings.k == cfg["uncertainty"]["k"] and settings.window == cfg["training"]["curriculum"]["end"]
+
+
+def test_runtime_inputs_and_benchmark_patterns():
+    finals = [
+        "results/metrics/a.csv",
+        "reports/figures/x.png",
+        "benchmarks/performance/runtime.json",
+        "benchmarks/performance/streaming_ultrasodm.json",
+    ]
+    assert runtime_inputs(finals, ["benchmarks/performance/runtime.json", "reports/tables/runtime.csv"]) == [
+        "results/metrics/a.csv",
+        "reports/figures/x.png",
+        "benchmarks/performance/streaming_ultrasodm.json",
+    ]
+    rules = [
+        SimpleNamespace(name="train_model", benchmark="benchmarks/models/{variant}/seed{seed}/train.tsv"),
+        SimpleNamespace(name="split_subjects", benchmark=None),
+    ]
+    assert benchmark_patterns(rules) == {"train_model": "benchmarks/models/{variant}/seed{seed}/train.tsv"}

@@ -1,0 +1,141 @@
+"""The HITL rule jobs on a tiny constructed split: per-frame table, calibration files, prompt
+evaluation against events, summaries and figures."""
+
+import h5py
+import numpy as np
+import pandas as pd
+import pytest
+
+from testkit.hitl import left_wedge, speckle_scan
+from ultrasodm.core.geometry import chain_local, params_to_matrix
+from ultrasodm.data.preprocess import write_cache
+from ultrasodm.hitl import jobs
+from ultrasodm.hitl.frames import frame_table
+from ultrasodm.priors.flow import flow_estimator, scan_flow
+from ultrasodm.uncertainty.gate import load_thresholds
+
+H, W, N = 48, 64, 40
+S = np.diag([0.9, 0.9, 1.0, 1.0])
+C = np.eye(4)
+CFG = {
+    "data": {"name": "tiny"},
+    "uncertainty": {
+        "k": 4,
+        "calibration": {
+            "acceptable_error_mm": None,
+            "critical_error_mm": None,
+            "acceptable_error_quantile": 0.6,
+            "critical_error_quantile": 0.9,
+            "n_bins": 5,
+        },
+    },
+    "hitl": {
+        "prompts": {
+            "history": 10,
+            "contact_asymmetry": 0.2,
+            "contact_brightness_ratio": 0.95,
+            "blur_sharpness_ratio": 0.6,
+            "slip_dx_mm": 1.0,
+            "fast_speed_ratio": 2.5,
+        }
+    },
+}
+
+
+def _split(tmp_path, name, seed):
+    """A cache of 2 scans and an MC prediction whose local error grows with its sigma^2."""
+    rng = np.random.default_rng(seed)
+    items, preds = [], {}
+    for s in range(2):
+        frames, _ = speckle_scan(N, H, W, seed=seed * 10 + s)
+        events = np.zeros(N, np.uint8)
+        events[20:26] = 2  # poor contact: left wedge dark
+        for t in range(20, 26):
+            frames[t][left_wedge(H, W)] *= 0.1
+        steps = np.column_stack([np.zeros((N - 1, 3)), rng.normal([0, 0.5, 0], 0.05, (N - 1, 3))])
+        tforms = chain_local(params_to_matrix(steps))
+        key = f"sub{seed:03d}__scan{s}"
+        items.append(
+            {
+                "key": key,
+                "subject": f"{seed:03d}",
+                "scan": f"scan{s}",
+                "frames": np.clip(frames, 0, 255).astype(np.uint8),
+                "tforms": tforms,
+                "events": events,
+            }
+        )
+        sigma2 = rng.uniform(0.01, 1.0, N - 1)
+        noisy = steps.copy()
+        noisy[:, 3] += np.sqrt(sigma2)  # x-translation error of sqrt(sigma^2) mm
+        preds[key] = (chain_local(params_to_matrix(noisy)), np.r_[0.0, sigma2])
+    cache = tmp_path / f"{name}_cache.h5"
+    write_cache(cache, items, S_orig=S, C=C, orig_size=(H, W), split=name)
+    pred = tmp_path / f"{name}_pred.h5"
+    with h5py.File(pred, "w") as f:
+        for key, (g, s2) in preds.items():
+            f[f"scans/{key}/global_pred"] = g
+            f[f"scans/{key}/sigma2"] = s2
+    flow = tmp_path / f"{name}_flow.h5"
+    with h5py.File(flow, "w") as f:
+        for it in items:
+            f[f"scans/{it['key']}/flow"] = scan_flow(it["frames"], flow_estimator("dis"))
+    return cache, pred, flow
+
+
+def test_calibration_and_prompt_jobs_end_to_end(tmp_path):
+    val_cache, val_pred, _ = _split(tmp_path, "val", 1)
+    test_cache, test_pred, test_flow = _split(tmp_path, "test", 2)
+
+    table = frame_table(test_pred, test_cache)
+    assert len(table) == 2 * (N - 1)
+    # error of a pure x-shift of sqrt(sigma^2) mm is sqrt(sigma^2) at every corner
+    np.testing.assert_allclose(table["error_mm"], np.sqrt(table["sigma2"]), rtol=1e-9)
+
+    out = {k: tmp_path / f"{k}" for k in ("th.json", "rep.json", "frames.csv")}
+    rep = jobs.calibrate_uncertainty_job(
+        CFG, "v", 0, val_pred, val_cache, test_pred, test_cache, out["th.json"], out["rep.json"], out["frames.csv"]
+    )
+    th = load_thresholds(out["th.json"])
+    val = frame_table(val_pred, val_cache)
+    # error = sqrt(sigma^2) exactly (monotone), so tau is the first validation sigma^2 whose error
+    # reaches the error level
+    for tau, q in ((th.tau1, 0.6), (th.tau2, 0.9)):
+        level = np.quantile(val["error_mm"], q)
+        assert tau == pytest.approx(val.loc[val["error_mm"] >= level, "sigma2"].min(), rel=1e-12)
+    assert rep["auroc_unacceptable"] == pytest.approx(1.0) and rep["spearman_rho"] == pytest.approx(1.0)
+    frames = pd.read_csv(out["frames.csv"])
+    assert set(frames["level"]) == {"safe", "caution", "critical"}
+
+    conf, summ, pf = tmp_path / "conf.csv", tmp_path / "summ.json", tmp_path / "pframes.csv"
+    s = jobs.evaluate_prompts_job(CFG, "v", 0, test_pred, test_cache, test_flow, out["th.json"], conf, summ, pf)
+    # ungated, every poor-contact frame at the wedge onset and inside it gets the contact prompt
+    assert s["ungated"]["per_event"]["poor_contact"]["share_expected_prompt"] >= 0.8
+    counts = pd.read_csv(conf)
+    assert counts.groupby("mode")["count"].sum().tolist() == [2 * (N - 1)] * 2
+    gated = pd.read_csv(pf)
+    assert (gated.loc[gated["level"] == "safe", "prompt_gated"] == "(no prompt)").all()
+
+    table_out = tmp_path / "unc.csv"
+    jobs.summarize_uncertainty_job({"a": out["rep.json"]}, table_out, tmp_path / "rel.png", tmp_path / "rel.pdf")
+    assert (tmp_path / "rel.png").stat().st_size > 0 and (tmp_path / "rel.pdf").stat().st_size > 0
+    assert list(pd.read_csv(table_out)["seed"].astype(str)) == ["0", "mean", "sd"]
+    acc = jobs.plot_prompts_job({0: conf}, {0: summ}, tmp_path / "acc.csv", tmp_path / "c.png", tmp_path / "c.pdf")
+    assert set(acc["mode"]) == {"gated", "ungated"} and (tmp_path / "c.png").exists()
+
+
+def test_saliency_examples_prefer_one_flagged_frame_per_event():
+    table = pd.DataFrame(
+        {
+            "key": ["a"] * 6,
+            "frame": range(1, 7),
+            "event": [0, 2, 2, 1, 0, 3],
+            "sigma2": [0.9, 0.5, 0.6, 0.2, 0.8, 0.1],
+            "level": ["critical", "caution", "critical", "caution", "safe", "caution"],
+        }
+    )
+    picked = jobs.pick_examples(table, 3)
+    assert picked["frame"].tolist() == [3, 4, 6]  # contact (most uncertain of its two), rapid, gain
+    assert jobs.pick_examples(table, 5)["frame"].tolist() == [3, 4, 6, 1, 2]  # then by sigma^2; never safe
+    calm = table.assign(level="safe")
+    assert jobs.pick_examples(calm, 2)["frame"].tolist() == [3, 4]  # nothing flagged: the same order

@@ -1,0 +1,49 @@
+"""MC-dropout prediction of whole scans through the inference module's sliding window."""
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from testkit.config import tiny_config
+from testkit.models import write_tiny_split
+from ultrasodm.core.geometry import chain_local, params_to_matrix
+from ultrasodm.models import build_model, model_record, variant_spec
+from ultrasodm.predict.mc import mc_predict_split, read_uncertainty_predictions
+from ultrasodm.training.data import SplitFiles, load_split, scan_window
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("mc")
+    cfg = tiny_config()
+    paths = write_tiny_split(tmp, "test", n_scans=2, n_frames=4, embedding_dim=3)
+    torch.manual_seed(0)
+    model = build_model("ultrasodm", cfg, embedding_dim=3)
+    torch.nn.init.normal_(model.regressor.net[-1].weight, std=0.5)  # the untrained head is all zero
+    path = tmp / "model.pt"
+    torch.save(model_record(model, variant_spec(cfg, "ultrasodm"), 3, window=4), path)
+    files = SplitFiles(paths["cache"], paths["flow"], paths["embedding"], paths["group"])
+    return model.eval(), path, files, tmp
+
+
+def test_whole_scan_moments_match_the_window_and_are_seeded(setup):
+    model, path, files, tmp = setup
+    summary = mc_predict_split(path, files, tmp / "a.h5", k=6, seed=3, window=4, batch_size=2)
+    mc_predict_split(path, files, tmp / "b.h5", k=6, seed=3, window=4, batch_size=2)
+    assert summary["scans"] == 2 and summary["k"] == 6
+    a, b = read_uncertainty_predictions(tmp / "a.h5"), read_uncertainty_predictions(tmp / "b.h5")
+    data = load_split(files)
+    for scan in data.scans:
+        pa = a[scan.key]
+        np.testing.assert_array_equal(pa["sigma2"], b[scan.key]["sigma2"])
+        assert pa["sigma2"].shape == (4,) and pa["sigma2"][0] == 0.0 and (pa["sigma2"][1:] > 0).all()
+        # a 4-frame scan is one window of 4 frames: the file holds that window's mu and sigma^2
+        batch = torch.utils.data.default_collate([scan_window(scan, 0, 4, data.has)])
+        batch = {k: v for k, v in batch.items() if k not in ("local", "local_params")}
+        mu, sigma2 = mc_dropout_predict(model, batch, 6, 3)
+        np.testing.assert_allclose(pa["sigma2"][1:], sigma2[0].numpy(), rtol=1e-5)
+        np.testing.assert_allclose(pa["global_pred"], chain_local(params_to_matrix(mu[0].double().numpy())), atol=1e-5)
+    with h5py.File(tmp / "a.h5") as f:
+        assert f.attrs["mc_samples"] == 6 and f.attrs["mc_seed"] == 3

@@ -1,0 +1,72 @@
+"""A tiny real pose network for the HITL tests: per-frame conv features, a temporal mixer named
+``dual_mamba`` (a GRU stands in for the Mamba blocks; the HITL code only needs a module of that
+name on the gradient path), dropout, and a 6-DoF regressor for each consecutive pair. It follows
+the model contract of docs/design.md: ``model(batch)["params"]`` is (B, T-1, 6)."""
+
+import torch
+from torch import nn
+
+
+class TinyPoseNet(nn.Module):
+    def __init__(self, width: int = 8, p_drop: float = 0.3):
+        super().__init__()
+        self.encoder = nn.Sequential(
+            nn.Conv2d(1, width, 3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(width, width, 3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.AdaptiveAvgPool2d(2),
+            nn.Flatten(),
+        )
+        self.dual_mamba = nn.GRU(4 * width, 4 * width, batch_first=True)
+        self.dropout = nn.Dropout(p_drop)
+        self.regressor = nn.Linear(8 * width, 6)
+
+    def forward(self, batch):
+        frames = batch["frames"]  # (B, T, h, w)
+        B, T, h, w = frames.shape
+        f = self.encoder(frames.reshape(B * T, 1, h, w)).reshape(B, T, -1)  # (B, T, D)
+        z, _ = self.dual_mamba(f)  # (B, T, D)
+        pair = torch.cat([z[:, :-1], z[:, 1:]], dim=-1)  # (B, T-1, 2D)
+        return {"params": self.regressor(self.dropout(pair))}  # (B, T-1, 6)
+
+
+# ----------------------------------------------------------------------------- constructed scans
+def speckle_scan(n=30, h=48, w=64, seed=0, drift_px=0.5):
+    """(n, h, w) float32 frames of smooth speckle drifting ``drift_px`` rows per frame inside a
+    fan-shaped mask, and the mask: a cheap stand-in for a sweep (no simulator needed)."""
+    import cv2
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    big = cv2.GaussianBlur(rng.random((h + 40, w + 40)).astype(np.float32), (0, 0), 1.2)
+    big = (big - big.min()) / (big.max() - big.min())
+    yy, xx = np.mgrid[0:h, 0:w]
+    fan = np.abs(xx - w / 2) < 4 + yy * 0.6  # widens with depth
+    frames = []
+    for t in range(n):
+        shifted = cv2.warpAffine(big, np.float32([[1, 0, 0], [0, 1, -drift_px * t]]), big.shape[::-1])
+        frames.append(np.clip(40 + 200 * shifted[20 : 20 + h, 20 : 20 + w], 0, 255) * fan)
+    return np.stack(frames).astype(np.float32), fan
+
+
+def left_wedge(h, w):
+    """Boolean (h, w) mask of a dark lateral wedge on the left of the fan (lost contact)."""
+    import numpy as np
+
+    xx = np.arange(w)[None, :]
+    yy = np.arange(h)[:, None]
+    return xx < w * (0.42 - 0.12 * yy / h)  # about the left third of the fan's opening angle
+
+
+def ultrasodm_model(embedding_dim=8, seed=0, token_dropout=0.0):
+    """The real 'ultrasodm' PoseNet of the default config (untrained; ``token_dropout`` set), with a
+    random last layer so that MC-dropout passes differ (the trained head starts at zero)."""
+    from ultrasodm.core.config import load_config
+    from ultrasodm.models import build_model
+
+    cfg = load_config(overrides={"training": {"architecture": {"token_dropout": token_dropout}}})
+    torch.manual_seed(seed)
+    model = build_model("ultrasodm", cfg, embedding_dim=embedding_dim)
+    nn.init.normal_(model.regressor.net[-1].weight, std=0.5)
+    return model.eval()

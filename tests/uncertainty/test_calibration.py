@@ -1,0 +1,116 @@
+"""Threshold calibration rule and its test-split report on constructed data."""
+
+import numpy as np
+import pytest
+
+from ultrasodm.core.geometry import params_to_matrix
+from ultrasodm.uncertainty.calibration import (
+    evaluate_thresholds,
+    fit_thresholds,
+    local_point_error,
+    reliability_table,
+    resolve_error_levels,
+)
+from ultrasodm.uncertainty.gate import Thresholds
+
+
+def test_local_point_error_is_corner_distance_in_mm():
+    S = np.diag([0.5, 0.25, 1.0, 1.0])
+    gt = np.repeat(np.eye(4)[None], 3, 0)
+    pred = gt.copy()
+    pred[1, 0, 3] = 2.0  # 2 mm shift in x: every corner moves 2 mm
+    pred[2] = params_to_matrix(np.array([np.pi / 2, 0, 0, 0, 0, 0]))  # 90 deg about z through the origin
+    err = local_point_error(pred, gt, S, (5, 9))
+    corners = np.array([[0.5, 0.25], [4.5, 0.25], [0.5, 1.25], [4.5, 1.25]])  # mm
+    # A 90-degree rotation moves a point at radius r by r * sqrt(2).
+    expected_rot = np.mean(np.linalg.norm(corners, axis=1) * np.sqrt(2))
+    np.testing.assert_allclose(err, [0.0, 2.0, expected_rot], rtol=1e-12)
+
+
+def test_thresholds_where_expected_error_reaches_each_level():
+    s = np.linspace(0, 1, 1001)
+    err = np.where(s < 0.3, 0.1, np.where(s < 0.7, 0.5, 2.0))  # a step-shaped reliability curve
+    th = fit_thresholds(s, err, acceptable_mm=0.3, critical_mm=1.0)
+    assert th.tau1 == pytest.approx(0.3)
+    assert th.tau2 == pytest.approx(0.7)
+    assert th.details["tau1_reached_on_validation"] and th.details["tau2_reached_on_validation"]
+
+
+def test_noisy_linear_error_gives_thresholds_near_the_inverse():
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0, 1, 20000)
+    err = 2.0 * s + rng.normal(0, 0.2, s.size)  # E[err | s] = 2 s
+    th = fit_thresholds(s, err, acceptable_mm=0.6, critical_mm=1.6)
+    assert th.tau1 == pytest.approx(0.3, abs=0.03)
+    assert th.tau2 == pytest.approx(0.8, abs=0.03)
+
+
+def test_unreached_level_flags_only_beyond_validation_range():
+    s = np.linspace(0, 1, 50)
+    th = fit_thresholds(s, 0.1 + 0 * s, acceptable_mm=0.05, critical_mm=5.0)
+    assert th.tau1 == 0.0  # everything is already above the acceptable error
+    assert th.tau2 > 1.0 and th.tau2 == pytest.approx(1.0)
+    assert not th.details["tau2_reached_on_validation"]
+
+
+def test_error_levels_from_quantiles_or_configured_mm():
+    err = np.arange(101, dtype=float)
+    cfg = {
+        "acceptable_error_mm": None,
+        "critical_error_mm": None,
+        "acceptable_error_quantile": 0.8,
+        "critical_error_quantile": 0.95,
+    }
+    e1, e2, _ = resolve_error_levels(err, cfg)
+    assert (e1, e2) == (80.0, 95.0)
+    e1, e2, _ = resolve_error_levels(err, {**cfg, "acceptable_error_mm": 3.0, "critical_error_mm": 7.0})
+    assert (e1, e2) == (3.0, 7.0)
+    with pytest.raises(ValueError):
+        resolve_error_levels(err, {**cfg, "acceptable_error_mm": 9.0, "critical_error_mm": 7.0})
+
+
+def _th(tau1=0.3, tau2=0.7, e1=0.6, e2=1.4):
+    return Thresholds(tau1, tau2, {"acceptable_error_mm": e1, "critical_error_mm": e2})
+
+
+def test_auroc_and_spearman_sanity():
+    rng = np.random.default_rng(1)
+    s = rng.uniform(0, 1, 4000)
+    good = evaluate_thresholds(s, 2 * s, _th())  # error grows with sigma^2: perfect ranking
+    assert good["auroc_unacceptable"] == pytest.approx(1.0)
+    assert good["spearman_rho"] == pytest.approx(1.0)
+    assert good["gate_sensitivity"] == 1.0
+    bad = evaluate_thresholds(s, 2 * (1 - s), _th())  # reversed
+    assert bad["auroc_unacceptable"] == pytest.approx(0.0)
+    assert bad["spearman_rho"] == pytest.approx(-1.0)
+    noise = evaluate_thresholds(s, rng.uniform(0, 2, s.size), _th())  # unrelated
+    assert noise["auroc_unacceptable"] == pytest.approx(0.5, abs=0.05)
+    assert abs(noise["spearman_rho"]) < 0.05
+    assert sum(good["shares"].values()) == pytest.approx(1.0)
+    assert good["shares"]["safe"] == pytest.approx(0.3, abs=0.03)
+
+
+def test_auroc_is_null_when_one_class_is_missing():
+    s = np.linspace(0, 1, 10)
+    rep = evaluate_thresholds(s, 0 * s, _th())
+    assert rep["auroc_unacceptable"] is None and rep["share_unacceptable"] == 0.0
+
+
+def test_reliability_bins_are_equal_count_and_ordered():
+    s = np.arange(100, dtype=float)
+    rows = reliability_table(s, s / 10, n_bins=4)
+    assert [r["n"] for r in rows] == [25] * 4
+    assert [r["sigma2_mean"] for r in rows] == [12.0, 37.0, 62.0, 87.0]
+    assert rows[-1]["error_mean_mm"] == pytest.approx(8.7)
+
+
+def test_quantile_rule_is_an_alert_budget():
+    from ultrasodm.uncertainty.calibration import calibrate
+
+    s = np.arange(1, 101, dtype=float)
+    cfg = {"rule": "quantile", "sigma2_quantiles": [0.8, 0.95], "acceptable_error_mm": 1.0, "critical_error_mm": 2.0}
+    th = calibrate(s, np.zeros_like(s), cfg)
+    assert (th.tau1, th.tau2) == (pytest.approx(80.2), pytest.approx(95.05))
+    assert th.details["acceptable_error_mm"] == 1.0
+    iso = calibrate(s, s / 50, {**cfg, "rule": "isotonic"})  # error reaches 1 mm at sigma^2 = 50
+    assert iso.tau1 == 50.0 and iso.tau2 == 100.0
