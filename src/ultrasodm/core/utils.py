@@ -14,6 +14,8 @@ from typing import Iterator
 
 import numpy as np
 
+from ultrasodm.core.errors import ConfigError
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
@@ -93,8 +95,6 @@ def config_hash(cfg: dict, length: int = 12) -> str:
 def resolve_device(name: str):
     """Config ``device`` (cpu | cuda | auto: CUDA when available) -> ``torch.device``."""
     import torch
-
-    from ultrasodm.core.errors import ConfigError
 
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")

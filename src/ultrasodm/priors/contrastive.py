@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ultrasodm.core.errors import ConfigError, DataError
+from ultrasodm.core.tracking import tracked_run
 from ultrasodm.core.utils import atomic_path, config_hash, resolve_device, seed_everything, set_threads
 from ultrasodm.data.preprocess import open_cache
 
@@ -373,7 +374,6 @@ def pretrain_contrastive(
     ``curve_path`` (CSV) and, step by step, to MLflow when ``tracking_cfg`` (section ``tracking``)
     is given; ``run_config`` (the whole config) is what the run is tagged and parametrised with.
     """
-    from ultrasodm.core.tracking import tracked_run
 
     set_threads(threads)
     cfg = ContrastiveConfig.from_dict(contrastive_cfg)

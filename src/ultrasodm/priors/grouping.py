@@ -33,6 +33,7 @@ from sklearn.cluster import DBSCAN
 from sklearn.metrics import adjusted_rand_score
 
 from ultrasodm.core.errors import DataError
+from ultrasodm.core.tracking import tracked_run
 from ultrasodm.core.utils import atomic_path, write_json
 from ultrasodm.data.preprocess import open_cache
 
@@ -259,7 +260,6 @@ def score_motion_phases(
     ``tracking_cfg`` is given (``run_config``: the whole config, for tags and params). With
     ``embedding_paths`` the summary also holds ``eps_sensitivity``: the same check with DBSCAN rerun
     over :data:`EPS_GRID`, so that a verdict cannot hinge on one choice of tau_sim."""
-    from ultrasodm.core.tracking import tracked_run
 
     cfg = _cfg(grouping_cfg)
     table = pd.concat([phase_table(cache_paths[s], group_paths[s], cfg) for s in cache_paths], ignore_index=True)

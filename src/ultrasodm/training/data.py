@@ -23,8 +23,9 @@ import h5py
 import numpy as np
 import torch
 
-from ultrasodm.core.errors import DataError
+from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.data.preprocess import open_cache
+from ultrasodm.models.variants import needs_flow, needs_priors
 
 
 @dataclass(frozen=True)
@@ -38,8 +39,6 @@ class SplitFiles:
 
     def for_spec(self, spec) -> "SplitFiles":
         """Only the inputs variant ``spec`` reads; a file it needs but lacks is a ConfigError (not zeros)."""
-        from ultrasodm.core.errors import ConfigError
-        from ultrasodm.models.variants import needs_flow, needs_priors
 
         flow, priors = needs_flow(spec), needs_priors(spec)
         if flow and self.flow is None:
