@@ -116,8 +116,7 @@ def _forward_backward_fn(module: nn.Module, x: torch.Tensor):
 
 def mamba_initial_caches(ssm: nn.Module, batch: int) -> list:
     """mambapy's empty recurrent state of a SelectiveSSM: per layer (h=None, last d_conv-1 inputs = 0)."""
-    cfg = ssm.config
-    return [(None, torch.zeros(batch, cfg.d_inner, cfg.d_conv - 1)) for _ in range(cfg.n_layers)]
+    return ssm.initial_state(batch)
 
 
 def _run_steps(ssm: nn.Module, x: torch.Tensor, caches: list) -> tuple[list, list[float]]:

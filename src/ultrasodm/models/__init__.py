@@ -1,5 +1,6 @@
-"""Pose networks: components (backbone, flow blend, patch embedding, FPS/NPS sampling, Mamba,
-fusion, head) and the variant registry.
+"""Pose networks: components (backbone, flow blend, patch embedding, FPS/NPS sampling, temporal
+modules, Mamba, fusion, head), the network that composes them (``network``) and the variant
+registry (build / load / record).
 
 Public API (imported lazily, so ``ultrasodm.models.variants`` stays importable without torch):
 ``build_model``, ``build_from_spec``, ``enable_mc_dropout``, ``load_model``, ``count_parameters``,
@@ -17,8 +18,8 @@ _EXPORTS = {
     "load_model": "registry",
     "count_parameters": "registry",
     "model_record": "registry",
-    "ConstantMotion": "registry",
-    "PoseNet": "registry",
+    "ConstantMotion": "network",
+    "PoseNet": "network",
     "variant_spec": "variants",
     "needs_flow": "variants",
     "needs_priors": "variants",

@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from ultrasodm.models.temporal import TemporalModule
+
 
 class CrossAttentionFusion(nn.Module):
     """queries (B, T', D) attend over context tokens (B, L, D) -> (B, T', D)."""
@@ -44,3 +46,14 @@ class SelfAttentionContext(nn.Module):
 
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         return self.block(tokens)
+
+
+class SelfAttentionTemporal(SelfAttentionContext, TemporalModule):
+    """DC2-Net's temporal module: :class:`SelfAttentionContext` over every token of the window.
+    tokens (B, T', N, D) -> (B, T', N, D); not causal."""
+
+    state_name = "self_attention"
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        B, T, N, D = tokens.shape
+        return super().forward(tokens.reshape(B, T * N, D)).view(B, T, N, D)

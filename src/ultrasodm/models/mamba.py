@@ -6,20 +6,21 @@ The scan itself is Mamba's selective SSM (Gu & Dao 2023),
 Delta, B, C. It comes from the ``mambapy`` package (pure PyTorch, parallel scan: runs on CPU). On
 CUDA, when the ``mamba_ssm`` package is installed, the same modules run its fused kernel instead:
 ``mambapy``'s blocks have exactly the parameters of the official ones, so a checkpoint is the same
-either way. :func:`selective_scan_backend` is the one place that chooses.
+either way. The backend is picked once: whether ``mamba_ssm`` imports is decided at this module's
+import (:data:`SCAN_KERNEL`), and each :class:`SelectiveSSM` switches its blocks when it is placed
+on a device (``.to`` / ``.cuda`` / ``.cpu``), never per forward call.
 """
 
 from __future__ import annotations
-
-import functools
 
 import torch
 import torch.nn as nn
 from mambapy.mamba import Mamba, MambaConfig
 
+from ultrasodm.models.temporal import TemporalModule
 
-@functools.lru_cache(maxsize=1)
-def _mamba_ssm_scan():
+
+def _import_mamba_ssm_scan():
     try:
         from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
     except Exception:  # not installed, or built for another CUDA
@@ -27,10 +28,14 @@ def _mamba_ssm_scan():
     return selective_scan_fn
 
 
+# The fused CUDA selective scan of ``mamba_ssm``, or None: decided once, when the package is imported.
+SCAN_KERNEL = _import_mamba_ssm_scan()
+
+
 def selective_scan_backend(x: torch.Tensor) -> str:
     """``"mamba_ssm"`` (fused CUDA kernel) for CUDA inputs when that package imports, else
     ``"mambapy"`` (parallel scan in PyTorch, any device)."""
-    return "mamba_ssm" if x.is_cuda and _mamba_ssm_scan() is not None else "mambapy"
+    return "mamba_ssm" if x.is_cuda and SCAN_KERNEL is not None else "mambapy"
 
 
 class SelectiveSSM(nn.Module):
@@ -42,24 +47,43 @@ class SelectiveSSM(nn.Module):
             d_model=dim, n_layers=n_layers, d_state=d_state, expand_factor=expand, pscan=True, use_cuda=False
         )
         self.mamba = Mamba(self.config)
+        if SCAN_KERNEL is not None:
+            for layer in self.mamba.layers:
+                layer.mixer.selective_scan_cuda = SCAN_KERNEL
+
+    def _apply(self, fn, *args, **kwargs):
+        # Every device move (.to, .cuda, .cpu) goes through _apply: the one place where the
+        # backend follows the weights (mambapy's blocks read config.use_cuda at forward time).
+        out = super()._apply(fn, *args, **kwargs)
+        self.config.use_cuda = selective_scan_backend(self.mamba.layers[0].mixer.A_log) == "mamba_ssm"
+        return out
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        backend = selective_scan_backend(x)
-        self.config.use_cuda = backend == "mamba_ssm"  # read by every block at forward time
-        if self.config.use_cuda:
-            for layer in self.mamba.layers:
-                layer.mixer.selective_scan_cuda = _mamba_ssm_scan()
         # The scan runs in float32 even under mixed precision (exp/cumulative products underflow
         # in half precision; the CUDA kernel does not take bfloat16 through mambapy).
         with torch.autocast(device_type=x.device.type, enabled=False):
             return self.mamba(x.float())
 
+    def initial_state(self, batch: int, device=None) -> list:
+        """mambapy's empty recurrent state: per layer (h = None, the last d_conv - 1 inputs = 0)."""
+        c = self.config
+        return [(None, torch.zeros(batch, c.d_inner, c.d_conv - 1, device=device)) for _ in range(c.n_layers)]
 
-class InnerMamba(nn.Module):
-    """Local causal encoding over time, one sequence per token position.
+    def step(self, x: torch.Tensor, state: list | None = None) -> tuple[torch.Tensor, list]:
+        """One sequence element x (B, D) -> (y (B, D), state): the recurrent form of ``forward``."""
+        state = self.initial_state(x.shape[0], x.device) if state is None else state
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            return self.mamba.step(x.float(), list(state))
 
-    tokens (B, T', N, D) -> y_in (B, T', N, D); y_in[:, t] depends on tokens[:, :t+1] only.
+
+class InnerMamba(TemporalModule):
+    """Local causal encoding over time, one sequence per token position:
+
+    y_in[:, :, n] = Mamba(e[:, :, n])       (B, T', N, D): y_in[:, t] depends on e[:, :t+1] only
     """
+
+    state_name = "inner_mamba"
+    causal = True
 
     def __init__(self, dim: int, n_layers: int, d_state: int, expand: int):
         super().__init__()
@@ -70,6 +94,12 @@ class InnerMamba(nn.Module):
         seq = tokens.permute(0, 2, 1, 3).reshape(B * N, T, D)  # time is the sequence axis
         y = self.ssm(seq)
         return y.reshape(B, N, T, D).permute(0, 2, 1, 3).to(tokens.dtype)
+
+    def step(self, token: torch.Tensor, state: list | None = None) -> tuple[torch.Tensor, list]:
+        """The next pair's tokens (B, N, D) -> (y_in of that pair (B, N, D), state)."""
+        B, N, D = token.shape
+        y, state = self.ssm.step(token.reshape(B * N, D), state)
+        return y.reshape(B, N, D).to(token.dtype), state
 
 
 class BiMamba(nn.Module):
@@ -85,6 +115,17 @@ class BiMamba(nn.Module):
         fwd = self.forward_ssm(seq)
         bwd = self.backward_ssm(seq.flip(1)).flip(1)
         return (0.5 * (fwd + bwd)).to(seq.dtype)
+
+
+class SpaceTimeBiMamba(BiMamba, TemporalModule):
+    """UltrasOM's temporal module: :class:`BiMamba` over all tokens of the window, time-major.
+    tokens (B, T', N, D) -> (B, T', N, D); not causal (the backward scan sees the future)."""
+
+    state_name = "bi_mamba"
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        B, T, N, D = tokens.shape
+        return super().forward(tokens.reshape(B, T * N, D)).view(B, T, N, D)
 
 
 def serialise(tokens: torch.Tensor, order: torch.Tensor) -> torch.Tensor:
