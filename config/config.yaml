@@ -21,9 +21,17 @@ simulate:
   image_size: [120, 160]           # H, W rendered (S rescaled from 480 x 640)
   landmarks_per_scan: 20
   speed_mm_per_frame: [0.4, 0.6]   # sweep speed along the skin (min, max)
-  tremor_deg: 1.5                  # hand tremor, 1-4 Hz, all six degrees of freedom
-  tremor_mm: 0.3
-  tremor_hz: [1.0, 4.0]
+  tremor_deg: 0.03                 # physiological tremor, all six DoF: ~50 um RMS at 8-12 Hz
+  tremor_mm: 0.1                   #   (peaks; sources in docs/simulator.md and simulate/config.py)
+  tremor_hz: [8.0, 12.0]           #   above the 10 Hz Nyquist rate of 20 frames/s: aliased
+  wobble_deg: 1.0                  # slow wobble of the hand below 1 Hz
+  wobble_mm: 0.5
+  wobble_hz: [0.1, 1.0]
+  lean_deg: [2.0, 4.0]             # drag tilt into the direction of travel (per sweep, from this range)
+  lean_lag_s: 0.3                  # the lean follows the signed velocity with this lag
+  bone_rise: [0.6, 0.9]            # along the arm: bones (and muscle) shallower towards the wrist, per 150 mm
+  tendon_echo: [0.6, 1.0]          #   and muscle brighter (tendons), log-amplitude per 100 mm
+  consistent_pennation: true       #   and muscle fibres tilted the same anatomical way in every arm
   reversals_per_100_frames: 1.0    # short back-and-forth segments
   events: {rapid_motion: 0.5, poor_contact: 0.5, gain: 0.5, slip: 0.5}   # expected per 100 frames
   tracker_noise_mm: 0.1            # 0: stored poses are the exact render poses

@@ -50,9 +50,38 @@ class SimConfig:
     image_size: tuple[int, int] = (120, 160)
     landmarks_per_scan: int = 20
     speed_mm_per_frame: tuple[float, float] = (0.4, 0.6)
-    tremor_deg: float = 1.5
-    tremor_mm: float = 0.3
-    tremor_hz: tuple[float, float] = (1.0, 4.0)
+    # Hand motion on top of the sweep (docs/simulator_notes.md, "Hand motion"; sources there):
+    # physiological tremor 8-12 Hz (Lakie et al. 2015, J Physiol 593:4411: peak 6-12 Hz) of about
+    # 50 um RMS (Riviere et al. 1997, eye surgeons holding an instrument still: 49 um RMS, 202 um
+    # range; MacLachlan et al. 2012, PMC3989364: 50-200 um RMS in the 8-12 Hz band). The amplitudes
+    # are peaks: the band-limited noise has an SD of half of them (0.1 mm -> 50 um RMS per axis).
+    tremor_deg: float = 0.03  # 50 um at a ~100 mm lever arm (wrist to probe face) is ~0.03 deg
+    tremor_mm: float = 0.1
+    tremor_hz: tuple[float, float] = (8.0, 12.0)  # above the 10 Hz Nyquist rate: aliased, as a real probe sees it
+    # Slow wobble of the hand: the low-frequency, non-tremulous motion that dominates a held
+    # instrument (Riviere et al. 1997: 98.9 % of voluntary power below 2 Hz); about a degree and
+    # half a millimetre below 1 Hz (simulator_notes.md; no published angular figure for freehand
+    # sweeps was found).
+    wobble_deg: float = 1.0
+    wobble_mm: float = 0.5
+    wobble_hz: tuple[float, float] = (0.1, 1.0)
+    # Drag tilt: the probe leans into the direction it is pushed (its handle leads, its face trails),
+    # by a few degrees that follow the signed sweep velocity through the hand's lag; per sweep the
+    # lean is drawn from this range (0 = no lean: today's hard_synthetic regime).
+    lean_deg: tuple[float, float] = (2.0, 4.0)
+    lean_lag_s: float = 0.3
+    # Anatomy that changes along the arm (simulator_notes.md, "direction of travel"), per subject
+    # from these ranges: the radius and ulna, and the muscle compartments above them, come up to
+    # the skin towards the wrist (depth -60..90 % per 150 mm: the bones lie ~20-25 mm deep under the
+    # muscle bellies mid-forearm, the distal radius is subcutaneous at the wrist), and
+    # the muscle bellies give way to hyperechoic tendons (echo +5..9 dB per 100 mm, i.e. a log-
+    # amplitude slope of 0.6-1.0 per 100 mm). Real forearms taper from ~26 cm circumference below the
+    # elbow to ~17 cm at the wrist; the phantom's own taper (phantom.py) stays as it was.
+    bone_rise: tuple[float, float] = (0.6, 0.9)
+    tendon_echo: tuple[float, float] = (0.6, 1.0)
+    # Pennate muscle fibres tilt 5-14 deg (tan 0.08-0.25) to the arm's axis with the same anatomical
+    # sense in every forearm (phantom.Anatomy.consistent_pennation); false: random senses (earlier).
+    consistent_pennation: bool = True
     reversals_per_100_frames: float = 1.0
     events: dict = field(
         default_factory=lambda: {"rapid_motion": 0.5, "poor_contact": 0.5, "gain": 0.5, "slip": 0.5}
@@ -68,7 +97,8 @@ class SimConfig:
         unknown = sorted(set(cfg) - known)
         if unknown:
             raise ValueError(f"simulate: unknown keys {unknown}")
-        tuples = {"image_size", "speed_mm_per_frame", "tremor_hz", "psf_fwhm_mm"}
+        tuples = {"image_size", "speed_mm_per_frame", "tremor_hz", "wobble_hz", "lean_deg", "bone_rise", "tendon_echo",
+                  "psf_fwhm_mm"}
         kwargs = {k: (tuple(v) if k in tuples else v) for k, v in cfg.items()}
         if "events" in kwargs:
             kwargs["events"] = {**cls().events, **dict(kwargs["events"])}
@@ -76,6 +106,10 @@ class SimConfig:
         lo, hi = out.speed_mm_per_frame
         if not 0 < lo <= hi:
             raise ValueError(f"simulate.speed_mm_per_frame: need 0 < min <= max, got {list(out.speed_mm_per_frame)}")
+        for name in ("tremor_hz", "wobble_hz", "lean_deg", "bone_rise", "tendon_echo"):
+            a, b = getattr(out, name)
+            if not 0 <= a <= b:
+                raise ValueError(f"simulate.{name}: need 0 <= min <= max, got {[a, b]}")
         return out
 
     def to_dict(self) -> dict:

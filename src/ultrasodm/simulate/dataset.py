@@ -101,7 +101,8 @@ def scan_sweep(phantom: Phantom, protocol: Protocol, cfg: SimConfig, subject_ind
 def _simulate_subject(root: str, cfg: SimConfig, k: int) -> tuple[str, list[str], int]:
     """Render and write one subject's scans and landmark file -> (subject, scan names, event frames)."""
     sub = subject_name(k)
-    phantom = make_phantom(cfg.seed, k, cfg.psf_fwhm_mm, cfg.dynamic_range_db)
+    phantom = make_phantom(cfg.seed, k, cfg.psf_fwhm_mm, cfg.dynamic_range_db, cfg.bone_rise, cfg.tendon_echo,
+                        cfg.consistent_pennation)
     landmarks, scans, n_events = {}, [], 0
     for protocol in protocols_for_subject(k, cfg.scans_per_subject):
         scan = simulate_scan(phantom, protocol, cfg, _scan_rng(cfg.seed, k, protocol))
@@ -194,4 +195,5 @@ def load_phantom(root_or_cfg, subject) -> Phantom:
         if subject_name(int(subject)) not in params["subjects"]:
             raise DataError(f"{Path(root_or_cfg) / SIM_PARAMS_FILE}: no subject {subject_name(int(subject))} "
                             f"(subjects: {', '.join(sorted(params['subjects']))})")
-    return make_phantom(cfg.seed, int(subject), cfg.psf_fwhm_mm, cfg.dynamic_range_db)
+    return make_phantom(cfg.seed, int(subject), cfg.psf_fwhm_mm, cfg.dynamic_range_db, cfg.bone_rise, cfg.tendon_echo,
+                        cfg.consistent_pennation)

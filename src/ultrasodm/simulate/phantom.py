@@ -25,7 +25,7 @@ structure label; the renderer integrates the attenuation along each beam.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -100,6 +100,14 @@ class Anatomy:
     vessels: tuple[Vessel, ...]
     echo: dict  # scattering amplitudes per tissue
     texture_seed: int
+    # Changes along the arm that tell the direction of travel (0 = none, the earlier phantom):
+    bone_rise: float = 0.0  # relative decrease of the bones' depth per 150 mm towards the wrist
+    tendon_echo: float = 0.0  # log-amplitude rise of the muscle's echo per 100 mm towards the wrist
+    # False: each layer's fibres tilt either way and flip across the oblique septum (the earlier
+    # phantom). True: they rise towards the skin distally in every layer and subject, as the
+    # pennate forearm flexors run (deep aponeurosis proximally -> superficial tendon distally), so the
+    # striations drift up or down the image with the direction of travel.
+    consistent_pennation: bool = False
 
 
 def _wave_coeffs(rng: np.random.Generator, n: int, wavelengths: tuple[float, float]) -> np.ndarray:
@@ -254,10 +262,16 @@ class ArmModel:
         distance for this rounded cross-section (a superellipse); exact for a circle."""
         return self._depth(u, v, *self.semi_axes(w))
 
+    def deep_scale(self, w):
+        """Factor on the depth of the bones and the muscle compartments below the skin: < 1 towards
+        the wrist (w < 0), where the radius and ulna come up to the skin; 1 without ``bone_rise``."""
+        return 1.0 + self.a.bone_rise * w / TAPER_REF_MM
+
     def _bone_centre(self, bone: Bone, w, a, b):
         uc = bone.u0 + bone.slope * w
         grow = 1.0 - bone.grow * w / TAPER_REF_MM
-        return uc, self._top(uc, a, b) - bone.depth, bone.ru * grow, bone.rv * grow
+        depth = bone.depth * self.deep_scale(w)
+        return uc, self._top(uc, a, b) - depth, bone.ru * grow, bone.rv * grow
 
     def _bone_sd(self, bone: Bone, u, v, w, a, b):
         """Signed distance (< 0 inside, radial approximation) and the unnormalised normal."""
@@ -331,17 +345,21 @@ class ArmModel:
         diffuse = torch.where(in_fat, e["fat"], diffuse)
         depth_in_muscle = d - fascia_depth
         wave = _wave(an.fascia_wave, u, w)
-        layer1 = an.fascia_depths[0] * (1.0 + 0.35 * wave)
-        layer2 = an.fascia_depths[1] * (1.0 - 0.25 * wave)
+        deep = self.deep_scale(w)  # the compartments thin with the bones' rise towards the wrist
+        layer1 = an.fascia_depths[0] * (1.0 + 0.35 * wave) * deep
+        layer2 = an.fascia_depths[1] * (1.0 - 0.25 * wave) * deep
         layer = (depth_in_muscle > layer1).to(torch.float32) + (depth_in_muscle > layer2).to(torch.float32)
         (u_obl, ang), _ = an.oblique
         side = ((u - u_obl) * np.cos(ang) + depth_in_muscle * np.sin(ang)) > 0
         pen = torch.tensor(an.pennation, dtype=torch.float32)[layer.long()]
-        pen = torch.where(side, pen, -pen)
+        if not an.consistent_pennation:
+            pen = torch.where(side, pen, -pen)
         # fibres along the arm, tilted by the pennation: texture over (u, depth + pennation * w)
         tex = _sample_texture(muscle_texture(an.texture_seed, round(blur_mm, 6)),
                               u + 7.3 * layer + 13.1 * side.to(torch.float32), depth_in_muscle + pen * w)
         striation = 0.4 + 1.4 * torch.sigmoid(3.0 * (tex - 0.5))
+        if an.tendon_echo:  # muscle bellies give way to (brighter, fibrillar) tendons towards the wrist
+            striation = striation * torch.exp(-an.tendon_echo * w / 100.0)
         diffuse = torch.where(in_muscle, e["muscle"] * striation, diffuse)
 
         # --- specular interfaces, parallel to the skin (normal ~ gradient of the ellipse)
@@ -446,10 +464,22 @@ def arm_to_q_matrix(side: int) -> np.ndarray:
     )
 
 
-def make_phantom(seed: int, subject_index: int, psf_fwhm_mm=(0.4, 0.8, 1.5), dynamic_range_db: float = 55.0) -> Phantom:
-    """The phantom of subject ``subject_index`` of a dataset simulated with ``seed`` (deterministic)."""
+def make_phantom(seed: int, subject_index: int, psf_fwhm_mm=(0.4, 0.8, 1.5), dynamic_range_db: float = 55.0,
+                 bone_rise=(0.0, 0.0), tendon_echo=(0.0, 0.0), consistent_pennation: bool = False) -> Phantom:
+    """The phantom of subject ``subject_index`` of a dataset simulated with ``seed`` (deterministic).
+
+    ``bone_rise`` / ``tendon_echo``: ranges of the per-subject changes along the arm (``Anatomy``);
+    drawn from their own random stream, so the rest of the subject is the same with or without them.
+    ``consistent_pennation``: keep the drawn pennation angles, with the anatomical sign (``Anatomy``)."""
     rng = np.random.default_rng([int(seed), int(subject_index), 0xA7])
     anatomy = make_anatomy(rng)
+    if max(bone_rise) > 0 or max(tendon_echo) > 0:
+        along = np.random.default_rng([int(seed), int(subject_index), 0xA12])
+        anatomy = replace(anatomy, bone_rise=float(along.uniform(*bone_rise)),
+                          tendon_echo=float(along.uniform(*tendon_echo)))
+    if consistent_pennation:
+        # fibre depth + pen * w constant: pen < 0 puts the fibres' superficial end towards the wrist
+        anatomy = replace(anatomy, consistent_pennation=True, pennation=tuple(-abs(p) for p in anatomy.pennation))
     from scipy.spatial.transform import Rotation
 
     world_from_q = np.eye(4)

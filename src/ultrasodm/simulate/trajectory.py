@@ -7,9 +7,19 @@ reverse.
 
 A sweep: the probe's contact point moves along the path on the skin at 0.4-0.6 mm per frame (slowly
 varying), with short reversals of direction; the probe faces into the arm (image y = inward skin
-normal) and turns with the path. Hand tremor (band-limited noise, 1-4 Hz, about +-1.5 deg and
-+-0.3 mm, all six degrees of freedom, about the centre of the transducer face) is composed on top.
+normal) and turns with the path. On top, about the centre of the transducer face (all in
+``SimConfig``, with the sources of the ranges):
+
+- the drag tilt: the probe leans into the direction it is pushed (handle ahead, face behind) by a
+  few degrees that follow the signed sweep velocity with the hand's lag and flip at reversals;
+- a slow wobble of the hand (band-limited noise below 1 Hz, about a degree and half a millimetre);
+- physiological tremor (8-12 Hz, ~50 um RMS), synthesised at 5x the frame rate and sampled at it,
+  so the part above the 10 Hz Nyquist rate aliases into the frames as it does in a real acquisition.
+
 Events (events.py) change the motion: rapid bursts (x3-5 speed, blurred frames) and lateral slips.
+With ``lean_deg: [0, 0]``, ``wobble_*: 0`` and the 1-4 Hz, 1.5 deg / 0.3 mm tremor of
+``config/ablations/hard_synthetic.yaml`` the sweeps are exactly those of the earlier simulator
+(the extra random draws are only made when a term is switched on).
 
 The probe keeps a fixed hand orientation: for Par the image's +x points towards the elbow, for Per
 the image's +z (elevation) does; mirrored anatomy of the left arm then mirrors the images.
@@ -83,8 +93,19 @@ def protocols_for_subject(subject_index: int, scans_per_subject: int) -> list[Pr
 
 
 # --------------------------------------------------------------------------- smooth noise
+OVERSAMPLE = 5  # band-limited noise above the Nyquist rate is synthesised at 5x the frame rate
+
+
 def band_noise(rng: np.random.Generator, n: int, dims: int, band_hz, fs: float = FRAME_RATE_HZ) -> np.ndarray:
-    """(n, dims) noise band-limited to ``band_hz`` (FFT mask), scaled to std 0.5 (peaks about +-1)."""
+    """(n, dims) noise band-limited to ``band_hz`` (FFT mask), scaled to std 0.5 (peaks about +-1).
+
+    A band reaching above fs / 2 (tremor at 8-12 Hz against 20 frames/s) is synthesised at
+    ``OVERSAMPLE`` x fs and then sampled at fs: the frames see its aliases, as a real probe does
+    (an FFT mask at fs would silently drop everything above 10 Hz)."""
+    if band_hz[1] > fs / 2:
+        fine = band_noise(rng, n * OVERSAMPLE, dims, band_hz, fs * OVERSAMPLE)[::OVERSAMPLE]
+        std = fine.std(axis=0, keepdims=True)
+        return 0.5 * fine / np.where(std > 0, std, 1.0)
     m = max(n, 32)  # enough frequency bins for short sequences
     white = rng.standard_normal((m, dims))
     spec = np.fft.rfft(white, axis=0)
@@ -150,6 +171,35 @@ def _partial(T: np.ndarray, fraction: float) -> np.ndarray:
     out[:3, :3] = Rotation.from_rotvec(fraction * Rotation.from_matrix(T[:3, :3]).as_rotvec()).as_matrix()
     out[:3, 3] = fraction * T[:3, 3]
     return out
+
+
+# --------------------------------------------------------------------------- drag tilt
+def lean_angle(velocity_w: np.ndarray, base_speed: float, lean_deg: float, lag_s: float,
+               fs: float = FRAME_RATE_HZ) -> np.ndarray:
+    """(N,) signed lean (deg) of the probe towards +w (the elbow) for the velocity ``velocity_w``
+    (mm/frame along +w, per step i-1 -> i): ``lean_deg`` at the nominal speed, saturating at it for
+    faster motion (a rapid burst does not tip the probe over), through a first-order lag of
+    ``lag_s`` (the hand turns the probe after it starts pushing: the lean flips over a few frames
+    at a reversal, so it is seen in a window, not jumped to)."""
+    target = lean_deg * np.clip(np.asarray(velocity_w, dtype=np.float64) / base_speed, -1.0, 1.0)
+    a = float(np.exp(-1.0 / (max(lag_s, 1e-9) * fs)))
+    out = np.empty_like(target)
+    state = 0.0  # the probe starts upright, at rest
+    for i, t in enumerate(target):
+        state = a * state + (1.0 - a) * t
+        out[i] = state
+    return out
+
+
+def drag_tilt(velocity_w: np.ndarray, base_speed: float, lean_deg: float, lag_s: float, plane: str) -> np.ndarray:
+    """(N, 3) rotation vectors (image frame, rad) of the lean into the direction of travel, about
+    the face centre. The image axis along +w is e_z (Per) or e_x (Par); tilting about
+    k = e_w x e_y by the signed lean turns the depth axis e_y away from the travel direction, so the
+    handle (at -e_y) leads: e_y' = cos(l) e_y - sin(l) e_w. Per: k = -e_x (an out-of-plane tilt);
+    Par: k = +e_z (an in-plane rotation)."""
+    lean = np.deg2rad(lean_angle(velocity_w, base_speed, lean_deg, lag_s))
+    axis = np.array([-1.0, 0.0, 0.0]) if plane == "Per" else np.array([0.0, 0.0, 1.0])
+    return lean[:, None] * axis[None, :]
 
 
 # --------------------------------------------------------------------------- a whole sweep
@@ -233,6 +283,13 @@ def simulate_sweep(phantom: Phantom, protocol: Protocol, n_frames: int, cfg: Sim
     tremor = band_noise(rng, n_frames, 6, cfg.tremor_hz)
     rot = np.deg2rad(cfg.tremor_deg) * tremor[:, :3]
     shift = cfg.tremor_mm * tremor[:, 3:]
+    if cfg.wobble_deg > 0 or cfg.wobble_mm > 0:  # no draw when off: the earlier sweeps stay exact
+        wobble = band_noise(rng, n_frames, 6, cfg.wobble_hz)
+        rot = rot + np.deg2rad(cfg.wobble_deg) * wobble[:, :3]
+        shift = shift + cfg.wobble_mm * wobble[:, 3:]
+    if cfg.lean_deg[1] > 0:
+        rot = rot + drag_tilt(speed * direction, base, float(rng.uniform(*cfg.lean_deg)), cfg.lean_lag_s,
+                              protocol.plane)
     poses_q = nominal @ _about_point(rot, shift, np.asarray(face_centre, dtype=np.float64))
     poses = phantom.world_from_q[None] @ poses_q
 
