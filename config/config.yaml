@@ -53,6 +53,15 @@ flow:
   dis_preset: medium               # ultrafast | fast | medium (ultrafast/fast fail at <= 160 px)
   dis_finest_scale: 0              # full-resolution DIS: sub-pixel motion at 64 x 80 (~2.6 ms/pair)
 
+learnability:                      # no network: label audit, ceilings, linear probe, decorrelation (rules/learnability.smk)
+  fit_split: train
+  eval_split: val
+  context: 2                       # +-2 pairs averaged into the window features (a 5-pair window; networks see 6)
+  ridge_alpha: 0.01
+  smooth_frames: 9
+  pass_ratio: 0.5                  # probe FD <= 0.5 x no-motion FD, Par and Per separately
+  decorrelation: {max_lag: 8, bin_mm: 0.25, max_mm: 3.0}
+
 contrastive:                       # frame encoder f_phi, triplet loss (paper Eq. triplet)
   embedding_dim: 32
   width: 16

@@ -50,14 +50,46 @@ properties:
         maxItems: 2
         default: [0.4, 0.6]
         description: range of the sweeps' speed along the skin, mm per frame (min, max)
-      tremor_deg: {type: number, minimum: 0, default: 1.5, description: hand tremor amplitude of the rotations}
-      tremor_mm: {type: number, minimum: 0, default: 0.3, description: hand tremor amplitude of the translations}
+      tremor_deg: {type: number, minimum: 0, default: 0.03, description: physiological tremor peak amplitude of the rotations (deg)}
+      tremor_mm: {type: number, minimum: 0, default: 0.1, description: physiological tremor peak amplitude of the translations (mm; SD is half)}
       tremor_hz:
+        type: array
+        items: {type: number, exclusiveMinimum: 0, maximum: 50}
+        minItems: 2
+        maxItems: 2
+        default: [8.0, 12.0]
+        description: tremor band (Hz); above 10 Hz (half the frame rate) it is synthesised finer and aliased
+      wobble_deg: {type: number, minimum: 0, default: 1.0, description: slow hand wobble peak amplitude of the rotations (deg)}
+      wobble_mm: {type: number, minimum: 0, default: 0.5, description: slow hand wobble peak amplitude of the translations (mm)}
+      wobble_hz:
         type: array
         items: {type: number, exclusiveMinimum: 0, maximum: 10}
         minItems: 2
         maxItems: 2
-        default: [1.0, 4.0]
+        default: [0.1, 1.0]
+      lean_deg:
+        type: array
+        items: {type: number, minimum: 0, maximum: 20}
+        minItems: 2
+        maxItems: 2
+        default: [2.0, 4.0]
+        description: range of the per-sweep drag tilt into the direction of travel (deg); [0, 0] = none
+      lean_lag_s: {type: number, exclusiveMinimum: 0, default: 0.3, description: lag of the lean behind the signed sweep velocity (s)}
+      bone_rise:
+        type: array
+        items: {type: number, minimum: 0, maximum: 1.5}
+        minItems: 2
+        maxItems: 2
+        default: [0.6, 0.9]
+        description: per-subject relative decrease of the bones' and compartments' depth per 150 mm towards the wrist
+      tendon_echo:
+        type: array
+        items: {type: number, minimum: 0, maximum: 3}
+        minItems: 2
+        maxItems: 2
+        default: [0.6, 1.0]
+        description: per-subject log-amplitude rise of the muscle echo per 100 mm towards the wrist (muscle to tendon)
+      consistent_pennation: {type: boolean, default: true, description: muscle fibres tilt the same anatomical way in every arm (false = random senses)}
       reversals_per_100_frames: {type: number, minimum: 0, default: 1.0}
       events:
         type: object
@@ -111,6 +143,27 @@ properties:
         minimum: 0
         default: 0
         description: DIS pyramid level to stop at (0 = full resolution; null = the preset's own, 1)
+
+  learnability:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: the learnability stage (rule assess_learnability; ultrasodm.learnability)
+    properties:
+      fit_split: {type: string, enum: [train, val, test], default: train, description: split the linear probe is fit on}
+      eval_split: {type: string, enum: [train, val, test], default: val, description: split the ceilings, probe and criterion are measured on}
+      context: {type: integer, minimum: 0, default: 2, description: pairs on each side averaged into the probe's window features}
+      ridge_alpha: {type: number, exclusiveMinimum: 0, default: 0.01, description: ridge penalty per sample on standardised features}
+      smooth_frames: {type: integer, minimum: 1, default: 9, description: moving-average width of the smoothed ground-truth ceiling}
+      pass_ratio: {type: number, exclusiveMinimum: 0, default: 0.5, description: criterion, probe FD <= pass_ratio x no-motion FD per plane}
+      decorrelation:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          max_lag: {type: integer, minimum: 1, default: 8, description: frame lags of the decorrelation pairs}
+          bin_mm: {type: number, exclusiveMinimum: 0, default: 0.25}
+          max_mm: {type: number, exclusiveMinimum: 0, default: 3.0}
 
   contrastive:
     type: object

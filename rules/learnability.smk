@@ -1,0 +1,50 @@
+# Rules of the 'learnability' stage (see docs/design.md): before any network is trained, can the
+# poses be read from these frames at all? Label audit, ceilings through the project's metrics, a
+# closed-form linear probe on flow and similarity features, the speckle decorrelation curve, and the
+# pass criterion (probe FD <= 0.5 x no-motion FD on the val split, Par and Per separately).
+# No network, ~10 s on one core. The logic is in ultrasodm.learnability.
+LEARN = config["learnability"]
+
+
+rule assess_learnability:
+    input:
+        fit_cache=f"results/cache/{LEARN['fit_split']}.h5",
+        fit_flow=f"results/flow/{LEARN['fit_split']}.h5",
+        eval_cache=f"results/cache/{LEARN['eval_split']}.h5",
+        eval_flow=f"results/flow/{LEARN['eval_split']}.h5",
+    output:
+        csv=report(
+            "reports/tables/learnability.csv",
+            caption="../workflow/report/learnability_table.rst",
+            category="Data",
+            subcategory="Learnability",
+            labels={"table": "learnability", "format": "CSV"},
+        ),
+        md=report(
+            "reports/tables/learnability.md",
+            caption="../workflow/report/learnability_table.rst",
+            category="Data",
+            subcategory="Learnability",
+            labels={"table": "learnability", "format": "Markdown"},
+        ),
+        png=report(
+            "reports/figures/learnability.png",
+            caption="../workflow/report/learnability.rst",
+            category="Data",
+            subcategory="Learnability",
+            labels={"figure": "learnability"},
+        ),
+    log:
+        "logs/learnability/assess_learnability.log",
+    params:
+        learnability=LEARN,
+    conda:
+        ENV
+    threads: 1
+    benchmark:
+        "benchmarks/learnability/assess_learnability.tsv"
+    script:
+        "../workflow/scripts/assess_learnability.py"
+
+
+register_final(*rules.assess_learnability.output)
