@@ -22,7 +22,7 @@ simulate:
   landmarks_per_scan: 20
   speed_mm_per_frame: [0.4, 0.6]   # sweep speed along the skin (min, max)
   tremor_deg: 0.03                 # physiological tremor, all six DoF: ~50 um RMS at 8-12 Hz
-  tremor_mm: 0.1                   #   (peaks; sources in docs/simulator.md and simulate/config.py)
+  tremor_mm: 0.06                  #   (peaks; sources in docs/simulator.md and simulate/config.py)
   tremor_hz: [8.0, 12.0]           #   above the 10 Hz Nyquist rate of 20 frames/s: aliased
   wobble_deg: 1.0                  # slow wobble of the hand below 1 Hz
   wobble_mm: 0.5

@@ -123,7 +123,9 @@ def test_protocol_assignment_covers_every_factor():
 
 # --------------------------------------------------------------------------- trajectories
 def test_sweep_speed_within_range_and_probe_on_skin():
-    cfg = SimConfig.from_dict({"tremor_deg": 0.0, "tremor_mm": 0.0, "reversals_per_100_frames": 0.0,
+    # the nominal sweep: no hand motion on top (tremor, wobble, lean), no reversals or events
+    cfg = SimConfig.from_dict({"tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0,
+                               "lean_deg": [0.0, 0.0], "reversals_per_100_frames": 0.0,
                                "events": {"rapid_motion": 0, "poor_contact": 0, "gain": 0, "slip": 0}})
     phantom = make_phantom(3, 0)
     geo = fan_geometry(SIZE, scaled_S(SIZE))
@@ -152,7 +154,7 @@ def test_tremor_and_reversals_keep_the_mean_speed():
     assert np.all((sweep.path_speed[steady] >= 0.4) & (sweep.path_speed[steady] <= 0.6))
     face = (sweep.poses @ np.r_[geo.face_centre, 1.0])[:, :3]
     step = np.linalg.norm(np.diff(face, axis=0), axis=1)
-    assert np.std(step) > 0.02  # tremor makes the frame-to-frame motion irregular
+    assert np.std(step) > 0.02  # hand motion and reversals make the frame-to-frame motion irregular
     assert 0.3 < np.median(step) < 0.8
 
 

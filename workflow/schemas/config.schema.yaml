@@ -51,7 +51,7 @@ properties:
         default: [0.4, 0.6]
         description: range of the sweeps' speed along the skin, mm per frame (min, max)
       tremor_deg: {type: number, minimum: 0, default: 0.03, description: physiological tremor peak amplitude of the rotations (deg)}
-      tremor_mm: {type: number, minimum: 0, default: 0.1, description: physiological tremor peak amplitude of the translations (mm; SD is half)}
+      tremor_mm: {type: number, minimum: 0, default: 0.06, description: physiological tremor peak amplitude of the translations (mm; SD is half)}
       tremor_hz:
         type: array
         items: {type: number, exclusiveMinimum: 0, maximum: 50}

@@ -52,11 +52,12 @@ class SimConfig:
     speed_mm_per_frame: tuple[float, float] = (0.4, 0.6)
     # Hand motion on top of the sweep (docs/simulator_notes.md, "Hand motion"; sources there):
     # physiological tremor 8-12 Hz (Lakie et al. 2015, J Physiol 593:4411: peak 6-12 Hz) of about
-    # 50 um RMS (Riviere et al. 1997, eye surgeons holding an instrument still: 49 um RMS, 202 um
-    # range; MacLachlan et al. 2012, PMC3989364: 50-200 um RMS in the 8-12 Hz band). The amplitudes
-    # are peaks: the band-limited noise has an SD of half of them (0.1 mm -> 50 um RMS per axis).
+    # 50 um RMS (Riviere et al. 1997, eye surgeons holding an instrument still: 49 um RMS of the 3-D
+    # error, 202 um range; MacLachlan et al. 2012, PMC3989364: 50-200 um RMS, 8-12 Hz). The amplitudes
+    # are peaks: the band-limited noise has an SD of half of them (0.06 mm -> 30 um per axis, 52 um
+    # RMS in 3-D).
     tremor_deg: float = 0.03  # 50 um at a ~100 mm lever arm (wrist to probe face) is ~0.03 deg
-    tremor_mm: float = 0.1
+    tremor_mm: float = 0.06
     tremor_hz: tuple[float, float] = (8.0, 12.0)  # above the 10 Hz Nyquist rate: aliased, as a real probe sees it
     # Slow wobble of the hand: the low-frequency, non-tremulous motion that dominates a held
     # instrument (Riviere et al. 1997: 98.9 % of voluntary power below 2 Hz); about a degree and
