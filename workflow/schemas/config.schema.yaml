@@ -254,6 +254,8 @@ properties:
           mse: {type: number, minimum: 0, default: 1.0}
           ranking: {type: number, minimum: 0, default: 0.0, description: DC2-Net margin ranking term (features of the pairs)}
           ranking_margin: {type: number, minimum: 0, default: 0.2}
+          endpoint: {type: number, minimum: 0, default: 0.0, description: "point error of the window's chained last frame (mm^2)"}
+          std: {type: number, minimum: 0, default: 0.0, description: squared parameter errors over the training-set SD (unitless)}
       architecture:
         type: object
         additionalProperties: false
@@ -359,6 +361,8 @@ properties:
             mse: {type: number, minimum: 0}
             ranking: {type: number, minimum: 0}
             ranking_margin: {type: number, minimum: 0}
+            endpoint: {type: number, minimum: 0}
+            std: {type: number, minimum: 0}
         architecture:
           type: object
           description: overrides of training.architecture (same keys, nested; unknown keys stop the run when the DAG is built)

@@ -1,5 +1,5 @@
 """The multi-component loss  L_total = l1 L_point + l2 L_velocity + l3 L_corr + l4 L_MSE
-(+ l5 L_rank for DC2-Net), each term comparing like with like.
+(+ l5 L_rank for DC2-Net, + l6 L_endpoint + l7 L_std), each term comparing like with like.
 
 Notation: a window of T frames has T' = T - 1 local transforms T_{t-1<-t}; p_t (6,) their
 parameters (a1, a2, a3 in rad, ZYX; tx, ty, tz in mm); ^ marks predictions.
@@ -25,6 +25,14 @@ parameters (a1, a2, a3 in rad, ZYX; tx, ty, tz in mm); ^ marks predictions.
       L_rank = mean max(0, margin - s_ijk (||h_i - h_k|| - ||h_i - h_j||)),
       s_ijk = sign(||q_i - q_k|| - ||q_i - q_j||),  q = standardised true parameters.
 
+- L_endpoint (mm^2): L_point at the window's last frame only, || ^T_{0<-T-1} P_n - T_{0<-T-1} P_n ||^2
+  averaged over the points: the drift the window accumulates, which frame-to-frame jitter (that
+  averages out along a window) does not dominate.
+- L_std (unitless): parameters against parameters standardised by the training-set SD sigma_k,
+      L_std = 1/(T' 6) sum_t sum_k ((^p_tk - p_tk) / sigma_k)^2 ,
+  so each degree of freedom counts by how much it varies, not by its unit (mm or lever-armed rad):
+  a small but systematic motion (the sweep's elevational component) weighs as much as a large one.
+
 With ``weights`` (B, T') per-pair loss weights (uncertainty-weighted training), L_point and L_MSE
 become weighted means over pairs; L_velocity, L_corr and L_rank are not per-pair terms and stay plain.
 """
@@ -40,7 +48,7 @@ import torch.nn.functional as F
 
 from ultrasodm.core.geometry import chain_local, image_points, params_to_matrix_torch
 
-TERMS = ("point", "velocity", "corr", "mse", "ranking")
+TERMS = ("point", "velocity", "corr", "mse", "ranking", "endpoint", "std")
 
 
 def loss_points_mm(S: np.ndarray, image_size: Sequence[int]) -> np.ndarray:
@@ -68,6 +76,20 @@ def point_loss(pred_local: torch.Tensor, true_local: torch.Tensor, points: torch
     true_chain = chain_local(true_local)[:, 1:]
     diff = (pred_chain - true_chain) @ points  # (B, T', 4, P); the homogeneous row is 0
     per_pair = (diff[:, :, :3, :] ** 2).sum(dim=2).mean(dim=-1)  # (B, T') mean over points
+    return _weighted_mean(per_pair, weights)
+
+
+def endpoint_loss(pred_local: torch.Tensor, true_local: torch.Tensor, points: torch.Tensor):
+    """L_endpoint (mm^2): point error of the window's chained last frame. pred/true local (B, T', 4, 4)."""
+    pred_end = chain_local(pred_local)[:, -1]  # (B, 4, 4): T_{0<-T-1}
+    true_end = chain_local(true_local)[:, -1]
+    diff = (pred_end - true_end) @ points  # (B, 4, P)
+    return (diff[:, :3, :] ** 2).sum(dim=1).mean()
+
+
+def std_loss(pred: torch.Tensor, true: torch.Tensor, scale: torch.Tensor, weights=None):
+    """L_std (unitless): squared parameter errors over the training-set SD per parameter. (B, T', 6)"""
+    per_pair = (((pred - true) / scale) ** 2).mean(dim=-1)  # (B, T')
     return _weighted_mean(per_pair, weights)
 
 
@@ -157,6 +179,12 @@ class PoseLoss(torch.nn.Module):
             "corr": correlation_loss(pred, true, scale),
             "mse": mse_loss(pred, true, self.lever_arm, weights),
         }
+        # the optional terms are computed only when weighted, so configs without them are unchanged
+        if self.weights["endpoint"] > 0:
+            terms["endpoint"] = endpoint_loss(params_to_matrix_torch(pred), batch["local"].float(), self.points)
+        if self.weights["std"] > 0:
+            terms["std"] = std_loss(pred, true, scale if scale is not None else torch.ones(6, device=pred.device),
+                                    weights)
         if self.weights["ranking"] > 0 and "features" in output:
             s = scale if scale is not None else torch.ones(6, device=pred.device)
             terms["ranking"] = ranking_loss(output["features"].float(), true, s, self.margin)
