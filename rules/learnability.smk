@@ -36,13 +36,13 @@ rule assess_learnability:
         ),
     log:
         "logs/learnability/assess_learnability.log",
-    params:
-        learnability=LEARN,
+    benchmark:
+        "benchmarks/learnability/assess_learnability.tsv"
     conda:
         ENV
     threads: 1
-    benchmark:
-        "benchmarks/learnability/assess_learnability.tsv"
+    params:
+        learnability=LEARN,
     script:
         "../workflow/scripts/assess_learnability.py"
 

@@ -43,7 +43,10 @@ def test_std_loss_standardises_each_parameter():
 
 def test_terms_join_the_total_only_when_weighted():
     rng = np.random.default_rng(0)
-    true, pred = _batch(rng.normal(0, 0.1, (2, 3, 6))), {"params": torch.as_tensor(rng.normal(0, 0.1, (2, 3, 6)), dtype=torch.float32)}
+    true, pred = (
+        _batch(rng.normal(0, 0.1, (2, 3, 6))),
+        {"params": torch.as_tensor(rng.normal(0, 0.1, (2, 3, 6)), dtype=torch.float32)},
+    )
     scale = torch.full((6,), 0.1)
     base = PoseLoss({"point": 1, "velocity": 1, "corr": 1, "mse": 1}, POINTS.numpy(), 50.0)
     more = PoseLoss({"point": 1, "velocity": 1, "corr": 1, "mse": 1, "endpoint": 2.0, "std": 0.5}, POINTS.numpy(), 50.0)

@@ -47,8 +47,9 @@ def _warp_back(frame: np.ndarray, flow: np.ndarray) -> np.ndarray:
     """Frame k+1 sampled at x + flow(x): aligned with frame k where the flow is right."""
     h, w = frame.shape
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    return cv2.remap(frame.astype(np.float32), gx + flow[0], gy + flow[1], cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
+    return cv2.remap(
+        frame.astype(np.float32), gx + flow[0], gy + flow[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
 
 
 def pair_features(f0: np.ndarray, f1: np.ndarray, flow: np.ndarray) -> np.ndarray:
@@ -110,5 +111,4 @@ def probe_features(base: np.ndarray, context: int) -> np.ndarray:
 
 
 def feature_names() -> list[str]:
-    return (list(BASE_NAMES) + [f"win_{n}" for n in BASE_NAMES]
-            + [f"decorr_x_win_{BASE_NAMES[i]}" for i in SIGNED])
+    return list(BASE_NAMES) + [f"win_{n}" for n in BASE_NAMES] + [f"decorr_x_win_{BASE_NAMES[i]}" for i in SIGNED]

@@ -16,8 +16,10 @@ def _md(frame: pd.DataFrame, digits: int = 3) -> str:
     cols = [str(frame.index.name or "")] + [str(c) for c in frame.columns]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for idx, row in frame.iterrows():
-        cells = [str(idx)] + [("" if pd.isna(v) else f"{v:.{digits}f}") if isinstance(v, (float, np.floating)) else str(v)
-                              for v in row.tolist()]
+        cells = [str(idx)] + [
+            ("" if pd.isna(v) else f"{v:.{digits}f}") if isinstance(v, (float, np.floating)) else str(v)
+            for v in row.tolist()
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -27,12 +29,16 @@ def table_markdown(table: pd.DataFrame, cfg: Mapping) -> str:
     crit = table[table.section == "criterion"]
     ratio = crit[crit.metric == "FD_ratio"].set_index("group")["value"]
     passed = crit[crit.metric == "pass"].set_index("group")["value"]
-    out.append(f"Criterion: on the {cfg['eval_split']} split the linear probe's final drift (FD) is at most "
-               f"{cfg['pass_ratio']} x the no-motion FD, for Par and for Per scans separately.")
+    out.append(
+        f"Criterion: on the {cfg['eval_split']} split the linear probe's final drift (FD) is at most "
+        f"{cfg['pass_ratio']} x the no-motion FD, for Par and for Per scans separately."
+    )
     out.append("")
     for group in ratio.index:
-        out.append(f"- {group}: probe FD / no-motion FD = {ratio[group]:.3f} -> "
-                   f"{'PASS' if passed.get(group, 0) >= 0.5 else 'FAIL'}")
+        out.append(
+            f"- {group}: probe FD / no-motion FD = {ratio[group]:.3f} -> "
+            f"{'PASS' if passed.get(group, 0) >= 0.5 else 'FAIL'}"
+        )
     out += ["", f"## Ceilings on the {cfg['eval_split']} split (FD, DE in mm; GPE score: 1 perfect, 0 no motion)", ""]
     c = table[table.section == "ceilings"]
     for metric in ("FD", "DE", "GPE_score"):

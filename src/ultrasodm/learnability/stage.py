@@ -37,11 +37,11 @@ import pandas as pd
 
 from ultrasodm.core import geometry
 from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import atomic_path
+from ultrasodm.data.preprocess import open_cache
 from ultrasodm.learnability.features import feature_names, ncc, probe_features, scan_base_features, window_mean
 from ultrasodm.learnability.probe import fit_ridge, r2_score
 from ultrasodm.metrics import trajectory_metrics, tusrec_metrics
-from ultrasodm.data.preprocess import open_cache
-from ultrasodm.core.utils import atomic_path
 
 DOFS = ("a1", "a2", "a3", "tx", "ty", "tz")
 IN_PLANE = (0, 3, 4)  # a1 (rotation about the elevational axis z), tx, ty
@@ -49,8 +49,15 @@ DOF_UNITS = ("deg", "deg", "deg", "mm", "mm", "mm")
 PLANES = ("Par", "Per")
 CEILINGS = ("no_motion", "linear", "scan_mean", "in_plane_perfect", "smoothed_gt", "probe")
 COLUMNS = ("section", "group", "dof", "metric", "value", "unit")
-DEFAULTS = {"fit_split": "train", "eval_split": "val", "context": 2, "ridge_alpha": 1.0e-2, "smooth_frames": 9,
-            "pass_ratio": 0.5, "decorrelation": {"max_lag": 8, "bin_mm": 0.25, "max_mm": 3.0}}
+DEFAULTS = {
+    "fit_split": "train",
+    "eval_split": "val",
+    "context": 2,
+    "ridge_alpha": 1.0e-2,
+    "smooth_frames": 9,
+    "pass_ratio": 0.5,
+    "decorrelation": {"max_lag": 8, "bin_mm": 0.25, "max_mm": 3.0},
+}
 
 
 def protocol_parts(scan: str) -> tuple[str, str]:
@@ -85,8 +92,10 @@ def load_scans(cache_path, flow_path) -> tuple[list[dict], dict]:
                 item = cache.read(key, ["frames", "global", "local_params"])
                 flow = flow_file["scans"][key]["flow"][()].astype(np.float32)
                 if flow.shape != (item["n_frames"] - 1, 2, *cache.image_size):
-                    raise DataError(f"{flow_path}: scan '{key}' flow is {list(flow.shape)}, expected "
-                                    f"[{item['n_frames'] - 1}, 2, {cache.image_size[0]}, {cache.image_size[1]}]")
+                    raise DataError(
+                        f"{flow_path}: scan '{key}' flow is {list(flow.shape)}, expected "
+                        f"[{item['n_frames'] - 1}, 2, {cache.image_size[0]}, {cache.image_size[1]}]"
+                    )
                 plane, direction = protocol_parts(item["scan"])
                 scans.append({**item, "plane": plane, "direction": direction, "flow": flow})
     if not scans:
@@ -112,11 +121,41 @@ def label_audit(scans: Sequence[Mapping]) -> list[dict]:
         within = np.stack([p.std(axis=0) for p in params])
         for d, (dof, unit) in enumerate(zip(DOFS, DOF_UNITS)):
             rows += [
-                {"section": "audit", "group": group, "dof": dof, "metric": "global_mean", "value": pooled[:, d].mean(), "unit": f"{unit}/frame"},
-                {"section": "audit", "group": group, "dof": dof, "metric": "mean_abs_scan_mean", "value": np.abs(scan_means[:, d]).mean(), "unit": f"{unit}/frame"},
-                {"section": "audit", "group": group, "dof": dof, "metric": "within_scan_sd", "value": within[:, d].mean(), "unit": f"{unit}/frame"},
+                {
+                    "section": "audit",
+                    "group": group,
+                    "dof": dof,
+                    "metric": "global_mean",
+                    "value": pooled[:, d].mean(),
+                    "unit": f"{unit}/frame",
+                },
+                {
+                    "section": "audit",
+                    "group": group,
+                    "dof": dof,
+                    "metric": "mean_abs_scan_mean",
+                    "value": np.abs(scan_means[:, d]).mean(),
+                    "unit": f"{unit}/frame",
+                },
+                {
+                    "section": "audit",
+                    "group": group,
+                    "dof": dof,
+                    "metric": "within_scan_sd",
+                    "value": within[:, d].mean(),
+                    "unit": f"{unit}/frame",
+                },
             ]
-        rows.append({"section": "audit", "group": group, "dof": "", "metric": "n_scans", "value": float(len(members)), "unit": ""})
+        rows.append(
+            {
+                "section": "audit",
+                "group": group,
+                "dof": "",
+                "metric": "n_scans",
+                "value": float(len(members)),
+                "unit": "",
+            }
+        )
     return rows
 
 
@@ -172,27 +211,68 @@ def probe_and_ceilings(train: Sequence[Mapping], evals: Sequence[Mapping], geo: 
             ms = [m for plane, c, m in per_scan if c == name and (group == "all" or plane == group)]
             for metric, unit in (("FD", "mm"), ("DE", "mm"), ("GPE_score", "")):
                 value = float(np.mean([m[metric] for m in ms]))
-                rows.append({"section": "ceilings", "group": group, "dof": name, "metric": metric, "value": value, "unit": unit})
+                rows.append(
+                    {"section": "ceilings", "group": group, "dof": name, "metric": metric, "value": value, "unit": unit}
+                )
                 if metric == "FD":
                     fd[(group, name)] = value
     pred, y, plane = np.concatenate(preds), np.concatenate(ys), np.concatenate(planes)
     for group in groups:
         sel = np.ones(len(y), bool) if group == "all" else plane == group
         for dof, r2 in zip(DOFS, r2_score(y[sel], pred[sel])):
-            rows.append({"section": "probe", "group": group, "dof": dof, "metric": "R2", "value": float(r2), "unit": ""})
-    rows.append({"section": "probe", "group": "all", "dof": "", "metric": "n_features", "value": float(X_train.shape[1]), "unit": ""})
-    rows.append({"section": "probe", "group": "all", "dof": "", "metric": "n_train_pairs", "value": float(len(X_train)), "unit": ""})
+            rows.append(
+                {"section": "probe", "group": group, "dof": dof, "metric": "R2", "value": float(r2), "unit": ""}
+            )
+    rows.append(
+        {
+            "section": "probe",
+            "group": "all",
+            "dof": "",
+            "metric": "n_features",
+            "value": float(X_train.shape[1]),
+            "unit": "",
+        }
+    )
+    rows.append(
+        {
+            "section": "probe",
+            "group": "all",
+            "dof": "",
+            "metric": "n_train_pairs",
+            "value": float(len(X_train)),
+            "unit": "",
+        }
+    )
     for group in groups[1:]:
         ratio = fd[(group, "probe")] / fd[(group, "no_motion")]
-        rows.append({"section": "criterion", "group": group, "dof": "probe/no_motion", "metric": "FD_ratio", "value": ratio, "unit": ""})
-        rows.append({"section": "criterion", "group": group, "dof": "probe/no_motion", "metric": "pass",
-                     "value": float(ratio <= cfg["pass_ratio"]), "unit": f"FD_ratio <= {cfg['pass_ratio']}"})
+        rows.append(
+            {
+                "section": "criterion",
+                "group": group,
+                "dof": "probe/no_motion",
+                "metric": "FD_ratio",
+                "value": ratio,
+                "unit": "",
+            }
+        )
+        rows.append(
+            {
+                "section": "criterion",
+                "group": group,
+                "dof": "probe/no_motion",
+                "metric": "pass",
+                "value": float(ratio <= cfg["pass_ratio"]),
+                "unit": f"FD_ratio <= {cfg['pass_ratio']}",
+            }
+        )
     assert len(feature_names()) == X_train.shape[1]
     return rows
 
 
 # --------------------------------------------------------------------------- 4. decorrelation
-def decorrelation_curve(scans: Sequence[Mapping], geo: Mapping, max_lag: int, bin_mm: float, max_mm: float) -> list[dict]:
+def decorrelation_curve(
+    scans: Sequence[Mapping], geo: Mapping, max_lag: int, bin_mm: float, max_mm: float
+) -> list[dict]:
     """1 - NCC (inside the fan, at model resolution) between frames i and i + lag against the
     elevational displacement |z| of the image centre between them (mm, from the labels), binned,
     per plane. Works on any data with labels, real or simulated."""
@@ -215,8 +295,16 @@ def decorrelation_curve(scans: Sequence[Mapping], geo: Mapping, max_lag: int, bi
         for b in range(len(edges) - 1):
             sel = idx == b
             if sel.any():
-                rows.append({"section": "decorrelation", "group": plane, "dof": f"{0.5 * (edges[b] + edges[b + 1]):.3f}",
-                             "metric": "one_minus_ncc", "value": float(dec[sel].mean()), "unit": f"n={int(sel.sum())}"})
+                rows.append(
+                    {
+                        "section": "decorrelation",
+                        "group": plane,
+                        "dof": f"{0.5 * (edges[b] + edges[b + 1]):.3f}",
+                        "metric": "one_minus_ncc",
+                        "value": float(dec[sel].mean()),
+                        "unit": f"n={int(sel.sum())}",
+                    }
+                )
     return rows
 
 
@@ -237,8 +325,9 @@ def learnability_rows(fit_cache, fit_flow, eval_cache, eval_flow, cfg: Mapping |
     return rows
 
 
-def run_learnability(fit_cache, fit_flow, eval_cache, eval_flow, csv_path, md_path, png_path,
-                     cfg: Mapping | None = None) -> pd.DataFrame:
+def run_learnability(
+    fit_cache, fit_flow, eval_cache, eval_flow, csv_path, md_path, png_path, cfg: Mapping | None = None
+) -> pd.DataFrame:
     """Workflow entry point: the table (CSV + Markdown) and the figure; returns the table."""
     from ultrasodm.learnability.figure import plot_learnability, table_markdown
 

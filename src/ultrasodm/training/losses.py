@@ -183,8 +183,9 @@ class PoseLoss(torch.nn.Module):
         if self.weights["endpoint"] > 0:
             terms["endpoint"] = endpoint_loss(params_to_matrix_torch(pred), batch["local"].float(), self.points)
         if self.weights["std"] > 0:
-            terms["std"] = std_loss(pred, true, scale if scale is not None else torch.ones(6, device=pred.device),
-                                    weights)
+            terms["std"] = std_loss(
+                pred, true, scale if scale is not None else torch.ones(6, device=pred.device), weights
+            )
         if self.weights["ranking"] > 0 and "features" in output:
             s = scale if scale is not None else torch.ones(6, device=pred.device)
             terms["ranking"] = ranking_loss(output["features"].float(), true, s, self.margin)

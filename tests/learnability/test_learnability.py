@@ -1,0 +1,179 @@
+"""The learnability stage on tiny hand-made data: the audit's numbers, the ridge probe, the
+pass criterion (it passes where the motion is visible in the frames and fails where it is not),
+the decorrelation curve, and one-line errors naming the file."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.ndimage import gaussian_filter
+
+from ultrasodm.core import geometry
+from ultrasodm.core.errors import DataError
+from ultrasodm.data.preprocess import write_cache
+from ultrasodm.learnability.probe import fit_ridge, r2_score
+from ultrasodm.learnability.stage import COLUMNS, label_audit, load_scans, run_learnability
+from ultrasodm.priors.flow import flow_estimator, scan_flow
+
+C = np.array([[0.23, -0.22, 0.95, -70.7], [-0.19, -0.97, -0.18, -80.7], [0.95, -0.14, -0.26, -46.2], [0, 0, 0, 1.0]])
+C[:3, :3] = np.linalg.qr(C[:3, :3])[0]  # an exact rotation
+H, W = 40, 48
+S = np.diag([1.0, 1.0, 1.0, 1.0])  # 1 mm pixels: flow in px = motion in mm
+NAMES = ("LH_Par_L_DtP", "RH_Par_L_PtD", "LH_Per_C_DtP", "RH_Per_C_PtD")
+
+
+def _tforms(local_params: np.ndarray) -> np.ndarray:
+    glob = geometry.chain_local(geometry.params_to_matrix(local_params))
+    return C @ glob @ np.linalg.inv(C)  # tforms[0] = C C^-1 = I: the label maths gives back glob
+
+
+def _scans(rng, n_frames: int, visible: bool, tz: bool = False):
+    """One scan per protocol: the probe slides sideways (+x for DtP, -x for PtD) by 0.6-1.0 px per
+    frame; ``visible``: the frames are crops of one smooth texture moving with it; otherwise fresh
+    texture every frame (the motion cannot be seen). ``tz``: the motion is elevational instead."""
+    for name in NAMES:
+        sign = 1.0 if name.endswith("DtP") else -1.0
+        speed = sign * rng.uniform(0.6, 1.0) * (1 + 0.3 * np.sin(np.arange(n_frames - 1) / 3.0))
+        params = np.zeros((n_frames - 1, 6))
+        params[:, 5 if tz else 3] = speed
+        texture = gaussian_filter(rng.normal(size=(H + 8, W + 80)), 1.5)
+        texture = np.clip(128 + 40 * texture / texture.std(), 1, 255)
+        offsets = np.r_[0.0, np.cumsum(speed)] + 40.0
+        frames = []
+        for i, o in enumerate(offsets):
+            if not visible:
+                texture = np.clip(128 + 40 * gaussian_filter(rng.normal(size=texture.shape), 1.5) / 0.1, 1, 255)
+            x0 = int(np.floor(o))
+            f = o - x0  # sub-pixel shift by linear interpolation
+            crop = (1 - f) * texture[4 : 4 + H, x0 : x0 + W] + f * texture[4 : 4 + H, x0 + 1 : x0 + 1 + W]
+            frames.append(
+                np.clip(np.round(crop), 1, 255).astype(np.uint8)
+                if not tz
+                else np.clip(np.round(texture[4 : 4 + H, 40 : 40 + W]), 1, 255).astype(np.uint8)
+            )
+        yield name, np.stack(frames), _tforms(params)
+
+
+def _write_split(root, split: str, subjects, n_frames: int, visible: bool, seed: int, tz: bool = False):
+    rng = np.random.default_rng(seed)
+    items = []
+    for sub in subjects:
+        for name, frames, tforms in _scans(rng, n_frames, visible, tz):
+            items.append(
+                {
+                    "key": f"sub{sub:03d}__{name}",
+                    "subject": f"{sub:03d}",
+                    "scan": name,
+                    "frames": frames,
+                    "tforms": tforms,
+                }
+            )
+    cache = root / f"cache_{split}.h5"
+    write_cache(cache, items, S_orig=S, C=C, orig_size=(H, W), image_size=(H, W), split=split)
+    flow_path = root / f"flow_{split}.h5"
+    estimate = flow_estimator("dis", "medium", 0)
+    with h5py.File(flow_path, "w") as f:
+        for item in items:
+            f.create_dataset(f"scans/{item['key']}/flow", data=scan_flow(item["frames"], estimate))
+    return cache, flow_path
+
+
+def _run(root, visible: bool, tz: bool = False):
+    fit = _write_split(root, "train", range(3), 30, visible, 1, tz)
+    ev = _write_split(root, "val", range(3, 4), 30, visible, 2, tz)
+    out = [root / "learnability.csv", root / "learnability.md", root / "learnability.png"]
+    table = run_learnability(
+        *fit, *ev, *out, {"ridge_alpha": 0.01, "decorrelation": {"max_lag": 3, "bin_mm": 1.0, "max_mm": 4.0}}
+    )
+    return table, out
+
+
+def _value(table, section, group, dof, metric):
+    sel = table[(table.section == section) & (table.group == group) & (table.dof == dof) & (table.metric == metric)]
+    assert len(sel) == 1, (section, group, dof, metric)
+    return float(sel.value.iloc[0])
+
+
+def test_probe_passes_where_the_motion_is_visible(tmp_path):
+    table, (csv, md, png) = _run(tmp_path, visible=True)
+    assert list(pd.read_csv(csv).columns) == list(COLUMNS) and png.stat().st_size > 10_000
+    for plane in ("Par", "Per"):
+        ratio = _value(table, "criterion", plane, "probe/no_motion", "FD_ratio")
+        assert ratio < 0.3, (plane, ratio)
+        assert _value(table, "criterion", plane, "probe/no_motion", "pass") == 1.0
+        assert _value(table, "probe", plane, "tx", "R2") > 0.8
+        # Linear (the training mean, ~0 over balanced directions) does not beat standing still
+        assert _value(table, "ceilings", plane, "linear", "FD") > 0.8 * _value(
+            table, "ceilings", plane, "no_motion", "FD"
+        )
+        assert _value(table, "ceilings", plane, "scan_mean", "GPE_score") > 0.5
+        np.testing.assert_allclose(_value(table, "ceilings", plane, "no_motion", "GPE_score"), 0.0, atol=1e-9)
+        # in-plane parameters perfect: the whole motion here is tx, so the drift vanishes
+        assert _value(table, "ceilings", plane, "in_plane_perfect", "FD") < 1e-6
+    assert "PASS" in md.read_text() and "FAIL" not in md.read_text()
+
+
+def test_probe_fails_where_the_frames_do_not_show_the_motion(tmp_path):
+    table, (_, md, _) = _run(tmp_path, visible=False)
+    for plane in ("Par", "Per"):
+        assert _value(table, "criterion", plane, "probe/no_motion", "FD_ratio") > 0.5
+        assert _value(table, "criterion", plane, "probe/no_motion", "pass") == 0.0
+    assert "FAIL" in md.read_text()
+
+
+def test_same_data_gives_the_same_table(tmp_path):
+    a, _ = _run(tmp_path / "a", visible=True)
+    b, _ = _run(tmp_path / "b", visible=True)
+    pd.testing.assert_frame_equal(a, b)
+
+
+def test_decorrelation_curve_against_elevational_displacement(tmp_path):
+    # frames that never change while the labels move elevationally: no decorrelation at any distance
+    static, _ = _run(tmp_path / "static", visible=True, tz=True)
+    dec = static[static.section == "decorrelation"]
+    assert len(dec) >= 2 and set(dec.group) == {"Par", "Per"}
+    np.testing.assert_allclose(dec.value.to_numpy(), 0.0, atol=1e-9)
+    # fresh texture every frame: fully decorrelated
+    fresh, _ = _run(tmp_path / "fresh", visible=False)
+    dec = fresh[fresh.section == "decorrelation"]
+    assert len(dec) >= 1 and np.all(dec.value.to_numpy() > 0.8)
+
+
+def test_label_audit_numbers():
+    y = np.array([[0, 0, 0, 1.0, 0, 0], [0, 0, 0, 3.0, 0, 0]])
+    scans = [
+        {"plane": "Par", "direction": "DtP", "local_params": y},
+        {"plane": "Par", "direction": "PtD", "local_params": -y},
+    ]
+    rows = pd.DataFrame(label_audit(scans))
+    tx = rows[(rows.group == "Par") & (rows.dof == "tx")].set_index("metric")["value"]
+    assert tx["global_mean"] == 0.0 and tx["mean_abs_scan_mean"] == 2.0 and tx["within_scan_sd"] == 1.0
+    a1 = rows[(rows.group == "Par_DtP") & (rows.dof == "a1")].set_index("metric")["value"]
+    assert a1["within_scan_sd"] == 0.0
+
+
+def test_ridge_recovers_a_linear_map_in_closed_form():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(500, 4)) * [1.0, 10.0, 0.1, 1.0]
+    X[:, 3] = 2.0  # a constant column gets no weight
+    W = np.array([[1.0, -2.0], [0.5, 0.0], [10.0, 3.0], [0.0, 0.0]])
+    Y = X @ W + 0.01 * rng.normal(size=(500, 2))
+    ridge = fit_ridge(X, Y, 1e-8)
+    np.testing.assert_allclose(ridge.predict(X), Y, atol=0.05)
+    assert np.all(r2_score(Y, ridge.predict(X)) > 0.999)
+    heavy = fit_ridge(X, Y, 1e3)  # a large penalty shrinks towards the mean
+    np.testing.assert_allclose(heavy.predict(X), np.broadcast_to(Y.mean(axis=0), Y.shape), atol=0.05)
+    with pytest.raises(ValueError, match="alpha"):
+        fit_ridge(X, Y, 0.0)
+
+
+def test_missing_flow_names_the_file(tmp_path):
+    cache, flow = _write_split(tmp_path, "train", range(1), 20, True, 3)
+    with h5py.File(flow, "a") as f:
+        del f[f"scans/sub000__{NAMES[0]}"]
+    with pytest.raises(DataError, match=str(flow)):
+        load_scans(cache, flow)
+    with pytest.raises(DataError, match="nothere"):
+        load_scans(cache, tmp_path / "nothere.h5")
