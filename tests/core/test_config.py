@@ -40,13 +40,17 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
 
     overlays = sorted((REPO / "config" / "ablations").glob("*.yaml"))
     assert overlays
-    base = set(load_config()["variants"])
+    default = load_config()
+    base = set(default["variants"])
     for path in overlays:
         cfg = load_config(path)
         added = set(cfg["variants"]) - base
-        assert added, f"{path.name} adds no variant"
+        # an ablation adds variants, or (a data regime such as hard_synthetic) changes the simulator
+        assert added or cfg["simulate"] != default["simulate"], f"{path.name} adds no variant and keeps the data"
         for name in added:
             variant_spec(cfg, name)  # resolves: components and architecture keys are known
+    hard = load_config(REPO / "config" / "ablations" / "hard_synthetic.yaml")["simulate"]
+    assert hard["tremor_hz"] == [1.0, 4.0] and hard["lean_deg"] == [0.0, 0.0] and not hard["consistent_pennation"]
     td = load_config(REPO / "config" / "ablations" / "token_dropout.yaml")
     assert variant_spec(td, "ultrasodm_td")["architecture"]["token_dropout"] == 0.3
     assert "ultrasodm_td" in hitl_variants(td) and "ultrasodm_td" in streaming_variants(td)

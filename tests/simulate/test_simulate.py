@@ -211,7 +211,7 @@ def test_events_are_labelled_where_injected_and_visible():
     phantom = make_phantom(cfg.seed, 0)
     S = scaled_S(SIZE)
     geo = fan_geometry(SIZE, S)
-    seen = set()
+    seen, darkened = set(), 0
     for k in range(6):
         protocol = Protocol.parse(["RH_Per_L_DtP", "LH_Par_C_PtD"][k % 2])
         scan = simulate_scan(phantom, protocol, cfg, np.random.default_rng(100 + k))
@@ -228,7 +228,10 @@ def test_events_are_labelled_where_injected_and_visible():
                 # the lost wedge (outer 15 % of the fan on that side) is much darker than without the event
                 side = geo.pix_theta * iv.params["side"] > geo.half_angle * 0.7
                 wedge = side & geo.mask
-                assert scan.frames[f][:, wedge].mean() < 0.5 * clean[f][:, wedge].mean() + 1
+                before = clean[f][:, wedge].mean()
+                if before > 10:  # only where that edge of the fan shows tissue without the event
+                    assert scan.frames[f][:, wedge].mean() < 0.5 * before
+                    darkened += 1
                 other = geo.pix_theta * iv.params["side"] < 0  # the other half of the fan is untouched
                 np.testing.assert_array_equal(scan.frames[f][:, other], clean[f][:, other])
             elif iv.kind == "gain":
@@ -246,6 +249,7 @@ def test_events_are_labelled_where_injected_and_visible():
                 assert along > 0.5 * iv.params["distance_mm"], (along, iv.params)
                 assert events[iv.start] == EVENT_CODES["slip_left" if iv.params["side"] < 0 else "slip_right"]
     assert seen >= {"rapid_motion", "poor_contact", "gain", "slip"}, seen
+    assert darkened > 0, "no poor-contact event over tissue to check"
 
 
 def test_contact_loss_darkens_only_its_side():
