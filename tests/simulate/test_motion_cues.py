@@ -18,7 +18,9 @@ from ultrasodm.simulate.trajectory import band_noise, drag_tilt, lean_angle
 
 SIZE = (48, 64)
 QUIET = {"events": {"rapid_motion": 0, "poor_contact": 0, "gain": 0, "slip": 0}, "reversals_per_100_frames": 0.0}
-HARD = yaml.safe_load((Path(__file__).parents[2] / "config" / "ablations" / "hard_synthetic.yaml").read_text())["simulate"]
+HARD = yaml.safe_load((Path(__file__).parents[2] / "config" / "ablations" / "hard_synthetic.yaml").read_text())[
+    "simulate"
+]
 
 
 def _local_params(sweep):
@@ -43,8 +45,9 @@ def test_default_hand_motion_keeps_the_sweep_dominant_per_frame():
     assert cfg.tremor_hz == (8.0, 12.0) and cfg.tremor_mm == pytest.approx(0.06) and cfg.wobble_deg == 1.0
     phantom = make_phantom(3, 0)
     geo = fan_geometry(SIZE, scaled_S(SIZE))
-    still = SimConfig.from_dict({**QUIET, "lean_deg": [0.0, 0.0], "tremor_deg": 0.0, "tremor_mm": 0.0,
-                                 "wobble_deg": 0.0, "wobble_mm": 0.0})
+    still = SimConfig.from_dict(
+        {**QUIET, "lean_deg": [0.0, 0.0], "tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0}
+    )
     name = Protocol.parse("RH_Par_L_DtP")
     moving = simulate_sweep(phantom, name, 200, cfg, np.random.default_rng(1), geo.face_centre)
     nominal = simulate_sweep(phantom, name, 200, still, np.random.default_rng(1), geo.face_centre)
@@ -70,16 +73,20 @@ def test_lean_follows_the_signed_velocity_with_a_lag():
     assert lean[40] > 0 and -3.0 <= lean[-1] < -2.9  # flips over a few frames, not at once
     assert np.abs(lean_angle(3 * v, 0.5, 3.0, 0.3)).max() <= 3.0  # a rapid burst does not tip it over
     # Per: a tilt about -e_x; Par: an in-plane rotation about +e_z
-    assert np.all(drag_tilt(v, 0.5, 3.0, 0.3, "Per")[:, 1:] == 0) and np.all(drag_tilt(v, 0.5, 3.0, 0.3, "Par")[:, :2] == 0)
+    assert np.all(drag_tilt(v, 0.5, 3.0, 0.3, "Per")[:, 1:] == 0) and np.all(
+        drag_tilt(v, 0.5, 3.0, 0.3, "Par")[:, :2] == 0
+    )
 
 
 @pytest.mark.parametrize("plane", ["Per", "Par"])
 def test_probe_leans_into_the_direction_of_travel(plane):
     """The handle leads: the depth axis e_y tilts away from the travel direction, for DtP and PtD."""
-    cfg = SimConfig.from_dict({**QUIET, "tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0,
-                               "lean_deg": [3.0, 3.0]})
-    flat = SimConfig.from_dict({**QUIET, "tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0,
-                                "lean_deg": [0.0, 0.0]})
+    cfg = SimConfig.from_dict(
+        {**QUIET, "tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0, "lean_deg": [3.0, 3.0]}
+    )
+    flat = SimConfig.from_dict(
+        {**QUIET, "tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0, "lean_deg": [0.0, 0.0]}
+    )
     phantom = make_phantom(3, 0)
     geo = fan_geometry(SIZE, scaled_S(SIZE))
     for direction in ("DtP", "PtD"):
@@ -93,7 +100,9 @@ def test_probe_leans_into_the_direction_of_travel(plane):
         tilt = np.rad2deg(np.arccos(np.clip(e_y_lean @ e_y_up, -1, 1)))
         assert 2.5 < tilt < 3.5, (direction, tilt)
         assert (e_y_lean - e_y_up) @ travel < 0, direction  # depth axis trails: the handle leads
-        np.testing.assert_allclose(face, (up.poses @ np.r_[geo.face_centre, 1.0])[:, :3], atol=1e-9)  # pivot on the skin
+        np.testing.assert_allclose(
+            face, (up.poses @ np.r_[geo.face_centre, 1.0])[:, :3], atol=1e-9
+        )  # pivot on the skin
 
 
 def test_anatomy_changes_along_the_arm_towards_the_wrist():
@@ -130,8 +139,14 @@ def test_hard_synthetic_overlay_is_the_earlier_regime():
     b = simulate_sweep(phantom, Protocol.parse("LH_Per_C_PtD"), 50, cfg, rng, geo.face_centre)
     after = rng.standard_normal()
     c_rng = np.random.default_rng(9)
-    simulate_sweep(phantom, Protocol.parse("LH_Per_C_PtD"), 50, SimConfig.from_dict({**HARD, "wobble_mm": 0.1}), c_rng,
-                   geo.face_centre)
+    simulate_sweep(
+        phantom,
+        Protocol.parse("LH_Per_C_PtD"),
+        50,
+        SimConfig.from_dict({**HARD, "wobble_mm": 0.1}),
+        c_rng,
+        geo.face_centre,
+    )
     np.testing.assert_array_equal(a.poses, b.poses)
     assert c_rng.standard_normal() != after  # switching the wobble on draws; off, it does not
 

@@ -9,17 +9,30 @@ import numpy as np
 import pytest
 
 from ultrasodm.core import geometry
-from ultrasodm.data import io
 from ultrasodm.core.errors import DataError
+from ultrasodm.data import io
+from ultrasodm.data.validate import validate_dataset
 from ultrasodm.simulate import (
-    C_TUSREC, EVENT_CODES, LABELS, PROTOCOL_ORDER, FrameEffects, Protocol, SimConfig, load_phantom, make_phantom,
-    protocols_for_subject, render, scaled_S, simulate_dataset, simulate_scan, simulate_sweep,
+    C_TUSREC,
+    EVENT_CODES,
+    LABELS,
+    PROTOCOL_ORDER,
+    FrameEffects,
+    Protocol,
+    SimConfig,
+    load_phantom,
+    make_phantom,
+    protocols_for_subject,
+    render,
+    scaled_S,
+    simulate_dataset,
+    simulate_scan,
+    simulate_sweep,
 )
 from ultrasodm.simulate.dataset import scan_sweep
 from ultrasodm.simulate.events import event_labels
 from ultrasodm.simulate.probe import fan_geometry
 from ultrasodm.simulate.trajectory import probe_poses
-from ultrasodm.data.validate import validate_dataset
 
 TINY = {"n_subjects": 2, "scans_per_subject": 2, "n_frames": 24, "image_size": [48, 64], "landmarks_per_scan": 5}
 SIZE = (48, 64)
@@ -72,7 +85,8 @@ def test_same_seed_gives_identical_bytes_and_other_seed_differs(tmp_path):
 def test_tusrec_layout_reads_back_and_passes_validation(exact_root):
     refs = io.list_scans(exact_root)
     assert [r.key for r in refs] == sorted(
-        io.scan_key(f"{k:03d}", p.name) for k in range(2) for p in protocols_for_subject(k, 2))
+        io.scan_key(f"{k:03d}", p.name) for k in range(2) for p in protocols_for_subject(k, 2)
+    )
     S, C = io.read_calib(io.calib_path(exact_root))
     np.testing.assert_allclose(C, C_TUSREC)
     # pixels get bigger, millimetres stay: 64 x 48 px span the 640 x 480 frames' 146.8 x 106.1 mm
@@ -124,9 +138,17 @@ def test_protocol_assignment_covers_every_factor():
 # --------------------------------------------------------------------------- trajectories
 def test_sweep_speed_within_range_and_probe_on_skin():
     # the nominal sweep: no hand motion on top (tremor, wobble, lean), no reversals or events
-    cfg = SimConfig.from_dict({"tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0,
-                               "lean_deg": [0.0, 0.0], "reversals_per_100_frames": 0.0,
-                               "events": {"rapid_motion": 0, "poor_contact": 0, "gain": 0, "slip": 0}})
+    cfg = SimConfig.from_dict(
+        {
+            "tremor_deg": 0.0,
+            "tremor_mm": 0.0,
+            "wobble_deg": 0.0,
+            "wobble_mm": 0.0,
+            "lean_deg": [0.0, 0.0],
+            "reversals_per_100_frames": 0.0,
+            "events": {"rapid_motion": 0, "poor_contact": 0, "gain": 0, "slip": 0},
+        }
+    )
     phantom = make_phantom(3, 0)
     geo = fan_geometry(SIZE, scaled_S(SIZE))
     for i, name in enumerate(["LH_Par_C_DtP", "RH_Per_S_PtD", "RH_Par_L_PtD"]):
@@ -136,6 +158,7 @@ def test_sweep_speed_within_range_and_probe_on_skin():
         assert 0.4 - 0.01 <= step.min() and step.max() <= 0.6 + 0.01, (name, step.min(), step.max())
         q = (phantom.q_from_world @ np.c_[face, np.ones(len(face))].T).T
         import torch
+
         u, v, w = phantom.q_to_arm(*(torch.from_numpy(q[:, j]) for j in range(3)))
         depth = phantom.arm.skin_depth(u, v, w).numpy()
         np.testing.assert_allclose(depth, 0.5, atol=0.05)  # face centre pressed 0.5 mm into the skin
@@ -144,8 +167,9 @@ def test_sweep_speed_within_range_and_probe_on_skin():
 
 
 def test_tremor_and_reversals_keep_the_mean_speed():
-    cfg = SimConfig.from_dict({"events": {"rapid_motion": 0, "poor_contact": 0, "gain": 0, "slip": 0},
-                               "reversals_per_100_frames": 3.0})
+    cfg = SimConfig.from_dict(
+        {"events": {"rapid_motion": 0, "poor_contact": 0, "gain": 0, "slip": 0}, "reversals_per_100_frames": 3.0}
+    )
     phantom = make_phantom(3, 1)
     geo = fan_geometry(SIZE, scaled_S(SIZE))
     sweep = simulate_sweep(phantom, Protocol.parse("LH_Per_L_DtP"), 120, cfg, np.random.default_rng(5), geo.face_centre)
@@ -194,7 +218,7 @@ def test_bone_casts_an_acoustic_shadow():
     candidates = np.stack([_world_pose(phantom, 1, "Par", u, 0.0) for u in np.linspace(0.0, 24.0, 25)])
     frames, maps = render(phantom, candidates, SIZE, S, return_maps=True)
     best = int(np.argmax((maps.label == LABELS["bone_surface"]).sum(axis=(1, 2))))
-    frames, lab, trans = frames[best:best + 1], maps.label[best], maps.transmission[best]
+    frames, lab, trans = frames[best : best + 1], maps.label[best], maps.transmission[best]
     surface = lab == LABELS["bone_surface"]
     assert surface.sum() > 10
     col = np.flatnonzero(surface.any(axis=0))[len(np.flatnonzero(surface.any(axis=0))) // 2]
@@ -206,8 +230,15 @@ def test_bone_casts_an_acoustic_shadow():
 
 # --------------------------------------------------------------------------- events
 def test_events_are_labelled_where_injected_and_visible():
-    cfg = SimConfig.from_dict({**TINY, "n_frames": 80, "tracker_noise_mm": 0.0, "reversals_per_100_frames": 0.0,
-                               "events": {"rapid_motion": 1.5, "poor_contact": 1.5, "gain": 1.5, "slip": 1.5}})
+    cfg = SimConfig.from_dict(
+        {
+            **TINY,
+            "n_frames": 80,
+            "tracker_noise_mm": 0.0,
+            "reversals_per_100_frames": 0.0,
+            "events": {"rapid_motion": 1.5, "poor_contact": 1.5, "gain": 1.5, "slip": 1.5},
+        }
+    )
     phantom = make_phantom(cfg.seed, 0)
     S = scaled_S(SIZE)
     geo = fan_geometry(SIZE, S)
@@ -258,7 +289,9 @@ def test_contact_loss_darkens_only_its_side():
     geo = fan_geometry(SIZE, S)
     pose = _world_pose(phantom, 1, "Per", 0.0, 0.0)[None]
     base = render(phantom, pose, SIZE, S)[0].astype(float)
-    lost = render(phantom, pose, SIZE, S, effects=FrameEffects(wedge_side=np.array([-1]), wedge_frac=np.array([0.4])))[0]
+    lost = render(phantom, pose, SIZE, S, effects=FrameEffects(wedge_side=np.array([-1]), wedge_frac=np.array([0.4])))[
+        0
+    ]
     left = geo.mask & (geo.pix_theta < -0.5 * geo.half_angle)
     right = geo.mask & (geo.pix_theta > 0.1)
     assert lost[left].mean() < 0.4 * base[left].mean()

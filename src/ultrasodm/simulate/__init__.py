@@ -25,15 +25,41 @@ anatomy as signed distances), ``speckle`` (scatterers * PSF volume), ``render`` 
 """
 
 from ultrasodm.simulate.config import C_TUSREC, S_FULL, SimConfig, scaled_S
-from ultrasodm.simulate.dataset import SIM_PARAMS_FILE, load_phantom, read_sim_params, scan_sweep, simulate_dataset, simulate_scan
+from ultrasodm.simulate.dataset import (
+    SIM_PARAMS_FILE,
+    load_phantom,
+    read_sim_params,
+    scan_sweep,
+    simulate_dataset,
+    simulate_scan,
+)
 from ultrasodm.simulate.events import EVENT_CODES, EVENT_NAMES, EVENT_PROMPTS
 from ultrasodm.simulate.phantom import LABELS, Phantom, make_phantom
 from ultrasodm.simulate.render import FrameEffects, RenderMaps, render
 from ultrasodm.simulate.trajectory import PROTOCOL_ORDER, Protocol, protocols_for_subject, simulate_sweep
 
 __all__ = [
-    "C_TUSREC", "S_FULL", "SimConfig", "scaled_S", "SIM_PARAMS_FILE", "load_phantom", "read_sim_params",
-    "simulate_dataset", "simulate_scan", "scan_sweep", "EVENT_CODES", "EVENT_NAMES", "EVENT_PROMPTS", "LABELS", "Phantom",
-    "make_phantom", "FrameEffects", "RenderMaps", "render", "PROTOCOL_ORDER", "Protocol", "protocols_for_subject",
+    "C_TUSREC",
+    "S_FULL",
+    "SimConfig",
+    "scaled_S",
+    "SIM_PARAMS_FILE",
+    "load_phantom",
+    "read_sim_params",
+    "simulate_dataset",
+    "simulate_scan",
+    "scan_sweep",
+    "EVENT_CODES",
+    "EVENT_NAMES",
+    "EVENT_PROMPTS",
+    "LABELS",
+    "Phantom",
+    "make_phantom",
+    "FrameEffects",
+    "RenderMaps",
+    "render",
+    "PROTOCOL_ORDER",
+    "Protocol",
+    "protocols_for_subject",
     "simulate_sweep",
 ]

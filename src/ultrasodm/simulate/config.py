@@ -84,9 +84,7 @@ class SimConfig:
     # sense in every forearm (phantom.Anatomy.consistent_pennation); false: random senses (earlier).
     consistent_pennation: bool = True
     reversals_per_100_frames: float = 1.0
-    events: dict = field(
-        default_factory=lambda: {"rapid_motion": 0.5, "poor_contact": 0.5, "gain": 0.5, "slip": 0.5}
-    )
+    events: dict = field(default_factory=lambda: {"rapid_motion": 0.5, "poor_contact": 0.5, "gain": 0.5, "slip": 0.5})
     tracker_noise_mm: float = 0.1
     psf_fwhm_mm: tuple[float, float, float] = (0.4, 0.8, 1.5)  # axial, lateral, elevational
     dynamic_range_db: float = 55.0
@@ -98,8 +96,16 @@ class SimConfig:
         unknown = sorted(set(cfg) - known)
         if unknown:
             raise ValueError(f"simulate: unknown keys {unknown}")
-        tuples = {"image_size", "speed_mm_per_frame", "tremor_hz", "wobble_hz", "lean_deg", "bone_rise", "tendon_echo",
-                  "psf_fwhm_mm"}
+        tuples = {
+            "image_size",
+            "speed_mm_per_frame",
+            "tremor_hz",
+            "wobble_hz",
+            "lean_deg",
+            "bone_rise",
+            "tendon_echo",
+            "psf_fwhm_mm",
+        }
         kwargs = {k: (tuple(v) if k in tuples else v) for k, v in cfg.items()}
         if "events" in kwargs:
             kwargs["events"] = {**cls().events, **dict(kwargs["events"])}

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ultrasodm.data import io
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import set_threads, write_json
+from ultrasodm.data import io
 from ultrasodm.simulate.config import C_TUSREC, SimConfig, scaled_S
 from ultrasodm.simulate.landmarks import pick_landmarks
 from ultrasodm.simulate.phantom import Phantom, make_phantom
@@ -81,10 +81,10 @@ def simulate_scan(phantom: Phantom, protocol: Protocol, cfg: SimConfig, rng: np.
     if sweep.sub_poses:  # rapid-motion frames: average of sub-frame slices along the motion
         blurred = sorted(sweep.sub_poses)
         eff = sweep.effects
-        sub_effects = FrameEffects(gain=eff.gain[blurred], wedge_side=eff.wedge_side[blurred],
-                                   wedge_frac=eff.wedge_frac[blurred])
-        frames[blurred] = render(phantom, np.stack([sweep.sub_poses[i] for i in blurred]), size, S,
-                                 effects=sub_effects)
+        sub_effects = FrameEffects(
+            gain=eff.gain[blurred], wedge_side=eff.wedge_side[blurred], wedge_frac=eff.wedge_frac[blurred]
+        )
+        frames[blurred] = render(phantom, np.stack([sweep.sub_poses[i] for i in blurred]), size, S, effects=sub_effects)
     tforms = sweep.poses @ np.linalg.inv(C_TUSREC)[None] @ tracker_noise(rng, cfg.n_frames, cfg.tracker_noise_mm)
     landmarks = pick_landmarks(rng, maps.label, maps.transmission, sweep.events, cfg.landmarks_per_scan)
     return SimulatedScan(frames=frames, tforms=tforms, events=sweep.events, landmarks=landmarks, sweep=sweep)
@@ -101,13 +101,18 @@ def scan_sweep(phantom: Phantom, protocol: Protocol, cfg: SimConfig, subject_ind
 def _simulate_subject(root: str, cfg: SimConfig, k: int) -> tuple[str, list[str], int]:
     """Render and write one subject's scans and landmark file -> (subject, scan names, event frames)."""
     sub = subject_name(k)
-    phantom = make_phantom(cfg.seed, k, cfg.psf_fwhm_mm, cfg.dynamic_range_db, cfg.bone_rise, cfg.tendon_echo,
-                        cfg.consistent_pennation)
+    phantom = make_phantom(
+        cfg.seed, k, cfg.psf_fwhm_mm, cfg.dynamic_range_db, cfg.bone_rise, cfg.tendon_echo, cfg.consistent_pennation
+    )
     landmarks, scans, n_events = {}, [], 0
     for protocol in protocols_for_subject(k, cfg.scans_per_subject):
         scan = simulate_scan(phantom, protocol, cfg, _scan_rng(cfg.seed, k, protocol))
-        io.write_scan(Path(root) / "frames_transfs" / sub / f"{protocol.name}.h5", scan.frames, scan.tforms,
-                      extra={io.EVENTS_KEY: scan.events})
+        io.write_scan(
+            Path(root) / "frames_transfs" / sub / f"{protocol.name}.h5",
+            scan.frames,
+            scan.tforms,
+            extra={io.EVENTS_KEY: scan.events},
+        )
         landmarks[protocol.name] = scan.landmarks
         scans.append(protocol.name)
         n_events += int(np.count_nonzero(scan.events))
@@ -115,8 +120,9 @@ def _simulate_subject(root: str, cfg: SimConfig, k: int) -> tuple[str, list[str]
     return sub, scans, n_events
 
 
-def simulate_dataset(root, cfg_simulate: dict | SimConfig | None = None, seed: int | None = None,
-                     workers: int = 1, verbose: bool = True) -> dict:
+def simulate_dataset(
+    root, cfg_simulate: dict | SimConfig | None = None, seed: int | None = None, workers: int = 1, verbose: bool = True
+) -> dict:
     """Simulate the whole dataset into ``root`` (training layout). Returns a small summary
     (scans, frames, seconds, bytes). ``seed`` overrides ``cfg_simulate['seed']`` when given.
 
@@ -152,12 +158,24 @@ def simulate_dataset(root, cfg_simulate: dict | SimConfig | None = None, seed: i
         with ThreadPoolExecutor(max_workers=int(workers)) as pool:
             for result in pool.map(lambda k: _simulate_subject(str(root), cfg, k), range(cfg.n_subjects)):
                 done(result)
-    write_json(root / SIM_PARAMS_FILE, {"format": SIM_FORMAT, "version": SIM_VERSION, "config": cfg.to_dict(),
-                                        "subjects": dict(sorted(subjects.items()))})
+    write_json(
+        root / SIM_PARAMS_FILE,
+        {
+            "format": SIM_FORMAT,
+            "version": SIM_VERSION,
+            "config": cfg.to_dict(),
+            "subjects": dict(sorted(subjects.items())),
+        },
+    )
     n_bytes = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
     n_scans = cfg.n_subjects * cfg.scans_per_subject
-    summary = {"scans": n_scans, "frames": n_scans * cfg.n_frames, "event_frames": n_events,
-               "seconds": round(time.perf_counter() - t0, 2), "bytes": n_bytes}
+    summary = {
+        "scans": n_scans,
+        "frames": n_scans * cfg.n_frames,
+        "event_frames": n_events,
+        "seconds": round(time.perf_counter() - t0, 2),
+        "bytes": n_bytes,
+    }
     if verbose:
         print(f"simulate: {summary}", file=sys.stderr)
     return summary
@@ -173,8 +191,10 @@ def read_sim_params(root) -> dict:
     except (OSError, json.JSONDecodeError) as exc:
         raise DataError(f"{path}: cannot read simulator parameters ({exc})") from None
     if params.get("format") != SIM_FORMAT or params.get("version") != SIM_VERSION:
-        raise DataError(f"{path}: unsupported simulator parameters (format {params.get('format')!r}, "
-                        f"version {params.get('version')!r}; expected {SIM_FORMAT!r} {SIM_VERSION})")
+        raise DataError(
+            f"{path}: unsupported simulator parameters (format {params.get('format')!r}, "
+            f"version {params.get('version')!r}; expected {SIM_FORMAT!r} {SIM_VERSION})"
+        )
     return params
 
 
@@ -193,7 +213,16 @@ def load_phantom(root_or_cfg, subject) -> Phantom:
         params = read_sim_params(root_or_cfg)
         cfg = SimConfig.from_dict(params["config"])
         if subject_name(int(subject)) not in params["subjects"]:
-            raise DataError(f"{Path(root_or_cfg) / SIM_PARAMS_FILE}: no subject {subject_name(int(subject))} "
-                            f"(subjects: {', '.join(sorted(params['subjects']))})")
-    return make_phantom(cfg.seed, int(subject), cfg.psf_fwhm_mm, cfg.dynamic_range_db, cfg.bone_rise, cfg.tendon_echo,
-                        cfg.consistent_pennation)
+            raise DataError(
+                f"{Path(root_or_cfg) / SIM_PARAMS_FILE}: no subject {subject_name(int(subject))} "
+                f"(subjects: {', '.join(sorted(params['subjects']))})"
+            )
+    return make_phantom(
+        cfg.seed,
+        int(subject),
+        cfg.psf_fwhm_mm,
+        cfg.dynamic_range_db,
+        cfg.bone_rise,
+        cfg.tendon_echo,
+        cfg.consistent_pennation,
+    )

@@ -62,8 +62,9 @@ def schedule(rng: np.random.Generator, n_frames: int, rates: dict, reversals_per
     Frame 0 (the reference of every label) and the last frame are never part of an interval; an
     interval that finds no free place after a few tries is dropped.
     """
-    wanted = [("reversal", reversals_per_100_frames)] + [(k, float(rates.get(k, 0.0))) for k in
-                                                           ("rapid_motion", "poor_contact", "gain", "slip")]
+    wanted = [("reversal", reversals_per_100_frames)] + [
+        (k, float(rates.get(k, 0.0))) for k in ("rapid_motion", "poor_contact", "gain", "slip")
+    ]
     taken = np.zeros(n_frames, dtype=bool)
     out: list[Interval] = []
     for kind, rate in wanted:
@@ -78,7 +79,7 @@ def schedule(rng: np.random.Generator, n_frames: int, rates: dict, reversals_per
                 start = int(rng.integers(2, last_start + 1))
                 a, b = max(0, start - GAP_FRAMES), min(n_frames, start + length + GAP_FRAMES)
                 if not taken[a:b].any():
-                    taken[start:start + length] = True
+                    taken[start : start + length] = True
                     out.append(Interval(kind, start, length, params))
                     break
     return sorted(out, key=lambda iv: iv.start)
@@ -100,7 +101,7 @@ def event_labels(intervals: list[Interval], n_frames: int) -> np.ndarray:
     """uint8 [N] codes (EVENT_NAMES)."""
     labels = np.zeros(n_frames, dtype=np.uint8)
     for iv in intervals:
-        labels[iv.start:iv.start + iv.length] = iv.code
+        labels[iv.start : iv.start + iv.length] = iv.code
     return labels
 
 

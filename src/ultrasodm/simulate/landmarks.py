@@ -16,15 +16,16 @@ MIN_TRANSMISSION = 0.3  # not in an acoustic shadow
 EDGE_MARGIN_PX = 2  # away from the fan's border
 
 
-def pick_landmarks(rng: np.random.Generator, labels: np.ndarray, transmission: np.ndarray, events: np.ndarray,
-                   n_landmarks: int) -> np.ndarray:
+def pick_landmarks(
+    rng: np.random.Generator, labels: np.ndarray, transmission: np.ndarray, events: np.ndarray, n_landmarks: int
+) -> np.ndarray:
     """int64 (L, 3) rows (frame, x, y) sorted by frame; L = n_landmarks unless no frame shows any
     structure (then fewer). ``labels`` int8 [N, H, W], ``transmission`` [N, H, W], ``events`` [N]."""
     N, H, W = labels.shape
     visible = np.isin(labels, LANDMARK_LABELS) & (transmission >= MIN_TRANSMISSION)
     m = EDGE_MARGIN_PX
     inner = np.zeros((H, W), dtype=bool)
-    inner[m:H - m, m:W - m] = True
+    inner[m : H - m, m : W - m] = True
     # away from the fan's border: every neighbour within the margin is inside the fan
     in_fan = labels != 0
     for dy in range(-m, m + 1):

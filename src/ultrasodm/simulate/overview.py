@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ultrasodm.data import io
 from ultrasodm.core.geometry import image_points
 from ultrasodm.core.utils import atomic_path
+from ultrasodm.data import io
 from ultrasodm.simulate.events import EVENT_NAMES
 
 EVENT_PREFERENCE = (2, 1, 4, 5, 3)  # poor_contact shows best in a still frame, then rapid_motion, slips, gain
@@ -21,6 +21,7 @@ EVENT_PREFERENCE = (2, 1, 4, 5, 3)  # poor_contact shows best in a still frame, 
 
 def _pick_examples(refs: list[io.ScanRef], n: int) -> list[io.ScanRef]:
     """Up to n scans with distinct (plane, path), then distinct names, in sorted order."""
+
     def kind(ref):
         parts = ref.scan.split("_")
         return tuple(parts[1:3]) if len(parts) == 4 else (ref.scan,)
@@ -94,7 +95,13 @@ def plot_data_overview(root, png, pdf=None, n_examples: int = 4) -> None:
         frame, code = event_pick.get(col, (_quiet_middle(scan.events, N), 0))
         ax = fig.add_subplot(2, n, col + 1)
         sx, sy = S[0, 0], S[1, 1]
-        ax.imshow(scan.frames[frame], cmap="gray", vmin=0, vmax=255, extent=(0.5 * sx, (W + 0.5) * sx, (H + 0.5) * sy, 0.5 * sy))
+        ax.imshow(
+            scan.frames[frame],
+            cmap="gray",
+            vmin=0,
+            vmax=255,
+            extent=(0.5 * sx, (W + 0.5) * sx, (H + 0.5) * sy, 0.5 * sy),
+        )
         title = f"{ref.key}\nframe {frame} of {N}"
         if code:
             title += f" - event: {EVENT_NAMES[code]}"

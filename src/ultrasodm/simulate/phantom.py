@@ -128,33 +128,72 @@ def make_anatomy(rng: np.random.Generator) -> Anatomy:
     bone_depth = skin + fat + rng.uniform(15.0, 20.0)  # centre depth of the radius and ulna
     bones = (
         # radius (thumb side, u > 0) and ulna (u < 0), with the interosseous space between them
-        Bone(u0=rng.uniform(11.0, 14.0), depth=bone_depth + rng.uniform(-1.5, 1.5), ru=rng.uniform(5.5, 7.0),
-             rv=rng.uniform(4.0, 5.5), slope=rng.uniform(0.01, 0.03), grow=rng.uniform(0.05, 0.15)),
-        Bone(u0=-rng.uniform(10.0, 13.0), depth=bone_depth + rng.uniform(-1.0, 3.0), ru=rng.uniform(5.0, 6.5),
-             rv=rng.uniform(4.0, 5.5), slope=-rng.uniform(0.01, 0.03), grow=rng.uniform(-0.1, 0.0)),
+        Bone(
+            u0=rng.uniform(11.0, 14.0),
+            depth=bone_depth + rng.uniform(-1.5, 1.5),
+            ru=rng.uniform(5.5, 7.0),
+            rv=rng.uniform(4.0, 5.5),
+            slope=rng.uniform(0.01, 0.03),
+            grow=rng.uniform(0.05, 0.15),
+        ),
+        Bone(
+            u0=-rng.uniform(10.0, 13.0),
+            depth=bone_depth + rng.uniform(-1.0, 3.0),
+            ru=rng.uniform(5.0, 6.5),
+            rv=rng.uniform(4.0, 5.5),
+            slope=-rng.uniform(0.01, 0.03),
+            grow=rng.uniform(-0.1, 0.0),
+        ),
     )
 
     def vessel(u0, depth, radius, wall):
-        return Vessel(u0=u0, depth=depth, radius=radius, amp_u=rng.uniform(1.0, 3.0), amp_depth=rng.uniform(0.3, 1.0),
-                      wavelength=rng.uniform(40.0, 90.0), phase=rng.uniform(0, 2 * np.pi), wall=wall)
+        return Vessel(
+            u0=u0,
+            depth=depth,
+            radius=radius,
+            amp_u=rng.uniform(1.0, 3.0),
+            amp_depth=rng.uniform(0.3, 1.0),
+            wavelength=rng.uniform(40.0, 90.0),
+            phase=rng.uniform(0, 2 * np.pi),
+            wall=wall,
+        )
 
     muscle_top = skin + fat
     vessels = (
-        vessel(rng.uniform(16.0, 22.0), muscle_top + rng.uniform(2.5, 5.0), rng.uniform(1.3, 1.8), 0.6),  # radial artery
-        vessel(-rng.uniform(12.0, 18.0), muscle_top + rng.uniform(4.0, 7.0), rng.uniform(1.2, 1.7), 0.6),  # ulnar artery
-        vessel(rng.uniform(18.0, 26.0), skin + fat * rng.uniform(0.4, 0.6), rng.uniform(1.2, 2.4), 0.3),  # cephalic vein
-        vessel(-rng.uniform(18.0, 26.0), skin + fat * rng.uniform(0.4, 0.6), rng.uniform(1.2, 2.4), 0.3),  # basilic vein
+        vessel(
+            rng.uniform(16.0, 22.0), muscle_top + rng.uniform(2.5, 5.0), rng.uniform(1.3, 1.8), 0.6
+        ),  # radial artery
+        vessel(
+            -rng.uniform(12.0, 18.0), muscle_top + rng.uniform(4.0, 7.0), rng.uniform(1.2, 1.7), 0.6
+        ),  # ulnar artery
+        vessel(
+            rng.uniform(18.0, 26.0), skin + fat * rng.uniform(0.4, 0.6), rng.uniform(1.2, 2.4), 0.3
+        ),  # cephalic vein
+        vessel(
+            -rng.uniform(18.0, 26.0), skin + fat * rng.uniform(0.4, 0.6), rng.uniform(1.2, 2.4), 0.3
+        ),  # basilic vein
         vessel(rng.uniform(-5.0, 5.0), skin + fat * rng.uniform(0.4, 0.6), rng.uniform(1.0, 2.0), 0.3),  # median vein
     )
     gain = lambda: rng.uniform(0.85, 1.15)  # noqa: E731 - per-subject echogenicity variation
     echo = {
-        "skin": 1.6 * gain(), "skin_line": 2.0 * gain(), "fat": 0.2 * gain(), "septa": 0.9 * gain(),
-        "fascia": 2.4 * gain(), "muscle": 0.7 * gain(), "vessel": 0.02, "wall": 1.5 * gain(),
-        "cortex": 10.0 * gain(), "marrow": 0.4,
+        "skin": 1.6 * gain(),
+        "skin_line": 2.0 * gain(),
+        "fat": 0.2 * gain(),
+        "septa": 0.9 * gain(),
+        "fascia": 2.4 * gain(),
+        "muscle": 0.7 * gain(),
+        "vessel": 0.02,
+        "wall": 1.5 * gain(),
+        "cortex": 10.0 * gain(),
+        "marrow": 0.4,
     }
     return Anatomy(
-        half_width=half_width, half_height=half_height, squareness=rng.uniform(2.4, 3.0),
-        taper=rng.uniform(0.08, 0.18), skin_mm=skin, fat_mm=fat,
+        half_width=half_width,
+        half_height=half_height,
+        squareness=rng.uniform(2.4, 3.0),
+        taper=rng.uniform(0.08, 0.18),
+        skin_mm=skin,
+        fat_mm=fat,
         fat_wave=_wave_coeffs(rng, 3, (15.0, 45.0)),
         septa_levels=tuple(np.sort(rng.uniform(0.3, 0.8, size=int(rng.integers(1, 3))))),
         septa_wave=_wave_coeffs(rng, 3, (15.0, 40.0)),
@@ -162,7 +201,10 @@ def make_anatomy(rng: np.random.Generator) -> Anatomy:
         fascia_wave=_wave_coeffs(rng, 3, (30.0, 80.0)),
         oblique=((rng.uniform(-8.0, -2.0), rng.uniform(0.6, 1.1)), (rng.uniform(3.0, 9.0), -rng.uniform(0.6, 1.1))),
         pennation=tuple(rng.uniform(0.08, 0.25, size=3) * rng.choice([-1.0, 1.0], size=3)),
-        bones=bones, vessels=vessels, echo=echo, texture_seed=int(rng.integers(2**31)),
+        bones=bones,
+        vessels=vessels,
+        echo=echo,
+        texture_seed=int(rng.integers(2**31)),
     )
 
 
@@ -355,8 +397,11 @@ class ArmModel:
         if not an.consistent_pennation:
             pen = torch.where(side, pen, -pen)
         # fibres along the arm, tilted by the pennation: texture over (u, depth + pennation * w)
-        tex = _sample_texture(muscle_texture(an.texture_seed, round(blur_mm, 6)),
-                              u + 7.3 * layer + 13.1 * side.to(torch.float32), depth_in_muscle + pen * w)
+        tex = _sample_texture(
+            muscle_texture(an.texture_seed, round(blur_mm, 6)),
+            u + 7.3 * layer + 13.1 * side.to(torch.float32),
+            depth_in_muscle + pen * w,
+        )
         striation = 0.4 + 1.4 * torch.sigmoid(3.0 * (tex - 0.5))
         if an.tendon_echo:  # muscle bellies give way to (brighter, fibrillar) tendons towards the wrist
             striation = striation * torch.exp(-an.tendon_echo * w / 100.0)
@@ -419,13 +464,16 @@ class ArmModel:
             beam_i = None if beam is None else tuple(c[i] for c in beam)
             cortex = _line(sd + 0.15, lw(0.5))
             diffuse[i] = torch.where(in_bone, e["marrow"], diffuse[i])
-            spec[i] = torch.where(in_bone, 0.0, spec[i]) + e["cortex"] * cortex * (0.15 + 0.85 * _facing(beam_i, nu, nv))
+            spec[i] = torch.where(in_bone, 0.0, spec[i]) + e["cortex"] * cortex * (
+                0.15 + 0.85 * _facing(beam_i, nu, nv)
+            )
             alpha[i] = torch.where(in_bone, ALPHA_BONE, alpha[i])
             lab = torch.where(in_bone, LABELS["bone_interior"], label[i])
             label[i] = torch.where(cortex > 0.5, LABELS["bone_surface"], lab).to(torch.int8)
 
-        return Tissue(diffuse=diffuse.view(shape), specular=spec.view(shape), alpha=alpha.view(shape),
-                      label=label.view(shape))
+        return Tissue(
+            diffuse=diffuse.view(shape), specular=spec.view(shape), alpha=alpha.view(shape), label=label.view(shape)
+        )
 
 
 @dataclass
@@ -459,13 +507,18 @@ class Phantom:
 
 def arm_to_q_matrix(side: int) -> np.ndarray:
     """4x4 linear map of arm coordinates (u, v, w, 1) to Q for the right (side=+1) or left (-1) arm."""
-    return np.array(
-        [[side, 0, 0, side * ARM_OFFSET_MM], [0, 0, 1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], dtype=np.float64
-    )
+    return np.array([[side, 0, 0, side * ARM_OFFSET_MM], [0, 0, 1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
 
 
-def make_phantom(seed: int, subject_index: int, psf_fwhm_mm=(0.4, 0.8, 1.5), dynamic_range_db: float = 55.0,
-                 bone_rise=(0.0, 0.0), tendon_echo=(0.0, 0.0), consistent_pennation: bool = False) -> Phantom:
+def make_phantom(
+    seed: int,
+    subject_index: int,
+    psf_fwhm_mm=(0.4, 0.8, 1.5),
+    dynamic_range_db: float = 55.0,
+    bone_rise=(0.0, 0.0),
+    tendon_echo=(0.0, 0.0),
+    consistent_pennation: bool = False,
+) -> Phantom:
     """The phantom of subject ``subject_index`` of a dataset simulated with ``seed`` (deterministic).
 
     ``bone_rise`` / ``tendon_echo``: ranges of the per-subject changes along the arm (``Anatomy``);
@@ -475,19 +528,26 @@ def make_phantom(seed: int, subject_index: int, psf_fwhm_mm=(0.4, 0.8, 1.5), dyn
     anatomy = make_anatomy(rng)
     if max(bone_rise) > 0 or max(tendon_echo) > 0:
         along = np.random.default_rng([int(seed), int(subject_index), 0xA12])
-        anatomy = replace(anatomy, bone_rise=float(along.uniform(*bone_rise)),
-                          tendon_echo=float(along.uniform(*tendon_echo)))
+        anatomy = replace(
+            anatomy, bone_rise=float(along.uniform(*bone_rise)), tendon_echo=float(along.uniform(*tendon_echo))
+        )
     if consistent_pennation:
         # fibre depth + pen * w constant: pen < 0 puts the fibres' superficial end towards the wrist
         anatomy = replace(anatomy, consistent_pennation=True, pennation=tuple(-abs(p) for p in anatomy.pennation))
     from scipy.spatial.transform import Rotation
 
     world_from_q = np.eye(4)
-    world_from_q[:3, :3] = Rotation.random(random_state=np.random.default_rng([int(seed), int(subject_index), 0x90])).as_matrix()
+    world_from_q[:3, :3] = Rotation.random(
+        random_state=np.random.default_rng([int(seed), int(subject_index), 0x90])
+    ).as_matrix()
     world_from_q[:3, 3] = rng.normal(0.0, 100.0, size=3) + np.array([0.0, 0.0, 800.0])
     offset = rng.uniform(0.0, 1000.0, size=3)
     return Phantom(
-        subject_index=int(subject_index), anatomy=anatomy, world_from_q=world_from_q, speckle_offset=offset,
-        speckle_seed=int(seed), psf_fwhm_mm=tuple(float(v) for v in psf_fwhm_mm),
+        subject_index=int(subject_index),
+        anatomy=anatomy,
+        world_from_q=world_from_q,
+        speckle_offset=offset,
+        speckle_seed=int(seed),
+        psf_fwhm_mm=tuple(float(v) for v in psf_fwhm_mm),
         dynamic_range_db=float(dynamic_range_db),
     )

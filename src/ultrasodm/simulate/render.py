@@ -97,6 +97,7 @@ def _bilinear(grid: torch.Tensor, idx: _PixelIndex) -> torch.Tensor:
 def _apply(T: torch.Tensor, x: torch.Tensor, y: torch.Tensor):
     """Image-mm points (z = 0) -> Q frame, element-wise (no BLAS: bit-identical for any thread count).
     T (k, 4, 4); x, y broadcastable to (k, P)."""
+
     def row(i):
         return T[:, i, 0, None] * x + T[:, i, 1, None] * y + T[:, i, 3, None]
 
@@ -109,8 +110,9 @@ def _is_parallel(q_from_image: np.ndarray) -> np.ndarray:
     return np.abs(ex[..., 1]) >= np.abs(ex[..., 0])
 
 
-def _envelope(phantom: Phantom, T: torch.Tensor, par: np.ndarray, geo: FanGeometry, idx: _PixelIndex,
-              vols, wedge_side, wedge_frac):
+def _envelope(
+    phantom: Phantom, T: torch.Tensor, par: np.ndarray, geo: FanGeometry, idx: _PixelIndex, vols, wedge_side, wedge_frac
+):
     """Envelope (k, P) at the in-fan pixels for image->Q transforms T (k, 4, 4)."""
     arm = phantom.arm
     k = T.shape[0]
@@ -182,8 +184,15 @@ def _contact_loss(beam_theta: np.ndarray, side: np.ndarray, frac: np.ndarray) ->
     return torch.from_numpy(factor.astype(np.float32))
 
 
-def render(phantom: Phantom, poses, image_size, S, effects: FrameEffects | None = None,
-           return_maps: bool = False, chunk: int = 16):
+def render(
+    phantom: Phantom,
+    poses,
+    image_size,
+    S,
+    effects: FrameEffects | None = None,
+    return_maps: bool = False,
+    chunk: int = 16,
+):
     """Frames (uint8 [K, H, W]) seen at ``poses`` (image mm -> world, [K, 4, 4] or [K, M, 4, 4]).
 
     ``image_size`` = (H, W); ``S`` the 4x4 pixel -> mm scaling of the frames (``config.scaled_S``).

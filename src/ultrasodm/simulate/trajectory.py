@@ -60,8 +60,13 @@ class Protocol:
     @classmethod
     def parse(cls, name: str) -> "Protocol":
         parts = name.split("_")
-        if len(parts) != 4 or parts[0] not in ARMS or parts[1] not in PLANES or parts[2] not in PATHS \
-                or parts[3] not in DIRECTIONS:
+        if (
+            len(parts) != 4
+            or parts[0] not in ARMS
+            or parts[1] not in PLANES
+            or parts[2] not in PATHS
+            or parts[3] not in DIRECTIONS
+        ):
             raise ValueError(f"not a TUS-REC2024 protocol name: {name!r}")
         return cls(*parts)
 
@@ -69,8 +74,16 @@ class Protocol:
 def _balanced_order() -> list[Protocol]:
     """The 24 protocols in an order where every aligned block of 4 holds both arms, planes and
     directions (a half fraction of the 2^3 design) and, within each block, all three paths."""
-    combos = [("LH", "Par", "DtP"), ("LH", "Per", "PtD"), ("RH", "Par", "PtD"), ("RH", "Per", "DtP"),
-              ("LH", "Par", "PtD"), ("LH", "Per", "DtP"), ("RH", "Par", "DtP"), ("RH", "Per", "PtD")]
+    combos = [
+        ("LH", "Par", "DtP"),
+        ("LH", "Per", "PtD"),
+        ("RH", "Par", "PtD"),
+        ("RH", "Per", "DtP"),
+        ("LH", "Par", "PtD"),
+        ("LH", "Per", "DtP"),
+        ("RH", "Par", "DtP"),
+        ("RH", "Per", "PtD"),
+    ]
     out = []
     for i in range(24):
         arm, plane, direction = combos[i % 8]
@@ -117,7 +130,9 @@ def band_noise(rng: np.random.Generator, n: int, dims: int, band_hz, fs: float =
 
 
 # --------------------------------------------------------------------------- probe on the skin
-def probe_poses(arm: ArmModel, side: int, plane: str, u, w, heading, face_centre, press: float = PRESS_MM) -> np.ndarray:
+def probe_poses(
+    arm: ArmModel, side: int, plane: str, u, w, heading, face_centre, press: float = PRESS_MM
+) -> np.ndarray:
     """Image-mm -> Q poses (N, 4, 4) of a probe touching the skin at arm coordinates (u, w).
 
     ``heading`` (N, 2): path direction in (u, w) (the sweep's tangent, pointing to +w); the probe
@@ -174,8 +189,9 @@ def _partial(T: np.ndarray, fraction: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- drag tilt
-def lean_angle(velocity_w: np.ndarray, base_speed: float, lean_deg: float, lag_s: float,
-               fs: float = FRAME_RATE_HZ) -> np.ndarray:
+def lean_angle(
+    velocity_w: np.ndarray, base_speed: float, lean_deg: float, lag_s: float, fs: float = FRAME_RATE_HZ
+) -> np.ndarray:
     """(N,) signed lean (deg) of the probe towards +w (the elbow) for the velocity ``velocity_w``
     (mm/frame along +w, per step i-1 -> i): ``lean_deg`` at the nominal speed, saturating at it for
     faster motion (a rapid burst does not tip the probe over), through a first-order lag of
@@ -224,8 +240,14 @@ def _path_shape(path: str, t: np.ndarray, length: float, amplitude: float) -> tu
     return amplitude * np.sin(k * t), amplitude * k * np.cos(k * t)
 
 
-def simulate_sweep(phantom: Phantom, protocol: Protocol, n_frames: int, cfg: SimConfig,
-                   rng: np.random.Generator, face_centre: np.ndarray) -> Sweep:
+def simulate_sweep(
+    phantom: Phantom,
+    protocol: Protocol,
+    n_frames: int,
+    cfg: SimConfig,
+    rng: np.random.Generator,
+    face_centre: np.ndarray,
+) -> Sweep:
     """One scan's trajectory, events and per-frame effects (deterministic given ``rng``)."""
     arm = phantom.arm
     side = 1 if protocol.arm == "RH" else -1
@@ -238,10 +260,10 @@ def simulate_sweep(phantom: Phantom, protocol: Protocol, n_frames: int, cfg: Sim
     speed = np.clip(base * (1.0 + 0.15 * band_noise(rng, n_frames, 1, (0.05, 0.5))[:, 0]), lo, hi)
     for iv in intervals:
         if iv.kind == "rapid_motion":
-            speed[iv.start:iv.start + iv.length] *= iv.params["speed_factor"]
+            speed[iv.start : iv.start + iv.length] *= iv.params["speed_factor"]
         elif iv.kind == "reversal":
             bump = np.sin(np.pi * (np.arange(iv.length) + 0.5) / iv.length) ** 2  # 0 -> 1 -> 0
-            speed[iv.start:iv.start + iv.length] *= 1.0 - 2.0 * bump  # forward -> back -> forward
+            speed[iv.start : iv.start + iv.length] *= 1.0 - 2.0 * bump  # forward -> back -> forward
     speed[0] = 0.0
     s = np.cumsum(speed)  # arc length along the path, frame 0 at s = 0
 
@@ -288,8 +310,9 @@ def simulate_sweep(phantom: Phantom, protocol: Protocol, n_frames: int, cfg: Sim
         rot = rot + np.deg2rad(cfg.wobble_deg) * wobble[:, :3]
         shift = shift + cfg.wobble_mm * wobble[:, 3:]
     if cfg.lean_deg[1] > 0:
-        rot = rot + drag_tilt(speed * direction, base, float(rng.uniform(*cfg.lean_deg)), cfg.lean_lag_s,
-                              protocol.plane)
+        rot = rot + drag_tilt(
+            speed * direction, base, float(rng.uniform(*cfg.lean_deg)), cfg.lean_lag_s, protocol.plane
+        )
     poses_q = nominal @ _about_point(rot, shift, np.asarray(face_centre, dtype=np.float64))
     poses = phantom.world_from_q[None] @ poses_q
 
@@ -307,6 +330,13 @@ def simulate_sweep(phantom: Phantom, protocol: Protocol, n_frames: int, cfg: Sim
                 subs.append(poses[i] @ _partial(rel, abs(tau)))
             sub_poses[i] = np.stack(subs)
 
-    return Sweep(protocol=protocol, poses=poses, sub_poses=sub_poses, events=event_labels(intervals, n_frames),
-                 effects=frame_effects(intervals, n_frames), intervals=intervals, path_speed=speed,
-                 base_speed=base)
+    return Sweep(
+        protocol=protocol,
+        poses=poses,
+        sub_poses=sub_poses,
+        events=event_labels(intervals, n_frames),
+        effects=frame_effects(intervals, n_frames),
+        intervals=intervals,
+        path_speed=speed,
+        base_speed=base,
+    )
