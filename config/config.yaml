@@ -28,6 +28,7 @@ simulate:
   wobble_mm: 0.5
   wobble_hz: [0.1, 1.0]
   lean_deg: [2.0, 4.0]             # drag tilt into the direction of travel (per sweep, from this range)
+  habit_tilt_deg: [8.0, 12.0]      # habitual tilt towards the elbow, not flipping with the direction
   lean_lag_s: 0.3                  # the lean follows the signed velocity with this lag
   bone_rise: [0.6, 0.9]            # along the arm: bones (and muscle) shallower towards the wrist, per 150 mm
   tendon_echo: [0.6, 1.0]          #   and muscle brighter (tendons), log-amplitude per 100 mm

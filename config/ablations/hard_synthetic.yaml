@@ -12,6 +12,7 @@ simulate:
   wobble_deg: 0.0
   wobble_mm: 0.0
   lean_deg: [0.0, 0.0]
+  habit_tilt_deg: [0.0, 0.0]
   bone_rise: [0.0, 0.0]
   tendon_echo: [0.0, 0.0]
   consistent_pennation: false

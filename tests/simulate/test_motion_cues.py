@@ -81,12 +81,16 @@ def test_lean_follows_the_signed_velocity_with_a_lag():
 @pytest.mark.parametrize("plane", ["Per", "Par"])
 def test_probe_leans_into_the_direction_of_travel(plane):
     """The handle leads: the depth axis e_y tilts away from the travel direction, for DtP and PtD."""
-    cfg = SimConfig.from_dict(
-        {**QUIET, "tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0, "lean_deg": [3.0, 3.0]}
-    )
-    flat = SimConfig.from_dict(
-        {**QUIET, "tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0, "lean_deg": [0.0, 0.0]}
-    )
+    still = {
+        **QUIET,
+        "tremor_deg": 0.0,
+        "tremor_mm": 0.0,
+        "wobble_deg": 0.0,
+        "wobble_mm": 0.0,
+        "habit_tilt_deg": [0, 0],
+    }
+    cfg = SimConfig.from_dict({**still, "lean_deg": [3.0, 3.0]})
+    flat = SimConfig.from_dict({**still, "lean_deg": [0.0, 0.0]})
     phantom = make_phantom(3, 0)
     geo = fan_geometry(SIZE, scaled_S(SIZE))
     for direction in ("DtP", "PtD"):
@@ -156,3 +160,26 @@ def test_bad_ranges_are_rejected():
         SimConfig.from_dict({"lean_deg": [3.0, 1.0]})
     with pytest.raises(ValueError, match="bone_rise"):
         SimConfig.from_dict({"bone_rise": [-0.1, 0.2]})
+
+
+def test_habitual_tilt_keeps_its_side_and_moves_the_speckle_axially_with_the_travel():
+    """Unlike the drag tilt, the habitual tilt points towards the elbow in DtP and PtD sweeps alike,
+    so a Per sweep's axial image motion (ty) takes the sign of its elevational motion (tz): the
+    direction cue that the mirror-symmetric drag tilt cannot give."""
+    still = {**QUIET, "tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0, "lean_deg": [0, 0]}
+    tilted = SimConfig.from_dict({**still, "habit_tilt_deg": [10.0, 10.0]})
+    upright = SimConfig.from_dict({**still, "habit_tilt_deg": [0.0, 0.0]})
+    phantom = make_phantom(3, 0)
+    geo = fan_geometry(SIZE, scaled_S(SIZE))
+    ratios = {}
+    for direction in ("DtP", "PtD"):
+        p = Protocol.parse(f"RH_Per_L_{direction}")
+        tilt = simulate_sweep(phantom, p, 60, tilted, np.random.default_rng(2), geo.face_centre)
+        up = simulate_sweep(phantom, p, 60, upright, np.random.default_rng(2), geo.face_centre)
+        angle = np.rad2deg(np.arccos(np.clip(tilt.poses[-1, :3, 1] @ up.poses[-1, :3, 1], -1, 1)))
+        assert 9.5 < angle < 10.5, (direction, angle)
+        ty, tz = _local_params(tilt)[:, 4], _local_params(tilt)[:, 5]
+        ratios[direction] = np.median(ty / tz)  # -tan(tilt): the same for both directions
+        assert np.abs(np.median(_local_params(up)[:, 4] / _local_params(up)[:, 5])) < 0.02  # upright: no drift
+        assert np.sign(np.median(tz)) == (1 if direction == "DtP" else -1)
+    np.testing.assert_allclose(list(ratios.values()), -np.tan(np.deg2rad(10.0)), rtol=0.1)

@@ -74,6 +74,13 @@ properties:
         maxItems: 2
         default: [2.0, 4.0]
         description: range of the per-sweep drag tilt into the direction of travel (deg); [0, 0] = none
+      habit_tilt_deg:
+        type: array
+        items: {type: number, minimum: 0, maximum: 30}
+        minItems: 2
+        maxItems: 2
+        default: [8.0, 12.0]
+        description: range of the per-sweep habitual tilt towards the elbow, the same whatever the direction of travel (deg); [0, 0] = upright
       lean_lag_s: {type: number, exclusiveMinimum: 0, default: 0.3, description: lag of the lean behind the signed sweep velocity (s)}
       bone_rise:
         type: array

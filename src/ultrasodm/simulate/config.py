@@ -71,6 +71,16 @@ class SimConfig:
     # lean is drawn from this range (0 = no lean: today's hard_synthetic regime).
     lean_deg: tuple[float, float] = (2.0, 4.0)
     lean_lag_s: float = 0.3
+    # Habitual tilt: nobody holds a probe exactly normal to the skin. Unintended tilts of 2-6 deg
+    # off perpendicular are what a careful operator leaves in a held image (Dankel et al. 2020,
+    # J Ultrasound Med 39(5): probe tilt and muscle echo), and heel-toe angling (the probe's
+    # long-axis tilt off 90 deg to the skin, BJSM MSK-ultrasound terminology) adds more. Here a
+    # per-sweep tilt towards the elbow that, unlike the drag tilt, does not flip with the direction
+    # of travel: sweeping along the arm then moves the speckle axially by speed * sin(tilt) with the
+    # sign of travel, the one cue that breaks the mirror symmetry of a Per sweep (docs/simulator.md).
+    # The range is above the unintended 2-6 deg so that the cue shows at the 64 x 80 model
+    # resolution; [0, 0] = upright (the hard_synthetic regime).
+    habit_tilt_deg: tuple[float, float] = (8.0, 12.0)
     # Anatomy that changes along the arm (simulator_notes.md, "direction of travel"), per subject
     # from these ranges: the radius and ulna, and the muscle compartments above them, come up to
     # the skin towards the wrist (depth -60..90 % per 150 mm: the bones lie ~20-25 mm deep under the
@@ -102,6 +112,7 @@ class SimConfig:
             "tremor_hz",
             "wobble_hz",
             "lean_deg",
+            "habit_tilt_deg",
             "bone_rise",
             "tendon_echo",
             "psf_fwhm_mm",
@@ -113,7 +124,7 @@ class SimConfig:
         lo, hi = out.speed_mm_per_frame
         if not 0 < lo <= hi:
             raise ValueError(f"simulate.speed_mm_per_frame: need 0 < min <= max, got {list(out.speed_mm_per_frame)}")
-        for name in ("tremor_hz", "wobble_hz", "lean_deg", "bone_rise", "tendon_echo"):
+        for name in ("tremor_hz", "wobble_hz", "lean_deg", "habit_tilt_deg", "bone_rise", "tendon_echo"):
             a, b = getattr(out, name)
             if not 0 <= a <= b:
                 raise ValueError(f"simulate.{name}: need 0 <= min <= max, got {[a, b]}")

@@ -12,6 +12,8 @@ normal) and turns with the path. On top, about the centre of the transducer face
 
 - the drag tilt: the probe leans into the direction it is pushed (handle ahead, face behind) by a
   few degrees that follow the signed sweep velocity with the hand's lag and flip at reversals;
+- the habitual tilt: a per-sweep tilt towards the elbow that does not flip with the direction, so
+  the speckle drifts axially with the sign of travel (the Per sweeps' direction cue);
 - a slow wobble of the hand (band-limited noise below 1 Hz, about a degree and half a millimetre);
 - physiological tremor (8-12 Hz, ~50 um RMS), synthesised at 5x the frame rate and sampled at it,
   so the part above the 10 Hz Nyquist rate aliases into the frames as it does in a real acquisition.
@@ -214,8 +216,13 @@ def drag_tilt(velocity_w: np.ndarray, base_speed: float, lean_deg: float, lag_s:
     handle (at -e_y) leads: e_y' = cos(l) e_y - sin(l) e_w. Per: k = -e_x (an out-of-plane tilt);
     Par: k = +e_z (an in-plane rotation)."""
     lean = np.deg2rad(lean_angle(velocity_w, base_speed, lean_deg, lag_s))
-    axis = np.array([-1.0, 0.0, 0.0]) if plane == "Per" else np.array([0.0, 0.0, 1.0])
-    return lean[:, None] * axis[None, :]
+    return lean[:, None] * tilt_axis(plane)[None, :]
+
+
+def tilt_axis(plane: str) -> np.ndarray:
+    """The image-frame axis about which a positive angle tilts the probe towards +w (the elbow):
+    -e_x for Per (out of plane), +e_z for Par (in plane); see ``drag_tilt``."""
+    return np.array([-1.0, 0.0, 0.0]) if plane == "Per" else np.array([0.0, 0.0, 1.0])
 
 
 # --------------------------------------------------------------------------- a whole sweep
@@ -313,6 +320,9 @@ def simulate_sweep(
         rot = rot + drag_tilt(
             speed * direction, base, float(rng.uniform(*cfg.lean_deg)), cfg.lean_lag_s, protocol.plane
         )
+    if cfg.habit_tilt_deg[1] > 0:  # constant over the sweep, towards the elbow whatever the direction
+        habit = np.deg2rad(float(rng.uniform(*cfg.habit_tilt_deg)))
+        rot = rot + habit * tilt_axis(protocol.plane)[None, :]
     poses_q = nominal @ _about_point(rot, shift, np.asarray(face_centre, dtype=np.float64))
     poses = phantom.world_from_q[None] @ poses_q
 
