@@ -195,6 +195,8 @@ performance:                       # benchmarks of rules/performance.smk
   scaling_repeats: 3               # timed repeats per length (median reported)
   streaming_max_frames: 200        # frames streamed in the streaming benchmark
   streaming_variants: [ultrasodm, ultrasodm_td]   # MC-dropout in the regressor / also on the tokens
+  streaming_engine: onnxruntime    # torch | torchscript | onnxruntime (docs/streaming_options.md)
+  streaming_compare_engines: [torch]   # streamed beside it in the same run
   metrics_scan_frames: 1600        # the TUS-REC metrics benchmark scores a scan this long ...
   metrics_image_size: [480, 640]   # ... at this frame size (TUS-REC2025 scans: ~1600 frames)
 

@@ -52,7 +52,17 @@ def test_benchmark_streaming_writes_consistent_numbers(saved_model):
     # the streamed outputs are the re-run window's outputs
     assert data["max_abs_difference_stream_vs_window"] < 1e-4
     per_frame = pd.read_csv(out["csv"])
-    assert set(per_frame["method"]) == {"stream", "window", "inputs", "stream+inputs", "window+inputs"}
+    assert set(per_frame["method"]) == {
+        "stream",
+        "window",
+        "inputs",
+        "stream+inputs",
+        "window+inputs",
+        "stream[torch]",  # the eager engine, measured beside ONNX Runtime in the same run
+        "inputs[torch]",
+        "stream[torch]+inputs[torch]",
+    }
+    assert data["settings"]["engine"] == "onnxruntime"
     assert (per_frame.groupby("method").size() == 9).all()  # frames 1..9
     wide = per_frame.pivot(index="frame", columns="method", values="seconds")
     np.testing.assert_allclose(wide["stream+inputs"], wide["stream"] + wide["inputs"], rtol=1e-5)

@@ -11,7 +11,7 @@ from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import chain_local, params_to_matrix
 from ultrasodm.models import build_model
 from ultrasodm.models.variants import needs_flow, needs_priors, variant_spec
-from ultrasodm.predict.streaming import StreamingPredictor, stream_scan
+from ultrasodm.predict.streaming import ENGINES, StreamingPredictor, stream_scan
 from ultrasodm.predict.window import average_over_windows, iter_window_batches, predict_scan_params
 from ultrasodm.training.data import Scan
 from ultrasodm.uncertainty.gate import Thresholds, gate_levels
@@ -67,11 +67,12 @@ def window_batch(scan, start, stop, has):
     return {k: v[None] for k, v in item.items()}
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("variant", ["ultrasodm", "ultrasodm_nps_only", "ultrasom", "flow_mamba", "dc2net", "cnn_of"])
-def test_deterministic_stream_equals_window_predictor(cfg, variant):
+def test_deterministic_stream_equals_window_predictor(cfg, variant, engine):
     model, scan, T = make_model(cfg, variant), make_scan(), 5
     has = has_of(cfg, variant)
-    streamed = stream_scan(StreamingPredictor(model, window=T), scan.arrays)
+    streamed = stream_scan(StreamingPredictor(model, window=T, engine=engine), scan.arrays)
 
     with torch.no_grad():
         # immediate: the network on the trailing window (growing while the first T frames arrive)
@@ -91,12 +92,14 @@ def test_deterministic_stream_equals_window_predictor(cfg, variant):
     assert np.ptp(streamed.final_params[:, 3]) > 1e-3
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("token_dropout", [0.0, 0.3])  # dropout in the regressor only / also on the tokens
-def test_mc_dropout_stream_equals_window_predictor_samples(cfg, token_dropout):
+def test_mc_dropout_stream_equals_window_predictor_samples(cfg, token_dropout, engine):
     model, scan, T, K, seed = make_model(cfg, "ultrasodm", token_dropout=token_dropout), make_scan(), 5, 6, 3
     has = has_of(cfg, "ultrasodm")
     thresholds = Thresholds(tau1=1e-4, tau2=1e-3)
-    streamed = stream_scan(StreamingPredictor(model, window=T, k=K, seed=seed, thresholds=thresholds), scan.arrays)
+    predictor = StreamingPredictor(model, window=T, k=K, seed=seed, thresholds=thresholds, engine=engine)
+    streamed = stream_scan(predictor, scan.arrays)
 
     # immediate: mc_dropout_predict on the trailing window, same seed
     for t in (1, 3, T, scan.n_frames - 1):

@@ -501,6 +501,15 @@ properties:
         items: {type: string}
         default: [ultrasodm]
         description: variants streamed frame by frame in the streaming benchmark (those the config trains; first seed)
+      streaming_engine:
+        enum: [torch, torchscript, onnxruntime]
+        default: onnxruntime
+        description: what runs the streamed network's per-pair and per-window parts (ultrasodm.predict.engines)
+      streaming_compare_engines:
+        type: array
+        items: {enum: [torch, torchscript, onnxruntime]}
+        default: [torch]
+        description: engines streamed beside it in the same run, for the speed-up
       metrics_scan_frames: {type: integer, minimum: 2, default: 1600}
       metrics_image_size:
         type: array

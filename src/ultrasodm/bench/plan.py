@@ -58,17 +58,20 @@ def streaming_variants(cfg: Mapping[str, Any]) -> list[str]:
 
 def streaming_settings(cfg: Mapping[str, Any]) -> dict:
     """StreamingSettings of the rule: K, seed and passes per call of ``uncertainty``, the window of
-    predict_scans, the flow settings of the pipeline."""
+    predict_scans, the flow settings of the pipeline, the engines of ``performance``."""
     unc, training = cfg["uncertainty"], cfg["training"]
+    perf = cfg.get("performance") or {}
     return {
         "k": int(unc["k"]),
         "seed": int(unc["seed"]),
         "passes_per_call": unc.get("passes_per_call"),
         "window": int(training["predict"].get("window") or training["curriculum"]["end"]),
-        "max_frames": int((cfg.get("performance") or {}).get("streaming_max_frames", 200)),
+        "max_frames": int(perf.get("streaming_max_frames", 200)),
         "acquisition_fps": 20.0,
         "goal_factor": 2.0,
         "flow": dict(cfg.get("flow") or {}),
+        "engine": str(perf.get("streaming_engine", "onnxruntime")),
+        "compare_engines": list(perf.get("streaming_compare_engines", ["torch"])),
     }
 
 

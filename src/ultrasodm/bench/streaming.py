@@ -7,15 +7,21 @@ Per frame t >= 1 of one test scan, three latencies are recorded (seconds), in tu
 (so that a burst of load from elsewhere on a shared machine hits all three alike):
 
 - ``stream``: ``StreamingPredictor.push`` (new pair's features, window head, K regressor passes,
-  gate level);
+  gate level) with the configured engine (``engine``: ONNX Runtime by default), and
+  ``stream[<engine>]`` the same with each engine of ``compare_engines`` (eager torch by default:
+  what streaming was before), so the speed-up is measured in the same run;
 - ``window``: what a non-streaming system does when a frame arrives: ``mc_dropout_predict`` on the
   trailing window of T frames (the network on all T-1 pairs; K passes sharing the trunk, as the
   project's window predictor does);
 - ``inputs``: the per-frame inputs a live system must also compute: the optical flow of the new
-  pair (OpenCV, the pipeline's flow settings) and the contrastive embedding of the new frame.
-  DBSCAN group labels are whole-scan and are taken from the pipeline (not timed).
+  pair (OpenCV, the pipeline's flow settings) and the contrastive embedding of the new frame (by
+  the same engine, TorchScript for ONNX Runtime; ``inputs[<engine>]`` by the compared ones). DBSCAN group labels are whole-scan
+  and are taken from the pipeline (not timed).
 
-``stream+inputs`` is the end-to-end live latency. The streamed and re-run outputs are compared
+``stream+inputs`` is the end-to-end live latency. The per-frame work runs on one intra-op thread
+(``threads``): its operators are small, and a second thread only adds synchronisation (on the
+shared machine two threads were many times slower, docs/streaming_options.md); the rule still
+holds two cores, so that nothing else of the workflow runs beside it. The streamed and re-run outputs are compared
 (max |difference| in the JSON): the speed-up is for the same numbers.
 """
 
@@ -45,13 +51,29 @@ class StreamingSettings:
     acquisition_fps: float = 20.0
     goal_factor: float = 2.0  # goal: goal_factor x real time
     flow: dict | None = None  # the config's flow section (method, dis_preset, ...)
+    engine: str = "onnxruntime"  # what runs the streamed network's parts (predict.engines.ENGINES)
+    compare_engines: tuple[str, ...] = ("torch",)  # measured beside it in the same run
+    threads: int = 1  # intra-op threads of the per-frame work
 
     @classmethod
     def from_dict(cls, values: dict) -> "StreamingSettings":
         unknown = set(values) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"unknown streaming benchmark settings: {sorted(unknown)}")
+        values = dict(values)
+        if "compare_engines" in values:
+            values["compare_engines"] = tuple(values["compare_engines"] or ())
         return cls(**values)
+
+    @property
+    def engines(self) -> tuple[str, ...]:
+        """The configured engine first, then the compared ones (each once)."""
+        return tuple(dict.fromkeys((self.engine, *self.compare_engines)))
+
+
+def method_names(settings: StreamingSettings, engine: str) -> tuple[str, str]:
+    """(stream, inputs) method names of ``engine``: plain for the configured one."""
+    return ("stream", "inputs") if engine == settings.engine else (f"stream[{engine}]", f"inputs[{engine}]")
 
 
 def latency_summary(seconds, acquisition_fps: float, goal_factor: float) -> dict:
@@ -105,39 +127,60 @@ def _rerun_window(model, batch, settings) -> torch.Tensor:
         return model(batch)["params"]
 
 
-def _new_frame_inputs(frames, t: int, flow_fn, encoder) -> None:
+def _embedder(encoder, engine: str):
+    """frames uint8 (n, h, w) -> embeddings, the frame encoder run by ``engine``; by TorchScript
+    for ``onnxruntime``: the encoder's adaptive pooling onto 4 x 4 (from 4 x 5 at 64 x 80 px) has
+    no ONNX form."""
+    from ultrasodm.predict.engines import engine_part
+    from ultrasodm.priors.contrastive import frames_to_tensor
+
+    part = engine_part("torchscript" if engine == "onnxruntime" else engine, encoder.eval())
+
+    def embed(frames):
+        with torch.inference_mode():
+            return part(frames_to_tensor(frames, "cpu"))
+
+    return embed
+
+
+def _new_frame_inputs(frames, t: int, flow_fn, embed) -> None:
     """What a live system computes for frame t before the model: the flow of the new pair and the
     embedding of the new frame."""
-    from ultrasodm.priors.contrastive import embed_frames
-
     if flow_fn is not None:
         flow_fn(frames[t - 1], frames[t])
-    if encoder is not None:
-        embed_frames(encoder, frames[t : t + 1])
+    if embed is not None:
+        embed(frames[t : t + 1])
 
 
-def _interleaved(predictor, model, arrays, has, T, settings, flow_fn, encoder) -> dict[str, np.ndarray]:
-    """Per new frame, in turn: the streaming push, the window re-run, the inputs (so that a burst of
-    load from elsewhere hits all three alike). Seconds (N-1,) each, and the largest difference of
-    the two predictions of the newest pair."""
-    predictor.reset()
+def _interleaved(predictors, model, arrays, has, T, settings, flow_fn, embedders) -> dict[str, np.ndarray]:
+    """Per new frame, in turn: the streaming push and the inputs of each engine, and the window
+    re-run (so that a burst of load from elsewhere hits all alike). Seconds (N-1,) per method, and
+    the largest difference between the streamed and the re-run prediction of the newest pair."""
     frames = arrays["frames"]
     n = len(frames)
-    out = {name: np.zeros(n - 1) for name in ("stream", "window", "inputs")}
+    for predictor in predictors.values():
+        predictor.reset()
+    names = {e: method_names(settings, e) for e in predictors}
+    out = {name: np.zeros(n - 1) for pair in names.values() for name in pair} | {"window": np.zeros(n - 1)}
     diff = 0.0
     for t in range(n):
-        start = time.perf_counter()
-        res = predictor.push_from(arrays, t)
+        results = {}
+        for engine, predictor in predictors.items():
+            start = time.perf_counter()
+            results[engine] = predictor.push_from(arrays, t)
+            if t > 0:
+                out[names[engine][0]][t - 1] = time.perf_counter() - start
         if t == 0:
             continue
-        out["stream"][t - 1] = time.perf_counter() - start
         start = time.perf_counter()
         mu = _rerun_window(model, _window_batch(arrays, has, t, T), settings)
         out["window"][t - 1] = time.perf_counter() - start
-        start = time.perf_counter()
-        _new_frame_inputs(frames, t, flow_fn, encoder)
-        out["inputs"][t - 1] = time.perf_counter() - start
-        diff = max(diff, float(np.abs(mu[0, -1].float().cpu().numpy() - res.immediate.params).max()))
+        for engine in predictors:
+            start = time.perf_counter()
+            _new_frame_inputs(frames, t, flow_fn, embedders.get(engine))
+            out[names[engine][1]][t - 1] = time.perf_counter() - start
+        window_mu = mu[0, -1].float().cpu().numpy()
+        diff = max(diff, *(float(np.abs(window_mu - r.immediate.params).max()) for r in results.values()))
     out["max_abs_difference"] = np.float64(diff)
     return out
 
@@ -168,7 +211,12 @@ def run_streaming_benchmark(
         raise DataError(f"{split_files['cache']}: scan {key} has {n} frames; the benchmark needs >= 3")
     T = int(settings.window or record.get("window") or 7)
     thresholds = load_thresholds(thresholds_path) if thresholds_path and settings.k > 0 else None
-    predictor = StreamingPredictor(model, T, settings.k, settings.seed, settings.passes_per_call, thresholds)
+    predictors = {
+        engine: StreamingPredictor(
+            model, T, settings.k, settings.seed, settings.passes_per_call, thresholds, engine=engine
+        )
+        for engine in settings.engines
+    }
 
     flow_fn = encoder = None
     if has["flow"]:
@@ -180,31 +228,34 @@ def run_streaming_benchmark(
         from ultrasodm.priors.contrastive import load_encoder
 
         encoder, _ = load_encoder(encoder_path)
+    embedders = {} if encoder is None else {engine: _embedder(encoder, engine) for engine in settings.engines}
 
+    # Warm-up: allocator, kernel selection, and one engine graph per window length (the growing
+    # window of the first T-1 frames), so that no export is timed.
     if settings.warmup_frames > 0:
         warm = {
             name: v[: settings.warmup_frames + (0 if name in ("flow", "local", "local_params") else 1)]
             for name, v in arrays.items()
         }
-        _interleaved(predictor, model, warm, has, T, settings, flow_fn, encoder)
-    log(f"{n} frames of {key} (T={T}, K={settings.k}): streaming, window re-run and inputs, frame by frame")
-    timed = _interleaved(predictor, model, arrays, has, T, settings, flow_fn, encoder)
-    stream_s, window_s, inputs_s = timed["stream"], timed["window"], timed["inputs"]
-
-    methods = {
-        "stream": stream_s,
-        "window": window_s,
-        "inputs": inputs_s,
-        "stream+inputs": stream_s + inputs_s,
-        "window+inputs": window_s + inputs_s,
-    }
+        _interleaved(predictors, model, warm, has, T, settings, flow_fn, embedders)
+    log(
+        f"{n} frames of {key} (T={T}, K={settings.k}): streaming ({', '.join(settings.engines)}), window "
+        "re-run and inputs, frame by frame"
+    )
+    timed = _interleaved(predictors, model, arrays, has, T, settings, flow_fn, embedders)
+    methods = {"stream": timed["stream"], "window": timed["window"], "inputs": timed["inputs"]}
+    methods["stream+inputs"] = timed["stream"] + timed["inputs"]
+    methods["window+inputs"] = timed["window"] + timed["inputs"]
+    for engine in settings.engines[1:]:
+        stream, inputs = method_names(settings, engine)
+        methods |= {stream: timed[stream], inputs: timed[inputs], f"{stream}+{inputs}": timed[stream] + timed[inputs]}
     summary = {m: latency_summary(s, settings.acquisition_fps, settings.goal_factor) for m, s in methods.items()}
     diff = float(timed["max_abs_difference"])
     per_frame = [
         {"frame": t + 1, "method": m, "seconds": float(s[t])} for m, s in methods.items() for t in range(n - 1)
     ]
     return {
-        "settings": asdict(settings) | {"window": T},
+        "settings": asdict(settings) | {"window": T, "compare_engines": list(settings.compare_engines)},
         "model": str(model_path),
         "variant": record.get("variant"),
         "scan": key,
@@ -235,10 +286,26 @@ _COLORS = {
     "window+inputs": "tab:orange",
     "inputs": "tab:gray",
 }
+_OTHER_COLORS = ["tab:purple", "tab:brown", "tab:olive", "tab:pink"]
+
+
+def _figure_methods(result: dict) -> list[str]:
+    """Methods drawn: the window re-run, the configured engine's stream, each compared engine's
+    stream + inputs, and the configured engine's stream + inputs (the live latency) last."""
+    names = [m for m in result["summary"] if m.startswith("stream[") and "+" in m]
+    return ["window+inputs", *names, "stream", "stream+inputs"]
+
+
+def _color(method: str, names: list[str]) -> str:
+    if method in _COLORS:
+        return _COLORS[method]
+    others = [m for m in names if m not in _COLORS]
+    return _OTHER_COLORS[others.index(method) % len(_OTHER_COLORS)]
 
 
 def plot_streaming(result: dict, png_path, pdf_path) -> None:
-    """Left: latency per frame; right: frames per second against 1x and the goal."""
+    """Left: latency per frame; middle: latency percentiles against the frame interval; right:
+    frames per second against the acquisition rate and the goal."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -246,25 +313,36 @@ def plot_streaming(result: dict, png_path, pdf_path) -> None:
 
     s = result["settings"]
     budget_ms = 1e3 / s["acquisition_fps"]
-    fig, (ax_l, ax_r) = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [1.6, 1]})
+    goal_fps = s["goal_factor"] * s["acquisition_fps"]
+    names = _figure_methods(result)
+    summ = result["summary"]
+    fig, (ax_l, ax_m, ax_r) = plt.subplots(1, 3, figsize=(15, 4.4), gridspec_kw={"width_ratios": [1.5, 1.2, 1]})
     frames: dict[str, list] = {}
     for row in result["per_frame"]:
         frames.setdefault(row["method"], []).append((row["frame"], row["seconds"] * 1e3))
-    for method in ("window", "stream", "stream+inputs"):
+    for method in names:
         pts = np.array(frames[method])
-        ax_l.plot(pts[:, 0], pts[:, 1], lw=0.9, color=_COLORS[method], label=method)
-    ax_l.axhline(budget_ms, color="k", ls="--", lw=0.8, label=f"frame interval at {s['acquisition_fps']:g} fps")
-    ax_l.axhline(budget_ms / s["goal_factor"], color="k", ls=":", lw=0.8, label=f"{s['goal_factor']:g}x real time")
-    ax_l.set_yscale("log")
+        ax_l.plot(pts[:, 0], pts[:, 1], lw=0.9, color=_color(method, names), label=method)
+    for ax in (ax_l, ax_m):
+        ax.axhline(budget_ms, color="k", ls="--", lw=0.8, label=f"frame interval ({s['acquisition_fps']:g} fps)")
+        ax.axhline(1e3 / goal_fps, color="k", ls=":", lw=0.8, label=f"goal ({goal_fps:g} fps)")
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
     ax_l.set_xlabel("frame")
     ax_l.set_ylabel("latency per new frame (ms)")
-    ax_l.legend(fontsize=7)
-    ax_l.grid(True, which="both", alpha=0.3)
+    ax_l.legend(fontsize=6)
 
-    names = ["window", "window+inputs", "stream", "stream+inputs"]
-    summ = result["summary"]
+    width = 0.8 / 3
+    x = np.arange(len(names))
+    for j, (pct, shade) in enumerate((("p50", 0.45), ("p95", 0.7), ("p99", 1.0))):
+        values = [summ[m][f"{pct}_ms"] for m in names]
+        ax_m.bar(x + (j - 1) * width, values, width, color=[_color(m, names) for m in names], alpha=shade, label=pct)
+    ax_m.set_xticks(x, names, rotation=25, ha="right", fontsize=7)
+    ax_m.set_ylabel("latency percentile (ms): p50, p95, p99")
+    ax_m.legend(fontsize=6)
+
     fps = [summ[m]["fps"] for m in names]
-    bars = ax_r.bar(range(len(names)), fps, color=[_COLORS[m] for m in names])
+    bars = ax_r.bar(x, fps, color=[_color(m, names) for m in names])
     for b, m in zip(bars, names):
         ax_r.text(
             b.get_x() + b.get_width() / 2,
@@ -272,18 +350,19 @@ def plot_streaming(result: dict, png_path, pdf_path) -> None:
             f"{summ[m]['fps']:.3g}\np99 {summ[m]['p99_ms']:.0f} ms",
             ha="center",
             va="bottom",
-            fontsize=7,
+            fontsize=6,
         )
-    ax_r.axhline(s["acquisition_fps"], color="k", ls="--", lw=0.8, label="real time")
-    ax_r.axhline(s["goal_factor"] * s["acquisition_fps"], color="k", ls=":", lw=0.8, label="goal")
-    ax_r.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
+    ax_r.axhline(s["acquisition_fps"], color="k", ls="--", lw=0.8, label=f"acquisition ({s['acquisition_fps']:g} fps)")
+    ax_r.axhline(goal_fps, color="k", ls=":", lw=0.8, label=f"goal ({goal_fps:g} fps)")
+    ax_r.set_xticks(x, names, rotation=25, ha="right", fontsize=7)
     ax_r.set_ylabel("frames per second")
     ax_r.set_yscale("log")
-    ax_r.legend(fontsize=7)
+    ax_r.legend(fontsize=6)
     ax_r.grid(True, axis="y", which="both", alpha=0.3)
     fig.suptitle(
         f"Streaming inference, {result['variant']}, K={s['k']}, T={s['window']}, "
-        f"{result['image_size'][0]}x{result['image_size'][1]} px, {result['machine']['torch_threads']} CPU threads",
+        f"{result['image_size'][0]}x{result['image_size'][1]} px, engine {s['engine']}, "
+        f"{result['machine']['torch_threads']} intra-op thread(s)",
         fontsize=9,
     )
     fig.tight_layout()
@@ -303,7 +382,9 @@ def benchmark_streaming(
     threads: int = 1,
 ) -> dict:
     """The rule ``benchmark_streaming``: run, write JSON + per-frame CSV, draw the figure."""
-    set_threads(threads)
+    # The rule holds ``threads`` cores so that nothing else runs beside it; the per-frame work runs
+    # on settings.threads of them (see the module docstring).
+    set_threads(settings.threads)
     result = run_streaming_benchmark(
         model_path,
         split_files,
@@ -312,10 +393,12 @@ def benchmark_streaming(
         encoder_path,
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )
+    result["cores_reserved"] = int(threads)
     write_streaming(result, json_path, csv_path)
     plot_streaming(result, png_path, pdf_path)
     summ = result["summary"]
     print(
+        f"stream+inputs {summ['stream+inputs']['fps']:.1f} fps (p99 {summ['stream+inputs']['p99_ms']:.1f} ms), "
         f"stream {summ['stream']['fps']:.1f} fps (p99 {summ['stream']['p99_ms']:.1f} ms), window re-run "
         f"{summ['window']['fps']:.1f} fps; max |stream - window| {result['max_abs_difference_stream_vs_window']:.2g}",
         file=sys.stderr,

@@ -13,6 +13,9 @@ on a device (``.to`` / ``.cuda`` / ``.cpu``), never per forward call.
 
 from __future__ import annotations
 
+import contextlib
+from typing import Iterator
+
 import torch
 import torch.nn as nn
 from mambapy.mamba import Mamba, MambaConfig
@@ -74,6 +77,23 @@ class SelectiveSSM(nn.Module):
         state = self.initial_state(x.shape[0], x.device) if state is None else state
         with torch.autocast(device_type=x.device.type, enabled=False):
             return self.mamba.step(x.float(), list(state))
+
+
+@contextlib.contextmanager
+def sequential_scan(module: nn.Module) -> Iterator[nn.Module]:
+    """Inside the block every :class:`SelectiveSSM` of ``module`` runs mambapy's step-by-step scan
+    (``h_t = exp(Delta_t A) h_{t-1} + Delta_t B_t x_t``, a loop over L) instead of the parallel scan.
+    Same function (to float rounding); what graph exporters need: the parallel scan writes into views
+    in place, which a traced graph (TorchScript / ONNX) does not reproduce."""
+    ssms = [m for m in module.modules() if isinstance(m, SelectiveSSM)]
+    previous = [m.config.pscan for m in ssms]
+    for m in ssms:
+        m.config.pscan = False
+    try:
+        yield module
+    finally:
+        for m, value in zip(ssms, previous):
+            m.config.pscan = value
 
 
 class InnerMamba(TemporalModule):

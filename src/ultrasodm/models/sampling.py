@@ -18,6 +18,8 @@ tokens, the rest are filled by decreasing score.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -69,6 +71,14 @@ def farthest_point_sampling(points: torch.Tensor, m: int, start: torch.Tensor) -
         taken[rows, nxt] = True
         chosen.append(nxt)
     return torch.stack(chosen, dim=1)
+
+
+@functools.lru_cache(maxsize=16)
+def _fps_table(grid: tuple[int, int], m: int) -> torch.Tensor:
+    """FPS of m tokens from every start token of a grid: (N, m). The grid's points are fixed, so
+    FPS depends on its start only; looking the run up costs one index instead of m - 1 steps."""
+    points = grid_points(grid)
+    return farthest_point_sampling(points, m, start=torch.arange(points.shape[0]))
 
 
 def _local_maxima(scores: np.ndarray, grid: tuple[int, int]) -> np.ndarray:
@@ -128,6 +138,6 @@ def sample_orderings(
         scores = token_scores(frames, grid)  # (B, T', N)
         B, Tp, N = scores.shape
         flat = scores.reshape(B * Tp, N).cpu()
-        fps = farthest_point_sampling(grid_points(grid), m, start=torch.argmax(flat, dim=1))
+        fps = _fps_table(tuple(grid), m)[torch.argmax(flat, dim=1)]  # = farthest_point_sampling(...)
         nps = nearest_point_sampling(flat, grid, m, k, tau)
     return {"fps": fps.reshape(B, Tp, m).to(frames.device), "nps": nps.reshape(B, Tp, m).to(frames.device)}

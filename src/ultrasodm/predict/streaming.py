@@ -59,6 +59,7 @@ import torch
 from torch import nn
 
 from ultrasodm.core.errors import DataError
+from ultrasodm.predict.engines import ENGINES, engine_part
 
 
 @dataclass
@@ -120,12 +121,44 @@ def _seeded(seed: int, device: torch.device):
         gen.set_state(state)
 
 
+class _PairTrunk(nn.Module):
+    """The per-pair part: pairs (1, 2 or 4, h, w) [, flow (1, 2, h, w)] -> Linear(Patch(f_fused))
+    (1, D, H, W) for patch tokens, Linear(mean f_fused) (1, D) for pooled ones (no PE: that
+    depends on the pair's place in the window)."""
+
+    def __init__(self, model: nn.Module, patch_tokens: bool):
+        super().__init__()
+        self.model = model
+        self.patch_tokens = patch_tokens
+
+    def forward(self, pairs: torch.Tensor, *flow: torch.Tensor) -> torch.Tensor:
+        f = self.model.fused_features(pairs, flow[0] if flow else None)
+        return self.model.embed.linear(f if self.patch_tokens else f.mean(dim=(-2, -1)))
+
+
+class _WindowPart(nn.Module):
+    """The deterministic part of ``temporal_features`` after the token dropout: tokens (n, T', N, D)
+    [, the orderings (n, T', M) of the model's streams, in order] -> features (n, T', D)."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model
+
+    def forward(self, tokens: torch.Tensor, *orders: torch.Tensor) -> torch.Tensor:
+        streams = dict(zip(self.model.streams, orders)) or None
+        return self.model.pair_features(self.model.temporal(tokens), streams)
+
+
 class StreamingPredictor:
     """Per-frame predictor for a trained :class:`~ultrasodm.models.PoseNet` (see the module doc).
 
     ``window``: T frames, as the window predictor; ``k``: MC-dropout passes (0: deterministic);
     ``seed``: the MC seed (as ``uncertainty.seed``); ``thresholds``: a ``hitl.gate.Thresholds`` for
-    gate levels (needs k >= 1).
+    gate levels (needs k >= 1). ``engine``: what runs the deterministic per-pair and per-window parts:
+    ``torch`` (eager), ``torchscript`` or ``onnxruntime`` (``ultrasodm.predict.engines``, CPU; the
+    fastest for these small graphs, docs/streaming_options.md) with ``threads`` intra-op threads
+    (ONNX Runtime's; torch's are the process's); the dropout draws and the K regressor passes run
+    in torch either way, so every engine gives the same samples.
     """
 
     def __init__(
@@ -136,10 +169,14 @@ class StreamingPredictor:
         seed: int = 0,
         passes_per_call: int | None = None,
         thresholds=None,
+        engine: str = "torch",
+        threads: int = 1,
     ):
         from ultrasodm.models.embedding import VideoPatchEmbedding
         from ultrasodm.uncertainty.mc_dropout import stochastic_part
 
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
         if not hasattr(model, "encoder") or not hasattr(model, "regressor"):
             raise ValueError(f"streaming needs a network (PoseNet), got {type(model).__name__}")
         if window < 2:
@@ -168,6 +205,13 @@ class StreamingPredictor:
         self.patch_tokens = isinstance(model.embed, VideoPatchEmbedding)
         self.uses_flow = model.flow_mode != "none"
         self.uses_prior = hasattr(model, "prior")
+        self.engine = engine
+        self._flow_stream = model.flow_mode == "blend"  # the flow enters the trunk as its own stream
+        if engine == "onnxruntime" and self.device.type != "cpu":
+            raise ValueError(f"engine onnxruntime runs on CPU; the model is on {self.device}")
+        # built once: the engine's graphs of the per-pair and the per-window part
+        self._trunk = engine_part(engine, _PairTrunk(model, self.patch_tokens), threads)
+        self._window_part = engine_part(engine, _WindowPart(model), threads)
         self.reset()
 
     def reset(self) -> None:
@@ -183,21 +227,20 @@ class StreamingPredictor:
         self._full_seen = False
 
     # ------------------------------------------------------------------ per pair
-    @torch.no_grad()
+    @torch.inference_mode()
     def _pair_features(self, prev: dict, cur: dict, flow: torch.Tensor | None) -> _Pair:
         m = self.model
-        x = torch.stack([prev["frame"], cur["frame"]])[None]  # (1, 2, h, w)
-        if m.flow_mode == "input":
-            x = torch.cat([x, flow[None]], dim=1)  # (1, 4, h, w)
-        f = m.encoder(x)  # (1, C, h', w')
-        if m.flow_mode == "blend":
-            f = m.blend(f, m.flow_encoder(flow[None], tuple(f.shape[-2:])))  # f_fused
+        frames = torch.stack([prev["frame"], cur["frame"]])[None]  # (1, 2, h, w)
+        flow = None if flow is None else flow[None]  # (1, 2, h, w)
+        pairs = m.pair_input(frames, None if flow is None else flow[:, None])[:, 0]  # (1, 2 or 4, h, w)
+        t = self._trunk(
+            pairs, *((flow,) if self._flow_stream else ())
+        )  # Linear(Patch(f_fused)): (1, D, H, W); pooled: (1, D)
         if self.patch_tokens:
-            t = m.embed.linear(f)  # (1, D, H, W) = Linear(Patch(f))
             grid = tuple(t.shape[-2:])
             tokens = t[0].permute(1, 2, 0)  # (H, W, D)
         else:
-            tokens = m.embed.linear(f.mean(dim=(-2, -1)))[0][None, None, :]  # (1, 1, D)
+            tokens = t[0][None, None, :]  # (1, 1, D)
             grid = (1, 1)
         prior = None
         if self.uses_prior:
@@ -210,8 +253,7 @@ class StreamingPredictor:
 
             N = grid[0] * grid[1]
             s = m.sampling
-            pair_frames = torch.stack([prev["frame"], cur["frame"]])[None]  # (1, 2, h, w)
-            o = sample_orderings(pair_frames, grid, min(s["tokens"], N), min(s["k"], N), s["tau_grad"])
+            o = sample_orderings(frames, grid, min(s["tokens"], N), min(s["k"], N), s["tau_grad"])
             orders = {name: v[0, 0] for name, v in o.items()}  # (M,)
         return _Pair(tokens, prior, orders, grid)
 
@@ -236,7 +278,13 @@ class StreamingPredictor:
             orders = {name: torch.stack([p.orders[name] for p in pairs])[None] for name in pairs[0].orders}
         return tokens, orders
 
-    @torch.no_grad()
+    def _temporal_features(self, tokens: torch.Tensor, orders: dict | None) -> torch.Tensor:
+        """= ``model.temporal_features``: the token dropout here (its draws come from torch's
+        generator, as in the window predictor), the deterministic rest by the engine."""
+        e = self.model.token_dropout(tokens.contiguous())
+        return self._window_part(e, *(orders[name] for name in self.model.streams))
+
+    @torch.inference_mode()
     def _predict_window(self, pairs: list[_Pair]) -> tuple[np.ndarray, np.ndarray | None]:
         """(T', 6) params and (T',) sigma^2 (None without MC) of one window of cached pairs."""
         from ultrasodm.uncertainty.mc_dropout import predictive_moments
@@ -244,8 +292,8 @@ class StreamingPredictor:
         m = self.model
         tokens, orders = self._window_tokens(pairs)
         if self.k == 0:
-            return m.head(m.temporal_features(tokens, orders))[0].float().cpu().numpy(), None
-        features = None if self.stochastic_tokens else m.temporal_features(tokens, orders)  # (1, T', D)
+            return m.head(self._temporal_features(tokens, orders))[0].float().cpu().numpy(), None
+        features = None if self.stochastic_tokens else self._temporal_features(tokens, orders)  # (1, T', D)
         chunk = self.k if self.passes_per_call is None else max(1, min(int(self.passes_per_call), self.k))
         samples, done = [], 0
         # The draws of mc_dropout_samples for a batch of one window, chunk by chunk under the same
@@ -259,7 +307,7 @@ class StreamingPredictor:
                     n = min(chunk, self.k - done)
                     if self.stochastic_tokens:
                         rep = {name: v.expand(n, *v.shape[1:]) for name, v in (orders or {}).items()}
-                        f = m.temporal_features(tokens.expand(n, *tokens.shape[1:]).contiguous(), rep or None)
+                        f = self._temporal_features(tokens.expand(n, *tokens.shape[1:]).contiguous(), rep or None)
                     else:
                         f = features.expand(n, *features.shape[1:]).contiguous()  # (n, T', D)
                     samples.append(m.head(f))  # (n, T', 6)
