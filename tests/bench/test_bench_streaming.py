@@ -71,3 +71,18 @@ def test_benchmark_streaming_writes_consistent_numbers(saved_model):
     assert data["speedup_fps"] == pytest.approx(data["summary"]["stream"]["fps"] / data["summary"]["window"]["fps"])
     assert out["png"].stat().st_size > 10_000 and out["pdf"].stat().st_size > 5_000
     assert result["summary"] == data["summary"]
+
+
+def test_streaming_options_time_every_option_on_the_same_frames(saved_model):
+    from ultrasodm.bench.streaming_options import markdown_table, run_options
+    from ultrasodm.priors.contrastive import ContrastiveConfig, FrameEncoder, save_encoder
+
+    path, files, folder = saved_model
+    encoder_path = folder / "encoder.pt"
+    save_encoder(encoder_path, FrameEncoder(3, 4), ContrastiveConfig.from_dict({}), (16, 24))
+    result = run_options(path, files, encoder_path, k=3, window=4, max_frames=10, warmup=4, compile=False)
+    rows = result["options"]
+    assert "ONNX Runtime, 1 thread" in rows and "torch eager, 1 thread" in rows
+    assert {r["frames"] for r in rows.values()} == {10 - 4} == {result["frames_timed"]}
+    table = markdown_table(result)
+    assert table.count("\n") == len(rows) + 1 and "| ONNX Runtime, 1 thread |" in table
