@@ -310,6 +310,7 @@ def plot_streaming(result: dict, png_path, pdf_path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import ScalarFormatter
 
     s = result["settings"]
     budget_ms = 1e3 / s["acquisition_fps"]
@@ -359,6 +360,10 @@ def plot_streaming(result: dict, png_path, pdf_path) -> None:
     ax_r.set_yscale("log")
     ax_r.legend(fontsize=6)
     ax_r.grid(True, axis="y", which="both", alpha=0.3)
+    for ax in (ax_l, ax_m, ax_r):  # plain numbers on the log axes (not 6 x 10^1)
+        ax.yaxis.set_major_formatter(ScalarFormatter())
+        ax.yaxis.set_minor_formatter(ScalarFormatter())
+        ax.tick_params(axis="y", which="minor", labelsize=6)
     fig.suptitle(
         f"Streaming inference, {result['variant']}, K={s['k']}, T={s['window']}, "
         f"{result['image_size'][0]}x{result['image_size'][1]} px, engine {s['engine']}, "

@@ -6,7 +6,8 @@ frame by frame, so that load from elsewhere on a shared machine hits all alike. 
 on the first frames (the growing window, one graph per shape) before its frames are timed; the
 per-frame inputs (DIS flow, contrastive embedding eager / TorchScript) are timed the same way.
 
-Options: eager torch on 1 and 2 intra-op threads; TorchScript (trace + freeze); ONNX Runtime on 1
+Options (the two-thread ones in a second pass over the same frames, see ``run_options``): eager
+torch on 1 and 2 intra-op threads; TorchScript (trace + freeze); ONNX Runtime on 1
 and 2 threads; ONNX Runtime with the K regressor passes one call each (``passes_per_call = 1``,
 against one batch of K); ``torch.compile`` (inductor) of the same two parts, compiled for the full
 window after the warm-up (its compile time is reported).
@@ -88,17 +89,24 @@ def run_options(model_path, files: dict, encoder_path, k=10, window=7, max_frame
             extra[name] = {"compile_seconds": time.perf_counter() - start}
     seconds = {name: [] for name in options} | {f"inputs ({e} embedding)": [] for e in inputs}
     first = warmup + (1 if compile else 0)
-    for t in range(first, n):
-        for name, (p, threads) in options.items():
-            with _threads(threads):
+    # Two passes over the same frames: the one-thread options (and the inputs) in turn, then the
+    # two-thread ones in turn: a second OpenMP thread keeps spinning after its call and would slow
+    # down whatever runs next on a two-core machine.
+    single = [name for name, (p, threads) in options.items() if threads == 1 and p.threads == 1]
+    passes = [single + list(inputs), [name for name in options if name not in single]]
+    for names in passes:
+        for t in range(first, n):
+            for name in names:
                 start = time.perf_counter()
-                p.push_from(arrays, t)
-                seconds[name].append(time.perf_counter() - start)
-        for e, embed in inputs.items():
-            start = time.perf_counter()
-            flow_fn(arrays["frames"][t - 1], arrays["frames"][t])
-            embed(arrays["frames"][t : t + 1])
-            seconds[f"inputs ({e} embedding)"].append(time.perf_counter() - start)
+                if name in options:
+                    p, threads = options[name]
+                    with _threads(threads):
+                        start = time.perf_counter()
+                        p.push_from(arrays, t)
+                else:
+                    flow_fn(arrays["frames"][t - 1], arrays["frames"][t])
+                    inputs[name](arrays["frames"][t : t + 1])
+                seconds[name if name in options else f"inputs ({name} embedding)"].append(time.perf_counter() - start)
     rows = {name: latency_summary(s, 20.0, 2.0) | extra.get(name, {}) for name, s in seconds.items()}
     return {
         "model": str(model_path),

@@ -21,6 +21,12 @@ scan (``mambapy``'s ``step``, O(1) per frame; measured in ``ultrasodm.bench.scal
 therefore compute a different function from the one that was trained and calibrated. Re-running
 the window part costs O(T) per frame: constant in the scan length, and small next to the encoder.
 
+Engines: the deterministic per-pair and per-window parts are two small modules (``_PairTrunk``,
+``_WindowPart``) that the predictor builds once and hands to an engine (``ultrasodm.predict.engines``):
+eager torch, TorchScript, or ONNX Runtime, which removes most of the per-operator overhead that
+dominates this work on a CPU (docs/streaming_options.md). The dropout draws and the K regressor
+passes stay in torch, so the samples are the window predictor's whichever engine runs.
+
 MC-dropout: the network's ``nn.Dropout`` layers sit in the regressor and, with
 ``architecture.token_dropout``, on the tokens entering the temporal module
 (``ultrasodm.uncertainty.mc_dropout.stochastic_part``); the cached per-pair part is deterministic either
@@ -206,6 +212,7 @@ class StreamingPredictor:
         self.uses_flow = model.flow_mode != "none"
         self.uses_prior = hasattr(model, "prior")
         self.engine = engine
+        self.threads = int(threads)
         self._flow_stream = model.flow_mode == "blend"  # the flow enters the trunk as its own stream
         if engine == "onnxruntime" and self.device.type != "cpu":
             raise ValueError(f"engine onnxruntime runs on CPU; the model is on {self.device}")
