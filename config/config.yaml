@@ -109,42 +109,78 @@ training:                          # shared by every variant; sized for ~40 s pe
     sampling: {tokens: 8, k: 4, tau_grad: 1.0}
   predict: {stride: 2}             # every pair in 3 windows of 7; stride 1 doubles the cost, same metrics to 0.1 %
 
-variants:                          # every variant is trained and evaluated for every seed
+variants:                          # every variant is trained and evaluated for every seed; rows in this order
+  # label: its name in tables, figures and MLflow; role: comparison | buildup | full | ablation | extra
+  # (bar colour, MLflow tag); colour: its line colour; stages: extra stages it gets (uncertainty: the
+  # HITL layer; streaming: the streaming benchmark). config/README.md, section variants.
   linear:
     description: "Linear: constant motion, the training set's mean local transform (no network)"
+    label: Linear
+    role: comparison
+    colour: "#7f7f7f"
     model: constant_motion
   cnn_of:
     description: "CNN-OF: a small CNN on a frame pair plus its optical flow"
+    label: CNN-OF
+    role: comparison
+    colour: "#8c564b"
     components: {encoder: cnn, flow: input, tokens: pool}
   dc2net:
     description: "DC2-Net (Guo et al. 2022): ResNet, self-attention context, margin-ranking contrastive loss"
+    label: DC2-Net
+    role: comparison
+    colour: "#e377c2"
     components: {encoder: resnet, tokens: pool, temporal: attention}
     loss: {ranking: 0.1}
   ultrasom:
     description: "UltrasOM (Sun et al. 2025): optical-flow stream, video patch embedding, bidirectional Mamba"
+    label: UltrasOM
+    role: comparison
+    colour: "#bcbd22"
     components: {encoder: efficientnet, flow: blend, tokens: patch, temporal: bi_mamba}
   baseline:
     description: "EfficientNet baseline on frame pairs"
+    label: Baseline (EfficientNet)
+    role: buildup
+    colour: "#1f77b4"
     components: {encoder: efficientnet, tokens: pool}
   flow:
     description: "EfficientNet + optical-flow stream with attention blend"
+    label: + Optical flow
+    role: buildup
+    colour: "#17becf"
     components: {encoder: efficientnet, flow: blend, tokens: pool}
   flow_mamba:
     description: "Optical flow + Mamba: patch tokens, Inner Mamba (causal over time)"
+    label: + Optical flow + Mamba
+    role: buildup
+    colour: "#9467bd"
     components: {encoder: efficientnet, flow: blend, tokens: patch, temporal: inner_mamba}
   ultrasodm:
     description: "UltrasODM: contrastive priors, FPS + NPS dual stream, Inner + Dual Mamba, cross-attention"
+    label: UltrasODM
+    role: full
+    colour: "#d62728"
+    stages: [uncertainty, streaming]
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
-  ultrasodm_uw:
-    description: "UltrasODM with uncertainty-weighted training (the paper's HITL analysis; pair: ultrasodm)"
-    components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
-    uncertainty_weighting: true
   ultrasodm_fps_only:
     description: "UltrasODM ablation: global (FPS) stream only"
+    label: UltrasODM, FPS only
+    role: ablation
+    colour: "#ff7f0e"
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps]}
   ultrasodm_nps_only:
     description: "UltrasODM ablation: local (NPS) stream only"
+    label: UltrasODM, NPS only
+    role: ablation
+    colour: "#2ca02c"
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [nps]}
+  ultrasodm_uw:                    # beyond the paper's tables: shown after them
+    description: "UltrasODM with uncertainty-weighted training (the paper's HITL analysis; pair: ultrasodm)"
+    label: UltrasODM + uncertainty weighting
+    role: extra
+    components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
+    uncertainty_weighting: true
 
 evaluation:
   drift_points: reference          # reference: centre, (1,1), (W,1) averaged; centre: centre only
@@ -155,8 +191,6 @@ uncertainty:
   k: 10                            # MC-dropout passes per frame (the paper's K)
   seed: 0                          # seed of the dropout masks
   passes_per_call: null            # MC passes batched into one forward call (null: all K)
-  variants: [ultrasodm, ultrasodm_td]   # variants that get the uncertainty layer (those configured;
-                                        # ultrasodm_td: config/ablations/token_dropout.yaml)
   calibration:
     rule: isotonic                 # isotonic: tied to per-frame error; quantile: sigma^2 alert budget
     sigma2_quantiles: [0.8, 0.95]  # tau1, tau2 under rule quantile
@@ -186,7 +220,7 @@ hitl:
 apply:                             # best seed per variant -> raw held-out scans -> TUS-REC DDF export -> scores
   split: test                      # the held-out split applied to (its subjects from split.json)
   select_metric: final_score       # validation-split metric choosing the seed (*_score: highest; errors: lowest)
-  uncertainty: true                # MC-dropout sigma^2 (+ gate levels) for uncertainty.variants
+  uncertainty: true                # MC-dropout sigma^2 (+ gate levels) for variants with stages: [uncertainty]
   compression: lzf                 # HDF5 filter of the exported GP/LP: none | lzf | gzip (with byte shuffle)
   keep_exports: false              # false: the DDF files are deleted once scored (~15 MB per synthetic scan)
 
@@ -194,14 +228,12 @@ performance:                       # benchmarks of rules/performance.smk
   scaling_lengths: [64, 128, 256, 512, 1024, 2048, 4096]   # sequence lengths (frames) of the scaling benchmark
   scaling_repeats: 3               # timed repeats per length (median reported)
   streaming_max_frames: 200        # frames streamed in the streaming benchmark
-  streaming_variants: [ultrasodm, ultrasodm_td]   # MC-dropout in the regressor / also on the tokens
   streaming_engine: onnxruntime    # torch | torchscript | onnxruntime (docs/streaming_options.md)
   streaming_compare_engines: [torch]   # streamed beside it in the same run
   metrics_scan_frames: 1600        # the TUS-REC metrics benchmark scores a scan this long ...
   metrics_image_size: [480, 640]   # ... at this frame size (TUS-REC2025 scans: ~1600 frames)
 
 report:                            # tables and figures of reports/ (ultrasodm.reporting)
-  labels: {}                       # variant -> display name (built-in names for the paper's variants)
   ablation_metrics: [DE, FD, HD]   # columns of reports/figures/ablation (Table 2 / TUS-REC keys)
   trajectory:                      # reports/figures/trajectories: GT vs prediction in 3-D
     variants: [baseline, flow, ultrasodm]

@@ -128,7 +128,6 @@ uncertainty:                       # the HITL layer on the paper-scale UltrasODM
   k: 10                            # the paper's K is not stated; 10 passes of the regressor head
   seed: 0
   passes_per_call: null            # all K batched: only the regressor head runs K times
-  variants: [ultrasodm, ultrasodm_td]   # dropout in the regressor only / also on the temporal tokens
   calibration:
     rule: isotonic
     sigma2_quantiles: [0.8, 0.95]

@@ -42,6 +42,7 @@ from snakemake.exceptions import WorkflowError
 
 from ultrasodm.models.variants import needs_priors as _apply_needs_priors
 from ultrasodm.models.variants import variant_spec as _apply_variant_spec
+from ultrasodm.models.variants import variants_with_stage as _variants_with_stage
 
 APPLY = config["apply"]
 APPLY_SPLIT = APPLY["split"]
@@ -50,7 +51,7 @@ APPLY_SPLIT = APPLY["split"]
 def _apply_calibrations(variant):
     """Gate thresholds of every seed (the uncertainty stage calibrates each (variant, seed); the
     job uses those of the chosen seed), when this variant gets the uncertainty layer."""
-    if not (APPLY["uncertainty"] and variant in config["uncertainty"]["variants"]):
+    if not (APPLY["uncertainty"] and variant in _variants_with_stage(config, "uncertainty")):
         return {}
     try:
         calibrate = rules.calibrate_uncertainty

@@ -1,5 +1,5 @@
 # Rules of the 'hitl' stage (see docs/design.md): the paper's Human-in-the-Loop layer for the
-# variants of `uncertainty.variants`, every seed. MC-dropout prediction of the validation and test
+# variants whose `stages` name uncertainty, every seed. MC-dropout prediction of the validation and test
 # scans; thresholds tau1, tau2 calibrated on validation and scored on test; operator prompts against
 # the simulator's injected events; saliency examples; closed-loop reacquisition by re-rendering
 # critical frames. The prompt and reacquisition rules need the simulator's events and phantoms, so

@@ -3,7 +3,7 @@
 # the training statistics (parameters, samples/s, peak memory) for the report.
 # A variant is a config entry (config/README.md, "variants"); its entry decides which upstream
 # files its jobs need (flow for flow variants, embeddings + groups for the contrastive priors).
-from ultrasodm.models.variants import variant_inputs
+from ultrasodm.models.variants import training_entry, variant_inputs
 
 
 rule train_model:
@@ -28,10 +28,10 @@ rule train_model:
     params:
         # what the result depends on, so that changing it (and only it) retrains
         training={k: v for k, v in config["training"].items() if k != "predict"},
-        variant=lambda wildcards: config["variants"][wildcards.variant],
+        variant=lambda wildcards: training_entry(config, wildcards.variant),
         weighting=lambda wildcards: (
             config["uncertainty"]["weighting"]
-            if config["variants"][wildcards.variant].get("uncertainty_weighting")
+            if training_entry(config, wildcards.variant).get("uncertainty_weighting")
             else None
         ),
         device=config["device"],

@@ -4,9 +4,8 @@
 # What the rules read from the config is in ultrasodm.bench.plan (tested there).
 from ultrasodm.bench import plan as perf_plan
 
-# The full model whose temporal module is measured, and the variants streamed frame by frame
-# (performance.streaming_variants that this config trains).
-FULL_VARIANT = "ultrasodm"
+# The variants streamed frame by frame (those whose stages name streaming); the scaling benchmark
+# measures the temporal module of the variant with role: full.
 STREAMING_VARIANTS = perf_plan.streaming_variants(config)
 RUNTIME_OUTPUTS = {
     "csv": "reports/tables/runtime.csv",
@@ -35,7 +34,7 @@ rule benchmark_sequence_scaling:
         ENV
     threads: 2
     params:
-        settings=perf_plan.scaling_settings(config, FULL_VARIANT),
+        settings=perf_plan.scaling_settings(config),
     script:
         "../workflow/scripts/benchmark_sequence_scaling.py"
 

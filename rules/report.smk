@@ -3,9 +3,11 @@
 # wrapped in report() so that `snakemake --report reports/report.html` shows it with its caption.
 # The logic is in ultrasodm.reporting; the scripts only pass paths.
 from ultrasodm.core.errors import ConfigError
+from ultrasodm.models.variants import variant_display
 
 REPORT_CFG = config["report"]
-REPORT_LABELS = REPORT_CFG["labels"]
+# label, role and colour of every variant (its config entry), in row order
+REPORT_VARIANTS = variant_display(config)
 # (variant, seed) of every run, in the order expand() writes the per-run inputs below.
 REPORT_RUNS = [[v, s] for v in VARIANTS for s in SEEDS]
 
@@ -47,7 +49,7 @@ rule make_tables:
     threads: 1
     params:
         runs=REPORT_RUNS,
-        labels=REPORT_LABELS,
+        display=REPORT_VARIANTS,
     script:
         "../workflow/scripts/make_tables.py"
 
@@ -73,7 +75,7 @@ rule plot_ablation:
     params:
         runs=REPORT_RUNS,
         metrics=REPORT_CFG["ablation_metrics"],
-        labels=REPORT_LABELS,
+        display=REPORT_VARIANTS,
     script:
         "../workflow/scripts/plot_ablation.py"
 
@@ -97,7 +99,7 @@ rule plot_training_curves:
     threads: 1
     params:
         runs=REPORT_RUNS,
-        labels=REPORT_LABELS,
+        display=REPORT_VARIANTS,
     script:
         "../workflow/scripts/plot_training_curves.py"
 
@@ -129,7 +131,7 @@ rule plot_trajectories:
         n_scans=_REPORT_TRAJ["n_scans"],
         scans=_REPORT_TRAJ["scans"],
         equal_axes=_REPORT_TRAJ["equal_axes"],
-        labels=REPORT_LABELS,
+        display=REPORT_VARIANTS,
     script:
         "../workflow/scripts/plot_trajectories.py"
 
@@ -183,7 +185,7 @@ rule make_hitl_table:
     threads: 1
     params:
         runs=[[v, s] for v in HITL_VARIANTS for s in SEEDS],
-        labels=REPORT_LABELS,
+        display=REPORT_VARIANTS,
     script:
         "../workflow/scripts/make_hitl_table.py"
 

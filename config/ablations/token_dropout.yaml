@@ -1,7 +1,7 @@
 # Opt-in ablation: where MC-dropout samples. `ultrasodm` keeps all its dropout in the regressor, so
 # its K passes differ only there; `ultrasodm_td` also drops out the tokens entering the Inner / Dual
 # Mamba (architecture.token_dropout), so sigma^2 reflects the temporal model too. It gets the whole
-# uncertainty layer (it is in uncertainty.variants) and a streaming benchmark (performance.streaming_variants).
+# uncertainty layer and a streaming benchmark (its stages), and comes after the default rows.
 #
 #   snakemake --cores 2 --configfile config/ablations/token_dropout.yaml
 #
@@ -12,5 +12,8 @@
 variants:
   ultrasodm_td:
     description: "UltrasODM with MC-dropout on the temporal tokens too (pair: ultrasodm, whose dropout is in the regressor only)"
+    label: UltrasODM + token dropout
+    role: extra
+    stages: [uncertainty, streaming]
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
     architecture: {token_dropout: 0.3}

@@ -13,14 +13,18 @@ from ultrasodm.bench.plan import (
 )
 from ultrasodm.bench.scaling import ScalingSettings
 from ultrasodm.bench.streaming import StreamingSettings
+from ultrasodm.models.variants import full_variant, variant_order
 
 
 def test_scaling_uses_the_full_models_mamba_size():
     cfg = load_config(
         {"training": {"architecture": {"dim": 48, "heads": 6, "mamba": {"n_layers": 3, "d_state": 4, "expand": 1}}}}
     )
-    s = ScalingSettings.from_dict(scaling_settings(cfg, "ultrasodm"))
+    full = full_variant(cfg)
+    assert cfg["variants"][full]["role"] == "full"
+    s = ScalingSettings.from_dict(scaling_settings(cfg))  # default: the variant with role full
     assert (s.d_model, s.n_layers, s.d_state, s.expand_factor, s.n_heads) == (48, 3, 4, 1, 6)
+    assert scaling_settings(cfg) == scaling_settings(cfg, full)
     assert s.lengths[0] == 64 and s.lengths[-1] == 4096
     # without that variant: the defaults
     assert ScalingSettings.from_dict(scaling_settings(cfg, "not_configured")).d_model == ScalingSettings().d_model
@@ -28,21 +32,23 @@ def test_scaling_uses_the_full_models_mamba_size():
 
 def test_streaming_inputs_follow_the_variants_needs():
     cfg = load_config()
-    full = streaming_inputs(cfg, "ultrasodm", "0")
+    name = full_variant(cfg)  # the full model: priors, flow, and the uncertainty stage
+    full = streaming_inputs(cfg, name, "0")
     assert full == {
-        "model": "results/models/ultrasodm/seed0/model.pt",
+        "model": f"results/models/{name}/seed0/model.pt",
         "cache": "results/cache/test.h5",
         "flow": "results/flow/test.h5",
         "embedding": "results/embeddings/test.h5",
         "group": "results/groups/test.h5",
         "encoder": "results/contrastive/encoder.pt",
-        "thresholds": "results/uncertainty/ultrasodm/seed0/thresholds.json",
+        "thresholds": f"results/uncertainty/{name}/seed0/thresholds.json",
     }
     assert set(streaming_inputs(cfg, "flow_mamba", "1")) == {"model", "cache", "flow"}
     settings = StreamingSettings.from_dict(streaming_settings(cfg))
-    assert streaming_variants(cfg) == ["ultrasodm"]  # ultrasodm_td is listed but not trained by default
-    only = load_config({"performance": {"streaming_variants": ["flow", "not_trained", "flow", "ultrasodm"]}})
-    assert streaming_variants(only) == ["flow", "ultrasodm"]
+    streamed = [v for v in cfg["variants"] if "streaming" in cfg["variants"][v]["stages"]]
+    assert streaming_variants(cfg) == streamed == [name]
+    more = load_config({"variants": {"flow": {"stages": ["streaming"]}}})
+    assert streaming_variants(more) == [v for v in variant_order(more) if v in ("flow", name)]
     assert settings.k == cfg["uncertainty"]["k"] and settings.window == cfg["training"]["curriculum"]["end"]
 
 

@@ -55,3 +55,62 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
     assert variant_spec(td, "ultrasodm_td")["architecture"]["token_dropout"] == 0.3
     assert "ultrasodm_td" in hitl_variants(td) and "ultrasodm_td" in streaming_variants(td)
     assert "ultrasodm_td" not in hitl_variants(load_config())
+
+
+def test_default_config_names_only_variants_it_defines():
+    cfg = load_config()
+    defined = set(cfg["variants"])
+    assert set(cfg["report"]["trajectory"]["variants"]) <= defined
+    for path in [REPO / "config" / "tusrec2024.yaml", *sorted((REPO / "config" / "ablations").glob("*.yaml"))]:
+        overlay = load_config(path)
+        assert set(overlay["report"]["trajectory"]["variants"]) <= set(overlay["variants"]), path.name
+    # the lists that named variants outside their entries are gone: an old overlay fails loudly
+    with pytest.raises(ConfigError, match="variants"):
+        load_config(overrides={"uncertainty": {"variants": ["ultrasodm"]}})
+
+
+def test_display_keys_and_stages_live_in_the_variant_entry():
+    from ultrasodm.bench.plan import streaming_variants
+    from ultrasodm.hitl.plan import hitl_variants
+    from ultrasodm.models.variants import DISPLAY_KEYS, full_variant, training_entry, variant_display, variant_spec
+
+    cfg = load_config()
+    entries = cfg["variants"]
+    display = variant_display(cfg)
+    assert list(display) == list(entries)  # no `order` in the default config: config order
+    for name, entry in entries.items():
+        assert display[name]["label"] == (entry["label"] or name)
+        assert display[name]["role"] == entry["role"]
+        assert not set(DISPLAY_KEYS) & set(training_entry(cfg, name))
+    assert [n for n in entries if entries[n]["role"] == "full"][:1] == [full_variant(cfg)]
+    assert hitl_variants(cfg) == [n for n in entries if "uncertainty" in entries[n]["stages"]]
+    assert streaming_variants(cfg) == [n for n in entries if "streaming" in entries[n]["stages"]]
+    # relabelling, recolouring or moving a variant changes neither its model spec nor its training params
+    name = full_variant(cfg)
+    moved = load_config(overrides={"variants": {name: {"label": "X", "colour": "#000000", "order": -1, "stages": []}}})
+    assert variant_spec(moved, name) == variant_spec(cfg, name)
+    assert training_entry(moved, name) == training_entry(cfg, name)
+    assert list(variant_display(moved))[0] == name and hitl_variants(moved) == []
+    with pytest.raises(ConfigError, match="colour"):
+        load_config(overrides={"variants": {name: {"colour": "red"}}})
+
+
+def test_no_variant_name_is_hard_coded_in_code_or_rules():
+    """Variant names live in the config only. Two names are also other words of the project and are
+    skipped where they mean those: `flow` (the config section, the HDF5 dataset, an input's key) and
+    `ultrasodm` (the package's own command name)."""
+    import re
+
+    names = set(load_config()["variants"])
+    for path in sorted((REPO / "config" / "ablations").glob("*.yaml")):
+        names |= set(load_config(path)["variants"])
+    names.discard("flow")
+    files = [*(REPO / "src").rglob("*.py"), *(REPO / "rules").glob("*.smk"), REPO / "Snakefile"]
+    files += [*(REPO / "workflow" / "scripts").glob("*.py")]
+    found = []
+    for path in files:
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            for name in names:
+                if re.search(rf"""["']{re.escape(name)}["']""", line) and f'prog="{name}"' not in line:
+                    found.append(f"{path.relative_to(REPO)}:{number}: {line.strip()}")
+    assert not found, "variant names in code:\n" + "\n".join(found)

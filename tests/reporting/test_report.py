@@ -330,13 +330,12 @@ def test_report_rules_on_finished_runs(tmp_path):
     real formats; every output lands in the report under a category with its caption."""
     from testkit.reporting import write_fake_runs
 
-    variants, seeds = ["baseline", "flow", "ultrasodm"], [0, 1]
-    workdir = write_fake_runs(tmp_path / "wd", variants, seeds)
     cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
-    cfg["variants"] = {v: cfg["variants"][v] for v in variants}
+    variants, seeds = cfg["report"]["trajectory"]["variants"], [0, 1]  # the trajectory figure's methods
+    workdir = write_fake_runs(tmp_path / "wd", variants, seeds)
+    cfg["variants"] = {v: {**cfg["variants"][v], "stages": []} for v in variants}  # no HITL, no streaming
     cfg["seeds"] = seeds
     cfg["report"]["trajectory"]["n_scans"] = 2
-    cfg["uncertainty"]["variants"] = []
     (workdir / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     (workdir / "Snakefile").write_text(REPORT_ONLY_SNAKEFILE)
     proc = snakemake_cmd(workdir, "--cores", "2", snakefile=workdir / "Snakefile")

@@ -10,17 +10,21 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from testkit.config import tiny_config
 from testkit.reporting import write_fake_runs
 from ultrasodm.core.errors import DataError
+from ultrasodm.models.variants import variant_display
 from ultrasodm.reporting import collect, tables
 from ultrasodm.reporting.figures import ablation_figure, training_curves_figure
 from ultrasodm.reporting.tables import TABLE1, TABLE2, TUSREC_TABLE, Column, TableSpec
 from ultrasodm.reporting.trajectories import centre_trajectory, choose_scans, load_trajectories, trajectory_figure
-from ultrasodm.reporting.variants import ordered_variants, variant_label
+from ultrasodm.reporting.variants import ordered_variants, role_colour, variant_label
 
 matplotlib.use("Agg")
 
-VARIANTS = ["ultrasodm", "baseline", "my_ablation", "flow"]  # config order on purpose not the paper's
+VARIANTS = ["ultrasodm", "baseline", "my_ablation", "flow"]  # on purpose not the config's row order
+# label, role and colour of the default config's variants, in its row order (the paper's)
+DISPLAY = variant_display(tiny_config())
 SEEDS = [0, 1]
 
 
@@ -40,16 +44,35 @@ def _per_seed(rows):
 
 
 def test_order_puts_paper_variants_first_and_extras_last():
-    assert ordered_variants(["my_new", "ultrasodm", "linear", "baseline", "zzz"]) == [
+    assert ordered_variants(["my_new", "ultrasodm", "linear", "baseline", "zzz"], DISPLAY) == [
         "linear",
         "baseline",
         "ultrasodm",
         "my_new",
         "zzz",
     ]
-    assert variant_label("flow") == "+ Optical flow"
-    assert variant_label("flow", {"flow": "OF"}) == "OF"
-    assert variant_label("my_new") == "my_new"
+    assert variant_label("flow", DISPLAY) == "+ Optical flow"
+    assert variant_label("flow", {"flow": {"label": "OF"}}) == "OF"
+    assert variant_label("my_new", DISPLAY) == "my_new"
+    assert role_colour("ultrasodm", DISPLAY) != role_colour("baseline", DISPLAY) != role_colour("linear", DISPLAY)
+
+
+def test_rows_follow_the_config_entries_and_their_order_key():
+    cfg = tiny_config(
+        {
+            "zeta": {"label": "Zeta", "role": "ablation", "components": {"encoder": "cnn"}},
+            "alpha": {"components": {"encoder": "cnn"}, "order": 0.5},
+        }
+    )
+    display = variant_display(cfg)
+    names = list(display)
+    # a new entry comes after the defaults; `order: 0.5` puts alpha between rows 0 and 1
+    assert names[:3] == ["linear", "alpha", "cnn_of"] and names[-1] == "zeta"
+    assert display["zeta"] == {"label": "Zeta", "role": "ablation", "colour": None}
+    assert display["alpha"]["label"] == "alpha" and display["alpha"]["role"] == "extra"
+    per_seed = _per_seed([["zeta", "0", 1.0, 0.5], ["alpha", "0", 2.0, 0.5], ["linear", "0", 3.0, 0.5]])
+    s = tables.summarise_over_seeds(per_seed, [Column("DE", "DE", "mm")], display)
+    assert list(s.index) == ["linear", "alpha", "zeta"]
 
 
 def test_mean_and_sd_over_seeds():
@@ -62,8 +85,8 @@ def test_mean_and_sd_over_seeds():
         ]
     )
     cols = [Column("DE", "DE", "mm"), Column("GPE_score", "GPE*", better="higher", decimals=3)]
-    s = tables.summarise_over_seeds(per_seed, cols)
-    assert list(s.index) == ["baseline", "ultrasodm"]  # paper order, not input order
+    s = tables.summarise_over_seeds(per_seed, cols, DISPLAY)
+    assert list(s.index) == ["baseline", "ultrasodm"]  # row order, not input order
     assert s.loc["ultrasodm", "DE_mean"] == pytest.approx(2.0)
     assert s.loc["ultrasodm", "DE_sd"] == pytest.approx(1.0)  # sample SD of 1, 3, 2
     assert s.loc["ultrasodm", "GPE_score_mean"] == pytest.approx(0.8)  # NaN seed skipped
@@ -95,12 +118,12 @@ def test_formats_bold_the_best_and_carry_units():
     spec = TableSpec(
         "t", "Table 9", "Test", (Column("DE", "DE", "mm"), Column("GPE_score", "GPE*", better="higher", decimals=3))
     )
-    s = tables.summarise_over_seeds(per_seed, spec.columns)
-    md = tables.to_markdown(s, spec).splitlines()
+    s = tables.summarise_over_seeds(per_seed, spec.columns, DISPLAY)
+    md = tables.to_markdown(s, spec, DISPLAY).splitlines()
     assert md[0] == "| Method | DE (mm) \u2193 | GPE* \u2191 |"
     assert md[2] == "| Baseline (EfficientNet) | 2.25 (0.35) | 0.550 (0.071) |"
     assert md[3] == "| UltrasODM | **1.25 (0.35)** | **0.850 (0.071)** |"
-    tex = tables.to_latex(s, spec)
+    tex = tables.to_latex(s, spec, DISPLAY)
     assert r"UltrasODM & \textbf{1.25} (0.35) & \textbf{0.850} (0.071) \\" in tex
     assert r"DE (mm) $\downarrow$" in tex and r"\toprule" in tex
     html = tables.to_html(s, spec)
@@ -134,7 +157,7 @@ def test_metric_tables_on_real_per_scan_files(runs, tmp_path):
 
     root, per_scan = runs
     outputs = {spec.name: tables.table_paths(tmp_path, spec.name) for spec in tables.METRIC_TABLES}
-    summaries = make_metric_tables(per_scan, outputs)
+    summaries = make_metric_tables(per_scan, outputs, DISPLAY)
     t2 = pd.read_csv(tmp_path / "table2.csv")
     assert list(t2.variant) == ["baseline", "flow", "ultrasodm", "my_ablation"]
     # The fake drift shrinks with the variant's index in VARIANTS: flow (index 3) drifts least.
@@ -184,7 +207,7 @@ def test_training_histories_skip_runs_without_a_loop(runs):
     hist = collect.training_histories(stats)
     assert "linear" not in set(hist.variant)
     assert len(hist) == len(VARIANTS) * len(SEEDS) * 3
-    fig = training_curves_figure(hist)
+    fig = training_curves_figure(hist, DISPLAY)
     # One bold mean line per variant and one thin line per seed, in each panel.
     for ax in fig.axes:
         assert len(ax.lines) == len(VARIANTS) * (len(SEEDS) + 1)
@@ -202,10 +225,10 @@ def test_ablation_bars_are_means_and_dots_are_seeds():
             ["ultrasodm", "1", 1.4, 0.5],
         ]
     )
-    fig = ablation_figure(per_seed, [Column("DE", "DE", "mm")])
+    fig = ablation_figure(per_seed, [Column("DE", "DE", "mm")], DISPLAY)
     ax = fig.axes[0]
     widths = [p.get_width() for p in ax.patches]
-    assert widths == pytest.approx([2.5, 1.2])  # paper order: baseline, then UltrasODM
+    assert widths == pytest.approx([2.5, 1.2])  # row order: baseline, then UltrasODM
     dots = np.concatenate([c.get_offsets()[:, 0] for c in ax.collections])
     assert sorted(dots) == pytest.approx([1.0, 1.4, 2.0, 3.0])
     assert [t.get_text() for t in ax.get_yticklabels()] == ["Baseline (EfficientNet)", "UltrasODM"]

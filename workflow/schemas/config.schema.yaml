@@ -339,7 +339,21 @@ properties:
       type: object
       additionalProperties: false
       properties:
-        description: {type: string, default: ""}
+        description: {type: string, default: "", description: one line for the report and the MLflow run's description}
+        label: {type: [string, "null"], default: null, description: "name in tables, figures and MLflow (null: the variant's key)"}
+        role:
+          type: string
+          enum: [comparison, buildup, full, ablation, extra]
+          default: extra
+          description: "comparison: an earlier method; buildup: a step of the ablation towards the full model; full: the method (its temporal module is the one the scaling benchmark measures); ablation: the full model with a part removed; extra: anything else. Colours the ablation bars; an MLflow tag"
+        colour: {type: [string, "null"], pattern: "^#[0-9a-fA-F]{6}$", default: null, description: "line colour in figures (null: a Dark2 colour, dashed)"}
+        order: {type: [number, "null"], default: null, description: "row position in tables and figures (null: the entry's 0-based place in the config); ties keep config order"}
+        stages:
+          type: array
+          items: {type: string, enum: [uncertainty, streaming]}
+          uniqueItems: true
+          default: []
+          description: "extra stages the variant gets: uncertainty (the HITL layer: MC-dropout, calibration, prompts, saliency, reacquisition, gate levels in the apply stage), streaming (the streaming benchmark, first seed)"
         model: {type: string, enum: [network, constant_motion], default: network, description: "constant_motion: the training-set mean local transform, no network"}
         components:
           type: object
@@ -408,11 +422,6 @@ properties:
         minimum: 1
         default: null
         description: MC passes batched into one forward call (null = all K at once)
-      variants:
-        type: array
-        items: {type: string}
-        default: [ultrasodm]
-        description: variants that get the uncertainty layer (calibration, prompts, saliency, reacquisition)
       calibration:
         type: object
         additionalProperties: false
@@ -481,7 +490,7 @@ properties:
     properties:
       split: {type: string, enum: [train, val, test], default: test, description: split whose raw scans are predicted}
       select_metric: {type: string, default: final_score, description: "validation metric that picks the seed (names ending in 'score': highest wins; others: lowest)"}
-      uncertainty: {type: boolean, default: true, description: MC-dropout sigma^2 and gate levels for the variants in uncertainty.variants}
+      uncertainty: {type: boolean, default: true, description: MC-dropout sigma^2 and gate levels for the variants whose stages name uncertainty}
       compression: {type: string, enum: [none, lzf, gzip], default: lzf, description: HDF5 filter of the exported pixel DDFs GP and LP}
       keep_exports: {type: boolean, default: false, description: "keep the DDF export folders (large: 2 x (N-1) x 3 x H x W float32 per scan); false deletes them once scored"}
 
@@ -496,11 +505,6 @@ properties:
         default: [64, 128, 256, 512, 1024, 2048, 4096]
       scaling_repeats: {type: integer, minimum: 1, default: 3}
       streaming_max_frames: {type: integer, minimum: 8, default: 200}
-      streaming_variants:
-        type: array
-        items: {type: string}
-        default: [ultrasodm]
-        description: variants streamed frame by frame in the streaming benchmark (those the config trains; first seed)
       streaming_engine:
         enum: [torch, torchscript, onnxruntime]
         default: onnxruntime
@@ -524,11 +528,6 @@ properties:
     default: {}
     description: tables and figures under reports/ (ultrasodm.reporting)
     properties:
-      labels:
-        type: object
-        additionalProperties: {type: string}
-        default: {}
-        description: variant name -> display name in tables and figures (the paper's variants have built-in names)
       ablation_metrics:
         type: array
         items: {type: string, enum: [DR, DE, FD, FDR, ADR, MD, SD, HD, MEA, GPE, LPE, GLE, LLE, GPE_score, LPE_score, GLE_score, LLE_score, final_score]}

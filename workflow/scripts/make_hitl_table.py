@@ -15,7 +15,7 @@ try:
         dict(snakemake.output.items()),
         prompts=run_paths(inp.prompts, runs) if "prompts" in inp.keys() else None,
         reacquisition=run_paths(inp.reacquisition, runs) if "reacquisition" in inp.keys() else None,
-        labels=snakemake.params.labels,
+        display=snakemake.params.display,
     )
 except (DataError, ConfigError) as exc:
     print(exc, file=sys.stderr)

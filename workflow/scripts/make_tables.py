@@ -11,7 +11,7 @@ from ultrasodm.reporting.tables import METRIC_TABLES
 
 try:
     per_scan = run_paths(snakemake.input.per_scan, snakemake.params.runs)
-    make_metric_tables(per_scan, table_outputs(dict(snakemake.output.items()), METRIC_TABLES), snakemake.params.labels)
+    make_metric_tables(per_scan, table_outputs(dict(snakemake.output.items()), METRIC_TABLES), snakemake.params.display)
 except (DataError, ConfigError) as exc:
     print(exc, file=sys.stderr)
     sys.exit(1)

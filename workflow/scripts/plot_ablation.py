@@ -13,7 +13,7 @@ try:
         run_paths(snakemake.input.per_scan, snakemake.params.runs),
         snakemake.params.metrics,
         [snakemake.output.png, snakemake.output.pdf],
-        snakemake.params.labels,
+        snakemake.params.display,
     )
 except (DataError, ConfigError) as exc:
     print(exc, file=sys.stderr)

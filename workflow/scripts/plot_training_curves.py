@@ -12,7 +12,7 @@ try:
     plot_training_curves(
         run_paths(snakemake.input.stats, snakemake.params.runs),
         [snakemake.output.png, snakemake.output.pdf],
-        snakemake.params.labels,
+        snakemake.params.display,
     )
 except (DataError, ConfigError) as exc:
     print(exc, file=sys.stderr)

@@ -16,7 +16,7 @@ try:
         n_scans=p.n_scans,
         scans=p.scans,
         equal_axes=p.equal_axes,
-        labels=p.labels,
+        display=p.display,
     )
 except (DataError, ConfigError) as exc:
     print(exc, file=sys.stderr)

@@ -25,6 +25,7 @@ import torch
 from ultrasodm.core.config import REPO, load_config
 from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.core.utils import seed_everything, set_threads, write_json
+from ultrasodm.models.variants import full_variant
 
 
 def random_batch(B: int, T: int, image_size, embedding_dim: int | None, device, seed: int = 0) -> dict:
@@ -180,7 +181,7 @@ def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int
 def run_cuda_check(
     configfile,
     device_name: str = "auto",
-    variant: str = "ultrasodm",
+    variant: str | None = None,
     steps: int = 5,
     batch_size: int | None = None,
     window: int | None = None,
@@ -193,6 +194,9 @@ def run_cuda_check(
 
     set_threads(threads)
     cfg = load_config(configfile)
+    variant = variant or full_variant(cfg)  # default: the method itself (role: full)
+    if variant is None:
+        raise ConfigError(f"{configfile}: no variant has role: full; name one with --variant")
     if variant not in (cfg.get("variants") or {}):
         raise ConfigError(f"variants.{variant}: not configured in {configfile}")
     device = resolve_device(device_name)
@@ -239,7 +243,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--configfile", default=str(REPO / "config" / "tusrec2024.yaml"))
     p.add_argument("--device", default="auto", choices=["auto", "cuda", "cpu"])
-    p.add_argument("--variant", default="ultrasodm")
+    p.add_argument("--variant", default=None, help="default: the config's variant with role: full")
     p.add_argument("--steps", type=int, default=5)
     p.add_argument("--batch-size", type=int, default=None, help="windows per step (default: training.batch_size)")
     p.add_argument("--window", type=int, default=None, help="frames per window (default: curriculum.end)")

@@ -6,14 +6,16 @@ from __future__ import annotations
 
 from typing import Any, Iterable, Mapping
 
-from ultrasodm.models.variants import needs_flow, needs_priors, variant_spec
+from ultrasodm.models.variants import full_variant, needs_flow, needs_priors, variant_spec, variants_with_stage
 
 LENGTHS = [64, 128, 256, 512, 1024, 2048, 4096]
 
 
-def scaling_settings(cfg: Mapping[str, Any], variant: str) -> dict:
-    """Sequence lengths 64 ... 4096; width and depth of ``variant``'s Mamba (the transformer gets the
-    same) from its resolved spec when that variant is configured, else the ScalingSettings defaults."""
+def scaling_settings(cfg: Mapping[str, Any], variant: str | None = None) -> dict:
+    """Sequence lengths 64 ... 4096; width and depth of ``variant``'s Mamba (default: the variant
+    with ``role: full``; the transformer gets the same) from its resolved spec when that variant is
+    configured, else the ScalingSettings defaults."""
+    variant = variant if variant is not None else full_variant(cfg)
     perf = cfg.get("performance") or {}
     settings: dict[str, Any] = {
         "lengths": list(perf.get("scaling_lengths") or LENGTHS),
@@ -44,16 +46,14 @@ def streaming_inputs(cfg: Mapping[str, Any], variant: str, seed: str) -> dict[st
         files["embedding"] = "results/embeddings/test.h5"
         files["group"] = "results/groups/test.h5"
         files["encoder"] = "results/contrastive/encoder.pt"
-    if variant in ((cfg.get("uncertainty") or {}).get("variants") or []):
+    if variant in variants_with_stage(cfg, "uncertainty"):
         files["thresholds"] = f"results/uncertainty/{variant}/seed{seed}/thresholds.json"
     return files
 
 
 def streaming_variants(cfg: Mapping[str, Any]) -> list[str]:
-    """The variants of ``performance.streaming_variants`` that the config trains, in that order."""
-    configured = cfg.get("variants") or {}
-    wanted = (cfg.get("performance") or {}).get("streaming_variants") or []
-    return [v for v in dict.fromkeys(wanted) if v in configured]
+    """The configured variants with ``stages: [streaming]``, in row order."""
+    return variants_with_stage(cfg, "streaming")
 
 
 def streaming_settings(cfg: Mapping[str, Any]) -> dict:

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from ultrasodm.models.variants import needs_priors, variant_inputs, variant_spec
+from ultrasodm.models.variants import needs_priors, variant_inputs, variant_spec, variants_with_stage
 
 
 def hitl_variants(cfg: Mapping[str, Any]) -> list[str]:
-    """The configured variants that get the uncertainty layer (``uncertainty.variants`` that exist)."""
-    known = cfg.get("variants") or {}
-    return [v for v in (cfg.get("uncertainty") or {}).get("variants", []) if v in known]
+    """The configured variants that get the uncertainty layer (``stages: [uncertainty]``), in row order."""
+    return variants_with_stage(cfg, "uncertainty")
 
 
 def is_synthetic(cfg: Mapping[str, Any]) -> bool:

@@ -13,6 +13,11 @@ A variant is a config entry ``variants.<name>`` (schema: workflow/schemas/config
       streams: [fps, nps]     # dual-stream sampling + Dual Mamba + gate + cross-attention
     loss: {ranking: 0.1}      # overrides of training.loss
     architecture: {dim: 64}   # overrides of training.architecture
+    label: UltrasODM          # how tables, figures and MLflow name it (default: the key)
+    role: full                # comparison | buildup | full | ablation | extra (bar colour, MLflow tag)
+    colour: "#d62728"         # its line colour in figures (default: a dashed Dark2 colour)
+    stages: [uncertainty, streaming]   # extra stages it gets (HITL layer, streaming benchmark)
+    order: 7                  # row position in tables and figures (default: its place in the config)
 
 ``variant_spec`` merges the overrides into the shared settings and checks that the components fit
 together; the result is everything needed to rebuild the model (it is saved in model.pt).
@@ -26,6 +31,11 @@ from typing import Any, Mapping
 from ultrasodm.core.errors import ConfigError
 
 ENCODERS = ("efficientnet", "resnet", "cnn")
+ROLES = ("comparison", "buildup", "full", "ablation", "extra")
+EXTRA_STAGES = ("uncertainty", "streaming")
+# Keys of an entry that say how a variant is shown and which extra stages it gets: they never change
+# the trained model, so they stay out of its spec and of the training rule's params.
+DISPLAY_KEYS = ("label", "role", "colour", "order", "stages")
 FLOW_MODES = ("none", "input", "blend")
 TOKENS = ("pool", "patch")
 TEMPORAL = ("none", "attention", "inner_mamba", "bi_mamba")
@@ -106,3 +116,52 @@ def variant_inputs(cfg: Mapping[str, Any], name: str, split: str) -> dict[str, s
         files[f"{split}_embedding"] = f"results/embeddings/{split}.h5"
         files[f"{split}_group"] = f"results/groups/{split}.h5"
     return files
+
+
+def training_entry(cfg: Mapping[str, Any], name: str) -> dict:
+    """Variant ``name``'s entry without its display keys: what its trained model depends on (the
+    training rule's params, so that relabelling or recolouring a variant never retrains it)."""
+    entry = (cfg.get("variants") or {}).get(name)
+    if entry is None:
+        raise ConfigError(f"variants.{name}: no such variant")
+    return {k: copy.deepcopy(v) for k, v in entry.items() if k not in DISPLAY_KEYS}
+
+
+def variant_order(cfg: Mapping[str, Any]) -> list[str]:
+    """The configured variants in row order: by ``order`` where given (else the entry's 0-based
+    place in the config), ties in config order."""
+    entries = cfg.get("variants") or {}
+    keyed = [
+        ((entries[n] or {}).get("order") if (entries[n] or {}).get("order") is not None else i, i, n)
+        for i, n in enumerate(entries)
+    ]
+    return [n for _, _, n in sorted(keyed)]
+
+
+def variant_display(cfg: Mapping[str, Any]) -> dict[str, dict]:
+    """``{name: {"label", "role", "colour"}}`` of every configured variant, in row order: what the
+    report rules pass to ``ultrasodm.reporting`` and what MLflow tags a model run with."""
+    entries = cfg.get("variants") or {}
+    out = {}
+    for name in variant_order(cfg):
+        entry = entries[name] or {}
+        out[name] = {
+            "label": str(entry.get("label") or name),
+            "role": str(entry.get("role") or "extra"),
+            "colour": entry.get("colour"),
+        }
+    return out
+
+
+def variants_with_stage(cfg: Mapping[str, Any], stage: str) -> list[str]:
+    """The configured variants whose ``stages`` name ``stage`` (``uncertainty``: the HITL layer;
+    ``streaming``: the streaming benchmark), in row order."""
+    if stage not in EXTRA_STAGES:
+        raise ValueError(f"unknown stage {stage!r} (known: {', '.join(EXTRA_STAGES)})")
+    entries = cfg.get("variants") or {}
+    return [n for n in variant_order(cfg) if stage in ((entries[n] or {}).get("stages") or [])]
+
+
+def full_variant(cfg: Mapping[str, Any]) -> str | None:
+    """The first variant (row order) with ``role: full`` (the method itself), or None."""
+    return next((n for n, d in variant_display(cfg).items() if d["role"] == "full"), None)

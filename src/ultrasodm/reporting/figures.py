@@ -12,7 +12,7 @@ Each function takes plain data (frames from ``ultrasodm.reporting.collect``) and
 from __future__ import annotations
 
 import os
-from typing import Mapping, Sequence
+from typing import Sequence
 
 import matplotlib
 
@@ -25,52 +25,18 @@ import pandas as pd  # noqa: E402
 
 from ultrasodm.core.utils import atomic_path  # noqa: E402
 from ultrasodm.reporting.tables import Column, header_text  # noqa: E402
-from ultrasodm.reporting.variants import ordered_variants, variant_label  # noqa: E402
-
-# Colour by role: earlier methods grey, the build-up towards UltrasODM blue, UltrasODM red,
-# its single-stream ablations orange, variants the paper does not have purple.
-_ROLE_COLOURS = {"prior": "#8c8c8c", "buildup": "#1f77b4", "ours": "#d62728", "ablation": "#ff7f0e", "extra": "#9467bd"}
-_ROLES = {
-    "linear": "prior",
-    "cnn_of": "prior",
-    "dc2net": "prior",
-    "ultrasom": "prior",
-    "baseline": "buildup",
-    "flow": "buildup",
-    "flow_mamba": "buildup",
-    "ultrasodm": "ours",
-    "ultrasodm_fps_only": "ablation",
-    "ultrasodm_nps_only": "ablation",
-}
+from ultrasodm.reporting.variants import Display, ordered_variants, role_colour, variant_label  # noqa: E402
 
 
-def role_colour(variant: str) -> str:
-    return _ROLE_COLOURS[_ROLES.get(variant, "extra")]
-
-
-# Fixed line colours of the paper's variants (UltrasODM red, its ablations warm, the build-up cool).
-_LINE_COLOURS = {
-    "linear": "#7f7f7f",
-    "cnn_of": "#8c564b",
-    "dc2net": "#e377c2",
-    "ultrasom": "#bcbd22",
-    "baseline": "#1f77b4",
-    "flow": "#17becf",
-    "flow_mamba": "#9467bd",
-    "ultrasodm": "#d62728",
-    "ultrasodm_fps_only": "#ff7f0e",
-    "ultrasodm_nps_only": "#2ca02c",
-}
-
-
-def variant_styles(variants: Sequence[str]) -> dict[str, dict]:
-    """Line colour and style per variant: the paper's variants solid in fixed colours, further
-    variants dashed in Dark2 colours (so they never look like one of the paper's)."""
+def variant_styles(variants: Sequence[str], display: Display | None = None) -> dict[str, dict]:
+    """Line colour and style per variant: solid in the entry's ``colour``; variants without one
+    dashed in Dark2 colours (so they never look like one that has its own)."""
     extra = plt.get_cmap("Dark2")
     styles, k = {}, 0
-    for v in ordered_variants(variants):
-        if v in _LINE_COLOURS:
-            styles[v] = {"color": _LINE_COLOURS[v], "ls": "-"}
+    for v in ordered_variants(variants, display):
+        colour = ((display or {}).get(v) or {}).get("colour")
+        if colour:
+            styles[v] = {"color": colour, "ls": "-"}
         else:
             styles[v] = {"color": matplotlib.colors.to_hex(extra(k % extra.N)), "ls": "--"}
             k += 1
@@ -88,14 +54,12 @@ def save_figure(fig, paths: Sequence[str | os.PathLike], dpi: int = 150) -> None
         plt.close(fig)
 
 
-def ablation_figure(
-    per_seed: pd.DataFrame, columns: Sequence[Column], labels: Mapping[str, str] | None = None, title: str = ""
-):
+def ablation_figure(per_seed: pd.DataFrame, columns: Sequence[Column], display: Display | None = None, title: str = ""):
     """Horizontal bars (mean over seeds) per variant and metric, each seed a black dot.
 
     ``per_seed``: one row per (variant, seed) with the columns' keys (``collect.per_seed_means``).
     """
-    variants = ordered_variants(per_seed["variant"])
+    variants = ordered_variants(per_seed["variant"], display)
     n_var = len(variants)
     fig, axes = plt.subplots(
         1, len(columns), figsize=(2.6 * len(columns) + 2.2, 0.34 * n_var + 1.3), sharey=True, squeeze=False
@@ -108,7 +72,7 @@ def ablation_figure(
             vals = vals[np.isfinite(vals)]
             means.append(vals.mean() if vals.size else np.nan)
             spreads.append(vals)
-        ax.barh(y, means, height=0.65, color=[role_colour(v) for v in variants], alpha=0.85, zorder=2)
+        ax.barh(y, means, height=0.65, color=[role_colour(v, display) for v in variants], alpha=0.85, zorder=2)
         # Seeds as dots, jittered deterministically so overlapping values stay visible.
         for i, vals in enumerate(spreads):
             if vals.size:
@@ -122,8 +86,8 @@ def ablation_figure(
         ax.grid(axis="x", lw=0.4, alpha=0.5, zorder=0)
         ax.tick_params(labelsize=8)
         ax.set_xlim(left=0)
-    axes[0, 0].set_yticks(y, [variant_label(v, labels) for v in variants], fontsize=8)
-    axes[0, 0].invert_yaxis()  # paper order top to bottom
+    axes[0, 0].set_yticks(y, [variant_label(v, display) for v in variants], fontsize=8)
+    axes[0, 0].invert_yaxis()  # row order top to bottom
     n_seeds = per_seed.groupby("variant")["seed"].nunique().max()
     seeds = f"each of the {n_seeds} seeds" if n_seeds > 1 else "the one seed"
     fig.suptitle(title or f"Ablation: mean over seeds (bars) and {seeds} (dots)", fontsize=10)
@@ -133,7 +97,7 @@ def ablation_figure(
 
 def training_curves_figure(
     history: pd.DataFrame,
-    labels: Mapping[str, str] | None = None,
+    display: Display | None = None,
     metrics: Sequence[tuple[str, str]] = (("train_total", "training loss"), ("val_total", "validation loss")),
 ):
     """Loss per epoch, one panel per (history column, title); one colour per variant.
@@ -157,8 +121,8 @@ def training_curves_figure(
     missing = [m for m, _ in metrics if m not in history]
     if missing:
         raise ValueError(f"training history has no column(s) {missing}; has {sorted(history.columns)}")
-    variants = ordered_variants(history["variant"])
-    styles = variant_styles(variants)
+    variants = ordered_variants(history["variant"], display)
+    styles = variant_styles(variants, display)
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.4 * len(metrics) + 1.8, 3.6), squeeze=False)
     for ax, (metric, title) in zip(axes[0], metrics):
         for v in variants:
@@ -167,7 +131,7 @@ def training_curves_figure(
                 run = run.sort_values("epoch")
                 ax.plot(run["epoch"], run[metric], **styles[v], lw=0.7, alpha=0.35)
             mean = runs.groupby("epoch")[metric].mean()
-            ax.plot(mean.index, mean.to_numpy(), **styles[v], lw=1.8, marker="o", ms=3, label=variant_label(v, labels))
+            ax.plot(mean.index, mean.to_numpy(), **styles[v], lw=1.8, marker="o", ms=3, label=variant_label(v, display))
         values = history[metric].to_numpy(dtype=np.float64)
         if np.all(values[np.isfinite(values)] > 0):
             ax.set_yscale("log")

@@ -13,6 +13,7 @@ from typing import Mapping, Sequence
 from ultrasodm.core.errors import ConfigError
 from ultrasodm.reporting import collect, tables
 from ultrasodm.reporting.tables import METRIC_TABLES, TableSpec
+from ultrasodm.reporting.variants import Display
 
 PathLike = str | os.PathLike
 TABLE_FORMATS = ("csv", "md", "tex", "html")
@@ -34,15 +35,15 @@ def table_outputs(output: Mapping[str, PathLike], specs: Sequence[TableSpec]) ->
 def make_metric_tables(
     per_scan: Mapping[tuple[str, str], PathLike],
     outputs: Mapping[str, Mapping[str, PathLike]],
-    labels: Mapping[str, str] | None = None,
+    display: Display | None = None,
 ) -> dict:
     """Table 1, Table 2 and the TUS-REC table from the per-scan test metrics of every run.
     ``outputs``: ``{table name: {format: path}}``. Returns ``{table name: summary frame}``."""
     per_seed = collect.per_seed_means(per_scan, tables.metric_columns(METRIC_TABLES))
     written = {}
     for spec in METRIC_TABLES:
-        summary = tables.summarise_over_seeds(per_seed, spec.columns)
-        tables.write_table(summary, spec, outputs[spec.name], labels)
+        summary = tables.summarise_over_seeds(per_seed, spec.columns, display)
+        tables.write_table(summary, spec, outputs[spec.name], display)
         written[spec.name] = summary
     return written
 
@@ -51,7 +52,7 @@ def plot_ablation(
     per_scan: Mapping[tuple[str, str], PathLike],
     metrics: Sequence[str],
     outputs: Sequence[PathLike],
-    labels: Mapping[str, str] | None = None,
+    display: Display | None = None,
 ) -> None:
     """Bars of ``metrics`` (keys of the metric tables' columns) per variant, seeds as dots."""
     from ultrasodm.reporting.figures import ablation_figure, save_figure
@@ -62,16 +63,16 @@ def plot_ablation(
         raise ConfigError(f"report.ablation_metrics: unknown metric(s) {unknown} (known: {sorted(known)})")
     columns = [known[m] for m in metrics]
     per_seed = collect.per_seed_means(per_scan, columns)
-    save_figure(ablation_figure(per_seed, columns, labels), outputs)
+    save_figure(ablation_figure(per_seed, columns, display), outputs)
 
 
 def plot_training_curves(
-    stats: Mapping[tuple[str, str], PathLike], outputs: Sequence[PathLike], labels: Mapping[str, str] | None = None
+    stats: Mapping[tuple[str, str], PathLike], outputs: Sequence[PathLike], display: Display | None = None
 ) -> None:
     """Training / validation loss per epoch of every network variant and seed."""
     from ultrasodm.reporting.figures import save_figure, training_curves_figure
 
-    save_figure(training_curves_figure(collect.training_histories(stats), labels), outputs)
+    save_figure(training_curves_figure(collect.training_histories(stats), display), outputs)
 
 
 def plot_trajectories(
@@ -82,7 +83,7 @@ def plot_trajectories(
     n_scans: int = 3,
     scans: Sequence[str] | None = None,
     equal_axes: bool = False,
-    labels: Mapping[str, str] | None = None,
+    display: Display | None = None,
 ) -> None:
     """3-D frame-centre trajectories, ground truth against each method in ``predictions``
     (``{variant: prediction file of the test split}``, in display order)."""
@@ -90,7 +91,7 @@ def plot_trajectories(
     from ultrasodm.reporting.trajectories import load_trajectories, trajectory_figure
 
     data = load_trajectories(cache, predictions, scans, n_scans)
-    save_figure(trajectory_figure(data, list(predictions), labels, equal_axes=equal_axes), outputs)
+    save_figure(trajectory_figure(data, list(predictions), display, equal_axes=equal_axes), outputs)
 
 
 def make_hitl_table(
@@ -98,7 +99,7 @@ def make_hitl_table(
     outputs: Mapping[str, PathLike],
     prompts: Mapping[tuple[str, str], PathLike] | None = None,
     reacquisition: Mapping[tuple[str, str], PathLike] | None = None,
-    labels: Mapping[str, str] | None = None,
+    display: Display | None = None,
 ):
     """The HITL table (``tables.HITL_TABLE``) from the HITL stage's per-run outputs; ``outputs``:
     ``{format: path}``. The prompt columns are left out without ``prompts``, the drift columns
@@ -115,8 +116,8 @@ def make_hitl_table(
     spec = dataclasses.replace(
         tables.HITL_TABLE, columns=tuple(c for c in tables.HITL_TABLE.columns if c.key not in drop)
     )
-    summary = tables.summarise_over_seeds(per_seed, spec.columns)
-    tables.write_table(summary, spec, outputs, labels)
+    summary = tables.summarise_over_seeds(per_seed, spec.columns, display)
+    tables.write_table(summary, spec, outputs, display)
     return summary
 
 

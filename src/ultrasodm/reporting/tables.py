@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from ultrasodm.core.utils import atomic_path
-from ultrasodm.reporting.variants import ordered_variants, variant_label
+from ultrasodm.reporting.variants import Display, ordered_variants, variant_label
 
 DASH = "\u2013"  # shown where a value is undefined (e.g. GLE without landmarks)
 
@@ -134,12 +134,14 @@ HITL_TABLE = TableSpec(
 
 
 # --------------------------------------------------------------------------- aggregation
-def summarise_over_seeds(per_seed: pd.DataFrame, columns: Sequence[Column]) -> pd.DataFrame:
+def summarise_over_seeds(
+    per_seed: pd.DataFrame, columns: Sequence[Column], display: Display | None = None
+) -> pd.DataFrame:
     """Mean and SD over seeds per variant.
 
     ``per_seed``: one row per (variant, seed) with columns ``variant``, ``seed`` and the columns'
-    ``key`` values (NaN where undefined). Returns a frame indexed by variant (in ``ordered_variants``
-    order) with ``n_seeds`` and ``<key>_mean``, ``<key>_sd``, ``<key>_n`` per column: the mean and the
+    ``key`` values (NaN where undefined). Returns a frame indexed by variant (in the row order of
+    ``display``, ``ordered_variants``) with ``n_seeds`` and ``<key>_mean``, ``<key>_sd``, ``<key>_n`` per column: the mean and the
     sample SD (ddof = 1, NaN for fewer than two seeds) over the seeds where the value is finite.
     """
     if per_seed.empty:
@@ -149,7 +151,7 @@ def summarise_over_seeds(per_seed: pd.DataFrame, columns: Sequence[Column]) -> p
         pairs = per_seed.loc[duplicated, ["variant", "seed"]].astype(str).agg(" seed ".join, axis=1)
         raise ValueError(f"runs appear more than once: {', '.join(pairs)}")
     rows = {}
-    for variant in ordered_variants(per_seed["variant"]):
+    for variant in ordered_variants(per_seed["variant"], display):
         runs = per_seed[per_seed["variant"] == variant]
         row: dict[str, float] = {"n_seeds": len(runs)}
         for col in columns:
@@ -236,16 +238,16 @@ def _cells(summary: pd.DataFrame, spec: TableSpec) -> dict[str, list[tuple[str, 
     }
 
 
-def to_markdown(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] | None = None) -> str:
+def to_markdown(summary: pd.DataFrame, spec: TableSpec, display: Display | None = None) -> str:
     headers = ["Method"] + [header_text(c) for c in spec.columns]
     lines = ["| " + " | ".join(headers) + " |", "|" + "|".join(["---"] + [":-:"] * len(spec.columns)) + "|"]
     for variant, cells in _cells(summary, spec).items():
         shown = [f"**{t}**" if bold else t for t, bold in cells]
-        lines.append("| " + " | ".join([variant_label(variant, labels)] + shown) + " |")
+        lines.append("| " + " | ".join([variant_label(variant, display)] + shown) + " |")
     return "\n".join(lines) + "\n"
 
 
-def to_latex(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] | None = None, caption: str = "") -> str:
+def to_latex(summary: pd.DataFrame, spec: TableSpec, display: Display | None = None, caption: str = "") -> str:
     def bold_mean(text: str) -> str:  # bold the mean only, as papers do: \textbf{7.12} (0.31)
         mean, _, rest = text.partition(" ")
         return rf"\textbf{{{mean}}}" + (f" {rest}" if rest else "")
@@ -263,7 +265,7 @@ def to_latex(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] |
     for variant, cells in _cells(summary, spec).items():
         shown = [bold_mean(t) if bold else t for t, bold in cells]
         shown = [s.replace(DASH, "--") for s in shown]
-        lines.append(" & ".join([_latex_escape(variant_label(variant, labels))] + shown) + r" \\")
+        lines.append(" & ".join([_latex_escape(variant_label(variant, display))] + shown) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
     return "\n".join(lines) + "\n"
 
@@ -279,14 +281,14 @@ p.note { font-size: 12px; color: #555; max-width: 60em; }
 """
 
 
-def to_html(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] | None = None, note: str = "") -> str:
+def to_html(summary: pd.DataFrame, spec: TableSpec, display: Display | None = None, note: str = "") -> str:
     head = "".join(f"<th>{html.escape(header_text(c))}</th>" for c in spec.columns)
     body = []
     for variant, cells in _cells(summary, spec).items():
         tds = "".join(
             f"<td><b>{html.escape(t)}</b></td>" if bold else f"<td>{html.escape(t)}</td>" for t, bold in cells
         )
-        body.append(f"<tr><td>{html.escape(variant_label(variant, labels))}</td>{tds}</tr>")
+        body.append(f"<tr><td>{html.escape(variant_label(variant, display))}</td>{tds}</tr>")
     note_html = f'<p class="note">{html.escape(note)}</p>' if note else ""
     return (
         '<!doctype html>\n<html><head><meta charset="utf-8">'
@@ -296,11 +298,11 @@ def to_html(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] | 
     )
 
 
-def to_csv_frame(summary: pd.DataFrame, spec: TableSpec, labels: Mapping[str, str] | None = None) -> pd.DataFrame:
+def to_csv_frame(summary: pd.DataFrame, spec: TableSpec, display: Display | None = None) -> pd.DataFrame:
     out = pd.DataFrame(
         {
             "variant": summary.index,
-            "method": [variant_label(v, labels) for v in summary.index],
+            "method": [variant_label(v, display) for v in summary.index],
             "n_seeds": summary["n_seeds"].to_numpy(),
         }
     )
@@ -328,15 +330,15 @@ def write_table(
     summary: pd.DataFrame,
     spec: TableSpec,
     paths: Mapping[str, str | os.PathLike],
-    labels: Mapping[str, str] | None = None,
+    display: Display | None = None,
 ) -> dict[str, str]:
     """Write the table in every format named in ``paths`` (keys csv, md, tex, html), atomically."""
     note = seeds_note(summary, spec)
     writers = {
-        "csv": lambda p: to_csv_frame(summary, spec, labels).to_csv(p, index=False),
-        "md": lambda p: p.write_text(f"**{spec.heading}**\n\n" + to_markdown(summary, spec, labels) + f"\n{note}\n"),
-        "tex": lambda p: p.write_text(to_latex(summary, spec, labels, caption=f"{spec.title}. {note}")),
-        "html": lambda p: p.write_text(to_html(summary, spec, labels, note=note)),
+        "csv": lambda p: to_csv_frame(summary, spec, display).to_csv(p, index=False),
+        "md": lambda p: p.write_text(f"**{spec.heading}**\n\n" + to_markdown(summary, spec, display) + f"\n{note}\n"),
+        "tex": lambda p: p.write_text(to_latex(summary, spec, display, caption=f"{spec.title}. {note}")),
+        "html": lambda p: p.write_text(to_html(summary, spec, display, note=note)),
     }
     unknown = set(paths) - set(writers)
     if unknown:

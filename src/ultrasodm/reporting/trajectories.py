@@ -25,7 +25,7 @@ from ultrasodm.data.preprocess import open_cache  # noqa: E402
 from ultrasodm.metrics import trajectory_metrics  # noqa: E402
 from ultrasodm.metrics.evaluation import read_predictions  # noqa: E402
 from ultrasodm.metrics.trajectory import frame_points_mm  # noqa: E402
-from ultrasodm.reporting.variants import variant_label  # noqa: E402
+from ultrasodm.reporting.variants import Display, variant_label  # noqa: E402
 
 GT_STYLE = {"color": "#2ca02c", "ls": "--", "lw": 1.6}
 PRED_STYLE = {"color": "#d62728", "ls": "--", "lw": 1.6}
@@ -104,9 +104,7 @@ def _set_limits(ax, points: np.ndarray, equal: bool) -> None:
     ax.set_box_aspect((1, 1, 1))
 
 
-def trajectory_figure(
-    data: Mapping, variants: Sequence[str], labels: Mapping[str, str] | None = None, equal_axes: bool = False
-):
+def trajectory_figure(data: Mapping, variants: Sequence[str], display: Display | None = None, equal_axes: bool = False):
     """Grid of 3-D axes: rows = scans, columns = ``variants``; GT green dashed, prediction red dashed.
 
     All panels of a row share limits (the union of the ground truth and every method's path), so
@@ -133,7 +131,7 @@ def trajectory_figure(
             ax.scatter(*pred[-1], color=PRED_STYLE["color"], s=14, marker="s", depthshade=False)
             _set_limits(ax, row_points, equal_axes)
             m = data["metrics"][v][key]
-            ax.set_title(f"{variant_label(v, labels)}\nDE {m['DE']:.2f} mm, FD {m['FD']:.2f} mm", fontsize=8.5)
+            ax.set_title(f"{variant_label(v, display)}\nDE {m['DE']:.2f} mm, FD {m['FD']:.2f} mm", fontsize=8.5)
             ax.tick_params(labelsize=6, pad=0)
             for axis, name in zip((ax.xaxis, ax.yaxis, ax.zaxis), ("x", "y", "z")):
                 axis.set_major_locator(matplotlib.ticker.MaxNLocator(4))  # few ticks: no overlapping labels

@@ -1,54 +1,48 @@
-"""Which variants a table or figure shows, in which order, under which name.
+"""Which variants a table or figure shows, in which order, under which name and colour.
 
-The rows follow the paper: earlier methods first (Linear, CNN-OF, DC2-Net, UltrasOM), then the
-ablation that builds UltrasODM up component by component (EfficientNet baseline, + optical flow,
-+ Mamba, full UltrasODM), then the single-stream ablations. Any further configured variant (a user's
-new ablation) comes after them, in config order, under its own name.
+All of it comes from the config's variant entries (``label``, ``role``, ``colour``, ``order``;
+``ultrasodm.models.variants.variant_display``): the rules pass that table, a plain
+``{name: {"label", "role", "colour"}}`` dict in row order, as ``display``. The default config lists
+its variants as the paper's rows: earlier methods first, then the ablation that builds UltrasODM
+up, UltrasODM, its single-stream ablations, then variants beyond the paper. A variant missing from
+``display`` (e.g. a run of a variant since removed from the config) comes last, under its own key.
 """
 
 from __future__ import annotations
 
-from typing import Iterable, Mapping
+from typing import Any, Iterable, Mapping
 
-PAPER_ORDER = (
-    "linear",
-    "cnn_of",
-    "dc2net",
-    "ultrasom",
-    "baseline",
-    "flow",
-    "flow_mamba",
-    "ultrasodm",
-    "ultrasodm_fps_only",
-    "ultrasodm_nps_only",
-)
+# {name: {"label": str, "role": str, "colour": str | None}} in row order (variant_display)
+Display = Mapping[str, Mapping[str, Any]]
 
-LABELS = {
-    "linear": "Linear",
-    "cnn_of": "CNN-OF",
-    "dc2net": "DC2-Net",
-    "ultrasom": "UltrasOM",
-    "baseline": "Baseline (EfficientNet)",
-    "flow": "+ Optical flow",
-    "flow_mamba": "+ Optical flow + Mamba",
-    "ultrasodm": "UltrasODM",
-    "ultrasodm_fps_only": "UltrasODM, FPS only",
-    "ultrasodm_nps_only": "UltrasODM, NPS only",
-    # a default-config variant beyond the paper's tables (shown after them)
-    "ultrasodm_uw": "UltrasODM + uncertainty weighting",
-    "ultrasodm_td": "UltrasODM + token dropout",
+# Bar colour by role: earlier methods grey, the build-up towards the full model blue, the full model
+# red, its ablations orange, anything else purple.
+ROLE_COLOURS = {
+    "comparison": "#8c8c8c",
+    "buildup": "#1f77b4",
+    "full": "#d62728",
+    "ablation": "#ff7f0e",
+    "extra": "#9467bd",
 }
 
 
-def ordered_variants(configured: Iterable[str]) -> list[str]:
-    """The configured variants in the paper's row order; unknown ones last, in their given order."""
-    configured = list(dict.fromkeys(configured))
-    known = [v for v in PAPER_ORDER if v in configured]
-    return known + [v for v in configured if v not in PAPER_ORDER]
+def ordered_variants(names: Iterable[str], display: Display | None = None) -> list[str]:
+    """``names`` in the row order of ``display``; names it does not know last, in their given order."""
+    names = list(dict.fromkeys(names))
+    known = [v for v in (display or {}) if v in names]
+    return known + [v for v in names if v not in (display or {})]
 
 
-def variant_label(variant: str, labels: Mapping[str, str] | None = None) -> str:
-    """Display name: ``labels`` (config ``report.labels``) first, then the built-in names, else the key."""
-    if labels and variant in labels:
-        return str(labels[variant])
-    return LABELS.get(variant, variant)
+def variant_label(variant: str, display: Display | None = None) -> str:
+    """Display name: the entry's ``label``, else the key."""
+    entry = (display or {}).get(variant) or {}
+    return str(entry.get("label") or variant)
+
+
+def variant_role(variant: str, display: Display | None = None) -> str:
+    return str(((display or {}).get(variant) or {}).get("role") or "extra")
+
+
+def role_colour(variant: str, display: Display | None = None) -> str:
+    """Bar colour of ``variant``: the colour of its role."""
+    return ROLE_COLOURS.get(variant_role(variant, display), ROLE_COLOURS["extra"])

@@ -47,6 +47,7 @@ from torch import nn
 from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
 from ultrasodm.data import io
+from ultrasodm.models.variants import variants_with_stage
 from ultrasodm.submission.layout import PREDICTIONS_FILE, SUMMARY_FILE
 
 DEFAULT_WINDOW = 7  # when neither the caller nor the checkpoint names one (the curriculum's end)
@@ -488,15 +489,15 @@ def apply_best_model(
 ) -> pd.DataFrame:
     """Rule ``apply_best_model``: predict the ``split`` scans of the raw dataset root with the seed
     chosen by ``select_best_seed`` (``best_path``), through ``predict_root`` exactly as the
-    command line does. MC-dropout (uncertainty.k passes) for the variants in
-    ``uncertainty.variants`` when ``apply.uncertainty`` is on, and gate levels from the chosen
+    command line does. MC-dropout (uncertainty.k passes) for the variants whose ``stages`` name
+    ``uncertainty`` when ``apply.uncertainty`` is on, and gate levels from the chosen
     seed's thresholds when ``calibrations`` ``{seed: thresholds.json}`` are given."""
     best = json.loads(Path(best_path).read_text())
     seed = str(best["seed"])
     if seed not in model_paths:
         raise DataError(f"{best_path}: seed {seed} has no model among {sorted(model_paths)}")
     subjects, keys = split_keys(split_path, split, report_path)
-    unc_variants = (cfg.get("uncertainty") or {}).get("variants") or []
+    unc_variants = variants_with_stage(cfg, "uncertainty")
     mc = bool((cfg.get("apply") or {}).get("uncertainty", True)) and variant in unc_variants
     calibration = (calibrations or {}).get(seed) if mc else None
     if mc and calibrations and calibration is None:
