@@ -6,7 +6,14 @@ import sys
 
 import pytest
 
-from ultrasodm.core.tracking import flatten_config, git_commit, init_tracking, tracked_run
+from ultrasodm.core.tracking import (
+    VIEW_KEY,
+    flatten_config,
+    git_commit,
+    init_tracking,
+    log_model_run_metrics,
+    tracked_run,
+)
 
 
 def _tracking_cfg(tmp_path):
@@ -40,6 +47,19 @@ def test_init_creates_experiment_with_artifacts_under_root(initialised):
     assert exp.artifact_location.startswith(str(tmp / "mlflow" / "artifacts"))
     # Idempotent: a second init finds the same experiment.
     assert init_tracking(cfg)["experiment_id"] == marker["experiment_id"]
+
+
+def test_experiment_opens_on_the_runs_table_with_the_stored_view(initialised):
+    tmp, cfg, marker = initialised
+    tags = _client(cfg).get_experiment(marker["experiment_id"]).tags
+    assert tags["mlflow.experimentKind"] == "custom_model_development"
+    view = json.loads(tags[f"mlflow.sharedViewState.{VIEW_KEY}"])
+    assert view["searchFilter"] == "tags.stage = 'models'"
+    assert view["groupBy"]["groupByKeys"] == [{"mode": "tag", "groupByData": "variant"}]
+    assert view["orderByKey"] == "metrics.`test_DE`" and "metrics.`test_DE`" in view["selectedColumns"]
+    assert marker["view_url"].endswith(
+        f"#/experiments/{marker['experiment_id']}/runs?viewStateShareKey={VIEW_KEY}&workflowType=machine_learning"
+    )
 
 
 WRITER = """
@@ -132,3 +152,102 @@ def test_flatten_config_uses_dotted_keys():
 
 def test_git_commit_outside_a_repository_is_unknown(tmp_path):
     assert git_commit(cwd=tmp_path) == "unknown"
+
+
+def _model_run(config, variant, seed):
+    with tracked_run(
+        config["tracking"],
+        run_name=f"{variant} seed{seed}",
+        rule="train_model",
+        stage="models",
+        variant=variant,
+        seed=seed,
+        dataset="tiny",
+        config=config,
+    ) as run:
+        run.log_metrics({"train_total": 1.0}, step=1)
+    return run.run_id
+
+
+def _summary(de):
+    return {"metrics": {"DE": {"mean": de, "sd": 0.1}, "GPE_score": {"mean": 0.5, "sd": None}, "GLE": {"mean": None}}}
+
+
+def test_evaluation_lands_in_the_finished_model_run(initialised, tmp_path):
+    tmp, cfg, marker = initialised
+    config = {
+        "tracking": cfg,
+        "data": {"name": "tiny"},
+        "variants": {"m1": {"label": "Model one", "role": "full", "description": "the first model"}},
+    }
+    run_id = _model_run(config, "m1", 0)
+    other = _model_run(config, "m1", 1)
+    table = tmp_path / "test_per_scan.csv"
+    table.write_text("key,DE\na,1.0\n")
+    fig_calls = []
+
+    def figure():
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig_calls.append(1)
+        return plt.figure()
+
+    assert log_model_run_metrics(config, "m1", 0, "test", _summary(1.5), [table], figure) == run_id
+    assert log_model_run_metrics(config, "m1", 0, "val", _summary(2.5)) == run_id
+    client = _client(cfg)
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED" and run.info.run_name == "m1 seed0"
+    assert run.data.metrics["test_DE"] == 1.5 and run.data.metrics["val_DE"] == 2.5
+    assert run.data.metrics["test_GPE_score"] == 0.5 and "test_GLE" not in run.data.metrics
+    assert run.data.tags["label"] == "Model one" and run.data.tags["role"] == "full"
+    assert run.data.tags["mlflow.note.content"] == "the first model"
+    paths = {a.path for a in client.list_artifacts(run_id, "metrics/test")}
+    assert paths == {"metrics/test/test_per_scan.csv"}
+    assert {a.path for a in client.list_artifacts(run_id, "figures")} == {"figures/trajectories_test.png"}
+    assert fig_calls == [1]
+    assert "test_DE" not in client.get_run(other).data.metrics  # the other seed's run is untouched
+    # no model run (the store was made after training): a run of the same name and tags takes the numbers
+    orphan = log_model_run_metrics(config, "m1", 7, "test", _summary(3.0))
+    found = client.get_run(orphan)
+    assert found.info.run_name == "m1 seed7" and found.data.tags["stage"] == "models"
+    assert found.data.metrics["test_DE"] == 3.0
+    # tracking off: nothing is drawn, nothing raised
+    assert log_model_run_metrics({**config, "tracking": None}, "m1", 0, "test", _summary(1.0), [], figure) is None
+    assert fig_calls == [1]
+
+
+EVALUATOR = """
+import json, sys
+from ultrasodm.core.tracking import log_model_run_metrics
+config = json.loads(sys.argv[1]); split = sys.argv[2]
+for i in range(20):
+    log_model_run_metrics(config, "m2", 0, split, {"metrics": {f"M{i}": {"mean": float(i)}}})
+"""
+
+
+def test_two_parallel_evaluations_write_into_one_model_run(initialised):
+    """The val and test evaluation of one model run at once and both write into its run."""
+    tmp, cfg, marker = initialised
+    config = {"tracking": cfg, "data": {"name": "tiny"}, "variants": {"m2": {}}}
+    run_id = _model_run(config, "m2", 0)
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", EVALUATOR, json.dumps(config), split],
+            cwd=tmp,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for split in ("val", "test")
+    ]
+    for p in procs:
+        _, err = p.communicate(timeout=180)
+        assert p.returncode == 0, err
+        assert "WARNING" not in err, err
+    metrics = _client(cfg).get_run(run_id).data.metrics
+    assert {k for k in metrics if k[:4] in ("val_", "test")} == {
+        f"{s}_M{i}" for s in ("val", "test") for i in range(20)
+    }

@@ -23,28 +23,53 @@ def tracked(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_training_and_evaluation_runs_are_logged(tracked):
+def test_one_model_run_holds_training_evaluation_and_artifacts(tracked):
     from mlflow import MlflowClient
 
     from ultrasodm.metrics.evaluation import evaluate_predictions_job
+    from ultrasodm.models.variants import needs_flow, needs_priors, variant_spec
     from ultrasodm.predict.window import predict_scans
     from ultrasodm.training.data import SplitFiles
     from ultrasodm.training.jobs import train_model_job
 
     d, files, cfg = tracked
+    # a configured network variant that reads the flow but not the contrastive priors
+    name = next(
+        n
+        for n in cfg["variants"]
+        if cfg["variants"][n]["model"] == "network"
+        and needs_flow(variant_spec(cfg, n))
+        and not needs_priors(variant_spec(cfg, n))
+    )
     inputs = {f"{s}_{k}": files[s][k] for s in files for k in ("cache", "flow")}
-    stats = train_model_job(cfg, "flow", 1, inputs, d / "m/model.pt", d / "m/stats.json")
+    stats = train_model_job(cfg, name, 1, inputs, d / "m/model.pt", d / "m/stats.json")
     assert stats["train_steps"] == 2
     v = files["val"]
     predict_scans(d / "m/model.pt", SplitFiles(v["cache"], v["flow"]), d / "m/val.h5", stride=2)
-    summary = evaluate_predictions_job(
-        cfg, "flow", 1, d / "m/val.h5", v["cache"], d / "m/t.csv", d / "m/s.json", split="val"
-    )
+    summaries = {
+        split: evaluate_predictions_job(
+            cfg, name, 1, d / "m/val.h5", v["cache"], d / f"m/{split}_t.csv", d / f"m/{split}_s.json", split=split
+        )
+        for split in ("val", "test")  # the validation file scored as both splits: two evaluations, one run
+    }
     client = MlflowClient(tracking_uri=cfg["tracking"]["uri"])
     exp = client.get_experiment_by_name("test-models")
-    runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
-    train, ev = runs["train flow seed1"], runs["evaluate flow seed1 val"]
-    assert train.data.tags["variant"] == "flow" and train.data.tags["seed"] == "1"
-    assert [m.step for m in client.get_metric_history(train.info.run_id, "val_total")] == [1, 2]
-    assert ev.data.tags["rule"] == "evaluate_predictions"
-    assert ev.data.metrics["val_DE"] == pytest.approx(summary["metrics"]["DE"]["mean"])
+    runs = client.search_runs([exp.experiment_id])
+    assert [r.info.run_name for r in runs] == [f"{name} seed1"]  # no separate evaluation runs
+    run = runs[0]
+    tags = run.data.tags
+    assert (tags["variant"], tags["seed"], tags["stage"], tags["rule"]) == (name, "1", "models", "train_model")
+    assert tags["label"] == cfg["variants"][name]["label"] and tags["role"] == cfg["variants"][name]["role"]
+    assert run.info.status == "FINISHED"
+    assert [m.step for m in client.get_metric_history(run.info.run_id, "val_total")] == [1, 2]
+    for split, summary in summaries.items():
+        assert run.data.metrics[f"{split}_DE"] == pytest.approx(summary["metrics"]["DE"]["mean"])
+        assert run.data.metrics[f"{split}_final_score"] == pytest.approx(summary["metrics"]["final_score"]["mean"])
+
+    def listed(path=None):
+        return {a.path for a in client.list_artifacts(run.info.run_id, path)}
+
+    assert listed() == {"model", "metrics", "figures", "stats.json"}
+    assert listed("model") == {"model/model.pt"}
+    assert listed("metrics/test") == {"metrics/test/test_t.csv", "metrics/test/test_s.json"}
+    assert listed("figures") == {"figures/trajectories_test.png"}  # the test split's figure only

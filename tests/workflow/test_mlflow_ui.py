@@ -1,17 +1,22 @@
 """Runs can be compared by variant in the MLflow UI: a real ``mlflow server`` on 127.0.0.1 over a
-store filled by the project's own tracked jobs, queried through the REST API the UI itself uses.
+store filled by the project's own tracked jobs, queried through the REST API the UI itself uses, and
+rendered by headless Chromium (the runs table as a user sees it).
 
-The store holds tiny real runs of ``train_model_job`` (the Linear variant: no network, so training
-is instant) and ``evaluate_predictions_job`` for two variants x two seeds; the test finds exactly one
-run per (rule, variant, seed) with the expected tags, params and metrics, and filters by variant
-as the UI's search box does. A second test (slow) does the same on the tiny end-to-end run's store.
+The store holds tiny real runs of ``train_model_job`` (the config's constant-motion variant: no
+network, so training is instant) and ``evaluate_predictions_job`` for two variants x two seeds; the
+tests find exactly one model run per (variant, seed) holding the test metrics, filter by variant as
+the UI's search box does, and open the stored comparison view in Chromium. Slow tests do the same on
+the tiny end-to-end run's store.
 """
 
 from __future__ import annotations
 
 import contextlib
+import html
 import json
 import os
+import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -25,8 +30,24 @@ import pytest
 import yaml
 
 REPO = Path(__file__).resolve().parents[2]
-VARIANTS = ["linear", "baseline"]
 SEEDS = [0, 1]
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+needs_chromium = pytest.mark.skipif(
+    CHROMIUM is None,
+    reason="Debian's 'chromium' is not installed (setup.sh installs it; apt-get install chromium)",
+)
+
+
+def _variants() -> list[str]:
+    """Two variants of the default config: its constant-motion one (trains instantly) and the first
+    network after it (evaluated only: its model runs come from the evaluation's fallback)."""
+    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    constant = next(n for n, e in cfg["variants"].items() if e.get("model") == "constant_motion")
+    network = next(n for n, e in cfg["variants"].items() if e.get("model", "network") == "network")
+    return [constant, network]
+
+
+VARIANTS = _variants()
 START_TIMEOUT_S = 90  # the server takes ~15 s to start on an idle 2-core machine
 
 
@@ -142,7 +163,8 @@ def _project_config(tmp: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def filled_store(tmp_path_factory):
-    """A store with train (Linear) and evaluate runs of two variants x two seeds, by the project's jobs."""
+    """A store with model runs of two variants x two seeds (the constant-motion one trained, both
+    evaluated on the test split) made by the project's jobs."""
     from testkit.reporting import write_fake_runs
     from ultrasodm.core.tracking import init_tracking
     from ultrasodm.metrics.evaluation import evaluate_predictions_job
@@ -150,9 +172,16 @@ def filled_store(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("mlflow_ui")
     cfg = _project_config(tmp)
-    assert init_tracking(cfg["tracking"])["ok"]
+    marker = init_tracking(cfg["tracking"])
+    assert marker["ok"]
     root = write_fake_runs(tmp, VARIANTS, SEEDS, n_scans=2, n_frames=20)
     cache = root / "results" / "cache" / "test.h5"
+    trained = VARIANTS[0]
+    for s in SEEDS:
+        out = root / "results" / "models" / trained / f"seed{s}"
+        train_model_job(
+            cfg, trained, s, {"train_cache": cache, "val_cache": cache}, out / "model.pt", out / "tracked_stats.json"
+        )
     summaries = {}
     for v in VARIANTS:
         for s in SEEDS:
@@ -163,51 +192,109 @@ def filled_store(tmp_path_factory):
                 s,
                 root / "results" / "predictions" / v / f"seed{s}" / "test.h5",
                 cache,
-                run / "tracked_per_scan.csv",
-                run / "tracked_summary.json",
+                run / "test_per_scan.csv",
+                run / "test_summary.json",
             )
-    for s in SEEDS:
-        out = root / "results" / "models" / "linear" / f"seed{s}"
-        train_model_job(
-            cfg, "linear", s, {"train_cache": cache, "val_cache": cache}, out / "model.pt", out / "tracked_stats.json"
-        )
-    return tmp, cfg, summaries
+    return tmp, cfg, summaries, marker
 
 
 @pytest.mark.slow  # the server alone takes ~15 s to start
-def test_mlflow_server_shows_one_run_per_variant_and_seed(filled_store):
-    tmp, cfg, summaries = filled_store
+def test_mlflow_server_shows_one_model_run_per_variant_and_seed(filled_store):
+    tmp, cfg, summaries, _ = filled_store
     with mlflow_server(cfg["tracking"]["uri"], tmp) as base:
         runs = search_runs(base, cfg["tracking"]["experiment"])
         by_key = {}
         for run in runs:
             tags, params, metrics = as_dicts(run)
             assert run["info"]["status"] == "FINISHED"
-            by_key.setdefault((tags["rule"], tags["variant"], tags["seed"]), []).append((tags, params, metrics))
-        expected = {("evaluate_predictions", v, str(s)) for v in VARIANTS for s in SEEDS}
-        expected |= {("train_model", "linear", str(s)) for s in SEEDS}
-        assert set(by_key) == expected
-        assert all(len(found) == 1 for found in by_key.values()), "a (rule, variant, seed) has several runs"
+            assert tags["stage"] == "models"
+            by_key.setdefault((tags["variant"], tags["seed"]), []).append((run, tags, params, metrics))
+        assert set(by_key) == {(v, str(s)) for v in VARIANTS for s in SEEDS}
+        assert all(len(found) == 1 for found in by_key.values()), "a (variant, seed) has several runs"
 
         for (v, s), summary in summaries.items():
-            tags, params, metrics = by_key[("evaluate_predictions", v, str(s))][0]
-            assert tags["dataset"] == "tiny-ui-test"
+            run, tags, params, metrics = by_key[(v, str(s))][0]
+            assert run["info"]["run_name"] == f"{v} seed{s}"
+            assert tags["dataset"] == "tiny-ui-test" and tags["label"] == cfg["variants"][v]["label"]
             assert len(tags["config_hash"]) == 12 and tags["git_commit"]
             assert params["config.data.name"] == "tiny-ui-test"
             assert params["config.tracking.experiment"] == "ultrasodm-ui-test"
             assert json.loads(params["config.seeds"]) == SEEDS
-            for name in ("DE", "FD", "HD", "GPE", "final_score"):
+            for name in ("DE", "FD", "HD", "GPE", "GPE_score", "final_score"):
                 assert metrics[f"test_{name}"] == pytest.approx(summary["metrics"][name]["mean"], rel=1e-9)
-        tags, params, metrics = by_key[("train_model", "linear", "0")][0]
+        run, tags, params, metrics = by_key[(VARIANTS[0], "0")][0]
+        assert tags["rule"] == "train_model"
         assert params["variant_spec.model"] == "constant_motion"
         assert "n_parameters" in params and "wall_s" in metrics
 
         # Comparing by variant, as in the UI's search box: the filter returns exactly that variant's runs.
-        baseline = search_runs(
-            base, cfg["tracking"]["experiment"], "tags.variant = 'baseline' and tags.rule = 'evaluate_predictions'"
+        picked = search_runs(
+            base, cfg["tracking"]["experiment"], f"tags.variant = '{VARIANTS[1]}' and tags.stage = 'models'"
         )
-        assert sorted(as_dicts(r)[0]["seed"] for r in baseline) == ["0", "1"]
-        assert {as_dicts(r)[0]["variant"] for r in baseline} == {"baseline"}
+        assert sorted(as_dicts(r)[0]["seed"] for r in picked) == ["0", "1"]
+        assert {as_dicts(r)[0]["variant"] for r in picked} == {VARIANTS[1]}
+
+
+def page_text(dom: str) -> str:
+    """The visible text of a dumped DOM (scripts and styles dropped, whitespace collapsed)."""
+    text = re.sub(r"<script.*?</script>|<style.*?</style>", " ", dom, flags=re.S)
+    return html.unescape(re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", text)))
+
+
+def render_ui(url: str, tmp: Path) -> str:
+    """The DOM of ``url`` after MLflow's single-page app has fetched and rendered it (headless
+    Chromium; the virtual-time budget lets the app's requests and timers run before the dump)."""
+    profile = tmp / "chromium-profile"
+    profile.mkdir(parents=True, exist_ok=True)
+    cmd = [
+        CHROMIUM,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={profile}",
+        "--window-size=2400,1400",  # wide: every column of the view is laid out (the grid virtualises)
+        "--virtual-time-budget=30000",
+        "--dump-dom",
+        url,
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0 and "<html" in proc.stdout, f"chromium failed:\n{proc.stderr[-2000:]}"
+    return proc.stdout
+
+
+def check_comparison_view(base: str, experiment_id: str, variants, seeds, tmp: Path, metric="test_DE") -> str:
+    """Open the stored comparison view as a user's browser does; the runs table (not the GenAI
+    pages) shows a group per variant, each seed's run and the test-metric column."""
+    from ultrasodm.core.tracking import view_url
+
+    text = page_text(render_ui(view_url(experiment_id, base), tmp))
+    assert "Send your first trace" not in text, "the UI opened on its GenAI pages"
+    assert "error loading shared view state" not in text.lower(), text[:2000]
+    assert "Group by: variant" in text, text[:2000]
+    assert metric in text, f"no {metric} column:\n{text[:2000]}"
+    for v in variants:
+        assert f"Group: {v}" in text, f"no group of {v}:\n{text[:2000]}"
+        for s in seeds:
+            assert f"{v} seed{s}" in text, f"no run {v} seed{s}:\n{text[:2000]}"
+    assert f"{len(variants) * len(seeds)} matching runs" in text
+    return text
+
+
+@pytest.mark.slow
+@needs_chromium
+def test_ui_runs_table_shows_the_variants_with_a_test_metric_column(filled_store):
+    tmp, cfg, summaries, marker = filled_store
+    with mlflow_server(cfg["tracking"]["uri"], tmp) as base:
+        text = check_comparison_view(base, marker["experiment_id"], VARIANTS, SEEDS, tmp)
+    # the grouped row carries the mean over the seeds of the first variant's test_DE, as the UI rounds it
+    mean = sum(summaries[(VARIANTS[0], s)]["metrics"]["DE"]["mean"] for s in SEEDS) / len(SEEDS)
+    shown = [float(x) for x in re.findall(r"([0-9]+\.?[0-9]*) \(average\)", text)]
+    assert any(abs(x - mean) <= 0.01 * abs(mean) + 0.01 for x in shown), (mean, shown)
 
 
 def test_readme_command_opens_the_run_store_on_localhost():
@@ -221,26 +308,28 @@ def test_readme_command_opens_the_run_store_on_localhost():
 
 
 @pytest.mark.slow
-def test_tiny_run_store_has_one_run_per_variant_and_seed(tiny_run, tmp_path):
-    """The tiny end-to-end run's store: one training run and one test-split evaluation run per
-    (variant, seed). Evaluation runs of other splits (validation, for model selection) carry
-    ``val_*`` metrics instead of ``test_*`` ones and are not counted here."""
+def test_tiny_run_store_has_one_model_run_per_variant_and_seed(tiny_run, tmp_path):
+    """The tiny end-to-end run's store: one model run per (variant, seed) holding its training
+    curves, its validation and test metrics and its artifacts; the UI renders them (Chromium)."""
     cfg = yaml.safe_load((tiny_run / "config" / "config.yaml").read_text())
     db = tiny_run / cfg["tracking"]["uri"].removeprefix("sqlite:///")
     assert db.exists(), f"no MLflow store at {db}"
+    marker = json.loads((tiny_run / "results" / "mlflow" / "initialised.json").read_text())
     with mlflow_server(f"sqlite:///{db}", tmp_path) as base:
-        runs = {
-            rule: [as_dicts(r) for r in search_runs(base, cfg["tracking"]["experiment"], f"tags.rule = '{rule}'")]
-            for rule in ("train_model", "evaluate_predictions")
-        }
+        runs = [as_dicts(r) for r in search_runs(base, cfg["tracking"]["experiment"], "tags.stage = 'models'")]
+        others = search_runs(base, cfg["tracking"]["experiment"], "tags.stage != 'models'")
+        if CHROMIUM is not None:
+            check_comparison_view(base, marker["experiment_id"], list(cfg["variants"]), cfg["seeds"], tmp_path)
+    assert {as_dicts(r)[0]["stage"] for r in others} <= {"priors", "hitl", "apply"}
     for v in cfg["variants"]:
         for s in cfg["seeds"]:
-
-            def mine(rule):
-                return [(t, p, m) for t, p, m in runs[rule] if (t.get("variant"), t.get("seed")) == (v, str(s))]
-
-            assert len(mine("train_model")) == 1, f"train_model {v} seed {s}: {len(mine('train_model'))} runs"
-            test_runs = [m for _, _, m in mine("evaluate_predictions") if "test_DE" in m]
-            assert len(test_runs) == 1, f"evaluate_predictions {v} seed {s}: {len(test_runs)} test-split runs"
-            summary = json.loads((tiny_run / "results" / "metrics" / v / f"seed{s}" / "test_summary.json").read_text())
-            assert test_runs[0]["test_DE"] == pytest.approx(summary["metrics"]["DE"]["mean"], rel=1e-9)
+            mine = [(t, m) for t, _, m in runs if (t.get("variant"), t.get("seed")) == (v, str(s))]
+            assert len(mine) == 1, f"{v} seed {s}: {len(mine)} model runs"
+            tags, metrics = mine[0]
+            assert tags["rule"] == "train_model"
+            assert "test_DE" in metrics and "test_final_score" in metrics and "train_total" in metrics
+            for split in ("val", "test"):  # the validation split is scored where a stage uses it (apply)
+                path = tiny_run / "results" / "metrics" / v / f"seed{s}" / f"{split}_summary.json"
+                if path.exists():
+                    summary = json.loads(path.read_text())
+                    assert metrics[f"{split}_DE"] == pytest.approx(summary["metrics"]["DE"]["mean"], rel=1e-9)

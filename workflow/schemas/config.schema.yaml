@@ -206,6 +206,13 @@ properties:
       uri: {type: string, default: "sqlite:///results/mlflow/mlflow.db"}
       artifact_root: {type: string, default: results/mlflow/artifacts}
       experiment: {type: string, default: ultrasodm-synthetic}
+      log_models: {type: boolean, default: true, description: "copy each model.pt into its MLflow run (artifact model/); false where disk is short"}
+      view_metrics:
+        type: array
+        items: {type: string, pattern: "^(val|test)_"}
+        minItems: 1
+        default: [test_DE, test_FD, test_HD, test_final_score, val_final_score]
+        description: "metric columns of the stored comparison view (viewStateShareKey=ablation), sorted by the first"
 
   seeds:
     type: array

@@ -1,11 +1,24 @@
 """MLflow tracking as a side channel: a SQLite store and artifacts under ``results/``.
 
-Two entry points:
+Three entry points:
 
 - :func:`init_tracking` (rule ``init_tracking``) creates the database schema and the experiment once,
   upstream of every run: several processes creating a brand-new SQLite store at once race inside
-  MLflow's schema migration, while writers to an existing store are fine.
-- :func:`tracked_run` wraps every training / evaluation run and yields a :class:`RunTracker`.
+  MLflow's schema migration, while writers to an existing store are fine. It tags the experiment as
+  a model-training one (``mlflow.experimentKind``) and stores the comparison view (below).
+- :func:`tracked_run` wraps every job's run and yields a :class:`RunTracker`.
+- :func:`log_model_run_metrics` adds a split's evaluation (``val_DE``, ``test_GPE_score``, ...,
+  the per-scan CSV, the trajectory figure) to the run of the model it scores.
+
+How a user compares runs: ONE run per trained (variant, seed) -- the training job's run, tagged
+``stage=models``, ``variant``, ``seed``, ``role``, ``label`` -- holds the params, the per-epoch
+curves, the validation and test metrics and the artifacts (model, figure, per-scan metrics). The
+seeds of a variant are grouped with the UI's "Group by: tag variant" (mean, min or max over the
+seeds in every metric column), rather than nested under a parent run: a parent would show no
+metrics of its own unless some job wrote their aggregate, and the parallel seed jobs would race to
+create it. The stored view ``viewStateShareKey=ablation`` opens the runs table filtered to the model
+runs, grouped by variant, sorted by ``test_DE``, with the test columns shown (:func:`comparison_view`).
+Other stages (priors, HITL, apply) keep their own runs, tagged ``stage`` / ``rule`` / ``variant`` / ``seed``.
 
 Tracking never decides whether a run succeeds. Every MLflow call is guarded; the first failure
 prints one line ``WARNING: MLflow tracking failed (...)`` to stderr (the rule's log) and switches
@@ -26,7 +39,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Iterator, Mapping, Sequence
 
 from ultrasodm.core.utils import config_hash, write_json
 
@@ -37,6 +50,12 @@ _MAX_METRICS_PER_BATCH = 1000
 _FLUSH_EVERY_S = 2.0  # buffered metrics reach the store at least this often (live curves in the UI)
 _FLUSH_EVERY_N = 200
 _KEY_BAD_CHARS = re.compile(r"[^A-Za-z0-9_\-. /]")
+
+# MLflow 3 opens an experiment on its GenAI pages unless it is tagged as model development.
+EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
+VIEW_KEY = "ablation"  # the stored comparison view: ...#/experiments/<id>/runs?viewStateShareKey=ablation
+MODEL_STAGE = "models"  # the ``stage`` tag of the one run per trained (variant, seed)
+MODEL_RULE = "train_model"
 
 
 def _quiet_mlflow() -> None:
@@ -90,7 +109,9 @@ def _get_or_create_experiment(client, tracking_cfg: Mapping[str, Any]) -> str:
     if exp is not None:
         return exp.experiment_id
     try:
-        return client.create_experiment(name, artifact_location=artifact_location(tracking_cfg))
+        return client.create_experiment(
+            name, artifact_location=artifact_location(tracking_cfg), tags=dict(EXPERIMENT_TAGS)
+        )
     except Exception:
         # Another process created it between our lookup and our create.
         exp = client.get_experiment_by_name(name)
@@ -119,7 +140,15 @@ def init_tracking(tracking_cfg: Mapping[str, Any], marker_path: str | os.PathLik
 
         marker["mlflow_version"] = mlflow.__version__
         client = _client(tracking_cfg)  # creating the client on a new SQLite file runs the migrations
-        marker["experiment_id"] = _get_or_create_experiment(client, tracking_cfg)
+        experiment_id = _get_or_create_experiment(client, tracking_cfg)
+        marker["experiment_id"] = experiment_id
+        # (Re)set on every init: a store made by an older version gets them too.
+        for key, value in EXPERIMENT_TAGS.items():
+            client.set_experiment_tag(experiment_id, key, value)
+        client.set_experiment_tag(
+            experiment_id, f"mlflow.sharedViewState.{VIEW_KEY}", json.dumps(comparison_view(tracking_cfg))
+        )
+        marker["view_url"] = view_url(experiment_id)
         marker["ok"] = True
     except Exception as exc:  # side channel: report, never raise
         _warn("init", exc)
@@ -127,6 +156,30 @@ def init_tracking(tracking_cfg: Mapping[str, Any], marker_path: str | os.PathLik
     if marker_path is not None:
         write_json(marker_path, marker)
     return marker
+
+
+def comparison_view(tracking_cfg: Mapping[str, Any]) -> dict:
+    """The runs-table view stored under ``VIEW_KEY`` (the UI's "share view" state, an experiment
+    tag ``mlflow.sharedViewState.<key>``): model runs only, grouped by tag ``variant`` (mean over
+    the seeds), sorted by the first of ``tracking.view_metrics``, those metrics as columns."""
+    metrics = list(tracking_cfg.get("view_metrics") or ["test_DE"])
+    return {
+        "searchFilter": f"tags.stage = '{MODEL_STAGE}'",
+        "orderByKey": f"metrics.`{metrics[0]}`",
+        "orderByAsc": True,
+        "selectedColumns": [
+            "attributes.`Run Name`",
+            "tags.`role`",
+            *(f"metrics.`{m}`" for m in metrics),
+        ],
+        "groupBy": {"aggregateFunction": "average", "groupByKeys": [{"mode": "tag", "groupByData": "variant"}]},
+    }
+
+
+def view_url(experiment_id: str, base: str = "http://127.0.0.1:5000") -> str:
+    """Where the comparison view opens (``mlflow ui`` on its default port; ``workflowType`` picks
+    the UI's model-training pages)."""
+    return f"{base}/#/experiments/{experiment_id}/runs?viewStateShareKey={VIEW_KEY}&workflowType=machine_learning"
 
 
 def flatten_config(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
@@ -255,9 +308,13 @@ def _clean_key(key: str) -> str:
     return _KEY_BAD_CHARS.sub("_", str(key))[:250]
 
 
-def run_tags(*, rule: str, dataset: str, config: Mapping[str, Any], variant=None, seed=None) -> dict:
-    """The tags every run carries (strings; ``variant``/``seed`` are ``"none"`` when not applicable)."""
-    return {
+def run_tags(
+    *, rule: str, dataset: str, config: Mapping[str, Any], variant=None, seed=None, stage: str = "none"
+) -> dict:
+    """The tags every run carries (strings; ``variant``/``seed`` are ``"none"`` when not applicable).
+    A run of a variant also carries the ``label`` and ``role`` of its config entry."""
+    tags = {
+        "stage": stage,
         "rule": rule,
         "variant": "none" if variant is None else str(variant),
         "seed": "none" if seed is None else str(seed),
@@ -265,6 +322,13 @@ def run_tags(*, rule: str, dataset: str, config: Mapping[str, Any], variant=None
         "config_hash": config_hash(dict(config)),
         "git_commit": git_commit(),
     }
+    entry = ((config.get("variants") or {}).get(variant) or {}) if variant is not None else {}
+    if entry:
+        tags["label"] = str(entry.get("label") or variant)
+        tags["role"] = str(entry.get("role") or "extra")
+        if entry.get("description"):
+            tags["mlflow.note.content"] = str(entry["description"])  # the run's description in the UI
+    return tags
 
 
 @contextlib.contextmanager
@@ -278,10 +342,12 @@ def tracked_run(
     variant: str | None = None,
     seed: int | None = None,
     params: Mapping[str, Any] | None = None,
+    stage: str = "none",
 ) -> Iterator[RunTracker]:
     """Open an MLflow run for one training / evaluation job; yield a :class:`RunTracker`.
 
-    The run is tagged (``rule, variant, seed, dataset, config_hash, git_commit``), gets the whole
+    The run is tagged (``stage, rule, variant, seed, dataset, config_hash, git_commit``; ``label``,
+    ``role`` and the description of a variant's entry), gets the whole
     ``config`` as flattened params (``config.<section>.<key>``) plus ``params`` (unprefixed), and
     ends FINISHED, or FAILED if the body raises (the exception propagates unchanged). If MLflow
     cannot be reached the body still runs, with a tracker that does nothing, after one WARNING line.
@@ -294,7 +360,7 @@ def tracked_run(
     try:
         client = _client(tracking_cfg)
         experiment_id = _get_or_create_experiment(client, tracking_cfg)
-        tags = run_tags(rule=rule, dataset=dataset, config=config, variant=variant, seed=seed)
+        tags = run_tags(rule=rule, dataset=dataset, config=config, variant=variant, seed=seed, stage=stage)
         run = client.create_run(experiment_id, run_name=run_name, tags=tags)
         tracker = RunTracker(client, run.info.run_id)
     except Exception as exc:
@@ -308,3 +374,90 @@ def tracked_run(
         tracker._end("FAILED")
         raise
     tracker._end("FINISHED")
+
+
+def _model_run_id(client, experiment_id: str, variant: str, seed: int, config: Mapping[str, Any]) -> str | None:
+    """The newest model run of (variant, seed): the one trained with this config if there is one
+    (its ``config_hash``), else the newest of any config (an evaluation setting changed since)."""
+    found = client.search_runs(
+        [experiment_id],
+        filter_string=(
+            f"tags.stage = '{MODEL_STAGE}' and tags.rule = '{MODEL_RULE}' "
+            f"and tags.variant = '{variant}' and tags.seed = '{int(seed)}'"
+        ),
+        order_by=["attributes.start_time DESC"],
+        max_results=50,
+    )
+    if not found:
+        return None
+    same = [r for r in found if r.data.tags.get("config_hash") == config_hash(dict(config))]
+    return (same or found)[0].info.run_id
+
+
+def log_model_run_metrics(
+    cfg: Mapping[str, Any],
+    variant: str,
+    seed: int,
+    split: str,
+    summary: Mapping[str, Any],
+    artifacts: Sequence[str | os.PathLike] = (),
+    figure=None,
+) -> str | None:
+    """Add one split's evaluation to the run of the model it scores: the mean of every metric as
+    ``{split}_{metric}`` (``val_DE``, ``test_GPE_score``, ...; names that sort by split, then
+    metric), ``artifacts`` (files) under ``metrics/{split}/``, and ``figure()`` (a callable returning
+    a matplotlib Figure, drawn only when tracking is on) as ``figures/trajectories_{split}.png``.
+
+    The model run is found by its tags (``stage=models``, ``rule=train_model``, variant, seed; see
+    :func:`_model_run_id`); MLflow lets a client write into a finished run, so its status stays
+    FINISHED. Without one (e.g. ``results/mlflow/`` was deleted after training) a run of the same
+    name and tags is created, so the numbers still land. Returns the run id, or None when tracking
+    is off or failed (one WARNING line; the job goes on). Any job that scores a model calls this.
+    """
+    tracking_cfg = cfg.get("tracking")
+    if not tracking_cfg:
+        return None
+    metrics = {
+        f"{split}_{name}": m["mean"]
+        for name, m in (summary.get("metrics") or {}).items()
+        if isinstance(m, Mapping) and m.get("mean") is not None
+    }
+    try:
+        client = _client(tracking_cfg)
+        experiment_id = _get_or_create_experiment(client, tracking_cfg)
+        run_id = _model_run_id(client, experiment_id, variant, seed, cfg)
+        if run_id is None:
+            tags = run_tags(
+                rule="evaluate_predictions",
+                dataset=cfg["data"]["name"],
+                config=cfg,
+                variant=variant,
+                seed=seed,
+                stage=MODEL_STAGE,
+            )
+            run = client.create_run(experiment_id, run_name=f"{variant} seed{seed}", tags=tags)
+            run_id, created = run.info.run_id, True
+            client.set_terminated(run_id, "FINISHED")
+        else:
+            created = False
+    except Exception as exc:
+        _warn("find model run", exc)
+        return None
+    tracker = RunTracker(client, run_id)
+    if created:
+        tracker.log_params({"config": dict(cfg)})  # as the training run would have
+    tracker.log_metrics(metrics)
+    tracker.flush()
+    for path in artifacts:
+        tracker.log_artifact(path, f"metrics/{split}")
+    if figure is not None and tracker.active:
+        try:
+            fig = figure()
+        except Exception as exc:  # a figure of the side channel must not fail the scoring job
+            _warn("trajectory figure", exc)
+        else:
+            import matplotlib.pyplot as plt
+
+            tracker.log_figure(fig, f"figures/trajectories_{split}.png")
+            plt.close(fig)
+    return run_id if tracker.active else None

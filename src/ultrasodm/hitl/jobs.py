@@ -29,7 +29,14 @@ def _track(cfg: Mapping[str, Any], rule: str, variant: str | None, seed: int | N
         return contextlib.nullcontext(RunTracker())
     name = rule if variant is None else f"{rule} {variant} seed{seed}"
     return tracked_run(
-        cfg["tracking"], run_name=name, rule=rule, dataset=cfg["data"]["name"], config=cfg, variant=variant, seed=seed
+        cfg["tracking"],
+        run_name=name,
+        rule=rule,
+        stage="hitl",
+        dataset=cfg["data"]["name"],
+        config=cfg,
+        variant=variant,
+        seed=seed,
     )
 
 

@@ -77,10 +77,13 @@ def evaluate_predictions_job(
     split: str = "test",
     threads: int = 1,
 ) -> dict:
-    """Rule ``evaluate_predictions``: score, then log the summary to one tagged MLflow run
-    (``evaluate {variant} seed{seed}``): the mean of each metric as ``{split}_<metric>`` and the
-    per-scan table and summary as artifacts."""
-    from ultrasodm.core.tracking import tracked_run
+    """Rule ``evaluate_predictions``: score, then add the scores to the model's MLflow run
+    (``log_model_run_metrics``): the mean of each metric as ``{split}_<metric>``, the per-scan
+    table and the summary as artifacts, and (test split) the trajectory figure of its scans."""
+    import pandas as pd  # (already loaded by ultrasodm.metrics)
+
+    from ultrasodm.core.tracking import log_model_run_metrics
+    from ultrasodm.metrics.figures import model_trajectory_figure
 
     set_threads(threads)
     summary = evaluate_predictions(
@@ -93,21 +96,26 @@ def evaluate_predictions_job(
         seed=int(seed),
         split=split,
     )
-    # The split is in the run name and a tag: validation runs (model selection) and test runs of the
-    # same (variant, seed) stay apart in the MLflow UI.
-    with tracked_run(
-        cfg["tracking"],
-        run_name=f"evaluate {variant} seed{seed} {split}",
-        rule="evaluate_predictions",
-        variant=variant,
-        seed=int(seed),
-        dataset=cfg["data"]["name"],
-        config=cfg,
-    ) as tracker:
-        tracker.set_tags({"split": split})
-        tracker.log_metrics(
-            {f"{split}_{name}": m["mean"] for name, m in summary["metrics"].items() if m["mean"] is not None}
-        )
-        tracker.log_artifact(table_out)
-        tracker.log_artifact(summary_out)
+    log_model_run_metrics(
+        cfg,
+        variant,
+        int(seed),
+        split,
+        summary,
+        artifacts=[table_out, summary_out],
+        # the figure of the test split only: ~1 s of matplotlib per job, and the test scans are what
+        # the run's test_* columns score
+        figure=(
+            (
+                lambda: model_trajectory_figure(
+                    cache_path,
+                    read_predictions(pred_path),
+                    pd.read_csv(table_out),
+                    title=f"{variant} seed{seed}, {split} split",
+                )
+            )
+            if split == "test"
+            else None
+        ),
+    )
     return summary

@@ -383,6 +383,7 @@ def pretrain_contrastive(
         tracking_cfg,
         run_name="pretrain_contrastive",
         rule="pretrain_contrastive",
+        stage="priors",
         dataset=dataset,
         config=run_config if run_config is not None else {"contrastive": asdict(cfg)},
         seed=cfg.seed,

@@ -280,6 +280,7 @@ def score_motion_phases(
         tracking_cfg,
         run_name="score_motion_phases",
         rule="score_motion_phases",
+        stage="priors",
         dataset=dataset,
         config=run_config if run_config is not None else {"grouping": cfg},
     ) as run:

@@ -554,6 +554,7 @@ def score_apply_job(
         cfg.get("tracking"),
         run_name=f"apply {variant} seed{best['seed']}",
         rule="score_exports",
+        stage="apply",
         variant=variant,
         seed=int(best["seed"]),
         dataset=(cfg.get("data") or {}).get("name", ""),

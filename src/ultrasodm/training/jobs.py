@@ -18,12 +18,15 @@ def train_model_job(
     stats_out: str | Path,
     threads: int = 1,
 ) -> dict:
-    """Train one (variant, seed) inside a tagged MLflow run (``train {variant} seed{seed}``).
+    """Train one (variant, seed) inside its MLflow model run (``{variant} seed{seed}``, tagged
+    ``stage=models``): params, per-epoch curves, training statistics and, with
+    ``tracking.log_models``, the model file. The jobs that score the model add their metrics to
+    this run (``ultrasodm.core.tracking.log_model_run_metrics``).
 
     ``inputs``: ``{train_cache, val_cache}`` and, when the variant uses them, ``{train,val}_flow``,
     ``{train,val}_embedding``, ``{train,val}_group`` (paths).
     """
-    from ultrasodm.core.tracking import tracked_run
+    from ultrasodm.core.tracking import MODEL_RULE, MODEL_STAGE, tracked_run
     from ultrasodm.training.trainer import train_variant
 
     set_threads(threads)
@@ -38,8 +41,9 @@ def train_model_job(
     }
     with tracked_run(
         cfg["tracking"],
-        run_name=f"train {variant} seed{seed}",
-        rule="train_model",
+        run_name=f"{variant} seed{seed}",
+        rule=MODEL_RULE,
+        stage=MODEL_STAGE,
         variant=variant,
         seed=int(seed),
         dataset=cfg["data"]["name"],
@@ -56,4 +60,6 @@ def train_model_job(
             }
         )
         tracker.log_artifact(stats_out)
+        if (cfg["tracking"] or {}).get("log_models", True):
+            tracker.log_artifact(model_out, "model")
     return stats
