@@ -327,7 +327,9 @@ def test_tiny_run_store_has_one_model_run_per_variant_and_seed(tiny_run, tmp_pat
             assert len(mine) == 1, f"{v} seed {s}: {len(mine)} model runs"
             tags, metrics = mine[0]
             assert tags["rule"] == "train_model"
-            assert "test_DE" in metrics and "test_final_score" in metrics and "train_total" in metrics
+            assert "test_DE" in metrics and "test_final_score" in metrics
+            if cfg["variants"][v].get("model", "network") == "network":  # per-epoch curves of a trained network
+                assert "train_total" in metrics and "val_total" in metrics
             for split in ("val", "test"):  # the validation split is scored where a stage uses it (apply)
                 path = tiny_run / "results" / "metrics" / v / f"seed{s}" / f"{split}_summary.json"
                 if path.exists():
