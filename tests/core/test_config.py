@@ -96,9 +96,10 @@ def test_display_keys_and_stages_live_in_the_variant_entry():
 
 
 def test_no_variant_name_is_hard_coded_in_code_or_rules():
-    """Variant names live in the config only. Two names are also other words of the project and are
-    skipped where they mean those: `flow` (the config section, the HDF5 dataset, an input's key) and
-    `ultrasodm` (the package's own command name)."""
+    """Variant names live in the config only. Three names are also other words of the project and
+    are skipped where they mean those: `flow` (the config section, the HDF5 dataset, an input's
+    key), `ultrasodm` (the package's own command name) and `linear` in the learnability stage (its
+    constant-motion ceiling, computed there, not the trained variant)."""
     import re
 
     names = set(load_config()["variants"])
@@ -111,6 +112,7 @@ def test_no_variant_name_is_hard_coded_in_code_or_rules():
     for path in files:
         for number, line in enumerate(path.read_text().splitlines(), 1):
             for name in names:
-                if re.search(rf"""["']{re.escape(name)}["']""", line) and f'prog="{name}"' not in line:
+                other_word = f'prog="{name}"' in line or (name == "linear" and "learnability" in path.parts)
+                if re.search(rf"""["']{re.escape(name)}["']""", line) and not other_word:
                     found.append(f"{path.relative_to(REPO)}:{number}: {line.strip()}")
     assert not found, "variant names in code:\n" + "\n".join(found)
