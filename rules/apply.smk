@@ -1,102 +1,51 @@
-# Rules of the 'apply' stage (see docs/design.md, ultrasodm.submission.apply): the best seed of each variant
-# (validation metric) is applied to the RAW scans of the held-out split through the same code as
-# `ultrasodm predict`, exported in the TUS-REC submission form (`ultrasodm export`) and scored from
-# the exported arrays (`ultrasodm score`), so the pipeline and the command line share one path.
-# Input functions of this stage live in rules/common.smk (lint: no functions beside rules).
+# Rules of the 'apply' stage (see docs/design.md, ultrasodm.submission): the best seed of each
+# variant (validation metric) is applied to the RAW scans of the held-out split through the same
+# code as `ultrasodm predict`, exported in the TUS-REC submission form (`ultrasodm export`) and
+# scored from the exported arrays (`ultrasodm score`), so the pipeline and the command line share
+# one path. Input functions and outputs: ultrasodm.submission.plan (tested there).
+from ultrasodm.submission.plan import ApplyPlan
+
+APPLY = ApplyPlan(config, SEEDS, DATA_ROOT, TRACKING_MARKER)
 
 
-rule select_best_model:
-    input:
-        summaries=expand("results/metrics/{{variant}}/seed{seed}/val_summary.json", seed=SEEDS),
-    output:
-        best="results/apply/{variant}/best_seed.json",
-    log:
-        "logs/apply/{variant}/best_seed.log",
-    benchmark:
-        "benchmarks/apply/{variant}/best_seed.tsv"
-    conda:
-        ENV
-    threads: 1
-    params:
-        seeds=SEEDS,
-        metric=APPLY["select_metric"],
-    script:
-        "../workflow/scripts/select_best_model.py"
-
-
+# One job per variant runs the stage's four steps in sequence (select_best_model,
+# apply_best_model, export_predictions, score_exports: ultrasodm.submission.jobs), each named with
+# its time in the log: one start-up of Python, torch and MLflow instead of four.
 rule apply_best_model:
     input:
-        unpack(apply_best_model_inputs),
+        unpack(APPLY.inputs),
     output:
-        predictions="results/apply/{variant}/{split}/predictions.h5",
-        summary="results/apply/{variant}/{split}/summary.csv",
+        **APPLY.outputs(directory),
     log:
-        "logs/apply/{variant}/{split}/predictions.log",
+        f"logs/apply/{{variant}}/{APPLY.split}/apply.log",
     benchmark:
-        "benchmarks/apply/{variant}/{split}/predict.tsv"
+        f"benchmarks/apply/{{variant}}/{APPLY.split}/apply.tsv"
     conda:
         ENV
     threads: 1
     params:
-        seeds=SEEDS,
+        seeds=APPLY.seeds,
+        split=APPLY.split,
+        # what the result depends on besides the inputs (the rest is read from the config)
+        apply=config["apply"],
+        evaluation=config["evaluation"],
     script:
         "../workflow/scripts/apply_best_model.py"
 
 
-rule export_predictions:
-    input:
-        predictions="results/apply/{variant}/{split}/predictions.h5",
-        root=DATA_ROOT,
-    output:
-        export=_apply_export_dir("results/apply/{variant}/{split}/export"),
-    log:
-        "logs/apply/{variant}/{split}/export.log",
-    benchmark:
-        "benchmarks/apply/{variant}/{split}/export.tsv"
-    conda:
-        ENV
-    threads: 1
-    params:
-        chunk_frames=config["evaluation"]["chunk_frames"],
-        compression=APPLY["compression"],
-    script:
-        "../workflow/scripts/export_predictions.py"
-
-
-rule score_exports:
-    input:
-        export="results/apply/{variant}/{split}/export",
-        predictions="results/apply/{variant}/{split}/predictions.h5",
-        best="results/apply/{variant}/best_seed.json",
-        root=DATA_ROOT,
-        tracking=TRACKING_MARKER,
-    output:
-        table="results/apply/{variant}/{split}/scores.csv",
-        summary="results/apply/{variant}/{split}/scores.json",
-    log:
-        "logs/apply/{variant}/{split}/scores.log",
-    benchmark:
-        "benchmarks/apply/{variant}/{split}/score.tsv"
-    conda:
-        ENV
-    threads: 1
-    script:
-        "../workflow/scripts/score_exports.py"
-
-
 rule tabulate_apply_scores:
     input:
-        summaries=expand("results/apply/{variant}/{split}/scores.json", variant=VARIANTS, split=APPLY_SPLIT),
+        summaries=APPLY.scores(VARIANTS),
     output:
         table=report(
-            f"reports/tables/tusrec_{APPLY_SPLIT}_scores.csv",
+            f"reports/tables/tusrec_{APPLY.split}_scores.csv",
             caption="../workflow/report/tusrec_scores.rst",
             category="TUS-REC export",
         ),
     log:
-        f"logs/tables/tusrec_{APPLY_SPLIT}_scores.log",
+        f"logs/tables/tusrec_{APPLY.split}_scores.log",
     benchmark:
-        f"benchmarks/tables/tusrec_{APPLY_SPLIT}_scores.tsv"
+        f"benchmarks/tables/tusrec_{APPLY.split}_scores.tsv"
     conda:
         ENV
     threads: 1
@@ -106,12 +55,4 @@ rule tabulate_apply_scores:
         "../workflow/scripts/tabulate_apply_scores.py"
 
 
-register_final(
-    *expand(
-        "results/apply/{variant}/{split}/{name}",
-        variant=VARIANTS,
-        split=APPLY_SPLIT,
-        name=["summary.csv", "scores.csv", "scores.json"],
-    ),
-    f"reports/tables/tusrec_{APPLY_SPLIT}_scores.csv",
-)
+register_final(*APPLY.final_outputs(VARIANTS), f"reports/tables/tusrec_{APPLY.split}_scores.csv")

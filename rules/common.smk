@@ -1,8 +1,5 @@
 # Shared set-up of every stage: config validation (which also fills defaults), wildcard
 # constraints built from the configured values, and the registry of final targets.
-import json
-from pathlib import Path
-
 from snakemake.utils import validate
 
 validate(config, schema="../workflow/schemas/config.schema.yaml")
@@ -37,42 +34,23 @@ def final_targets():
     return list(dict.fromkeys(_FINAL_TARGETS))
 
 
-# ---- input functions of the apply stage (rules/apply.smk) ----
+# Benchmarks ask for every core of the run so that nothing runs beside them (rules/performance.smk).
+# Runs that execute nothing (--report, --lint) have no --cores: the value does not matter there.
 from snakemake.exceptions import WorkflowError
 
-from ultrasodm.models.variants import needs_priors as _apply_needs_priors
-from ultrasodm.models.variants import variant_spec as _apply_variant_spec
-from ultrasodm.models.variants import variants_with_stage as _variants_with_stage
 
-APPLY = config["apply"]
-APPLY_SPLIT = APPLY["split"]
-
-
-def _apply_calibrations(variant):
-    """Gate thresholds of every seed (the uncertainty stage calibrates each (variant, seed); the
-    job uses those of the chosen seed), when this variant gets the uncertainty layer."""
-    if not (APPLY["uncertainty"] and variant in _variants_with_stage(config, "uncertainty")):
-        return {}
+def _run_cores():
     try:
-        calibrate = rules.calibrate_uncertainty
-    except WorkflowError:  # the uncertainty stage is not in this workflow: sigma^2 without levels
-        return {}
-    return {"calibrations": expand(calibrate.output.thresholds, variant=variant, seed=SEEDS)}
+        return workflow.cores
+    except WorkflowError:
+        return 1
 
 
-def apply_best_model_inputs(wildcards):
-    files = {
-        "best": f"results/apply/{wildcards.variant}/best_seed.json",
-        "models": expand("results/models/{variant}/seed{seed}/model.pt", variant=wildcards.variant, seed=SEEDS),
-        "split": "results/splits/split.json",
-        "report": "results/validation/report.json",
-        "root": DATA_ROOT,
-    }
-    if _apply_needs_priors(_apply_variant_spec(config, wildcards.variant)):
-        files["encoder"] = "results/contrastive/encoder.pt"
-    files.update(_apply_calibrations(wildcards.variant))
-    return files
+BENCH_THREADS = _run_cores()
 
 
-def _apply_export_dir(path):
-    return directory(path) if APPLY["keep_exports"] else temp(directory(path))
+# Tracked rules take the MLflow store's small marker as input, never the database, wrapped in
+# ancient() so that re-creating the store does not make every trained model out of date
+# (rules/tracking.smk writes it). Defined here, before any stage's rule file is included.
+TRACKING_MARKER_PATH = "results/mlflow/initialised.json"
+TRACKING_MARKER = ancient(TRACKING_MARKER_PATH)

@@ -4,47 +4,21 @@
 # the simulator's injected events; saliency examples; closed-loop reacquisition by re-rendering
 # critical frames. The prompt and reacquisition rules need the simulator's events and phantoms, so
 # they run only on the synthetic data (data.source: synthetic).
-from functools import partial as _partial
+# Input functions: ultrasodm.hitl.plan (tested there); rules/report.smk uses HITL too.
+from ultrasodm.hitl.plan import HitlPlan
 
-from ultrasodm.hitl import plan as hitl_plan
-from ultrasodm.models.variants import variant_inputs as _variant_inputs
-
-HITL_VARIANTS = hitl_plan.hitl_variants(config)
-HITL_SYNTHETIC = hitl_plan.is_synthetic(config)
-# (variant, split) -> that split's cache / flow / embedding / group files (rules/report.smk uses it too)
-_hitl_split_files = _partial(_variant_inputs, config)
+HITL = HitlPlan(config, SEEDS, DATA_ROOT, TRACKING_MARKER)
+HITL_VARIANTS = HITL.variants
 
 
-rule predict_uncertainty:
-    input:
-        unpack(lambda wc: hitl_plan.predict_inputs(config, wc.variant, wc.seed, wc.split)),
-    output:
-        predictions="results/uncertainty/{variant}/seed{seed}/{split}.h5",
-    log:
-        "logs/uncertainty/{variant}/seed{seed}/{split}.log",
-    benchmark:
-        "benchmarks/uncertainty/{variant}/seed{seed}/{split}.tsv"
-    conda:
-        ENV
-    threads: 1
-    params:
-        uncertainty=config["uncertainty"],
-        predict=config["training"]["predict"],
-    script:
-        "../workflow/scripts/predict_uncertainty.py"
-
-
+# One job per (variant, seed): steps predict_uncertainty (validation, test) and
+# calibrate_uncertainty, named in its log (ultrasodm.hitl.jobs.uncertainty_job): one start-up of
+# Python, torch and MLflow instead of three.
 rule calibrate_uncertainty:
     input:
-        val_pred="results/uncertainty/{variant}/seed{seed}/val.h5",
-        val_cache="results/cache/val.h5",
-        test_pred="results/uncertainty/{variant}/seed{seed}/test.h5",
-        test_cache="results/cache/test.h5",
-        tracking=TRACKING_MARKER,
+        unpack(HITL.calibrate_inputs),
     output:
-        thresholds="results/uncertainty/{variant}/seed{seed}/thresholds.json",
-        report="results/uncertainty/{variant}/seed{seed}/test_report.json",
-        frames="results/uncertainty/{variant}/seed{seed}/test_frames.csv",
+        **HITL.calibrate_outputs(),
     log:
         "logs/uncertainty/{variant}/seed{seed}/calibrate.log",
     benchmark:
@@ -53,14 +27,16 @@ rule calibrate_uncertainty:
         ENV
     threads: 1
     params:
-        calibration=config["uncertainty"]["calibration"],
+        splits=list(HITL.splits),
+        uncertainty=config["uncertainty"],
+        predict=config["training"]["predict"],
     script:
         "../workflow/scripts/calibrate_uncertainty.py"
 
 
 rule summarize_uncertainty:
     input:
-        reports=expand("results/uncertainty/{variant}/seed{seed}/test_report.json", variant=HITL_VARIANTS, seed=SEEDS),
+        reports=HITL.runs("results/uncertainty/{variant}/seed{seed}/test_report.json"),
     output:
         table=report(
             "reports/tables/uncertainty_calibration.csv",
@@ -110,8 +86,8 @@ rule evaluate_prompts:
 
 rule plot_prompt_confusion:
     input:
-        confusions=expand("results/hitl/prompts/{variant}/seed{seed}/confusion.csv", variant=HITL_VARIANTS, seed=SEEDS),
-        summaries=expand("results/hitl/prompts/{variant}/seed{seed}/summary.json", variant=HITL_VARIANTS, seed=SEEDS),
+        confusions=HITL.runs("results/hitl/prompts/{variant}/seed{seed}/confusion.csv"),
+        summaries=HITL.runs("results/hitl/prompts/{variant}/seed{seed}/summary.json"),
     output:
         table=report(
             "reports/tables/prompt_accuracy.csv",
@@ -137,7 +113,7 @@ rule plot_prompt_confusion:
 
 rule explain_saliency:
     input:
-        unpack(lambda wc: hitl_plan.saliency_inputs(config, SEEDS)),
+        unpack(HITL.saliency_inputs),
     output:
         png=report(
             "reports/figures/saliency_examples.png",
@@ -153,8 +129,7 @@ rule explain_saliency:
         ENV
     threads: 1
     params:
-        variant=HITL_VARIANTS[0] if HITL_VARIANTS else None,
-        seed=SEEDS[0],
+        run=HITL.example_run,
         saliency=config["hitl"]["saliency"],
     script:
         "../workflow/scripts/explain_saliency.py"
@@ -162,7 +137,7 @@ rule explain_saliency:
 
 rule reacquire_critical:
     input:
-        unpack(lambda wc: hitl_plan.reacquire_inputs(config, wc.variant, wc.seed, DATA_ROOT, TRACKING_MARKER)),
+        unpack(HITL.reacquire_inputs),
     output:
         table="results/hitl/reacquisition/{variant}/seed{seed}/per_scan.csv",
         summary="results/hitl/reacquisition/{variant}/seed{seed}/summary.json",
@@ -182,7 +157,7 @@ rule reacquire_critical:
 
 rule plot_reacquisition:
     input:
-        tables=expand("results/hitl/reacquisition/{variant}/seed{seed}/per_scan.csv", variant=HITL_VARIANTS, seed=SEEDS),
+        tables=HITL.runs("results/hitl/reacquisition/{variant}/seed{seed}/per_scan.csv"),
     output:
         table=report(
             "reports/tables/reacquisition.csv",
@@ -206,7 +181,7 @@ rule plot_reacquisition:
         "../workflow/scripts/plot_reacquisition.py"
 
 
-if HITL_VARIANTS:
+if HITL.variants:
     register_final(
         "reports/tables/uncertainty_calibration.csv",
         "reports/figures/uncertainty_reliability.png",
@@ -214,7 +189,7 @@ if HITL_VARIANTS:
         "reports/figures/saliency_examples.png",
         "reports/figures/saliency_examples.pdf",
     )
-    if HITL_SYNTHETIC:
+    if HITL.synthetic:
         register_final(
             "reports/tables/prompt_accuracy.csv",
             "reports/figures/prompt_confusion.png",

@@ -4,6 +4,7 @@
 
 # Time and peak memory of the TUS-REC metrics on a long full-size scan (1600 frames, 480 x 640,
 # 100 landmarks): the issue's target is < 1.5 GB peak, where the official evaluation needs ~24 GB.
+# It runs alone, like every benchmark (BENCH_THREADS: every core; see rules/performance.smk).
 rule benchmark_metrics:
     output:
         json="benchmarks/metrics_tusrec.json",
@@ -13,7 +14,7 @@ rule benchmark_metrics:
         "benchmarks/metrics_tusrec.tsv"
     conda:
         ENV
-    threads: 1
+    threads: BENCH_THREADS
     params:
         chunk_frames=config["evaluation"]["chunk_frames"],
         n_frames=config["performance"]["metrics_scan_frames"],

@@ -1,20 +1,17 @@
 # Rules of the 'models' stage (see docs/design.md): train every variant for every seed, predict
-# the validation and test scans with a sliding window, score the test predictions, and collect
-# the training statistics (parameters, samples/s, peak memory) for the report.
+# and score its validation and test scans, and collect the training statistics (parameters,
+# samples/s, peak memory) for the report.
 # A variant is a config entry (config/README.md, "variants"); its entry decides which upstream
 # files its jobs need (flow for flow variants, embeddings + groups for the contrastive priors).
-from ultrasodm.models.variants import training_entry, variant_inputs
+# Input functions and params: ultrasodm.training.plan (tested there).
+from ultrasodm.training.plan import ModelsPlan
+
+MODELS = ModelsPlan(config, TRACKING_MARKER)
 
 
 rule train_model:
     input:
-        unpack(
-            lambda w: {
-                **variant_inputs(config, w.variant, "train"),
-                **variant_inputs(config, w.variant, "val"),
-                "tracking": TRACKING_MARKER,
-            }
-        ),
+        unpack(MODELS.train_inputs),
     output:
         model="results/models/{variant}/seed{seed}/model.pt",
         stats="results/models/{variant}/seed{seed}/train_stats.json",
@@ -27,62 +24,36 @@ rule train_model:
     threads: 1
     params:
         # what the result depends on, so that changing it (and only it) retrains
-        training={k: v for k, v in config["training"].items() if k != "predict"},
-        variant=lambda wildcards: training_entry(config, wildcards.variant),
-        weighting=lambda wildcards: (
-            config["uncertainty"]["weighting"]
-            if training_entry(config, wildcards.variant).get("uncertainty_weighting")
-            else None
-        ),
+        training=MODELS.training,
+        variant=MODELS.variant_entry,
+        weighting=MODELS.weighting,
         device=config["device"],
     script:
         "../workflow/scripts/train_model.py"
 
 
-rule predict_scans:
+# One job per (variant, seed) predicts the validation and test scans with a sliding window and
+# scores each split (steps predict_scans and evaluate_predictions, named in its log): one
+# start-up of Python, torch and MLflow instead of four.
+rule evaluate_model:
     input:
-        unpack(
-            lambda w: {
-                "model": f"results/models/{w.variant}/seed{w.seed}/model.pt",
-                **variant_inputs(config, w.variant, w.split),
-            }
-        ),
+        unpack(MODELS.evaluate_inputs),
     output:
-        predictions="results/predictions/{variant}/seed{seed}/{split}.h5",
+        **MODELS.evaluate_outputs(),
     log:
-        "logs/predictions/{variant}/seed{seed}/{split}.log",
+        "logs/metrics/{variant}/seed{seed}/evaluate.log",
     benchmark:
-        "benchmarks/predictions/{variant}/seed{seed}/{split}.tsv"
+        "benchmarks/metrics/{variant}/seed{seed}/evaluate.tsv"
     conda:
         ENV
     threads: 1
     params:
+        splits=list(MODELS.splits),
         predict=config["training"]["predict"],
-        window=config["training"]["predict"]["window"] or config["training"]["curriculum"]["end"],
+        window=MODELS.window,
         device=config["device"],
     script:
-        "../workflow/scripts/predict_scans.py"
-
-
-rule evaluate_predictions:
-    input:
-        predictions="results/predictions/{variant}/seed{seed}/{split}.h5",
-        cache="results/cache/{split}.h5",
-        tracking=TRACKING_MARKER,
-    output:
-        table="results/metrics/{variant}/seed{seed}/{split}_per_scan.csv",
-        summary="results/metrics/{variant}/seed{seed}/{split}_summary.json",
-    log:
-        "logs/metrics/{variant}/seed{seed}/{split}.log",
-    benchmark:
-        "benchmarks/metrics/{variant}/seed{seed}/{split}.tsv"
-    conda:
-        ENV
-    threads: 1
-    params:
-        evaluation=config["evaluation"],
-    script:
-        "../workflow/scripts/evaluate_predictions.py"
+        "../workflow/scripts/evaluate_model.py"
 
 
 rule collect_train_stats:

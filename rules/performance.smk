@@ -1,12 +1,18 @@
 # Rules of the 'performance' stage (see docs/design.md): sequence scaling of the temporal module,
-# streaming inference speed, and the wall time of every benchmarked job of this run.
-# Benchmarks take every core they are given (threads: 2) so no other job shares them while timing.
-# What the rules read from the config is in ultrasodm.bench.plan (tested there).
-from ultrasodm.bench import plan as perf_plan
+# streaming inference speed, a machine-speed reference, and the wall time of every benchmarked
+# job of this run. Input functions and settings: ultrasodm.bench.plan (tested there).
+#
+# Benchmarks run alone: each asks for every core of the run (threads: workflow.cores). Snakemake
+# starts a job only when its threads are free, so a benchmark starts when nothing else runs and
+# nothing starts beside it until it ends. (A resource token such as `resources: exclusive=1` would
+# only keep the benchmarks apart from each other, not from the other jobs.) The timed code uses the
+# threads it is given, except the machine-speed reference, which times one thread on purpose.
+# On a cluster every job has its own allocation; profiles/slurm sets their threads.
+# (BENCH_THREADS: rules/common.smk, also used by benchmark_metrics in rules/metrics.smk.)
+from ultrasodm.bench.plan import MACHINE_SPEED, BenchPlan, scaling_settings, streaming_settings
 
-# The variants streamed frame by frame (those whose stages name streaming); the scaling benchmark
-# measures the temporal module of the variant with role: full.
-STREAMING_VARIANTS = perf_plan.streaming_variants(config)
+# The variants streamed frame by frame: those whose stages name streaming (BENCH.streaming_variants);
+# the scaling benchmark measures the temporal module of the variant with role: full.
 RUNTIME_OUTPUTS = {
     "csv": "reports/tables/runtime.csv",
     "md": "reports/tables/runtime.md",
@@ -14,6 +20,23 @@ RUNTIME_OUTPUTS = {
     "pdf": "reports/figures/runtime.pdf",
     "json": "benchmarks/performance/runtime.json",
 }
+BENCH = BenchPlan(config, SEEDS, final_targets, RUNTIME_OUTPUTS.values(), workflow)
+
+
+rule benchmark_machine_speed:
+    output:
+        json=MACHINE_SPEED,
+    log:
+        "logs/benchmarks/performance/machine_speed.log",
+    benchmark:
+        "benchmarks/performance/machine_speed.tsv"
+    conda:
+        ENV
+    threads: BENCH_THREADS
+    params:
+        seed=config["seed"],
+    script:
+        "../workflow/scripts/benchmark_machine_speed.py"
 
 
 rule benchmark_sequence_scaling:
@@ -32,16 +55,16 @@ rule benchmark_sequence_scaling:
         "benchmarks/performance/sequence_scaling.tsv"
     conda:
         ENV
-    threads: 2
+    threads: BENCH_THREADS
     params:
-        settings=perf_plan.scaling_settings(config),
+        settings=scaling_settings(config),
     script:
         "../workflow/scripts/benchmark_sequence_scaling.py"
 
 
 rule benchmark_streaming:
     input:
-        unpack(lambda wc: perf_plan.streaming_inputs(config, wc.variant, SEEDS[0])),
+        unpack(BENCH.streaming_inputs),
     output:
         json="benchmarks/performance/streaming_{variant}.json",
         csv="benchmarks/performance/streaming_per_frame_{variant}.csv",
@@ -58,9 +81,9 @@ rule benchmark_streaming:
         "benchmarks/performance/streaming_{variant}.tsv"
     conda:
         ENV
-    threads: 2
+    threads: BENCH_THREADS
     params:
-        settings=perf_plan.streaming_settings(config),
+        settings=streaming_settings(config),
     script:
         "../workflow/scripts/benchmark_streaming.py"
 
@@ -68,7 +91,7 @@ rule benchmark_streaming:
 rule collect_benchmarks:
     input:
         # every other final output: this rule runs after every benchmarked job
-        lambda wc: perf_plan.runtime_inputs(final_targets(), RUNTIME_OUTPUTS.values()),
+        unpack(BENCH.runtime_inputs),
     output:
         csv=report(RUNTIME_OUTPUTS["csv"], caption="../workflow/report/runtime.rst", category="Performance"),
         md=RUNTIME_OUTPUTS["md"],
@@ -81,14 +104,17 @@ rule collect_benchmarks:
         ENV
     threads: 1
     params:
-        patterns=lambda wc: perf_plan.benchmark_patterns(workflow.rules),
+        patterns=BENCH.benchmark_patterns,
         constraints={"variant": VARIANTS, "seed": SEEDS, "split": SPLITS},
         budget_s=30 * 60,
+        # the rules whose jobs are the learning the budget is for (their share is reported)
+        training_rules=["train_model"],
     script:
         "../workflow/scripts/collect_benchmarks.py"
 
 
 register_final(
+    MACHINE_SPEED,
     "benchmarks/performance/sequence_scaling.json",
     "reports/figures/sequence_scaling.png",
     "reports/figures/sequence_scaling.pdf",
@@ -96,7 +122,7 @@ register_final(
 register_final(
     *expand(
         ["benchmarks/performance/streaming_{variant}.json", "reports/figures/streaming_{variant}.{ext}"],
-        variant=STREAMING_VARIANTS,
+        variant=BENCH.streaming_variants,
         ext=["png", "pdf"],
     )
 )

@@ -4,6 +4,7 @@
 # The logic is in ultrasodm.reporting; the scripts only pass paths.
 from ultrasodm.core.errors import ConfigError
 from ultrasodm.models.variants import variant_display
+from ultrasodm.training.plan import predict_window
 
 REPORT_CFG = config["report"]
 # label, role and colour of every variant (its config entry), in row order
@@ -147,18 +148,12 @@ if TRAJECTORY_VARIANTS and TRAJECTORY_SEED is not None:
 
 
 # --------------------------------------------------------------------------- human in the loop
-# HITL_VARIANTS, HITL_SYNTHETIC and _hitl_split_files come from rules/hitl.smk (included before).
+# HITL (ultrasodm.hitl.plan.HitlPlan) comes from rules/hitl.smk (included before).
 # Prompts and reacquisition need the simulator's events and phantoms: synthetic data only.
-HITL_TABLE_INPUTS = {
-    "reports": expand("results/uncertainty/{variant}/seed{seed}/test_report.json", variant=HITL_VARIANTS, seed=SEEDS)
-}
-if HITL_SYNTHETIC:
-    HITL_TABLE_INPUTS["prompts"] = expand(
-        "results/hitl/prompts/{variant}/seed{seed}/summary.json", variant=HITL_VARIANTS, seed=SEEDS
-    )
-    HITL_TABLE_INPUTS["reacquisition"] = expand(
-        "results/hitl/reacquisition/{variant}/seed{seed}/summary.json", variant=HITL_VARIANTS, seed=SEEDS
-    )
+HITL_TABLE_INPUTS = {"reports": HITL.runs("results/uncertainty/{variant}/seed{seed}/test_report.json")}
+if HITL.synthetic:
+    HITL_TABLE_INPUTS["prompts"] = HITL.runs("results/hitl/prompts/{variant}/seed{seed}/summary.json")
+    HITL_TABLE_INPUTS["reacquisition"] = HITL.runs("results/hitl/reacquisition/{variant}/seed{seed}/summary.json")
 HITL_TABLE_OUTPUTS = {
     fmt: report(
         f"reports/tables/hitl.{fmt}",
@@ -184,34 +179,18 @@ rule make_hitl_table:
         ENV
     threads: 1
     params:
-        runs=[[v, s] for v in HITL_VARIANTS for s in SEEDS],
+        runs=[[v, s] for v in HITL.variants for s in SEEDS],
         display=REPORT_VARIANTS,
     script:
         "../workflow/scripts/make_hitl_table.py"
 
 
 # The safety loop is drawn for the first HITL variant's first seed (one figure, not one per run).
-SAFETY_LOOP_RUN = f"{HITL_VARIANTS[0]}/seed{SEEDS[0]}" if HITL_VARIANTS and SEEDS else None
-SAFETY_LOOP_INPUTS = (
-    {
-        "model": f"results/models/{SAFETY_LOOP_RUN}/model.pt",
-        "thresholds": f"results/uncertainty/{SAFETY_LOOP_RUN}/thresholds.json",
-        # with the gated prompts on the synthetic data; the calibration's per-frame levels otherwise
-        "frames": (
-            f"results/hitl/prompts/{SAFETY_LOOP_RUN}/test_frames.csv"
-            if HITL_SYNTHETIC
-            else f"results/uncertainty/{SAFETY_LOOP_RUN}/test_frames.csv"
-        ),
-        **_hitl_split_files(HITL_VARIANTS[0], "test"),
-    }
-    if SAFETY_LOOP_RUN
-    else {}
-)
 
 
 rule plot_safety_loop:
     input:
-        **SAFETY_LOOP_INPUTS,
+        unpack(HITL.safety_loop_inputs),
     output:
         png=report(
             "reports/figures/safety_loop.png",
@@ -227,9 +206,8 @@ rule plot_safety_loop:
         ENV
     threads: 1
     params:
-        variant=HITL_VARIANTS[0] if HITL_VARIANTS else None,
-        seed=SEEDS[0] if SEEDS else None,
-        window=config["training"]["predict"]["window"] or config["training"]["curriculum"]["end"],
+        run=HITL.example_run,
+        window=predict_window(config),
         ig_steps=config["hitl"]["saliency"]["ig_steps"],
         k=config["uncertainty"]["k"],
         mc_seed=config["uncertainty"]["seed"],
@@ -239,5 +217,5 @@ rule plot_safety_loop:
         "../workflow/scripts/plot_safety_loop.py"
 
 
-if HITL_VARIANTS and SEEDS:
+if HITL.example_run:
     register_final(*rules.make_hitl_table.output, *rules.plot_safety_loop.output)

@@ -1,13 +1,14 @@
 # Rules of the 'tracking' stage (see docs/design.md): MLflow as a side channel.
 # init_tracking creates the SQLite schema and the experiment once, before any run (several
 # processes creating a new SQLite store at once crash inside MLflow's migration). Tracked rules
-# take its small marker as input -- never the database -- wrapped in ancient() so that re-creating
-# the store (or deleting results/mlflow/) does not make every trained model out of date.
+# take its small marker as input (TRACKING_MARKER, rules/common.smk) -- never the database --
+# wrapped in ancient() so that re-creating the store (or deleting results/mlflow/) does not make
+# every trained model out of date.
 
 
 rule init_tracking:
     output:
-        marker="results/mlflow/initialised.json",
+        marker=TRACKING_MARKER_PATH,
     log:
         "logs/mlflow/initialised.log",
     benchmark:
@@ -19,6 +20,3 @@ rule init_tracking:
         tracking=config["tracking"],
     script:
         "../workflow/scripts/init_tracking.py"
-
-
-TRACKING_MARKER = ancient(rules.init_tracking.output.marker)

@@ -30,9 +30,9 @@ set-threads:
   pretrain_contrastive: 8
   embed_frames: 4
   train_model: 8          # data-loading workers of the GPU training job
-  predict_scans: 4
-  predict_uncertainty: 8  # K = 10 MC-dropout passes over the validation and test scans (CPU)
-  apply_best_model: 8
+  evaluate_model: 4       # predicts and scores the validation and test splits of one (variant, seed)
+  calibrate_uncertainty: 8  # K = 10 MC-dropout passes over the validation and test scans (CPU)
+  apply_best_model: 8     # select, predict the raw held-out scans, export and score one variant
   benchmark_sequence_scaling: 2
   benchmark_streaming: 2  # the 2-core laptop reference: keep it at 2 to compare with it
 
@@ -68,26 +68,17 @@ set-resources:
     runtime: 1440         # 24 h: the longest paper-scale training of one variant and seed
     # slurm_partition: "<gpu partition>"
     # gpu_model: "<a100|h100|...>"
-  predict_scans:
+  evaluate_model:         # prediction of two splits (was 4 h each on the GPU) + scoring (2 h)
     gpu: 1
     mem_mb: 32000
-    runtime: 240
+    runtime: 600
     # slurm_partition: "<gpu partition>"
-  evaluate_predictions:
-    mem_mb: 16000
-    runtime: 120
-  predict_uncertainty:
+  calibrate_uncertainty:  # MC-dropout prediction of two splits + calibration
     mem_mb: 32000
-    runtime: 720
-  apply_best_model:
+    runtime: 780
+  apply_best_model:       # prediction (8 h) + export (4 h) + scoring (4 h) of one variant
     mem_mb: 32000
-    runtime: 480
-  export_predictions:
-    mem_mb: 16000
-    runtime: 240
-  score_exports:
-    mem_mb: 16000
-    runtime: 240
+    runtime: 960
   benchmark_sequence_scaling:
     mem_mb: 8000
     runtime: 30

@@ -69,3 +69,23 @@ def test_runtime_inputs_and_benchmark_patterns():
         SimpleNamespace(name="split_subjects", benchmark=None),
     ]
     assert benchmark_patterns(rules) == {"train_model": "benchmarks/models/{variant}/seed{seed}/train.tsv"}
+
+
+def test_bench_plan_puts_the_machine_speed_before_the_runtime_table():
+    from ultrasodm.bench.plan import MACHINE_SPEED, BenchPlan
+
+    cfg = load_config()
+    rules = [SimpleNamespace(name="a", benchmark="benchmarks/a.tsv"), SimpleNamespace(name="b", benchmark=None)]
+    plan = BenchPlan(
+        cfg,
+        ["3"],
+        lambda: ["x", "reports/tables/runtime.md"],
+        ["reports/tables/runtime.md"],
+        SimpleNamespace(rules=rules),
+    )
+    assert plan.runtime_inputs(None) == {"speed": MACHINE_SPEED, "finals": ["x"]}
+    assert plan.benchmark_patterns(None) == {"a": "benchmarks/a.tsv"}
+    assert (
+        plan.streaming_inputs(SimpleNamespace(variant="ultrasodm"))["model"]
+        == "results/models/ultrasodm/seed3/model.pt"
+    )

@@ -75,6 +75,16 @@ def test_collect_table_totals_and_outputs(tmp_path):
     totals = runtime_totals(table, budget_s=1800)
     assert totals["sum_s"] == 132 and totals["span_s"] == pytest.approx(130)  # t0 .. t0+130
     assert totals["within_budget"] and runtime_totals(table, budget_s=100)["within_budget"] is False
+    assert totals["training_s"] == 102 and totals["training_share"] == pytest.approx(102 / 132)
+    assert runtime_totals(table, training_rules=["precompute_flow"])["training_share"] == pytest.approx(30 / 132)
+    speed = {
+        "python_loop_s": 0.1,
+        "numpy_matmul_s": 0.2,
+        "torch_conv_s": 0.3,
+        "import_torch_s": 4.0,
+        "machine": {"cpu": "Test CPU"},
+    }
+    (tmp_path / "speed.json").write_text(json.dumps(speed))
 
     out = {k: tmp_path / f"runtime.{k}" for k in ("csv", "md", "png", "pdf", "json")}
     collect_runtime(
@@ -88,11 +98,26 @@ def test_collect_table_totals_and_outputs(tmp_path):
         out["json"],
         budget_s=1800,
         base=tmp_path,
+        machine_speed_path=tmp_path / "speed.json",
     )
     csv = pd.read_csv(out["csv"])
     assert list(csv.columns) == ["rule", "wildcards", "s", "max_rss_mb", "cpu_time_s"] and len(csv) == 3
     md = out["md"].read_text()
     assert "| train_model | 2 | 102.0 |" in md and "within budget" in md and "left out" in md
+    assert "- training (train_model): 102 s, 77 % of the summed job time" in md
+    assert "machine-speed reference (this run, one thread, Test CPU): Python loop 0.100 s" in md
+    assert "`import torch` 4.00 s" in md
     per_rule = json.loads(out["json"].read_text())["per_rule"]
     assert per_rule[0]["rule"] == "train_model" and per_rule[0]["max_rss_mb"] == 1200
     assert out["png"].stat().st_size > 5_000
+
+
+def test_machine_speed_reference_times_fixed_workloads(tmp_path):
+    from ultrasodm.bench.machine import measure_machine_speed, speed_line
+
+    record = measure_machine_speed(tmp_path / "speed.json", repeats=1)
+    assert json.loads((tmp_path / "speed.json").read_text()) == record
+    for key in ("python_loop_s", "numpy_matmul_s", "torch_conv_s", "import_torch_s"):
+        assert 0 < record[key] < 120, key
+    assert record["threads"] == 1 and record["machine"]["logical_cpus"] >= 1
+    assert "numpy matmul" in speed_line(record)

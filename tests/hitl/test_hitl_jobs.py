@@ -139,3 +139,56 @@ def test_saliency_examples_prefer_one_flagged_frame_per_event():
     assert jobs.pick_examples(table, 5)["frame"].tolist() == [3, 4, 6, 1, 2]  # then by sigma^2; never safe
     calm = table.assign(level="safe")
     assert jobs.pick_examples(calm, 2)["frame"].tolist() == [3, 4]  # nothing flagged: the same order
+
+
+def test_uncertainty_job_runs_prediction_then_calibration(tmp_path, capsys):
+    """Rule calibrate_uncertainty: MC-dropout prediction of validation and test, then calibration,
+    in one process; the same files as the two jobs run one after the other."""
+    import torch
+
+    from testkit.config import tiny_config
+    from testkit.models import write_tiny_split
+    from ultrasodm.models.registry import build_model, model_record
+    from ultrasodm.models.variants import variant_spec
+    from ultrasodm.training.data import SplitFiles
+
+    cfg = tiny_config()
+    cfg["uncertainty"]["k"] = 3
+    cfg["tracking"] = None
+    torch.manual_seed(0)
+    model = build_model("flow", cfg, None)
+    with torch.no_grad():
+        for p in model.regressor.parameters():
+            p.normal_(0, 0.5)
+    model.set_target_stats(np.array([0, 0, 0, 0, 0, 0.5]), np.full(6, 0.1))
+    ckpt = tmp_path / "model.pt"
+    torch.save(
+        model_record(model, variant_spec(cfg, "flow"), None, target_mean=[0.0] * 6, target_scale=[1.0] * 6), ckpt
+    )
+    files = {}
+    for i, split in enumerate(("val", "test")):
+        f = write_tiny_split(tmp_path / "data", split, n_scans=3, n_frames=12, seed=i)
+        files[split] = SplitFiles(str(f["cache"]), str(f["flow"]))
+
+    def outputs(tag):
+        return [tmp_path / tag / name for name in ("th.json", "report.json", "frames.csv")]
+
+    preds = {s: tmp_path / "job" / f"{s}.h5" for s in files}
+    capsys.readouterr()
+    report = jobs.uncertainty_job(cfg, "flow", 0, ckpt, files, preds, *outputs("job"))
+    log = capsys.readouterr().err
+    for name in ("predict_uncertainty val", "predict_uncertainty test", "calibrate_uncertainty"):
+        assert f"step {name}: " in log
+
+    alone = {s: tmp_path / "alone" / f"{s}.h5" for s in files}
+    for s in files:
+        jobs.predict_uncertainty_job(cfg, ckpt, files[s], alone[s], s)
+    ref = jobs.calibrate_uncertainty_job(
+        cfg, "flow", 0, alone["val"], files["val"].cache, alone["test"], files["test"].cache, *outputs("alone")
+    )
+    for s in files:
+        with h5py.File(preds[s]) as a, h5py.File(alone[s]) as b:
+            for key in b["scans"]:
+                np.testing.assert_allclose(a[f"scans/{key}/sigma2"][()], b[f"scans/{key}/sigma2"][()], rtol=1e-12)
+    assert report["tau1"] == pytest.approx(ref["tau1"]) and report["tau2"] == pytest.approx(ref["tau2"])
+    pd.testing.assert_frame_equal(pd.read_csv(outputs("job")[2]), pd.read_csv(outputs("alone")[2]))

@@ -237,3 +237,63 @@ def test_select_best_seed(tmp_path):
     assert apply.select_best_seed(paths, "GPE")["seed"] == "2"  # lowest error
     with pytest.raises(DataError, match="no metric 'DE'"):
         apply.select_best_seed(paths, "DE")
+
+
+# --------------------------------------------------------------------------- the rule's job
+@pytest.mark.parametrize("keep_exports", [False, True])
+def test_apply_variant_job_selects_predicts_exports_and_scores(tmp_path, cfg, capsys, keep_exports):
+    """Rule apply_best_model: the best validation seed's model on the raw test scans (as
+    predict_root), its export scored; the export is deleted unless apply.keep_exports."""
+    import copy
+
+    from ultrasodm.submission.jobs import apply_variant_job
+
+    job_cfg = copy.deepcopy(cfg)
+    job_cfg.update(tracking=None)
+    job_cfg["preprocess"]["image_size"] = list(MODEL_SIZE)
+    job_cfg["apply"].update(keep_exports=keep_exports, select_metric="final_score")
+    root = make_tiny_dataset(tmp_path / "data", n_subjects=3, n_frames=10, seed=3)
+    report = tmp_path / "report.json"
+    run_validation(root, report, min_frames=4)
+    split = tmp_path / "split.json"
+    split.write_text(json.dumps({"train": ["000"], "val": ["001"], "test": ["002"]}))
+    models = {s: _save_model(tmp_path / f"model{s}.pt", cfg, "flow_mamba", seed=int(s)) for s in ("0", "1")}
+    summaries = {}
+    for s, score in (("0", 0.2), ("1", 0.6)):
+        summaries[s] = tmp_path / f"val{s}.json"
+        summaries[s].write_text(json.dumps({"metrics": {"final_score": {"mean": score}}}))
+    out = tmp_path / "apply" / "test"
+    capsys.readouterr()
+    summary = apply_variant_job(
+        job_cfg,
+        "flow_mamba",
+        "test",
+        summaries,
+        models,
+        root,
+        split,
+        tmp_path / "apply" / "best.json",
+        out,
+        out / "scores.csv",
+        out / "scores.json",
+        report_path=report,
+    )
+    log = capsys.readouterr().err
+    for name in ("select_best_model", "apply_best_model", "export_predictions", "score_exports"):
+        assert f"step {name}: " in log
+    assert json.loads((tmp_path / "apply" / "best.json").read_text())["seed"] == "1"
+    assert summary["seed"] == 1 and summary["n_scans"] == 2
+
+    settings = apply.settings_from_config(job_cfg)
+    apply.predict_root(models["1"], root, tmp_path / "alone", settings, subjects=["002"], progress=False)
+    ours, alone = apply.read_prediction_file(out), apply.read_prediction_file(tmp_path / "alone")
+    assert sorted(ours) == sorted(alone) == ["sub002__LH_Par_L_DtP", "sub002__RH_Per_C_PtD"]
+    for key in ours:
+        np.testing.assert_allclose(ours[key]["global_pred"], alone[key]["global_pred"], rtol=0, atol=1e-12)
+    scores = pd.read_csv(out / "scores.csv", dtype={"key": str})
+    assert sorted(scores["key"]) == sorted(ours) and np.isfinite(scores["final_score"]).all()
+    left = sorted(p.name for p in out.iterdir())
+    kept = ["export"] if keep_exports else []
+    assert left == sorted(["predictions.h5", "summary.csv", "scores.csv", "scores.json", *kept])
+    if keep_exports:
+        assert sorted(p.stem for p in (out / "export").glob("*.h5")) == sorted(ours)

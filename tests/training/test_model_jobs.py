@@ -73,3 +73,46 @@ def test_one_model_run_holds_training_evaluation_and_artifacts(tracked):
     assert listed("model") == {"model/model.pt"}
     assert listed("metrics/test") == {"metrics/test/test_t.csv", "metrics/test/test_s.json"}
     assert listed("figures") == {"figures/trajectories_test.png"}  # the test split's figure only
+
+
+@pytest.mark.slow
+def test_evaluate_model_job_predicts_and_scores_every_split(tracked, capsys):
+    """The evaluate_model job: per split, the same files as predict_scans then evaluate_predictions
+    run one by one, each a named step of the log; the scores reach the model's MLflow run."""
+    import pandas as pd
+    from mlflow import MlflowClient
+
+    from ultrasodm.metrics.evaluation import evaluate_predictions
+    from ultrasodm.metrics.jobs import SplitOutputs, evaluate_model_job
+    from ultrasodm.models.variants import needs_flow, needs_priors, variant_spec
+    from ultrasodm.predict.window import predict_scans
+    from ultrasodm.training.data import SplitFiles
+    from ultrasodm.training.jobs import train_model_job
+
+    d, files, cfg = tracked
+    name = next(
+        n
+        for n in cfg["variants"]
+        if cfg["variants"][n]["model"] == "network"
+        and needs_flow(variant_spec(cfg, n))
+        and not needs_priors(variant_spec(cfg, n))
+    )
+    inputs = {f"{s}_{k}": files[s][k] for s in files for k in ("cache", "flow")}
+    train_model_job(cfg, name, 2, inputs, d / "e/model.pt", d / "e/stats.json")
+    split_files = {s: SplitFiles(files[s]["cache"], files[s]["flow"]) for s in ("val", "train")}
+    outs = {s: SplitOutputs(d / f"e/{s}.h5", d / f"e/{s}.csv", d / f"e/{s}.json") for s in split_files}
+    capsys.readouterr()
+    summaries = evaluate_model_job(cfg, name, 2, d / "e/model.pt", split_files, outs, window=4, stride=2, batch_size=4)
+    log = capsys.readouterr().err
+    for s in ("val", "train"):
+        assert f"step predict_scans {s}: " in log and f"step evaluate_predictions {s}: " in log
+        predict_scans(d / "e/model.pt", split_files[s], d / f"e/{s}_alone.h5", window=4, stride=2, batch_size=4)
+        alone = evaluate_predictions(d / f"e/{s}_alone.h5", files[s]["cache"], d / f"e/{s}_a.csv", d / f"e/{s}_a.json")
+        pd.testing.assert_frame_equal(pd.read_csv(outs[s].table), pd.read_csv(d / f"e/{s}_a.csv"))
+        assert summaries[s]["metrics"]["DE"]["mean"] == pytest.approx(alone["metrics"]["DE"]["mean"])
+        assert summaries[s]["split"] == s
+    client = MlflowClient(tracking_uri=cfg["tracking"]["uri"])
+    exp = client.get_experiment_by_name("test-models")
+    run = next(r for r in client.search_runs([exp.experiment_id]) if r.info.run_name == f"{name} seed2")
+    for s in ("val", "train"):
+        assert run.data.metrics[f"{s}_DE"] == pytest.approx(summaries[s]["metrics"]["DE"]["mean"])

@@ -2,37 +2,22 @@
 needed) and names only rules that exist. About 15 s: two dry runs of the whole workflow."""
 
 import re
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import yaml
 
-REPO = Path(__file__).resolve().parents[2]
+from testkit.config import REPO
+from testkit.workflow import job_counts, prepare_workdir, snakemake
+
 PROFILE = REPO / "profiles" / "slurm" / "profile.yaml"
-SNAKEMAKE = [sys.executable, "-m", "snakemake"]
 
 
-def _snakemake(*args: str) -> subprocess.CompletedProcess:
-    # --nolock: a dry run must not trip over (or block) a real run in the same directory.
-    return subprocess.run([*SNAKEMAKE, "--nolock", *args], cwd=REPO, capture_output=True, text=True, timeout=300)
-
-
-def job_counts(dry_run_output: str) -> dict[str, int]:
-    """The 'Job stats' table of a dry run: rule -> number of jobs."""
-    counts, in_table = {}, False
-    for line in dry_run_output.splitlines():
-        if line.startswith("Job stats:"):
-            in_table, counts = True, {}
-            continue
-        if in_table:
-            m = re.match(r"^(\w+)\s+(\d+)$", line.strip())
-            if m and m.group(1) != "total":
-                counts[m.group(1)] = int(m.group(2))
-            elif line.strip().startswith("total"):
-                in_table = False
-    return counts
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    """A working directory of its own with the default config: the dry runs plan the whole DAG
+    whatever the checkout holds (a finished run, a half-finished one, or none)."""
+    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    return prepare_workdir(tmp_path_factory.mktemp("slurm_dag"), cfg)
 
 
 def job_resources(dry_run_output: str) -> dict[str, list[dict[str, str]]]:
@@ -52,8 +37,8 @@ def job_resources(dry_run_output: str) -> dict[str, list[dict[str, str]]]:
 
 
 @pytest.fixture(scope="module")
-def local_plan() -> str:
-    res = _snakemake("-n")
+def local_plan(workdir) -> str:
+    res = snakemake(workdir, "-n", timeout=300)
     if res.returncode != 0:
         lines = (res.stdout + res.stderr).splitlines()
         why = next((ln for ln in lines if re.search(r"Error|Exception", ln)), lines[-1] if lines else "?")
@@ -62,8 +47,8 @@ def local_plan() -> str:
 
 
 @pytest.fixture(scope="module")
-def slurm_plan(local_plan) -> str:
-    res = _snakemake("--profile", "profiles/slurm", "--executor", "slurm", "-n")
+def slurm_plan(workdir, local_plan) -> str:
+    res = snakemake(workdir, "--profile", str(PROFILE.parent), "--executor", "slurm", "-n", timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     return res.stdout
 
@@ -88,8 +73,8 @@ def test_slurm_profile_sets_its_per_rule_resources(slurm_plan):
     assert all(r.get("gpu") == "1" for r in planned["train_model"])
 
 
-def test_profile_names_only_rules_of_the_workflow(local_plan):
-    res = _snakemake("--list-rules")
+def test_profile_names_only_rules_of_the_workflow(workdir, local_plan):
+    res = snakemake(workdir, "--list-rules", timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     rules = set(res.stdout.split())
     profile = yaml.safe_load(PROFILE.read_text())

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
+import re
 
 import pandas as pd
 import pytest
@@ -13,19 +12,24 @@ import yaml
 
 from testkit.config import REPO
 from testkit.config import tiny_workflow_config as tiny_config
-from testkit.workflow import prepare_workdir, snakemake
+from testkit.workflow import job_counts, prepare_workdir, snakemake
 
 
-def test_default_dag_dry_run_plans_every_stage():
-    proc = subprocess.run(
-        [sys.executable, "-m", "snakemake", "-n", "--quiet", "rules"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+def default_workdir(tmp_path):
+    """A working directory of its own holding the default config: the dry runs plan the whole DAG
+    whatever the checkout holds (a finished run, a half-finished one, or none)."""
+    return prepare_workdir(tmp_path, yaml.safe_load((REPO / "config" / "config.yaml").read_text()))
+
+
+@pytest.fixture(scope="module")
+def default_plan(tmp_path_factory) -> str:
+    """The dry run of the default config with `--cores 2`, as a newcomer's first run plans it."""
+    proc = snakemake(default_workdir(tmp_path_factory.mktemp("default_dag")), "-n", "--cores", "2", timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    planned = proc.stdout + proc.stderr
+    return proc.stdout + proc.stderr
+
+
+def test_default_dag_dry_run_plans_every_stage(default_plan):
     for rule in [
         "simulate_dataset",
         "validate_dataset",
@@ -37,21 +41,38 @@ def test_default_dag_dry_run_plans_every_stage():
         "group_frames",
         "init_tracking",
         "train_model",
-        "predict_scans",
-        "evaluate_predictions",
+        "evaluate_model",
+        "calibrate_uncertainty",
+        "apply_best_model",
+        "benchmark_machine_speed",
+        "collect_benchmarks",
     ]:
-        assert rule in planned, f"{rule} missing from the default DAG"
+        assert f"rule {rule}:" in default_plan, f"{rule} missing from the default DAG"
 
 
-def test_default_dag_trains_every_variant_for_every_seed():
+def test_default_dag_pays_start_up_once_per_variant_and_seed(default_plan):
+    """Prediction and scoring of every split is one job per (variant, seed), the whole apply stage
+    one job per variant: start-up (~10 s of imports per job) is not multiplied by splits and steps."""
     cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
-    proc = subprocess.run(
-        [sys.executable, "-m", "snakemake", "-n", "--summary"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    counts = job_counts(default_plan)
+    runs = len(cfg["variants"]) * len(cfg["seeds"])
+    assert counts["train_model"] == counts["evaluate_model"] == runs
+    assert counts["apply_best_model"] == len(cfg["variants"])
+    assert sum(counts.values()) <= runs * 2 + len(cfg["variants"]) + 50, counts
+
+
+def test_benchmarks_ask_for_every_core(default_plan):
+    """A benchmark job takes all `--cores`, so nothing runs beside it while it is timed."""
+    blocks = default_plan.split("\n\n")
+    benchmarks = [b for b in blocks if re.search(r"^\s*rule benchmark_\w+:", b, re.M)]
+    assert len(benchmarks) >= 4
+    for block in benchmarks:
+        assert re.search(r"^\s*threads: 2$", block, re.M), block
+
+
+def test_default_dag_trains_every_variant_for_every_seed(tmp_path):
+    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    proc = snakemake(default_workdir(tmp_path), "-n", "--summary", timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     for variant in cfg["variants"]:
         for seed in cfg["seeds"]:
@@ -105,6 +126,6 @@ def test_tiny_run_runtime_table_covers_every_rule(tiny_run):
         for line in (proc.stdout + proc.stderr).splitlines()
         if len(line.split()) == 2 and line.split()[1].isdigit()
     } - {"total"}
-    assert {"train_model", "select_best_model", "embed_frames"} <= planned
+    assert {"train_model", "apply_best_model", "embed_frames"} <= planned
     timed = set(pd.read_csv(tiny_run / "reports" / "tables" / "runtime.csv")["rule"])
     assert planned - timed == {"all", "collect_benchmarks"}

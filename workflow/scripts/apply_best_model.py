@@ -1,33 +1,27 @@
-"""Rule apply_best_model: predict the raw held-out scans with the chosen seed (ultrasodm predict's path)."""
+"""Rule apply_best_model: best seed -> raw held-out scans -> TUS-REC export -> scores, one variant."""
 
-import sys
 from pathlib import Path
 
-sys.stderr = open(snakemake.log[0], "w")
+from ultrasodm.core.rulekit import rule_job
 
-from ultrasodm.core.errors import ConfigError, DataError
-from ultrasodm.submission.apply import PREDICTIONS_FILE, SUMMARY_FILE, apply_best_model
+with rule_job(snakemake) as smk:
+    from ultrasodm.submission.jobs import apply_variant_job
 
-inp, out = snakemake.input, snakemake.output
-out_dir = Path(out.predictions).parent
-assert Path(out.predictions).name == PREDICTIONS_FILE and Path(out.summary) == out_dir / SUMMARY_FILE
-try:
-    seeds = snakemake.params.seeds
-    calibrations = dict(zip(seeds, inp.calibrations)) if "calibrations" in inp.keys() else None
-    apply_best_model(
-        snakemake.config,
-        snakemake.wildcards.variant,
-        inp.best,
+    inp, out, seeds = smk.input, smk.output, smk.params.seeds
+    apply_variant_job(
+        smk.config,
+        smk.wildcards.variant,
+        smk.params.split,
+        dict(zip(seeds, inp.summaries)),
         dict(zip(seeds, inp.models)),
         inp.root,
         inp.split,
-        snakemake.wildcards.split,
-        out_dir,
+        out.best,
+        Path(out.predictions).parent,
+        out.table,
+        out.scores,
         report_path=inp.report,
         encoder=inp.get("encoder"),
-        calibrations=calibrations,
-        threads=snakemake.threads,
+        calibrations=dict(zip(seeds, inp.calibrations)) if "calibrations" in inp.keys() else None,
+        threads=smk.threads,
     )
-except (DataError, ConfigError) as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

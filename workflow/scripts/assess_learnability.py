@@ -2,19 +2,13 @@
 
 import sys
 
-sys.stderr = open(snakemake.log[0], "w")
+from ultrasodm.core.rulekit import rule_job
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.core.utils import set_threads
-from ultrasodm.learnability.stage import run_learnability
+with rule_job(snakemake) as smk:
+    from ultrasodm.learnability.stage import run_learnability
 
-set_threads(snakemake.threads)
-try:
-    i, o = snakemake.input, snakemake.output
+    i, o = smk.input, smk.output
     table = run_learnability(
-        i.fit_cache, i.fit_flow, i.eval_cache, i.eval_flow, o.csv, o.md, o.png, snakemake.params.learnability
+        i.fit_cache, i.fit_flow, i.eval_cache, i.eval_flow, o.csv, o.md, o.png, smk.params.learnability
     )
     print(table[table.section == "criterion"].to_string(index=False), file=sys.stderr)
-except DataError as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

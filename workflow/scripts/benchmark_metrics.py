@@ -3,17 +3,21 @@
 
 import sys
 
-from ultrasodm.bench.metrics import main, run_benchmark
-
 if "snakemake" in globals():
-    sys.stderr = open(snakemake.log[0], "w")  # noqa: F821 - injected by Snakemake
-    doc = run_benchmark(
-        snakemake.output.json,  # noqa: F821
-        chunk_frames=snakemake.params.chunk_frames,  # noqa: F821
-        n_frames=snakemake.params.n_frames,  # noqa: F821
-        image_size=snakemake.params.image_size,  # noqa: F821
-        threads=snakemake.threads,  # noqa: F821
-    )
-    print(f"tusrec_metrics: {doc['wall_s']:.1f} s, peak RSS {doc['peak_rss_mb']:.0f} MB", file=sys.stderr)
+    from ultrasodm.core.rulekit import rule_job
+
+    with rule_job(snakemake) as smk:
+        from ultrasodm.bench.metrics import run_benchmark
+
+        doc = run_benchmark(
+            smk.output.json,
+            chunk_frames=smk.params.chunk_frames,
+            n_frames=smk.params.n_frames,
+            image_size=smk.params.image_size,
+            threads=smk.threads,
+        )
+        print(f"tusrec_metrics: {doc['wall_s']:.1f} s, peak RSS {doc['peak_rss_mb']:.0f} MB", file=sys.stderr)
 else:
+    from ultrasodm.bench.metrics import main
+
     sys.exit(main())

@@ -1,17 +1,16 @@
 """Rule benchmark_sequence_scaling: Mamba vs transformer time and peak memory for L = 64 ... 4096."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.bench.scaling import ScalingSettings, benchmark_sequence_scaling
 
-from ultrasodm.bench.scaling import ScalingSettings, benchmark_sequence_scaling
-
-settings = ScalingSettings.from_dict(snakemake.params.settings)
-benchmark_sequence_scaling(
-    settings,
-    json_path=snakemake.output.json,
-    csv_path=snakemake.output.csv,
-    png_path=snakemake.output.png,
-    pdf_path=snakemake.output.pdf,
-    threads=snakemake.threads,
-)
+    settings = ScalingSettings.from_dict(smk.params.settings)
+    benchmark_sequence_scaling(
+        settings,
+        json_path=smk.output.json,
+        csv_path=smk.output.csv,
+        png_path=smk.output.png,
+        pdf_path=smk.output.pdf,
+        threads=smk.threads,
+    )

@@ -1,22 +1,21 @@
 """Rule benchmark_streaming: per-frame streaming vs re-running the window, full model, K MC passes."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.bench.streaming import StreamingSettings, benchmark_streaming
 
-from ultrasodm.bench.streaming import StreamingSettings, benchmark_streaming
-
-inp = snakemake.input
-split_files = {name: inp.get(name) for name in ("cache", "flow", "embedding", "group")}
-benchmark_streaming(
-    inp.model,
-    split_files,
-    StreamingSettings.from_dict(snakemake.params.settings),
-    json_path=snakemake.output.json,
-    csv_path=snakemake.output.csv,
-    png_path=snakemake.output.png,
-    pdf_path=snakemake.output.pdf,
-    thresholds_path=inp.get("thresholds"),
-    encoder_path=inp.get("encoder"),
-    threads=snakemake.threads,
-)
+    inp = smk.input
+    split_files = {name: inp.get(name) for name in ("cache", "flow", "embedding", "group")}
+    benchmark_streaming(
+        inp.model,
+        split_files,
+        StreamingSettings.from_dict(smk.params.settings),
+        json_path=smk.output.json,
+        csv_path=smk.output.csv,
+        png_path=smk.output.png,
+        pdf_path=smk.output.pdf,
+        thresholds_path=inp.get("thresholds"),
+        encoder_path=inp.get("encoder"),
+        threads=smk.threads,
+    )

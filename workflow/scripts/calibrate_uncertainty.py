@@ -1,27 +1,22 @@
-"""Rule calibrate_uncertainty: tau1, tau2 on validation; AUROC, Spearman, reliability on test."""
+"""Rule calibrate_uncertainty: MC-dropout prediction of the validation and test scans, tau1, tau2
+calibrated on validation; AUROC, Spearman and reliability on test."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.hitl.jobs import uncertainty_job
+    from ultrasodm.training.data import SplitFiles
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.hitl.jobs import calibrate_uncertainty_job
-
-inp, out, wc = snakemake.input, snakemake.output, snakemake.wildcards
-try:
-    calibrate_uncertainty_job(
-        snakemake.config,
+    inp, out, wc = smk.input, smk.output, smk.wildcards
+    uncertainty_job(
+        smk.config,
         wc.variant,
         int(wc.seed),
-        inp.val_pred,
-        inp.val_cache,
-        inp.test_pred,
-        inp.test_cache,
+        inp.model,
+        {split: SplitFiles.from_inputs(inp, split) for split in smk.params.splits},
+        {split: out[f"{split}_pred"] for split in smk.params.splits},
         out.thresholds,
         out.report,
         out.frames,
-        threads=snakemake.threads,
+        threads=smk.threads,
     )
-except DataError as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

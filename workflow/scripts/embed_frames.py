@@ -2,20 +2,16 @@
 
 import sys
 
-sys.stderr = open(snakemake.log[0], "w")
+from ultrasodm.core.rulekit import rule_job
 
-from ultrasodm.core.errors import ConfigError, DataError
-from ultrasodm.priors.contrastive import embed_cache
+with rule_job(snakemake) as smk:
+    from ultrasodm.priors.contrastive import embed_cache
 
-try:
     summary = embed_cache(
-        snakemake.input.encoder,
-        snakemake.input.cache,
-        snakemake.output.embeddings,
-        snakemake.threads,
-        device=snakemake.config["device"],
+        smk.input.encoder,
+        smk.input.cache,
+        smk.output.embeddings,
+        smk.threads,
+        device=smk.config["device"],
     )
     print(f"embed_frames: {summary}", file=sys.stderr)
-except (DataError, ConfigError) as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

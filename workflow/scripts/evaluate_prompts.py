@@ -1,16 +1,13 @@
 """Rule evaluate_prompts: operator prompts of the test frames against the injected events."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.hitl.jobs import evaluate_prompts_job
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.hitl.jobs import evaluate_prompts_job
-
-inp, out, wc = snakemake.input, snakemake.output, snakemake.wildcards
-try:
+    inp, out, wc = smk.input, smk.output, smk.wildcards
     evaluate_prompts_job(
-        snakemake.config,
+        smk.config,
         wc.variant,
         int(wc.seed),
         inp.test_pred,
@@ -20,8 +17,5 @@ try:
         out.confusion,
         out.summary,
         out.frames,
-        threads=snakemake.threads,
+        threads=smk.threads,
     )
-except DataError as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

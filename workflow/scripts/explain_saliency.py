@@ -1,27 +1,21 @@
 """Rule explain_saliency: pose saliency and uncertainty heatmaps of example flagged test frames."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.hitl.jobs import explain_saliency_job
+    from ultrasodm.training.data import SplitFiles
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.hitl.jobs import explain_saliency_job
-from ultrasodm.training.data import SplitFiles
-
-inp, out, par = snakemake.input, snakemake.output, snakemake.params
-files = SplitFiles(inp.test_cache, inp.get("test_flow"), inp.get("test_embedding"), inp.get("test_group"))
-try:
+    inp, out = smk.input, smk.output
+    variant, seed = smk.params.run
     explain_saliency_job(
-        snakemake.config,
-        par.variant,
-        int(par.seed),
+        smk.config,
+        variant,
+        int(seed),
         inp.model,
-        files,
+        SplitFiles.from_inputs(inp, "test"),
         inp.frames,
         out.png,
         out.pdf,
-        threads=snakemake.threads,
+        threads=smk.threads,
     )
-except DataError as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

@@ -1,18 +1,12 @@
 """Rule group_frames: DBSCAN motion groups of every scan of one split."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.priors.grouping import group_file
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.priors.grouping import group_file
-
-try:
     group_file(
-        snakemake.input.embeddings,
-        snakemake.output.groups,
-        {"eps": snakemake.params.eps, "min_samples": snakemake.params.min_samples},
+        smk.input.embeddings,
+        smk.output.groups,
+        {"eps": smk.params.eps, "min_samples": smk.params.min_samples},
     )
-except DataError as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

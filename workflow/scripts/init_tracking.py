@@ -2,11 +2,12 @@
 
 import sys
 
-sys.stderr = open(snakemake.log[0], "w")
+from ultrasodm.core.rulekit import rule_job
 
-from ultrasodm.core.tracking import init_tracking
+with rule_job(snakemake) as smk:
+    from ultrasodm.core.tracking import init_tracking
 
-marker = init_tracking(snakemake.params.tracking, snakemake.output.marker)
-print(f"init_tracking: {marker}", file=sys.stderr)
-if marker.get("view_url"):
-    print(f"compare the models (after `mlflow ui ...`, README): {marker['view_url']}", file=sys.stderr)
+    marker = init_tracking(smk.params.tracking, smk.output.marker)
+    print(f"init_tracking: {marker}", file=sys.stderr)
+    if marker.get("view_url"):
+        print(f"compare the models (after `mlflow ui ...`, README): {marker['view_url']}", file=sys.stderr)

@@ -1,20 +1,14 @@
 """Rule plot_ablation: per-variant bars of the chosen metrics, every seed a dot."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.reporting.collect import run_paths
+    from ultrasodm.reporting.jobs import plot_ablation
 
-from ultrasodm.core.errors import ConfigError, DataError
-from ultrasodm.reporting.collect import run_paths
-from ultrasodm.reporting.jobs import plot_ablation
-
-try:
     plot_ablation(
-        run_paths(snakemake.input.per_scan, snakemake.params.runs),
-        snakemake.params.metrics,
-        [snakemake.output.png, snakemake.output.pdf],
-        snakemake.params.display,
+        run_paths(smk.input.per_scan, smk.params.runs),
+        smk.params.metrics,
+        [smk.output.png, smk.output.pdf],
+        smk.params.display,
     )
-except (DataError, ConfigError) as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

@@ -2,21 +2,17 @@
 
 import sys
 
-sys.stderr = open(snakemake.log[0], "w")
+from ultrasodm.core.rulekit import rule_job
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.priors.grouping import plot_embeddings
+with rule_job(snakemake) as smk:
+    from ultrasodm.priors.grouping import plot_embeddings
 
-try:
     key = plot_embeddings(
-        snakemake.input.cache,
-        snakemake.input.embeddings,
-        snakemake.input.groups,
-        snakemake.output.png,
-        snakemake.output.pdf,
-        snakemake.params.grouping,
+        smk.input.cache,
+        smk.input.embeddings,
+        smk.input.groups,
+        smk.output.png,
+        smk.output.pdf,
+        smk.params.grouping,
     )
     print(f"plot_embeddings: drew {key}", file=sys.stderr)
-except DataError as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

@@ -1,10 +1,9 @@
 """Rule plot_prompt_confusion: confusion matrices over seeds and the prompt-accuracy table."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.hitl.jobs import plot_prompts_job
 
-from ultrasodm.hitl.jobs import plot_prompts_job
-
-inp, out = snakemake.input, snakemake.output
-plot_prompts_job(dict(enumerate(inp.confusions)), dict(enumerate(inp.summaries)), out.table, out.png, out.pdf)
+    inp, out = smk.input, smk.output
+    plot_prompts_job(dict(enumerate(inp.confusions)), dict(enumerate(inp.summaries)), out.table, out.png, out.pdf)

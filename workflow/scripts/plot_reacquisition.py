@@ -1,10 +1,9 @@
 """Rule plot_reacquisition: drift before / after reacquisition over seeds, table and figure."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.hitl.jobs import plot_reacquisition_job
 
-from ultrasodm.hitl.jobs import plot_reacquisition_job
-
-out = snakemake.output
-plot_reacquisition_job(dict(enumerate(snakemake.input.tables)), out.table, out.png, out.pdf)
+    out = smk.output
+    plot_reacquisition_job(dict(enumerate(smk.input.tables)), out.table, out.png, out.pdf)

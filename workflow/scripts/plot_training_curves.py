@@ -1,19 +1,13 @@
 """Rule plot_training_curves: training and validation loss per epoch of every variant and seed."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.reporting.collect import run_paths
+    from ultrasodm.reporting.jobs import plot_training_curves
 
-from ultrasodm.core.errors import ConfigError, DataError
-from ultrasodm.reporting.collect import run_paths
-from ultrasodm.reporting.jobs import plot_training_curves
-
-try:
     plot_training_curves(
-        run_paths(snakemake.input.stats, snakemake.params.runs),
-        [snakemake.output.png, snakemake.output.pdf],
-        snakemake.params.display,
+        run_paths(smk.input.stats, smk.params.runs),
+        [smk.output.png, smk.output.pdf],
+        smk.params.display,
     )
-except (DataError, ConfigError) as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

@@ -1,23 +1,17 @@
 """Rule plot_trajectories: 3-D frame-centre trajectories, ground truth vs each method, test scans."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.reporting.jobs import plot_trajectories
 
-from ultrasodm.core.errors import ConfigError, DataError
-from ultrasodm.reporting.jobs import plot_trajectories
-
-p = snakemake.params
-try:
+    p = smk.params
     plot_trajectories(
-        snakemake.input.cache,
-        dict(zip(p.variants, snakemake.input.predictions)),
-        [snakemake.output.png, snakemake.output.pdf],
+        smk.input.cache,
+        dict(zip(p.variants, smk.input.predictions)),
+        [smk.output.png, smk.output.pdf],
         n_scans=p.n_scans,
         scans=p.scans,
         equal_axes=p.equal_axes,
         display=p.display,
     )
-except (DataError, ConfigError) as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

@@ -1,16 +1,8 @@
 """Rule precompute_flow: optical flow between consecutive frames of every scan of one split."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.priors.flow import precompute_flow
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.core.utils import set_threads
-from ultrasodm.priors.flow import precompute_flow
-
-set_threads(snakemake.threads)
-try:
-    precompute_flow(snakemake.input.cache, snakemake.output.flow, snakemake.params.flow, snakemake.output.throughput)
-except DataError as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)
+    precompute_flow(smk.input.cache, smk.output.flow, smk.params.flow, smk.output.throughput)

@@ -1,16 +1,13 @@
 """Rule reacquire_critical: re-render critical test frames at their true pose, estimate again."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.hitl.jobs import reacquire_job
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.hitl.jobs import reacquire_job
-
-inp, out, wc = snakemake.input, snakemake.output, snakemake.wildcards
-try:
+    inp, out, wc = smk.input, smk.output, smk.wildcards
     reacquire_job(
-        snakemake.config,
+        smk.config,
         wc.variant,
         int(wc.seed),
         inp.model,
@@ -19,8 +16,5 @@ try:
         inp.get("encoder"),
         out.table,
         out.summary,
-        threads=snakemake.threads,
+        threads=smk.threads,
     )
-except DataError as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

@@ -1,24 +1,18 @@
 """Rule score_motion_phases: agreement (ARI) of the DBSCAN groups with ground-truth motion phases."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.priors.grouping import score_motion_phases
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.priors.grouping import score_motion_phases
-
-try:
     score_motion_phases(
-        dict(zip(snakemake.params.splits, snakemake.input.caches)),
-        dict(zip(snakemake.params.splits, snakemake.input.groups)),
-        snakemake.output.table,
-        snakemake.output.summary,
-        snakemake.params.grouping,
-        embedding_paths=dict(zip(snakemake.params.splits, snakemake.input.embeddings)),
-        tracking_cfg=snakemake.config["tracking"],
-        run_config=snakemake.config,
-        dataset=snakemake.config["data"]["name"],
+        dict(zip(smk.params.splits, smk.input.caches)),
+        dict(zip(smk.params.splits, smk.input.groups)),
+        smk.output.table,
+        smk.output.summary,
+        smk.params.grouping,
+        embedding_paths=dict(zip(smk.params.splits, smk.input.embeddings)),
+        tracking_cfg=smk.config["tracking"],
+        run_config=smk.config,
+        dataset=smk.config["data"]["name"],
     )
-except DataError as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

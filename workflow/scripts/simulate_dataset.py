@@ -1,12 +1,9 @@
 """Rule simulate_dataset: write the built-in synthetic TUS-REC dataset into the data root."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.simulate import simulate_dataset
 
-from ultrasodm.simulate import simulate_dataset
-
-# One subject per thread, each with single-threaded torch operations (see simulate_dataset).
-simulate_dataset(
-    snakemake.output.root, snakemake.params.simulate, seed=snakemake.params.simulate["seed"], workers=snakemake.threads
-)
+    # One subject per thread, each with single-threaded torch operations (see simulate_dataset).
+    simulate_dataset(smk.output.root, smk.params.simulate, seed=smk.params.simulate["seed"], workers=smk.threads)

@@ -1,10 +1,9 @@
 """Rule summarize_uncertainty: calibration table over variants and seeds, reliability figure."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.hitl.jobs import summarize_uncertainty_job
 
-from ultrasodm.hitl.jobs import summarize_uncertainty_job
-
-reports = {str(i): p for i, p in enumerate(snakemake.input.reports)}
-summarize_uncertainty_job(reports, snakemake.output.table, snakemake.output.png, snakemake.output.pdf)
+    reports = {str(i): p for i, p in enumerate(smk.input.reports)}
+    summarize_uncertainty_job(reports, smk.output.table, smk.output.png, smk.output.pdf)

@@ -1,9 +1,8 @@
 """Rule tabulate_apply_scores: one row per variant of the held-out TUS-REC scores."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.submission.apply import tabulate_scores
 
-from ultrasodm.submission.apply import tabulate_scores
-
-tabulate_scores(dict(zip(snakemake.params.variants, snakemake.input.summaries)), snakemake.output.table)
+    tabulate_scores(dict(zip(smk.params.variants, smk.input.summaries)), smk.output.table)

@@ -1,23 +1,17 @@
 """Rule train_model: train one variant with one seed (resumes from its checkpoint if killed)."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.training.jobs import train_model_job
 
-from ultrasodm.core.errors import ConfigError, DataError
-from ultrasodm.training.jobs import train_model_job
-
-inputs = {k: v for k, v in snakemake.input.items() if k != "tracking"}
-try:
+    inputs = {k: v for k, v in smk.input.items() if k != "tracking"}
     train_model_job(
-        snakemake.config,
-        snakemake.wildcards.variant,
-        int(snakemake.wildcards.seed),
+        smk.config,
+        smk.wildcards.variant,
+        int(smk.wildcards.seed),
         inputs,
-        snakemake.output.model,
-        snakemake.output.stats,
-        threads=snakemake.threads,
+        smk.output.model,
+        smk.output.stats,
+        threads=smk.threads,
     )
-except (DataError, ConfigError) as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(1)

@@ -1,20 +1,14 @@
 """Rule validate_dataset: check every file of the dataset root, write the validation report."""
 
-import sys
+from ultrasodm.core.rulekit import rule_job
 
-sys.stderr = open(snakemake.log[0], "w")
+with rule_job(snakemake) as smk:
+    from ultrasodm.data.validate import run_validation
 
-from ultrasodm.core.errors import DataError
-from ultrasodm.data.validate import run_validation
-
-try:
     run_validation(
-        snakemake.input.root,
-        snakemake.output.report,
-        min_frames=snakemake.params.min_frames,
-        skip_bad=snakemake.params.skip_bad,
-        ortho_tol=snakemake.params.rotation_tol,
+        smk.input.root,
+        smk.output.report,
+        min_frames=smk.params.min_frames,
+        skip_bad=smk.params.skip_bad,
+        ortho_tol=smk.params.rotation_tol,
     )
-except DataError as exc:  # one line per problem, no traceback
-    print(exc, file=sys.stderr)
-    sys.exit(1)

@@ -86,3 +86,32 @@ def runtime_inputs(final_targets: Iterable[str], own_outputs: Iterable[str]) -> 
     with a cyclic-dependency error, never silently.)"""
     own = set(own_outputs)
     return [p for p in final_targets if p not in own]
+
+
+MACHINE_SPEED = "benchmarks/performance/machine_speed.json"
+
+
+class BenchPlan:
+    """The performance rules' input and params functions (methods taking ``wildcards``), over the
+    module functions above. ``final_targets``: the workflow's registry of ``rule all``'s products
+    (read when the DAG is built, after every rule file registered its own); ``workflow``: the
+    Snakemake workflow (its rules' ``benchmark:`` patterns)."""
+
+    def __init__(self, cfg: Mapping[str, Any], seeds, final_targets, runtime_outputs: Iterable[str], workflow):
+        self.cfg = cfg
+        self.seed = str(list(seeds)[0]) if seeds else "0"
+        self.final_targets = final_targets
+        self.runtime_outputs = list(runtime_outputs)
+        self.workflow = workflow
+        self.streaming_variants = streaming_variants(cfg)
+
+    def streaming_inputs(self, wildcards) -> dict[str, str]:
+        """The streamed variant's first seed (``streaming_inputs``)."""
+        return streaming_inputs(self.cfg, wildcards.variant, self.seed)
+
+    def runtime_inputs(self, wildcards) -> dict[str, Any]:
+        """The machine-speed reference and every other final output (``runtime_inputs``)."""
+        return {"speed": MACHINE_SPEED, "finals": runtime_inputs(self.final_targets(), self.runtime_outputs)}
+
+    def benchmark_patterns(self, wildcards) -> dict[str, str]:
+        return benchmark_patterns(self.workflow.rules)

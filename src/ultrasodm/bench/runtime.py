@@ -18,6 +18,7 @@ Two totals are reported, because ``--cores 2`` runs jobs side by side:
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -27,11 +28,13 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from ultrasodm.bench.machine import speed_line
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path, write_json
 from ultrasodm.reporting.figures import save_figure
 
 BUDGET_S = 30 * 60  # the default reproduction's budget on a 2-core machine
+TRAINING_RULES = ("train_model",)  # the learning the budget is for
 
 
 def pattern_regex(pattern: str, constraints: Mapping[str, Sequence[str]] | None = None) -> re.Pattern:
@@ -122,13 +125,26 @@ def collect_benchmarks(
     return table.sort_values(["rule", "wildcards"], ignore_index=True), skipped
 
 
-def runtime_totals(table: pd.DataFrame, budget_s: float = BUDGET_S) -> dict:
-    """Sum of job times, elapsed span, and both against the budget."""
+def runtime_totals(
+    table: pd.DataFrame, budget_s: float = BUDGET_S, training_rules: Sequence[str] = TRAINING_RULES
+) -> dict:
+    """Sum of job times, elapsed span, both against the budget, and the share of the summed job
+    time spent in the ``training_rules`` (the learning the budget is for, rather than start-up)."""
     if table.empty:
-        return {"jobs": 0, "sum_s": 0.0, "span_s": 0.0, "budget_s": budget_s, "within_budget": True}
+        return {
+            "jobs": 0,
+            "sum_s": 0.0,
+            "span_s": 0.0,
+            "budget_s": budget_s,
+            "within_budget": True,
+            "training_rules": list(training_rules),
+            "training_s": 0.0,
+            "training_share": math.nan,
+        }
     start = (table["end_time"] - table["s"]).min()
     span = float(table["end_time"].max() - start)
     total = float(table["s"].sum())
+    training = float(table.loc[table["rule"].isin(list(training_rules)), "s"].sum())
     return {
         "jobs": int(len(table)),
         "sum_s": total,
@@ -137,6 +153,9 @@ def runtime_totals(table: pd.DataFrame, budget_s: float = BUDGET_S) -> dict:
         "sum_share_of_budget": total / budget_s,
         "span_share_of_budget": span / budget_s,
         "within_budget": bool(span <= budget_s),
+        "training_rules": list(training_rules),
+        "training_s": training,
+        "training_share": training / total if total > 0 else math.nan,
     }
 
 
@@ -163,7 +182,13 @@ def _markdown(df: pd.DataFrame, floats: str = "{:.1f}") -> str:
 
 
 def write_runtime_tables(
-    table: pd.DataFrame, totals: dict, csv_path, md_path, json_path=None, skipped: Sequence[str] = ()
+    table: pd.DataFrame,
+    totals: dict,
+    csv_path,
+    md_path,
+    json_path=None,
+    skipped: Sequence[str] = (),
+    machine_speed: dict | None = None,
 ) -> None:
     """reports/tables/runtime.csv (one row per job) and runtime.md (per rule, then the totals)."""
     jobs = table[["rule", "wildcards", "s", "max_rss_mb", "cpu_time_s"]]
@@ -191,6 +216,14 @@ def write_runtime_tables(
         f" against the {totals['budget_s'] / 60:.0f}-minute budget: "
         + ("within budget" if totals["within_budget"] else "OVER budget"),
     ]
+    share = totals.get("training_share", math.nan)
+    text.append(
+        f"- training ({', '.join(totals.get('training_rules', TRAINING_RULES))}): {totals.get('training_s', 0.0):.0f} s, "
+        + ("n/a" if math.isnan(share) else f"{100 * share:.0f} %")
+        + " of the summed job time"
+    )
+    if machine_speed is not None:
+        text.append(f"- {speed_line(machine_speed)}")
     if skipped:
         text.append(f"- left out (no rule of this workflow and config): {len(skipped)} file(s)")
     with atomic_path(md_path) as tmp:
@@ -202,6 +235,7 @@ def write_runtime_tables(
                 "totals": totals,
                 "per_rule": per_rule(table).to_dict(orient="records") if not table.empty else [],
                 "skipped": list(skipped),
+                "machine_speed": machine_speed,
             },
         )
 
@@ -232,9 +266,11 @@ def plot_runtime(table: pd.DataFrame, totals: dict, png_path, pdf_path) -> None:
     for ax in (ax_t, ax_m):
         ax.grid(True, axis="x", alpha=0.3)
     verdict = "within" if totals["within_budget"] else "over"
+    share = totals.get("training_share", math.nan)
     fig.suptitle(
         f"{totals['jobs']} benchmarked jobs: {totals['sum_s'] / 60:.1f} min of job time, "
-        f"{totals['span_s'] / 60:.1f} min elapsed ({verdict} the {totals['budget_s'] / 60:.0f}-minute budget)",
+        f"{totals['span_s'] / 60:.1f} min elapsed ({verdict} the {totals['budget_s'] / 60:.0f}-minute budget)"
+        + ("" if math.isnan(share) else f"; training {100 * share:.0f} % of the job time"),
         fontsize=9,
     )
     fig.tight_layout()
@@ -252,10 +288,20 @@ def collect_runtime(
     json_path=None,
     budget_s: float = BUDGET_S,
     base=".",
+    training_rules: Sequence[str] = TRAINING_RULES,
+    machine_speed_path=None,
 ) -> dict:
-    """The rule ``collect_benchmarks``: table, markdown, figure; returns the totals."""
+    """The rule ``collect_benchmarks``: table, markdown, figure; returns the totals. With
+    ``machine_speed_path`` (``ultrasodm.bench.machine``'s JSON of the same run) the table prints
+    that reference, so the times can be scaled to another machine."""
     table, skipped = collect_benchmarks(root, patterns, constraints, base)
-    totals = runtime_totals(table, budget_s)
-    write_runtime_tables(table, totals, csv_path, md_path, json_path, skipped)
+    totals = runtime_totals(table, budget_s, training_rules)
+    speed = None
+    if machine_speed_path is not None:
+        try:
+            speed = json.loads(Path(machine_speed_path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DataError(f"{machine_speed_path}: cannot read the machine-speed reference ({exc})") from None
+    write_runtime_tables(table, totals, csv_path, md_path, json_path, skipped, machine_speed=speed)
     plot_runtime(table, totals, png_path, pdf_path)
     return totals

@@ -11,6 +11,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from ultrasodm.core.rulekit import step
 from ultrasodm.core.utils import atomic_path, set_threads, write_json
 
 
@@ -42,7 +43,8 @@ def _track(cfg: Mapping[str, Any], rule: str, variant: str | None, seed: int | N
 
 # --------------------------------------------------------------------------- predict_uncertainty
 def predict_uncertainty_job(cfg: Mapping[str, Any], model_path, files, out_path, split: str, threads: int = 1) -> dict:
-    """Rule ``predict_uncertainty``: MC-dropout sliding-window prediction of one split."""
+    """Step ``predict_uncertainty`` (rule ``calibrate_uncertainty``): MC-dropout sliding-window
+    prediction of one split."""
     from ultrasodm.predict.mc import mc_predict_split
 
     unc, predict = cfg["uncertainty"], cfg["training"]["predict"]
@@ -76,7 +78,7 @@ def calibrate_uncertainty_job(
     frames_out,
     threads: int = 1,
 ) -> dict:
-    """Rule ``calibrate_uncertainty``: tau1, tau2 on the validation split, their evaluation on the
+    """Step ``calibrate_uncertainty`` (its rule's last): tau1, tau2 on the validation split, their evaluation on the
     test split (``ultrasodm.uncertainty.calibration``); per-frame test table with each frame's level."""
     from ultrasodm.hitl.frames import frame_table
     from ultrasodm.uncertainty.calibration import calibrate, evaluate_thresholds
@@ -116,6 +118,40 @@ def calibrate_uncertainty_job(
         file=sys.stderr,
     )
     return report
+
+
+def uncertainty_job(
+    cfg: Mapping[str, Any],
+    variant: str,
+    seed: int,
+    model_path,
+    files: Mapping[str, Any],
+    predictions_out: Mapping[str, Any],
+    thresholds_out,
+    report_out,
+    frames_out,
+    threads: int = 1,
+) -> dict:
+    """Rule ``calibrate_uncertainty``: its steps in one process (one start-up of torch and MLflow):
+    ``predict_uncertainty`` of the validation and the test split (``files`` / ``predictions_out``
+    keyed ``val``, ``test``), then ``calibrate_uncertainty_job``. Returns the test report."""
+    for split in ("val", "test"):
+        with step(f"predict_uncertainty {split}"):
+            predict_uncertainty_job(cfg, model_path, files[split], predictions_out[split], split, threads=threads)
+    with step("calibrate_uncertainty"):
+        return calibrate_uncertainty_job(
+            cfg,
+            variant,
+            seed,
+            predictions_out["val"],
+            files["val"].cache,
+            predictions_out["test"],
+            files["test"].cache,
+            thresholds_out,
+            report_out,
+            frames_out,
+            threads=threads,
+        )
 
 
 def summarize_uncertainty_job(reports: Mapping[str, str], table_out, png_out, pdf_out) -> pd.DataFrame:

@@ -1,11 +1,18 @@
-"""What the HITL rules (rules/hitl.smk) read from the config: pure functions of the validated
-config, here rather than in the rule file so that they are tested and the rule file holds rules only."""
+"""What the HITL rules (rules/hitl.smk, and the HITL figures of rules/report.smk) read from the
+config: input functions and the runs they draw, named and tested here so that the rule files hold
+rules only. ``HitlPlan(config, seeds, data_root, tracking_marker)`` is built once by the rule
+file; its methods taking ``wildcards`` are Snakemake input functions."""
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from ultrasodm.models.variants import needs_priors, variant_inputs, variant_spec, variants_with_stage
+
+MODEL = "results/models/{variant}/seed{seed}/model.pt"
+UNCERTAINTY_DIR = "results/uncertainty/{variant}/seed{seed}"
+# The splits predicted with MC-dropout: validation (calibration of tau1, tau2) and test (evaluation).
+MC_SPLITS = ("val", "test")
 
 
 def hitl_variants(cfg: Mapping[str, Any]) -> list[str]:
@@ -18,37 +25,91 @@ def is_synthetic(cfg: Mapping[str, Any]) -> bool:
     return cfg["data"]["source"] == "synthetic"
 
 
-def predict_inputs(cfg: Mapping[str, Any], variant: str, seed: str, split: str) -> dict[str, str]:
-    return {"model": f"results/models/{variant}/seed{seed}/model.pt", **variant_inputs(cfg, variant, split)}
+class HitlPlan:
+    """Inputs of the HITL jobs; ``variants`` / ``synthetic`` decide which of them exist."""
 
+    splits = MC_SPLITS
 
-def saliency_inputs(cfg: Mapping[str, Any], seeds: list[str]) -> dict[str, str]:
-    """One example figure: the first HITL variant's first seed, its test files and per-frame table
-    (with the gated prompts on the synthetic data; the calibration's levels otherwise)."""
-    variants = hitl_variants(cfg)
-    if not variants or not seeds:
-        return {}
-    variant, seed = variants[0], seeds[0]
-    frames = (
-        f"results/hitl/prompts/{variant}/seed{seed}/test_frames.csv"
-        if is_synthetic(cfg)
-        else f"results/uncertainty/{variant}/seed{seed}/test_frames.csv"
-    )
-    return {
-        "model": f"results/models/{variant}/seed{seed}/model.pt",
-        "frames": frames,
-        **variant_inputs(cfg, variant, "test"),
-    }
+    def __init__(self, cfg: Mapping[str, Any], seeds: Sequence[str], data_root: str, tracking_marker: Any):
+        self.cfg = cfg
+        self.seeds = [str(s) for s in seeds]
+        self.data_root = data_root
+        self.tracking_marker = tracking_marker
+        self.variants = hitl_variants(cfg)
+        self.synthetic = is_synthetic(cfg)
 
+    # ---- the example run drawn in the saliency and safety-loop figures
+    @property
+    def example_run(self) -> tuple[str, str] | None:
+        """(variant, seed) of the figures: the first HITL variant's first seed."""
+        return (self.variants[0], self.seeds[0]) if self.variants and self.seeds else None
 
-def reacquire_inputs(cfg: Mapping[str, Any], variant: str, seed: str, data_root: str, tracking_marker) -> dict:
-    files = {
-        "model": f"results/models/{variant}/seed{seed}/model.pt",
-        "thresholds": f"results/uncertainty/{variant}/seed{seed}/thresholds.json",
-        "test_cache": "results/cache/test.h5",
-        "root": data_root,
-        "tracking": tracking_marker,
-    }
-    if needs_priors(variant_spec(cfg, variant)):
-        files["encoder"] = "results/contrastive/encoder.pt"
-    return files
+    def split_files(self, variant: str, split: str) -> dict[str, str]:
+        """That split's cache / flow / embedding / group files, as the variant reads them."""
+        return variant_inputs(self.cfg, variant, split)
+
+    def calibrate_inputs(self, wildcards) -> dict:
+        """The model, every MC split's files the variant reads, the MLflow marker."""
+        files: dict[str, Any] = {"model": MODEL.format(variant=wildcards.variant, seed=wildcards.seed)}
+        for split in MC_SPLITS:
+            files.update(self.split_files(wildcards.variant, split))
+        files["tracking"] = self.tracking_marker
+        return files
+
+    @staticmethod
+    def calibrate_outputs() -> dict[str, str]:
+        run = UNCERTAINTY_DIR
+        return {
+            **{f"{split}_pred": f"{run}/{split}.h5" for split in MC_SPLITS},
+            "thresholds": f"{run}/thresholds.json",
+            "report": f"{run}/test_report.json",
+            "frames": f"{run}/test_frames.csv",
+        }
+
+    def example_frames(self) -> str | None:
+        """The example run's per-frame table: with the gated prompts on the synthetic data; the
+        calibration's levels otherwise."""
+        if self.example_run is None:
+            return None
+        variant, seed = self.example_run
+        if self.synthetic:
+            return f"results/hitl/prompts/{variant}/seed{seed}/test_frames.csv"
+        return f"{UNCERTAINTY_DIR.format(variant=variant, seed=seed)}/test_frames.csv"
+
+    def saliency_inputs(self, wildcards=None) -> dict[str, str]:
+        """One example figure: the example run's model, its test files and per-frame table."""
+        if self.example_run is None:
+            return {}
+        variant, seed = self.example_run
+        return {
+            "model": MODEL.format(variant=variant, seed=seed),
+            "frames": self.example_frames(),
+            **self.split_files(variant, "test"),
+        }
+
+    def safety_loop_inputs(self, wildcards=None) -> dict[str, str]:
+        """The saliency example's inputs and the run's gate thresholds."""
+        if self.example_run is None:
+            return {}
+        variant, seed = self.example_run
+        return {
+            **self.saliency_inputs(),
+            "thresholds": f"{UNCERTAINTY_DIR.format(variant=variant, seed=seed)}/thresholds.json",
+        }
+
+    def reacquire_inputs(self, wildcards) -> dict:
+        v, s = wildcards.variant, wildcards.seed
+        files = {
+            "model": MODEL.format(variant=v, seed=s),
+            "thresholds": f"{UNCERTAINTY_DIR.format(variant=v, seed=s)}/thresholds.json",
+            "test_cache": "results/cache/test.h5",
+            "root": self.data_root,
+            "tracking": self.tracking_marker,
+        }
+        if needs_priors(variant_spec(self.cfg, v)):
+            files["encoder"] = "results/contrastive/encoder.pt"
+        return files
+
+    def runs(self, pattern: str) -> list[str]:
+        """``pattern`` (with {variant}, {seed}) for every HITL variant and seed, variant-major."""
+        return [pattern.format(variant=v, seed=s) for v in self.variants for s in self.seeds]

@@ -1,4 +1,4 @@
-"""Scoring of prediction files against the ground truth: the ``evaluate_predictions`` rule.
+"""Scoring of prediction files against the ground truth: step ``evaluate_predictions`` of rule ``evaluate_model``.
 
 Kept apart from ``ultrasodm.predict.window`` on purpose: scoring needs only h5py, numpy and the metrics,
 not torch, so each of the workflow's many evaluation jobs starts ~2 s (one torch import) faster.
@@ -77,7 +77,7 @@ def evaluate_predictions_job(
     split: str = "test",
     threads: int = 1,
 ) -> dict:
-    """Rule ``evaluate_predictions``: score, then add the scores to the model's MLflow run
+    """Step ``evaluate_predictions`` (rule ``evaluate_model``): score, then add the scores to the model's MLflow run
     (``log_model_run_metrics``): the mean of each metric as ``{split}_<metric>``, the per-scan
     table and the summary as artifacts, and (test split) the trajectory figure of its scans."""
     import pandas as pd  # (already loaded by ultrasodm.metrics)

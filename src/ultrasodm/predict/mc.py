@@ -1,4 +1,4 @@
-"""MC-dropout prediction of whole scans (rule ``predict_uncertainty``).
+"""MC-dropout prediction of whole scans (step ``predict_uncertainty`` of rule ``calibrate_uncertainty``).
 
 The sliding window is the inference module's (``ultrasodm.predict.window.predict_scan_params``): each
 window of T frames gets K MC-dropout passes (``uncertainty.mc_dropout_predict``), giving per pair

@@ -487,7 +487,7 @@ def apply_best_model(
     calibrations: Mapping[str, str | os.PathLike] | None = None,
     threads: int = 1,
 ) -> pd.DataFrame:
-    """Rule ``apply_best_model``: predict the ``split`` scans of the raw dataset root with the seed
+    """Step ``apply_best_model`` (of the rule of that name): predict the ``split`` scans of the raw dataset root with the seed
     chosen by ``select_best_seed`` (``best_path``), through ``predict_root`` exactly as the
     command line does. MC-dropout (uncertainty.k passes) for the variants whose ``stages`` name
     ``uncertainty`` when ``apply.uncertainty`` is on, and gate levels from the chosen
@@ -527,7 +527,7 @@ def score_apply_job(
     out_json,
     threads: int = 1,
 ) -> dict:
-    """Rule ``score_exports``: score the export of every predicted scan (all must be there), write
+    """Step ``score_exports`` (rule ``apply_best_model``): score the export of every predicted scan (all must be there), write
     the per-scan CSV and the summary (+ variant, seed, split), log the means to MLflow."""
     from ultrasodm.core.tracking import tracked_run
     from ultrasodm.submission.score import score_dir
@@ -568,7 +568,7 @@ def score_apply_job(
 
 
 def tabulate_scores(summaries: Mapping[str, str | os.PathLike], out_csv) -> pd.DataFrame:
-    """One row per variant from the ``score_exports`` summaries: the seed applied, how it was
+    """Rule ``tabulate_apply_scores``: one row per variant from the ``score_exports`` summaries: the seed applied, how it was
     chosen, and mean / SD over scans of GPE, GLE, LPE, LLE, their scores and final_score."""
     from ultrasodm.submission.score import SCORE_COLUMNS
 

@@ -3,3 +3,4 @@
 
 PREDICTIONS_FILE = "predictions.h5"
 SUMMARY_FILE = "summary.csv"
+EXPORT_DIR = "export"  # TUS-REC arrays of every scan, <key>.h5 (kept with apply.keep_exports)

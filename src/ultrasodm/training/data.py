@@ -37,6 +37,13 @@ class SplitFiles:
     embedding: str | None = None
     group: str | None = None
 
+    @classmethod
+    def from_inputs(cls, inputs, split: str) -> "SplitFiles":
+        """The files of ``split`` among a rule's inputs keyed ``{split}_cache``, ``{split}_flow``,
+        ``{split}_embedding``, ``{split}_group`` (``ultrasodm.models.variants.variant_inputs``)."""
+        get = inputs.get
+        return cls(inputs[f"{split}_cache"], get(f"{split}_flow"), get(f"{split}_embedding"), get(f"{split}_group"))
+
     def for_spec(self, spec) -> "SplitFiles":
         """Only the inputs variant ``spec`` reads; a file it needs but lacks is a ConfigError (not zeros)."""
 

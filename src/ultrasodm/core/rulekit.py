@@ -1,0 +1,65 @@
+"""The one frame of every rule script (``workflow/scripts/*.py``): log, threads, one-line errors.
+
+A rule script is a few lines inside ``rule_job``::
+
+    from ultrasodm.core.rulekit import rule_job
+
+    with rule_job(snakemake) as smk:
+        from ultrasodm.priors.flow import precompute_flow  # imported after the log is set up
+
+        precompute_flow(smk.input.cache, smk.output.flow, smk.params.flow, smk.output.throughput)
+
+``rule_job`` sends the script's stderr and stdout to the rule's ``log:`` file (so warnings of the
+package imports land there too: import inside the block), limits torch / OpenCV / OpenMP to the
+rule's ``threads`` (``ultrasodm.core.utils.set_threads``), and turns a ``DataError`` or
+``ConfigError`` into its one-line message and exit status 1 (no traceback: the message names the
+file and the problem). Any other exception keeps its traceback, in the log.
+
+A job that runs several steps of the pipeline in one process (to pay the Python / torch / MLflow
+start-up once) names each with ``step``, so its log shows where the time went.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from typing import Any, Iterator
+
+from ultrasodm.core.errors import ConfigError, DataError
+from ultrasodm.core.utils import set_threads
+
+ONE_LINE_ERRORS = (DataError, ConfigError)
+
+
+class rule_job(contextlib.AbstractContextManager):
+    """Context manager of a rule script; yields the ``snakemake`` object it was given."""
+
+    def __init__(self, smk: Any):
+        self.smk = smk
+
+    def __enter__(self) -> Any:
+        log = list(getattr(self.smk, "log", None) or [])
+        if log:
+            # Left open for the process's life: the interpreter writes an uncaught traceback to
+            # sys.stderr after this block has exited. Line-buffered, so a killed job's log is current.
+            stream = open(log[0], "w", buffering=1)
+            sys.stderr = sys.stdout = stream
+        set_threads(int(getattr(self.smk, "threads", 1) or 1))
+        return self.smk
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is not None and issubclass(exc_type, ONE_LINE_ERRORS):
+            print(exc, file=sys.stderr)
+            sys.stderr.flush()
+            raise SystemExit(1)
+        return False
+
+
+@contextlib.contextmanager
+def step(name: str) -> Iterator[None]:
+    """Log one named step of a job: ``step NAME ...`` before, ``step NAME: X.X s`` after."""
+    print(f"step {name} ...", file=sys.stderr)
+    start = time.perf_counter()
+    yield
+    print(f"step {name}: {time.perf_counter() - start:.1f} s", file=sys.stderr)

@@ -1,0 +1,39 @@
+"""What the HITL rules read from the config (ultrasodm.hitl.plan)."""
+
+from types import SimpleNamespace
+
+from testkit.config import load_config
+from ultrasodm.hitl.plan import HitlPlan
+
+
+def _first_hitl_variant(cfg):
+    return next(v for v, e in cfg["variants"].items() if "uncertainty" in (e.get("stages") or []))
+
+
+def test_hitl_inputs_and_the_example_run():
+    cfg = load_config()
+    v = _first_hitl_variant(cfg)  # a variant with the contrastive priors in the default config
+    plan = HitlPlan(cfg, ["0", "1"], "results/data/synthetic", "MARKER")
+    assert plan.variants[0] == v and plan.synthetic
+    assert plan.example_run == (v, "0")
+    inp = plan.calibrate_inputs(SimpleNamespace(variant=v, seed="1"))
+    assert inp["model"] == f"results/models/{v}/seed1/model.pt" and inp["tracking"] == "MARKER"
+    assert {"val_cache", "val_embedding", "test_flow", "test_group"} <= set(inp)
+    assert HitlPlan.calibrate_outputs()["val_pred"] == "results/uncertainty/{variant}/seed{seed}/val.h5"
+    sal = plan.saliency_inputs()
+    assert sal["frames"] == f"results/hitl/prompts/{v}/seed0/test_frames.csv"
+    assert plan.safety_loop_inputs()["thresholds"] == f"results/uncertainty/{v}/seed0/thresholds.json"
+    re = plan.reacquire_inputs(SimpleNamespace(variant=v, seed="1"))
+    assert re["encoder"] == "results/contrastive/encoder.pt" and re["root"] == "results/data/synthetic"
+    assert plan.runs("{variant}/{seed}")[:2] == [f"{v}/0", f"{v}/1"]
+
+
+def test_real_data_draw_the_calibration_levels_and_no_variant_means_no_inputs():
+    real_cfg = load_config({"data": {"source": "tusrec"}})
+    v = _first_hitl_variant(real_cfg)
+    real = HitlPlan(real_cfg, ["0"], "root", "m")
+    assert real.saliency_inputs()["frames"] == f"results/uncertainty/{v}/seed0/test_frames.csv"
+    cfg = load_config()
+    none_cfg = dict(cfg, variants={n: {**e, "stages": []} for n, e in cfg["variants"].items()})
+    none = HitlPlan(none_cfg, ["0"], "root", "m")
+    assert none.example_run is None and none.saliency_inputs() == {} and none.safety_loop_inputs() == {}

@@ -1,0 +1,54 @@
+"""What the models rules read from the config (ultrasodm.training.plan): each variant's inputs."""
+
+from types import SimpleNamespace
+
+from testkit.config import load_config
+from ultrasodm.training.plan import ModelsPlan
+
+
+def wc(**kw):
+    return SimpleNamespace(**kw)
+
+
+def test_train_and_evaluate_inputs_follow_the_variants_needs():
+    cfg = load_config()
+    plan = ModelsPlan(cfg, "MARKER")
+    assert plan.train_inputs(wc(variant="linear", seed="0")) == {
+        "train_cache": "results/cache/train.h5",
+        "val_cache": "results/cache/val.h5",
+        "tracking": "MARKER",
+    }
+    full = plan.evaluate_inputs(wc(variant="ultrasodm", seed="2"))
+    assert full["model"] == "results/models/ultrasodm/seed2/model.pt" and full["tracking"] == "MARKER"
+    for split in ("val", "test"):
+        assert {f"{split}_{k}" for k in ("cache", "flow", "embedding", "group")} <= set(full)
+    assert set(plan.evaluate_inputs(wc(variant="cnn_of", seed="0"))) == {
+        "model",
+        "tracking",
+        "val_cache",
+        "val_flow",
+        "test_cache",
+        "test_flow",
+    }
+
+
+def test_evaluate_outputs_keep_the_per_split_paths():
+    out = ModelsPlan.evaluate_outputs()
+    assert out["val_predictions"] == "results/predictions/{variant}/seed{seed}/val.h5"
+    assert out["test_table"] == "results/metrics/{variant}/seed{seed}/test_per_scan.csv"
+    assert out["test_summary"] == "results/metrics/{variant}/seed{seed}/test_summary.json"
+    assert len(out) == 3 * len(ModelsPlan.splits)
+
+
+def test_params_are_what_a_model_depends_on():
+    cfg = load_config()
+    plan = ModelsPlan(cfg, "m")
+    assert "predict" not in plan.training and plan.training["epochs"] == cfg["training"]["epochs"]
+    weighted = [v for v, e in cfg["variants"].items() if e.get("uncertainty_weighting")]
+    plain = [v for v in cfg["variants"] if v not in weighted]
+    assert weighted and plain
+    assert plan.weighting(wc(variant=weighted[0])) == cfg["uncertainty"]["weighting"]
+    assert plan.weighting(wc(variant=plain[0])) is None
+    entry = plan.variant_entry(wc(variant=plain[0]))
+    assert "label" not in entry and entry["model"] == cfg["variants"][plain[0]]["model"]  # no display keys
+    assert plan.window == cfg["training"]["curriculum"]["end"]  # predict.window is null by default
