@@ -192,8 +192,10 @@ uncertainty:
   seed: 0                          # seed of the dropout masks
   passes_per_call: null            # MC passes batched into one forward call (null: all K)
   calibration:
-    rule: isotonic                 # isotonic: tied to per-frame error; quantile: sigma^2 alert budget
+    rule: isotonic                 # isotonic: tied to per-frame error; quantile: sigma^2 alert budget;
+                                   # sensitivity: flag target_sensitivity of the bad validation frames
     sigma2_quantiles: [0.8, 0.95]  # tau1, tau2 under rule quantile
+    target_sensitivity: 0.8        # under rule sensitivity
     acceptable_error_mm: null      # null: the quantile below of validation per-frame errors
     critical_error_mm: null
     acceptable_error_quantile: 0.8
@@ -202,6 +204,19 @@ uncertainty:
   weighting:                       # uncertainty-weighted training (variants with uncertainty_weighting: true)
     passes: 4
     s0: null                       # sigma^2 scale of w = 1/(1 + sigma^2/s0); null: batch median
+  heteroscedastic:                 # variants with heteroscedastic: true (config/ablations/heteroscedastic.yaml)
+    nll_weight: 1.0                # weight of the Gaussian NLL of the predicted variance (mean detached)
+  estimators:                      # compared on the same frames (ultrasodm.uncertainty.estimators)
+    candidates: [mc_dropout, ensemble, heteroscedastic, combined]   # those a variant can give (the head and
+                                   # combined: only a heteroscedastic variant, config/ablations/heteroscedastic.yaml)
+    select: auroc_worst            # VALIDATION criterion choosing the gate's estimator: auroc_worst | spearman
+    worst_quantile: 0.9            # auroc_worst: frames above this error quantile (the worst decile)
+  targets:                         # reports/tables/uncertainty_targets.csv: met / missed, by how much
+    auroc_worst: 0.8
+    gate_sensitivity: 0.8          # share of frames above the acceptable error that the gate flags
+    prompt_accuracy: 0.8           # gated prompts matching the injected events
+    false_prompt_rate: 0.05        # event-free frames prompted, at most
+    reacquisition_cut: 0.25        # 1 - FD(reacquired) / FD(random, as many frames), affected scans
 
 hitl:
   prompts:                         # prompt rules (ultrasodm.hitl.prompts)

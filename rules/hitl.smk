@@ -1,6 +1,7 @@
 # Rules of the 'hitl' stage (see docs/design.md): the paper's Human-in-the-Loop layer for the
 # variants whose `stages` name uncertainty, every seed. MC-dropout prediction of the validation and test
-# scans; thresholds tau1, tau2 calibrated on validation and scored on test; operator prompts against
+# scans; the uncertainty estimators compared on the same frames over the seeds, the best on validation
+# feeding the gate; thresholds tau1, tau2 calibrated on validation and scored on test; operator prompts against
 # the simulator's injected events; saliency examples; closed-loop reacquisition by re-rendering
 # critical frames. The prompt and reacquisition rules need the simulator's events and phantoms, so
 # they run only on the synthetic data (data.source: synthetic).
@@ -11,25 +12,44 @@ HITL = HitlPlan(config, SEEDS, DATA_ROOT, TRACKING_MARKER)
 HITL_VARIANTS = HITL.variants
 
 
-# One job per (variant, seed): steps predict_uncertainty (validation, test) and
-# calibrate_uncertainty, named in its log (ultrasodm.hitl.jobs.uncertainty_job): one start-up of
-# Python, torch and MLflow instead of three.
+# Per (variant, seed) one job with the steps predict_uncertainty (validation, test): MC-dropout
+# prediction of both splits in one start-up of Python and torch (ultrasodm.hitl.jobs.predict_job).
+rule predict_uncertainty:
+    input:
+        unpack(HITL.predict_inputs),
+    output:
+        **HITL.predict_outputs(),
+    log:
+        "logs/uncertainty/{variant}/seed{seed}/predict.log",
+    benchmark:
+        "benchmarks/uncertainty/{variant}/seed{seed}/predict.tsv"
+    conda:
+        ENV
+    threads: 1
+    params:
+        splits=list(HITL.splits),
+    script:
+        "../workflow/scripts/predict_uncertainty.py"
+
+
+# Per variant one job, once every seed's predictions exist: step compare_estimators (MC dropout,
+# seed ensemble and, for a heteroscedastic variant, its head and their sum, on the same frames; the
+# best on validation writes the gate files every later rule reads), then step
+# calibrate_uncertainty of every seed (ultrasodm.hitl.jobs.uncertainty_job).
 rule calibrate_uncertainty:
     input:
         unpack(HITL.calibrate_inputs),
     output:
         **HITL.calibrate_outputs(),
     log:
-        "logs/uncertainty/{variant}/seed{seed}/calibrate.log",
+        "logs/uncertainty/{variant}/calibrate.log",
     benchmark:
-        "benchmarks/uncertainty/{variant}/seed{seed}/calibrate.tsv"
+        "benchmarks/uncertainty/{variant}/calibrate.tsv"
     conda:
         ENV
     threads: 1
     params:
-        splits=list(HITL.splits),
-        uncertainty=config["uncertainty"],
-        predict=config["training"]["predict"],
+        seeds=HITL.seeds,
     script:
         "../workflow/scripts/calibrate_uncertainty.py"
 
@@ -37,7 +57,14 @@ rule calibrate_uncertainty:
 rule summarize_uncertainty:
     input:
         reports=HITL.runs("results/uncertainty/{variant}/seed{seed}/test_report.json"),
+        estimators=HITL.per_variant("results/uncertainty/{variant}/estimators.json"),
+        costs=HITL.per_variant("benchmarks/performance/estimators/{variant}.json"),
     output:
+        estimators=report(
+            "reports/tables/uncertainty_estimators.csv",
+            caption="../workflow/report/uncertainty_reliability.rst",
+            category="Uncertainty",
+        ),
         table=report(
             "reports/tables/uncertainty_calibration.csv",
             caption="../workflow/report/uncertainty_reliability.rst",
@@ -62,7 +89,7 @@ rule summarize_uncertainty:
 
 rule evaluate_prompts:
     input:
-        test_pred="results/uncertainty/{variant}/seed{seed}/test.h5",
+        test_pred="results/uncertainty/{variant}/seed{seed}/gate_test.h5",
         test_cache="results/cache/test.h5",
         test_flow="results/flow/test.h5",
         thresholds="results/uncertainty/{variant}/seed{seed}/thresholds.json",
@@ -183,6 +210,7 @@ rule plot_reacquisition:
 
 if HITL.variants:
     register_final(
+        "reports/tables/uncertainty_estimators.csv",
         "reports/tables/uncertainty_calibration.csv",
         "reports/figures/uncertainty_reliability.png",
         "reports/figures/uncertainty_reliability.pdf",

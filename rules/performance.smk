@@ -9,7 +9,13 @@
 # threads it is given, except the machine-speed reference, which times one thread on purpose.
 # On a cluster every job has its own allocation; profiles/slurm sets their threads.
 # (BENCH_THREADS: rules/common.smk, also used by benchmark_metrics in rules/metrics.smk.)
-from ultrasodm.bench.plan import MACHINE_SPEED, BenchPlan, scaling_settings, streaming_settings
+from ultrasodm.bench.plan import (
+    MACHINE_SPEED,
+    BenchPlan,
+    estimator_settings,
+    scaling_settings,
+    streaming_settings,
+)
 
 # The variants streamed frame by frame: those whose stages name streaming (BENCH.streaming_variants);
 # the scaling benchmark measures the temporal module of the variant with role: full.
@@ -60,6 +66,26 @@ rule benchmark_sequence_scaling:
         settings=scaling_settings(config),
     script:
         "../workflow/scripts/benchmark_sequence_scaling.py"
+
+
+# Streaming cost per frame of each uncertainty estimator of a HITL variant (all its seeds); read by
+# summarize_uncertainty (rules/hitl.smk), so it exists only for the HITL variants.
+rule benchmark_estimators:
+    input:
+        unpack(BENCH.estimator_inputs),
+    output:
+        json="benchmarks/performance/estimators/{variant}.json",
+    log:
+        "logs/benchmarks/performance/estimators/{variant}.log",
+    benchmark:
+        "benchmarks/performance/estimators/{variant}.tsv"
+    conda:
+        ENV
+    threads: BENCH_THREADS
+    params:
+        settings=estimator_settings(config),
+    script:
+        "../workflow/scripts/benchmark_estimators.py"
 
 
 rule benchmark_streaming:

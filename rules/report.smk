@@ -150,10 +150,18 @@ if TRAJECTORY_VARIANTS and TRAJECTORY_SEED is not None:
 # --------------------------------------------------------------------------- human in the loop
 # HITL (ultrasodm.hitl.plan.HitlPlan) comes from rules/hitl.smk (included before).
 # Prompts and reacquisition need the simulator's events and phantoms: synthetic data only.
-HITL_TABLE_INPUTS = {"reports": HITL.runs("results/uncertainty/{variant}/seed{seed}/test_report.json")}
+# make_hitl_table also writes the uncertainty targets table (met / missed, by how much): it reads
+# the same runs, plus each variant's estimator comparison and the per-scan reacquisition tables.
+HITL_TABLE_INPUTS = {
+    "reports": HITL.runs("results/uncertainty/{variant}/seed{seed}/test_report.json"),
+    "estimators": HITL.per_variant("results/uncertainty/{variant}/estimators.json"),
+}
 if HITL.synthetic:
     HITL_TABLE_INPUTS["prompts"] = HITL.runs("results/hitl/prompts/{variant}/seed{seed}/summary.json")
     HITL_TABLE_INPUTS["reacquisition"] = HITL.runs("results/hitl/reacquisition/{variant}/seed{seed}/summary.json")
+    HITL_TABLE_INPUTS["reacquisition_tables"] = HITL.runs(
+        "results/hitl/reacquisition/{variant}/seed{seed}/per_scan.csv"
+    )
 HITL_TABLE_OUTPUTS = {
     fmt: report(
         f"reports/tables/hitl.{fmt}",
@@ -164,6 +172,11 @@ HITL_TABLE_OUTPUTS = {
     )
     for fmt, fmt_name in REPORT_TABLE_FORMATS.items()
 }
+HITL_TABLE_OUTPUTS["targets"] = report(
+    "reports/tables/uncertainty_targets.csv",
+    caption="../workflow/report/uncertainty_targets.rst",
+    category="Uncertainty",
+)
 
 
 rule make_hitl_table:
@@ -181,6 +194,7 @@ rule make_hitl_table:
     params:
         runs=[[v, s] for v in HITL.variants for s in SEEDS],
         display=REPORT_VARIANTS,
+        targets=config["uncertainty"]["targets"],
     script:
         "../workflow/scripts/make_hitl_table.py"
 

@@ -31,7 +31,8 @@ set-threads:
   embed_frames: 4
   train_model: 8          # data-loading workers of the GPU training job
   evaluate_model: 4       # predicts and scores the validation and test splits of one (variant, seed)
-  calibrate_uncertainty: 8  # K = 10 MC-dropout passes over the validation and test scans (CPU)
+  predict_uncertainty: 8  # K = 10 MC-dropout passes over the validation and test scans of one (variant, seed) (CPU)
+  calibrate_uncertainty: 4  # estimator comparison over the seeds, then every seed's tau1, tau2 (one variant)
   apply_best_model: 8     # select, predict the raw held-out scans, export and score one variant
   benchmark_sequence_scaling: 2
   benchmark_streaming: 2  # the 2-core laptop reference: keep it at 2 to compare with it
@@ -73,9 +74,12 @@ set-resources:
     mem_mb: 32000
     runtime: 600
     # slurm_partition: "<gpu partition>"
-  calibrate_uncertainty:  # MC-dropout prediction of two splits + calibration
+  predict_uncertainty:    # MC-dropout prediction of two splits (one variant and seed)
     mem_mb: 32000
-    runtime: 780
+    runtime: 720
+  calibrate_uncertainty:  # estimators compared on every seed's frames + calibration of every seed
+    mem_mb: 32000
+    runtime: 120
   apply_best_model:       # prediction (8 h) + export (4 h) + scoring (4 h) of one variant
     mem_mb: 32000
     runtime: 960

@@ -41,7 +41,7 @@ def test_streaming_inputs_follow_the_variants_needs():
         "embedding": "results/embeddings/test.h5",
         "group": "results/groups/test.h5",
         "encoder": "results/contrastive/encoder.pt",
-        "thresholds": f"results/uncertainty/{name}/seed0/thresholds.json",
+        "thresholds": f"results/uncertainty/{name}/seed0/thresholds_mc_dropout.json",
     }
     assert set(streaming_inputs(cfg, "flow_mamba", "1")) == {"model", "cache", "flow"}
     settings = StreamingSettings.from_dict(streaming_settings(cfg))
@@ -89,3 +89,15 @@ def test_bench_plan_puts_the_machine_speed_before_the_runtime_table():
         plan.streaming_inputs(SimpleNamespace(variant="ultrasodm"))["model"]
         == "results/models/ultrasodm/seed3/model.pt"
     )
+
+
+def test_estimator_benchmark_reads_every_seed_of_the_variant():
+    """The seed ensemble is timed over all trained seeds; the priors' files only where the variant has them."""
+    from ultrasodm.bench.plan import BenchPlan
+
+    cfg = load_config()
+    plan = BenchPlan(cfg, ["0", "1", "2"], list, [], SimpleNamespace(rules=[]))
+    full = plan.estimator_inputs(SimpleNamespace(variant="ultrasodm"))
+    assert full["models"] == [f"results/models/ultrasodm/seed{s}/model.pt" for s in "012"]
+    assert full["embedding"] == "results/embeddings/test.h5" and full["cache"] == "results/cache/test.h5"
+    assert "embedding" not in plan.estimator_inputs(SimpleNamespace(variant="flow"))

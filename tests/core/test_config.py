@@ -55,6 +55,10 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
     assert variant_spec(td, "ultrasodm_td")["architecture"]["token_dropout"] == 0.3
     assert "ultrasodm_td" in hitl_variants(td) and "ultrasodm_td" in streaming_variants(td)
     assert "ultrasodm_td" not in hitl_variants(load_config())
+    het = load_config(REPO / "config" / "ablations" / "heteroscedastic.yaml")
+    assert variant_spec(het, "ultrasodm_het")["heteroscedastic"] and "ultrasodm_het" in hitl_variants(het)
+    # the default run has no heteroscedastic head: its HITL variants give MC dropout and the ensemble only
+    assert not any(variant_spec(default, v).get("heteroscedastic") for v in hitl_variants(default))
 
 
 def test_default_config_names_only_variants_it_defines():
@@ -90,7 +94,8 @@ def test_display_keys_and_stages_live_in_the_variant_entry():
     moved = load_config(overrides={"variants": {name: {"label": "X", "colour": "#000000", "order": -1, "stages": []}}})
     assert variant_spec(moved, name) == variant_spec(cfg, name)
     assert training_entry(moved, name) == training_entry(cfg, name)
-    assert list(variant_display(moved))[0] == name and hitl_variants(moved) == []
+    assert list(variant_display(moved))[0] == name and name not in hitl_variants(moved)
+    assert hitl_variants(moved) == [n for n in hitl_variants(cfg) if n != name]  # the others keep theirs
     with pytest.raises(ConfigError, match="colour"):
         load_config(overrides={"variants": {name: {"colour": "red"}}})
 

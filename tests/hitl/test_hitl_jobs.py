@@ -28,6 +28,7 @@ CFG = {
             "critical_error_quantile": 0.9,
             "n_bins": 5,
         },
+        "estimators": {"worst_quantile": 0.9},
     },
     "hitl": {
         "prompts": {
@@ -141,9 +142,9 @@ def test_saliency_examples_prefer_one_flagged_frame_per_event():
     assert jobs.pick_examples(calm, 2)["frame"].tolist() == [3, 4]  # nothing flagged: the same order
 
 
-def test_uncertainty_job_runs_prediction_then_calibration(tmp_path, capsys):
-    """Rule calibrate_uncertainty: MC-dropout prediction of validation and test, then calibration,
-    in one process; the same files as the two jobs run one after the other."""
+def test_predict_job_runs_both_splits_as_the_step_alone(tmp_path, capsys):
+    """Rule predict_uncertainty: MC-dropout prediction of validation and test in one process,
+    each step named in the log; the same files as the step run alone."""
     import torch
 
     from testkit.config import tiny_config
@@ -170,25 +171,18 @@ def test_uncertainty_job_runs_prediction_then_calibration(tmp_path, capsys):
         f = write_tiny_split(tmp_path / "data", split, n_scans=3, n_frames=12, seed=i)
         files[split] = SplitFiles(str(f["cache"]), str(f["flow"]))
 
-    def outputs(tag):
-        return [tmp_path / tag / name for name in ("th.json", "report.json", "frames.csv")]
-
     preds = {s: tmp_path / "job" / f"{s}.h5" for s in files}
     capsys.readouterr()
-    report = jobs.uncertainty_job(cfg, "flow", 0, ckpt, files, preds, *outputs("job"))
+    jobs.predict_job(cfg, ckpt, files, preds)
     log = capsys.readouterr().err
-    for name in ("predict_uncertainty val", "predict_uncertainty test", "calibrate_uncertainty"):
+    for name in ("predict_uncertainty val", "predict_uncertainty test"):
         assert f"step {name}: " in log
 
     alone = {s: tmp_path / "alone" / f"{s}.h5" for s in files}
     for s in files:
         jobs.predict_uncertainty_job(cfg, ckpt, files[s], alone[s], s)
-    ref = jobs.calibrate_uncertainty_job(
-        cfg, "flow", 0, alone["val"], files["val"].cache, alone["test"], files["test"].cache, *outputs("alone")
-    )
-    for s in files:
         with h5py.File(preds[s]) as a, h5py.File(alone[s]) as b:
+            assert set(a["scans"]) == set(b["scans"])
             for key in b["scans"]:
                 np.testing.assert_allclose(a[f"scans/{key}/sigma2"][()], b[f"scans/{key}/sigma2"][()], rtol=1e-12)
-    assert report["tau1"] == pytest.approx(ref["tau1"]) and report["tau2"] == pytest.approx(ref["tau2"])
-    pd.testing.assert_frame_equal(pd.read_csv(outputs("job")[2]), pd.read_csv(outputs("alone")[2]))
+                assert np.ptp(b[f"scans/{key}/sigma2"][1:]) > 0  # K dropout passes that differ

@@ -16,15 +16,25 @@ def test_hitl_inputs_and_the_example_run():
     plan = HitlPlan(cfg, ["0", "1"], "results/data/synthetic", "MARKER")
     assert plan.variants[0] == v and plan.synthetic
     assert plan.example_run == (v, "0")
-    inp = plan.calibrate_inputs(SimpleNamespace(variant=v, seed="1"))
-    assert inp["model"] == f"results/models/{v}/seed1/model.pt" and inp["tracking"] == "MARKER"
+    inp = plan.predict_inputs(SimpleNamespace(variant=v, seed="1"))
+    assert inp["model"] == f"results/models/{v}/seed1/model.pt"
     assert {"val_cache", "val_embedding", "test_flow", "test_group"} <= set(inp)
-    assert HitlPlan.calibrate_outputs()["val_pred"] == "results/uncertainty/{variant}/seed{seed}/val.h5"
+    assert HitlPlan.predict_outputs()["val_pred"] == "results/uncertainty/{variant}/seed{seed}/val.h5"
+    # one calibration job per variant reads every seed's predictions (the seed ensemble)
+    cal = plan.calibrate_inputs(SimpleNamespace(variant=v))
+    assert cal["val_preds"] == [f"results/uncertainty/{v}/seed{s}/val.h5" for s in "01"]
+    assert cal["test_cache"] == "results/cache/test.h5" and cal["tracking"] == "MARKER"
+    out = plan.calibrate_outputs()
+    assert out["estimators"] == "results/uncertainty/{variant}/estimators.json"
+    assert out["test_gates"] == [f"results/uncertainty/{{variant}}/seed{s}/gate_test.h5" for s in "01"]
+    assert out["mc_thresholds"][1] == "results/uncertainty/{variant}/seed1/thresholds_mc_dropout.json"
+    assert plan.per_variant("{variant}.json") == [f"{x}.json" for x in plan.variants]
     sal = plan.saliency_inputs()
     assert sal["frames"] == f"results/hitl/prompts/{v}/seed0/test_frames.csv"
     assert plan.safety_loop_inputs()["thresholds"] == f"results/uncertainty/{v}/seed0/thresholds.json"
     re = plan.reacquire_inputs(SimpleNamespace(variant=v, seed="1"))
     assert re["encoder"] == "results/contrastive/encoder.pt" and re["root"] == "results/data/synthetic"
+    assert re["frames"] == f"results/uncertainty/{v}/seed1/test_frames.csv"  # the gate's levels
     assert plan.runs("{variant}/{seed}")[:2] == [f"{v}/0", f"{v}/1"]
 
 

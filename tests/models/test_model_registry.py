@@ -170,3 +170,17 @@ def test_gradient_checkpointing_gives_the_same_gradients(cfg):
         m(batch)["params"].sum().backward()
         grads.append([p.grad.clone() for p in m.encoder.parameters()])
     assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(*grads))
+
+
+def test_heteroscedastic_option_adds_a_variance_head_and_leaves_the_paper_variants_alone():
+    base = {"components": {"encoder": "cnn", "tokens": "pool"}}
+    cfg = tiny_config(variants={"plain": base, "het": {**base, "heteroscedastic": True}})
+    plain, het = variant_spec(cfg, "plain"), variant_spec(cfg, "het")
+    assert "heteroscedastic" not in plain and "nll" not in plain["loss"]  # the paper's spec is as it was
+    assert het["heteroscedastic"] and het["loss"]["nll"] == cfg["uncertainty"]["heteroscedastic"]["nll_weight"]
+    batch = {"frames": torch.rand(2, 3, 16, 24)}
+    m_plain, m_het = build_model("plain", cfg), build_model("het", cfg)
+    assert "log_var" not in m_plain(batch) and m_het(batch)["log_var"].shape == (2, 2, 6)
+    # an untrained head predicts the training-set variance of every DoF (log s_z^2 = 0)
+    assert torch.equal(m_het(batch)["log_var"], torch.zeros(2, 2, 6))
+    assert set(m_plain.state_dict()) == set(m_het.state_dict())  # same layers, a wider last one

@@ -47,3 +47,24 @@ def test_whole_scan_moments_match_the_window_and_are_seeded(setup):
         np.testing.assert_allclose(pa["global_pred"], chain_local(params_to_matrix(mu[0].double().numpy())), atol=1e-5)
     with h5py.File(tmp / "a.h5") as f:
         assert f.attrs["mc_samples"] == 6 and f.attrs["mc_seed"] == 3
+
+
+def test_heteroscedastic_variant_writes_its_aleatoric_variance(tmp_path):
+    variants = {"het": {"components": {"encoder": "cnn", "tokens": "pool"}, "heteroscedastic": True}}
+    cfg = tiny_config(variants=variants)
+    paths = write_tiny_split(tmp_path, "test", n_scans=1, n_frames=5, embedding_dim=3)
+    torch.manual_seed(0)
+    spec = variant_spec(cfg, "het")
+    model = build_model("het", cfg)
+    torch.nn.init.normal_(model.regressor.net[-1].weight, std=0.5)
+    torch.save(model_record(model, spec, None, window=5), tmp_path / "model.pt")
+    files = SplitFiles(paths["cache"])
+    mc_predict_split(tmp_path / "model.pt", files, tmp_path / "p.h5", k=3, seed=0, window=5)
+    p = next(iter(read_uncertainty_predictions(tmp_path / "p.h5").values()))
+    data = load_split(files)
+    batch = torch.utils.data.default_collate([scan_window(data.scans[0], 0, 5, data.has)])
+    with torch.no_grad():
+        out = model.eval()({"frames": batch["frames"]})
+    expected = (model.scaling.scale**2 * torch.exp(out["log_var"])).sum(-1)[0].numpy()
+    assert p["aleatoric"][0] == 0.0
+    np.testing.assert_allclose(p["aleatoric"][1:], expected, rtol=1e-5)

@@ -339,6 +339,7 @@ def test_hitl_table_from_the_hitl_stage_outputs(tmp_path):
     make_hitl_table(pick("reports"), {"csv": tmp_path / "real.csv"})
     assert [c for c in pd.read_csv(tmp_path / "real.csv").columns if c.endswith("_mean")] == [
         "auroc_mean",
+        "auroc_worst_mean",
         "spearman_rho_mean",
     ]
 

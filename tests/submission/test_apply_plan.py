@@ -12,7 +12,7 @@ def test_apply_inputs_follow_the_variant_and_the_uncertainty_layer():
     full = plan.inputs(SimpleNamespace(variant="ultrasodm"))
     assert full["summaries"] == [f"results/metrics/ultrasodm/seed{s}/val_summary.json" for s in "01"]
     assert full["models"] == [f"results/models/ultrasodm/seed{s}/model.pt" for s in "01"]
-    assert full["calibrations"] == [f"results/uncertainty/ultrasodm/seed{s}/thresholds.json" for s in "01"]
+    assert full["calibrations"] == [f"results/uncertainty/ultrasodm/seed{s}/thresholds_mc_dropout.json" for s in "01"]
     assert full["encoder"] == "results/contrastive/encoder.pt" and full["tracking"] == "MARKER"
     plain = plan.inputs(SimpleNamespace(variant="flow"))
     assert "encoder" not in plain and "calibrations" not in plain

@@ -99,3 +99,20 @@ def test_ranking_loss_orders_features_by_motion():
     assert float(ranking_loss(good, motion, torch.ones(6), margin=0.0)) == pytest.approx(0.0)
     assert float(ranking_loss(good.flip(1)[:, [1, 2, 0]], motion, torch.ones(6), margin=0.0)) > 0.0
     assert float(ranking_loss(good, motion, torch.ones(6), margin=5.0)) > 0.0  # the margin is enforced
+
+
+def test_gaussian_nll_teaches_the_variance_not_the_mean():
+    from ultrasodm.training.losses import gaussian_nll
+
+    true = torch.zeros(1, 2, 6)
+    pred = torch.full((1, 2, 6), 2.0, requires_grad=True)
+    scale = torch.full((6,), 2.0)  # residual z = 1 on every DoF
+    log_var = torch.zeros(1, 2, 6, requires_grad=True)
+    loss = gaussian_nll(pred, true, log_var, scale)
+    assert loss.item() == pytest.approx(0.5)  # 1/2 (0 + 1 / 1)
+    loss.backward()
+    assert pred.grad is None or torch.all(pred.grad == 0)  # the mean is detached
+    # d/dlv 1/2 (lv + z^2 e^-lv) = 1/2 (1 - z^2 e^-lv) = 0 at lv = log z^2 = 0: the optimum
+    assert torch.allclose(log_var.grad, torch.zeros_like(log_var))
+    lv = torch.full((1, 2, 6), 1.0)
+    assert gaussian_nll(pred, true, lv, scale).item() > loss.item()

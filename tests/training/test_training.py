@@ -1,6 +1,7 @@
 """Windows over the cache, the curriculum, determinism and kill-and-resume equality of training."""
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -209,3 +210,15 @@ def test_uncertainty_weighted_training_changes_the_result(tmp_path, splits):
     _train(cfg, splits, tmp_path / "w", variant="weighted")
     wp, ww = _weights(tmp_path / "p/model.pt"), _weights(tmp_path / "w/model.pt")
     assert wp.keys() == ww.keys() and not all(torch.equal(wp[k], ww[k]) for k in wp)
+
+
+def test_heteroscedastic_variant_trains_its_nll_term(tmp_path, splits):
+    cfg = tiny_config(
+        variants={"het": {"components": {"encoder": "cnn", "tokens": "pool"}, "heteroscedastic": True}},
+        epochs=2,
+        steps_per_epoch=2,
+    )
+    stats = _train(cfg, splits, tmp_path, variant="het")
+    assert all("train_nll" in row and math.isfinite(row["train_nll"]) for row in stats["history"])
+    model, record = load_model(tmp_path / "model.pt")
+    assert record["spec"]["heteroscedastic"] and model.heteroscedastic

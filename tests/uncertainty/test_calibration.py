@@ -114,3 +114,27 @@ def test_quantile_rule_is_an_alert_budget():
     assert th.details["acceptable_error_mm"] == 1.0
     iso = calibrate(s, s / 50, {**cfg, "rule": "isotonic"})  # error reaches 1 mm at sigma^2 = 50
     assert iso.tau1 == 50.0 and iso.tau2 == 100.0
+
+
+def test_sensitivity_rule_flags_the_target_share_of_bad_validation_frames():
+    from ultrasodm.uncertainty.calibration import calibrate
+
+    rng = np.random.default_rng(0)
+    err = rng.exponential(1.0, 2000)
+    s2 = err * rng.uniform(0.5, 1.5, 2000)  # informative, not perfect
+    cfg = {
+        "rule": "sensitivity",
+        "target_sensitivity": 0.8,
+        "acceptable_error_quantile": 0.8,
+        "critical_error_quantile": 0.95,
+        "acceptable_error_mm": None,
+        "critical_error_mm": None,
+    }
+    th = calibrate(s2, err, cfg)
+    e1, e2 = np.quantile(err, [0.8, 0.95])
+    assert (s2[err > e1] >= th.tau1).mean() >= 0.8 and (s2[err > e2] >= th.tau2).mean() >= 0.8
+    # the largest such tau: the next larger validation sigma^2 would flag fewer than 80 %
+    above = np.sort(s2[err > e1])
+    nxt = above[above > th.tau1][0]
+    assert (s2[err > e1] >= nxt).mean() < 0.8
+    assert th.tau1 <= th.tau2

@@ -10,9 +10,10 @@ import pandas as pd
 import pytest
 import yaml
 
-from testkit.config import REPO
+from testkit.config import REPO, load_config
 from testkit.config import tiny_workflow_config as tiny_config
 from testkit.workflow import job_counts, prepare_workdir, snakemake
+from ultrasodm.hitl.plan import hitl_variants
 
 
 def default_workdir(tmp_path):
@@ -42,6 +43,7 @@ def test_default_dag_dry_run_plans_every_stage(default_plan):
         "init_tracking",
         "train_model",
         "evaluate_model",
+        "predict_uncertainty",
         "calibrate_uncertainty",
         "apply_best_model",
         "benchmark_machine_speed",
@@ -58,6 +60,10 @@ def test_default_dag_pays_start_up_once_per_variant_and_seed(default_plan):
     runs = len(cfg["variants"]) * len(cfg["seeds"])
     assert counts["train_model"] == counts["evaluate_model"] == runs
     assert counts["apply_best_model"] == len(cfg["variants"])
+    # MC prediction per (variant, seed); the estimator comparison and calibration once per variant
+    hitl = hitl_variants(load_config())
+    assert counts["predict_uncertainty"] == len(hitl) * len(cfg["seeds"])
+    assert counts["calibrate_uncertainty"] == counts["benchmark_estimators"] == len(hitl)
     assert sum(counts.values()) <= runs * 2 + len(cfg["variants"]) + 50, counts
 
 

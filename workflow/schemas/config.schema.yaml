@@ -395,6 +395,7 @@ properties:
           type: object
           description: overrides of training.architecture (same keys, nested; unknown keys stop the run when the DAG is built)
         uncertainty_weighting: {type: boolean, default: false, description: "weight each pair's loss by 1/(1 + sigma^2/s0) from MC-dropout passes (uncertainty.weighting)"}
+        heteroscedastic: {type: boolean, default: false, description: "opt-in: the regressor also predicts a log-variance per DoF (aleatoric sigma^2), trained with a Gaussian NLL of weight uncertainty.heteroscedastic.nll_weight; the paper's variants leave it off"}
 
   evaluation:
     type: object
@@ -436,9 +437,9 @@ properties:
         properties:
           rule:
             type: string
-            enum: [isotonic, quantile]
+            enum: [isotonic, quantile, sensitivity]
             default: isotonic
-            description: "isotonic: tau where E[error|sigma2] reaches the error levels; quantile: sigma2 quantiles (alert budget)"
+            description: "isotonic: tau where E[error|sigma2] reaches the error levels; quantile: sigma2 quantiles (alert budget); sensitivity: the largest tau that still flags target_sensitivity of the validation frames above each error level"
           sigma2_quantiles:
             type: array
             items: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
@@ -446,6 +447,7 @@ properties:
             maxItems: 2
             default: [0.8, 0.95]
             description: validation sigma2 quantiles giving tau1, tau2 under rule quantile
+          target_sensitivity: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.8, description: "rule sensitivity: share of the validation frames above the acceptable / critical error that tau1 / tau2 flag"}
           acceptable_error_mm: {type: [number, "null"], exclusiveMinimum: 0, default: null}
           critical_error_mm: {type: [number, "null"], exclusiveMinimum: 0, default: null}
           acceptable_error_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.8}
@@ -458,6 +460,42 @@ properties:
         properties:
           passes: {type: integer, minimum: 2, default: 4, description: MC passes per training batch for the weights}
           s0: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "sigma^2 scale; null = batch median"}
+      heteroscedastic:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          nll_weight: {type: number, exclusiveMinimum: 0, default: 1.0, description: "weight of the Gaussian NLL term of variants with heteroscedastic: true (the mean is detached in it)"}
+      estimators:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: "the per-frame uncertainty estimators compared on the same frames (ultrasodm.uncertainty.estimators); the best on VALIDATION feeds the gate"
+        properties:
+          candidates:
+            type: array
+            items: {type: string, enum: [mc_dropout, ensemble, heteroscedastic, combined]}
+            uniqueItems: true
+            minItems: 1
+            default: [mc_dropout, ensemble, heteroscedastic, combined]
+            description: "estimators considered (those a variant cannot give are skipped: ensemble and combined need >= 2 seeds, heteroscedastic and combined a heteroscedastic variant)"
+          select:
+            type: string
+            enum: [auroc_worst, spearman]
+            default: auroc_worst
+            description: "validation criterion choosing the gate's estimator (mean over seeds, highest wins; ties: the order of candidates)"
+          worst_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.9, description: "frames above this quantile of a split's per-frame errors are the positives of auroc_worst (0.9: the worst decile)"}
+      targets:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: "targets of reports/tables/uncertainty_targets.csv (met / missed, and by how much)"
+        properties:
+          auroc_worst: {type: number, default: 0.8, description: "test AUROC of the chosen estimator for the worst-decile frames, at least"}
+          gate_sensitivity: {type: number, default: 0.8, description: "share of test frames with error above the acceptable level that the gate flags, at least"}
+          prompt_accuracy: {type: number, default: 0.8, description: "share of event frames given the expected gated prompt, at least"}
+          false_prompt_rate: {type: number, default: 0.05, description: "share of event-free frames given a gated prompt, at most"}
+          reacquisition_cut: {type: number, default: 0.25, description: "1 - FD(reacquired) / FD(random control of as many frames), mean over the affected scans, at least"}
 
   hitl:
     type: object
@@ -512,6 +550,7 @@ properties:
         default: [64, 128, 256, 512, 1024, 2048, 4096]
       scaling_repeats: {type: integer, minimum: 1, default: 3}
       streaming_max_frames: {type: integer, minimum: 8, default: 200}
+      estimator_max_frames: {type: integer, minimum: 8, default: 60, description: "frames of the first test scan timed by benchmark_estimators (streaming cost of each uncertainty estimator)"}
       streaming_engine:
         enum: [torch, torchscript, onnxruntime]
         default: onnxruntime

@@ -1,22 +1,24 @@
-"""Rule calibrate_uncertainty: MC-dropout prediction of the validation and test scans, tau1, tau2
-calibrated on validation; AUROC, Spearman and reliability on test."""
+"""Rule calibrate_uncertainty: the uncertainty estimators of one variant compared on every seed's
+frames (the best on validation writes the gate files), then per seed tau1, tau2 calibrated on
+validation; AUROC, Spearman and reliability on test."""
 
 from ultrasodm.core.rulekit import rule_job
 
 with rule_job(snakemake) as smk:
     from ultrasodm.hitl.jobs import uncertainty_job
-    from ultrasodm.training.data import SplitFiles
 
-    inp, out, wc = smk.input, smk.output, smk.wildcards
+    inp, out, seeds = smk.input, smk.output, smk.params.seeds
+
+    def by_seed(paths):
+        return dict(zip(seeds, paths))
+
     uncertainty_job(
         smk.config,
-        wc.variant,
-        int(wc.seed),
-        inp.model,
-        {split: SplitFiles.from_inputs(inp, split) for split in smk.params.splits},
-        {split: out[f"{split}_pred"] for split in smk.params.splits},
-        out.thresholds,
-        out.report,
-        out.frames,
+        smk.wildcards.variant,
+        {"val": by_seed(inp.val_preds), "test": by_seed(inp.test_preds)},
+        {"val": inp.val_cache, "test": inp.test_cache},
+        out.estimators,
+        {"val": by_seed(out.val_gates), "test": by_seed(out.test_gates)},
+        {name: by_seed(out[name]) for name in ("thresholds", "mc_thresholds", "reports", "frames")},
         threads=smk.threads,
     )

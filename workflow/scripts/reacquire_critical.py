@@ -17,4 +17,5 @@ with rule_job(snakemake) as smk:
         out.table,
         out.summary,
         threads=smk.threads,
+        frames_csv=inp.get("frames"),
     )

@@ -1,4 +1,4 @@
-"""Rule summarize_uncertainty: calibration table over variants and seeds, reliability figure."""
+"""Rule summarize_uncertainty: calibration table over variants and seeds, estimator table, reliability figure."""
 
 from ultrasodm.core.rulekit import rule_job
 
@@ -6,4 +6,12 @@ with rule_job(snakemake) as smk:
     from ultrasodm.hitl.jobs import summarize_uncertainty_job
 
     reports = {str(i): p for i, p in enumerate(smk.input.reports)}
-    summarize_uncertainty_job(reports, smk.output.table, smk.output.png, smk.output.pdf)
+    summarize_uncertainty_job(
+        reports,
+        smk.output.table,
+        smk.output.png,
+        smk.output.pdf,
+        estimators=list(smk.input.estimators),
+        costs=list(smk.input.costs),
+        estimators_out=smk.output.estimators,
+    )

@@ -47,8 +47,37 @@ def streaming_inputs(cfg: Mapping[str, Any], variant: str, seed: str) -> dict[st
         files["group"] = "results/groups/test.h5"
         files["encoder"] = "results/contrastive/encoder.pt"
     if variant in variants_with_stage(cfg, "uncertainty"):
-        files["thresholds"] = f"results/uncertainty/{variant}/seed{seed}/thresholds.json"
+        # the streaming predictor computes MC-dropout sigma^2: its thresholds, whatever feeds the HITL gate
+        files["thresholds"] = f"results/uncertainty/{variant}/seed{seed}/thresholds_mc_dropout.json"
     return files
+
+
+def estimator_inputs(cfg: Mapping[str, Any], variant: str, seeds: list[str]) -> dict[str, Any]:
+    """The models of every seed of ``variant`` and the test split files it reads (the estimator
+    benchmark times the ensemble over all of them)."""
+    spec = variant_spec(cfg, variant)
+    files: dict[str, Any] = {
+        "models": [f"results/models/{variant}/seed{s}/model.pt" for s in seeds],
+        "cache": "results/cache/test.h5",
+    }
+    if needs_flow(spec):
+        files["flow"] = "results/flow/test.h5"
+    if needs_priors(spec):
+        files["embedding"] = "results/embeddings/test.h5"
+        files["group"] = "results/groups/test.h5"
+    return files
+
+
+def estimator_settings(cfg: Mapping[str, Any]) -> dict:
+    """Settings of the estimator benchmark: candidates, K, MC seed, window, frames timed."""
+    unc, training = cfg["uncertainty"], cfg["training"]
+    return {
+        "candidates": list(unc["estimators"]["candidates"]),
+        "k": int(unc["k"]),
+        "seed": int(unc["seed"]),
+        "window": int(training["predict"].get("window") or training["curriculum"]["end"]),
+        "max_frames": int((cfg.get("performance") or {}).get("estimator_max_frames", 60)),
+    }
 
 
 def streaming_variants(cfg: Mapping[str, Any]) -> list[str]:
@@ -99,7 +128,8 @@ class BenchPlan:
 
     def __init__(self, cfg: Mapping[str, Any], seeds, final_targets, runtime_outputs: Iterable[str], workflow):
         self.cfg = cfg
-        self.seed = str(list(seeds)[0]) if seeds else "0"
+        self.seeds = [str(s) for s in seeds]
+        self.seed = self.seeds[0] if self.seeds else "0"
         self.final_targets = final_targets
         self.runtime_outputs = list(runtime_outputs)
         self.workflow = workflow
@@ -108,6 +138,10 @@ class BenchPlan:
     def streaming_inputs(self, wildcards) -> dict[str, str]:
         """The streamed variant's first seed (``streaming_inputs``)."""
         return streaming_inputs(self.cfg, wildcards.variant, self.seed)
+
+    def estimator_inputs(self, wildcards) -> dict[str, Any]:
+        """Every seed's model of the HITL variant and its test files (``estimator_inputs``)."""
+        return estimator_inputs(self.cfg, wildcards.variant, self.seeds)
 
     def runtime_inputs(self, wildcards) -> dict[str, Any]:
         """The machine-speed reference and every other final output (``runtime_inputs``)."""

@@ -62,6 +62,69 @@ def reliability_figure(runs: Mapping[str, Mapping], title: str = ""):
     return fig
 
 
+def estimator_reliability_figure(
+    comparisons: Mapping[str, Mapping], calibrations: Mapping[str, Sequence[Mapping]] = {}
+):
+    """Reliability diagrams of every estimator on the test split: one row per variant, one panel per
+    estimator, one curve per seed (binned mean score vs mean per-frame error, SE bars). The panel
+    of the estimator that feeds the gate is framed and titled "gate", with each seed's calibrated
+    tau1 (dotted) and tau2 (dash-dot).
+
+    ``comparisons``: variant -> ``estimators.json`` (``ultrasodm.hitl.compare``);
+    ``calibrations``: variant -> that variant's test reports (``calibrate_uncertainty``).
+    """
+    from ultrasodm.uncertainty.estimators import LABELS
+
+    n_cols = max(len(c["estimators"]) for c in comparisons.values())
+    fig, axes = plt.subplots(len(comparisons), n_cols, figsize=(3.3 * n_cols, 2.9 * len(comparisons)), squeeze=False)
+    for row, (variant, comp) in zip(axes, comparisons.items()):
+        summary = {(r["split"], r["estimator"]): r for r in comp["summary"]}
+        for ax, name in zip(row, comp["estimators"]):
+            for i, m in enumerate(comp["splits"]["test"][name]):
+                rel = m["reliability"]
+                ax.errorbar(
+                    [r["sigma2_mean"] for r in rel],
+                    [r["error_mean_mm"] for r in rel],
+                    yerr=[r["error_se_mm"] for r in rel],
+                    marker="o",
+                    ms=2.5,
+                    lw=1.0,
+                    capsize=1.5,
+                    color=f"C{i}",
+                    label=f"seed {m['seed']}",
+                )
+            chosen = name == comp["chosen"]
+            if chosen:
+                for i, rep in enumerate(calibrations.get(variant, [])):
+                    ax.axvline(rep["tau1"], color=f"C{i}", ls=":", lw=0.8)
+                    ax.axvline(rep["tau2"], color=f"C{i}", ls="-.", lw=0.8)
+                for spine in ax.spines.values():
+                    spine.set_linewidth(2.0)
+            test, val = summary.get(("test", name), {}), summary.get(("val", name), {})
+            auc = test.get("auroc_worst_mean")
+            vauc = val.get("auroc_worst_mean")
+            ax.set_title(
+                f"{variant}: {LABELS.get(name, name)}{'  [gate]' if chosen else ''}\n"
+                f"AUROC for the worst {1 - comp['worst_quantile']:.0%}: test {_fmt(auc)}, val {_fmt(vauc)}",
+                fontsize=7,
+            )
+            if all(r["sigma2_mean"] > 0 for m in comp["splits"]["test"][name] for r in m["reliability"]):
+                ax.set_xscale("log")
+            ax.set_xlabel(r"score $\sigma_t^2$ (bin mean)", fontsize=7)
+            ax.set_ylabel("per-frame error (mm)", fontsize=7)
+            ax.tick_params(which="both", labelsize=6)
+            ax.legend(fontsize=6, frameon=False)
+        for ax in row[len(comp["estimators"]) :]:
+            ax.set_visible(False)
+    fig.suptitle("Reliability of each uncertainty estimator on the test split (framed: feeds the gate)", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
+
+
 def confusion_figure(panels: Sequence[tuple[str, np.ndarray]], rows: Sequence[str], cols: Sequence[str]):
     """Row-normalised confusion matrices (injected event x prompt issued), counts in the cells;
     one panel per (title, counts) pair."""
@@ -114,7 +177,7 @@ def saliency_figure(examples: Sequence[Mapping]):
     return fig
 
 
-def reacquisition_figure(summary: Sequence[Mapping]):
+def reacquisition_figure(summary: Sequence[Mapping], estimator: str | None = None):
     """Bars of mean FD and DE (mm, +- SD over scans) per condition (before, after gated
     reacquisition, random control, all events removed), with the reacquisition counts."""
     names = [s["condition"] for s in summary]
@@ -135,6 +198,7 @@ def reacquisition_figure(summary: Sequence[Mapping]):
             )
         ax.set_xticks(range(len(names)), [n.replace("_", "\n") for n in names], fontsize=7)
         ax.set_ylabel(f"{metric} (mm)")
-    fig.suptitle("Drift before / after closed-loop reacquisition (n = re-rendered frames)", fontsize=9)
+    gate = f"; critical frames of the {estimator} gate" if estimator else ""
+    fig.suptitle(f"Drift before / after closed-loop reacquisition (n = re-rendered frames{gate})", fontsize=9)
     fig.tight_layout()
     return fig

@@ -2,7 +2,8 @@
 
 One row per frame t >= 1 of every scan (frame 0 is the reference and has no local pose):
 key, frame, sigma2, error_mm (``calibration.local_point_error`` of the predicted mu against the
-ground truth, original-image mm), event (simulator code, or -1 when the data carry none) and, when
+ground truth, original-image mm), ``score_<estimator>`` of every compared estimator when the file is
+a gate file (``ultrasodm.hitl.compare``; sigma2 is then the chosen estimator's score), event (simulator code, or -1 when the data carry none) and, when
 a flow file is given, the relative diagnostics of ``ultrasodm.hitl.diagnostics``.
 """
 
@@ -58,6 +59,8 @@ def frame_table(pred_path, cache_path, flow_path=None, history: int = 30) -> pd.
                     "sigma2": p["sigma2"][1:],
                     "error_mm": err,
                     "event": np.asarray(events, dtype=np.int64)[1:],
+                    # every estimator's score where the file is a gate file (ultrasodm.hitl.compare)
+                    **{name: v[1:] for name, v in p.items() if name.startswith("score_")},
                 }
                 flow = _flow_of(flow_file, flow_path, key, n)
                 if flow is not None:

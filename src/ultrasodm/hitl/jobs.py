@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -77,87 +77,164 @@ def calibrate_uncertainty_job(
     report_out,
     frames_out,
     threads: int = 1,
+    mc_thresholds_out=None,
+    extra_metrics: Mapping[str, float] | None = None,
 ) -> dict:
-    """Step ``calibrate_uncertainty`` (its rule's last): tau1, tau2 on the validation split, their evaluation on the
-    test split (``ultrasodm.uncertainty.calibration``); per-frame test table with each frame's level."""
+    """Step ``calibrate_uncertainty`` (rule ``calibrate_uncertainty``, once per seed after
+    ``compare_estimators``): tau1, tau2 on the validation split, their evaluation on the test split
+    (``ultrasodm.uncertainty.calibration``); per-frame test table with each frame's level.
+
+    ``val_pred`` / ``test_pred`` are gate files (``ultrasodm.hitl.compare``: sigma2 = the chosen
+    estimator's score) or MC-dropout files. With ``mc_thresholds_out``, the paper's MC-dropout
+    sigma^2 (``score_mc_dropout`` of the gate files) is calibrated too: the thresholds that
+    ``ultrasodm predict --mc --calibration`` (which computes MC-dropout sigma^2) needs.
+    ``extra_metrics`` (e.g. every estimator's AUROC of this seed) go into the same MLflow run."""
+    from ultrasodm.hitl.compare import gate_estimator
     from ultrasodm.hitl.frames import frame_table
     from ultrasodm.uncertainty.calibration import calibrate, evaluate_thresholds
+    from ultrasodm.uncertainty.estimators import PAPER_ESTIMATOR, auroc_worst
     from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, level_shares, save_thresholds
 
     set_threads(threads)
     cal = cfg["uncertainty"]["calibration"]
+    q = cfg["uncertainty"]["estimators"]["worst_quantile"]
+    estimator = gate_estimator(val_pred)
     val = frame_table(val_pred, val_cache)
-    th = calibrate(val["sigma2"].to_numpy(), val["error_mm"].to_numpy(), cal)
-    th.details.update(
+    test = frame_table(test_pred, test_cache)
+
+    def fit(column: str, name: str):
+        th = calibrate(val[column].to_numpy(), val["error_mm"].to_numpy(), cal)
+        th.details.update(
+            variant=variant,
+            seed=int(seed),
+            k=cfg["uncertainty"]["k"],
+            estimator=name,
+            validation_shares=level_shares(gate_levels(val[column], th.tau1, th.tau2)),
+        )
+        return th
+
+    th = fit("sigma2", estimator)
+    save_thresholds(thresholds_out, th)
+    if mc_thresholds_out is not None:
+        column = f"score_{PAPER_ESTIMATOR}" if f"score_{PAPER_ESTIMATOR}" in val else "sigma2"
+        save_thresholds(mc_thresholds_out, fit(column, PAPER_ESTIMATOR) if estimator != PAPER_ESTIMATOR else th)
+    report = evaluate_thresholds(test["sigma2"].to_numpy(), test["error_mm"].to_numpy(), th, cal["n_bins"])
+    report.update(
         variant=variant,
         seed=int(seed),
-        k=cfg["uncertainty"]["k"],
-        validation_shares=level_shares(gate_levels(val["sigma2"], th.tau1, th.tau2)),
+        split="test",
+        estimator=estimator,
+        worst_quantile=q,
+        auroc_worst=auroc_worst(test["sigma2"].to_numpy(), test["error_mm"].to_numpy(), q),
     )
-    save_thresholds(thresholds_out, th)
-    test = frame_table(test_pred, test_cache)
-    report = evaluate_thresholds(test["sigma2"].to_numpy(), test["error_mm"].to_numpy(), th, cal["n_bins"])
-    report.update(variant=variant, seed=int(seed), split="test")
     write_json(report_out, report)
     test["level"] = [LEVEL_NAMES[c] for c in gate_levels(test["sigma2"], th.tau1, th.tau2)]
+    test["estimator"] = estimator
     _write_csv(test, frames_out)
     with _track(cfg, "calibrate_uncertainty", variant, int(seed)) as tracker:
         tracker.log_metrics(
             {
                 f"test_{k}": v
                 for k, v in report.items()
-                if k in ("auroc_unacceptable", "auroc_critical_error", "spearman_rho", "tau1", "tau2") and v is not None
+                if k in ("auroc_unacceptable", "auroc_critical_error", "auroc_worst", "spearman_rho", "tau1", "tau2")
+                and v is not None
             }
         )
         tracker.log_metrics({f"test_share_{k}": v for k, v in report["shares"].items()})
+        tracker.log_metrics({k: v for k, v in (extra_metrics or {}).items() if v is not None})
         tracker.log_artifact(thresholds_out)
         tracker.log_artifact(report_out)
     print(
-        f"calibrate {variant} seed{seed}: tau1 {th.tau1:.4g} tau2 {th.tau2:.4g}; test AUROC "
+        f"calibrate {variant} seed{seed} ({estimator}): tau1 {th.tau1:.4g} tau2 {th.tau2:.4g}; test AUROC "
         f"{report['auroc_unacceptable']} Spearman {report['spearman_rho']}",
         file=sys.stderr,
     )
     return report
 
 
-def uncertainty_job(
+def predict_job(
     cfg: Mapping[str, Any],
-    variant: str,
-    seed: int,
     model_path,
     files: Mapping[str, Any],
     predictions_out: Mapping[str, Any],
-    thresholds_out,
-    report_out,
-    frames_out,
     threads: int = 1,
-) -> dict:
-    """Rule ``calibrate_uncertainty``: its steps in one process (one start-up of torch and MLflow):
-    ``predict_uncertainty`` of the validation and the test split (``files`` / ``predictions_out``
-    keyed ``val``, ``test``), then ``calibrate_uncertainty_job``. Returns the test report."""
+) -> None:
+    """Rule ``predict_uncertainty`` (one variant and seed): step ``predict_uncertainty`` of the
+    validation and of the test split in one process (one start-up of torch); ``files`` /
+    ``predictions_out`` keyed ``val``, ``test``."""
     for split in ("val", "test"):
         with step(f"predict_uncertainty {split}"):
             predict_uncertainty_job(cfg, model_path, files[split], predictions_out[split], split, threads=threads)
-    with step("calibrate_uncertainty"):
-        return calibrate_uncertainty_job(
-            cfg,
-            variant,
-            seed,
-            predictions_out["val"],
-            files["val"].cache,
-            predictions_out["test"],
-            files["test"].cache,
-            thresholds_out,
-            report_out,
-            frames_out,
-            threads=threads,
-        )
 
 
-def summarize_uncertainty_job(reports: Mapping[str, str], table_out, png_out, pdf_out) -> pd.DataFrame:
-    """Rule ``summarize_uncertainty``: one row per (variant, seed) test report plus the mean and SD
-    over seeds; the reliability figure (one curve per seed)."""
-    from ultrasodm.hitl.figures import reliability_figure, save_figure
+def uncertainty_job(
+    cfg: Mapping[str, Any],
+    variant: str,
+    preds: Mapping[str, Mapping[str, Any]],
+    caches: Mapping[str, Any],
+    estimators_out,
+    gate_outs: Mapping[str, Mapping[str, Any]],
+    seed_outs: Mapping[str, Mapping[str, Any]],
+    threads: int = 1,
+) -> dict:
+    """Rule ``calibrate_uncertainty`` (one variant, all its seeds; the ensemble needs every seed's
+    predictions): step ``compare_estimators`` (``ultrasodm.hitl.compare``: ``preds[split][seed]``
+    MC-dropout files -> ``estimators_out`` and the gate files ``gate_outs[split][seed]``), then step
+    ``calibrate_uncertainty`` of every seed on its gate files. ``seed_outs[name][seed]`` for name
+    in ``thresholds``, ``mc_thresholds``, ``reports``, ``frames``. Returns the estimator
+    comparison with the test report of each seed under ``calibration``."""
+    from ultrasodm.hitl.compare import compare_estimators_job
+
+    with step("compare_estimators"):
+        comparison = compare_estimators_job(cfg, variant, preds, caches, estimators_out, gate_outs, threads=threads)
+    reports = {}
+    for seed in preds["val"]:
+        with step(f"calibrate_uncertainty seed{seed}"):
+            reports[seed] = calibrate_uncertainty_job(
+                cfg,
+                variant,
+                int(seed),
+                gate_outs["val"][seed],
+                caches["val"],
+                gate_outs["test"][seed],
+                caches["test"],
+                seed_outs["thresholds"][seed],
+                seed_outs["reports"][seed],
+                seed_outs["frames"][seed],
+                threads=threads,
+                mc_thresholds_out=seed_outs["mc_thresholds"][seed],
+                extra_metrics=estimator_metrics_of_seed(comparison, int(seed)),
+            )
+    return {**comparison, "calibration": reports}
+
+
+def estimator_metrics_of_seed(comparison: Mapping[str, Any], seed: int) -> dict[str, float]:
+    """``{split}_{metric}_{estimator}`` (AUROC for the worst frames, Spearman) of one seed from an
+    estimator comparison (``compare_estimators_job``): the MLflow metrics of that seed's run."""
+    out = {}
+    for split, per_est in comparison["splits"].items():
+        for name, rows in per_est.items():
+            for row in rows:
+                if row["seed"] == seed:
+                    out.update({f"{split}_{m}_{name}": row[m] for m in ("auroc_worst", "spearman")})
+    return out
+
+
+def summarize_uncertainty_job(
+    reports: Mapping[str, str],
+    table_out,
+    png_out,
+    pdf_out,
+    estimators: Sequence[str] = (),
+    costs: Sequence[str] = (),
+    estimators_out=None,
+) -> pd.DataFrame:
+    """Rule ``summarize_uncertainty``: one row per (variant, seed) test report of the calibrated gate
+    plus the mean and SD over seeds; the table of every estimator (``estimators``: the variants'
+    ``estimators.json``, with the streaming cost per frame of ``costs``: the estimator benchmark's
+    JSON files) and the reliability diagram of every estimator (the gate's framed); without
+    estimator comparisons, the gate's reliability figure alone (one curve per seed)."""
+    from ultrasodm.hitl.figures import estimator_reliability_figure, reliability_figure, save_figure
 
     loaded = {name: json.loads(Path(p).read_text()) for name, p in reports.items()}
     rows = []
@@ -166,6 +243,8 @@ def summarize_uncertainty_job(reports: Mapping[str, str], table_out, png_out, pd
             {
                 "variant": rep["variant"],
                 "seed": rep["seed"],
+                "estimator": rep.get("estimator", "mc_dropout"),
+                "auroc_worst": rep.get("auroc_worst"),
                 "n_frames": rep["n_frames"],
                 "tau1": rep["tau1"],
                 "tau2": rep["tau2"],
@@ -181,19 +260,61 @@ def summarize_uncertainty_job(reports: Mapping[str, str], table_out, png_out, pd
             }
         )
     table = pd.DataFrame(rows)
-    numeric = table.drop(columns=["variant", "seed"]).apply(pd.to_numeric, errors="coerce")
+    numeric = table.drop(columns=["variant", "seed", "estimator"]).apply(pd.to_numeric, errors="coerce")
     for stat in ("mean", "std"):
         agg = getattr(numeric.groupby(table["variant"]), stat)().reset_index()
         agg["seed"] = stat if stat == "mean" else "sd"
+        agg["estimator"] = agg["variant"].map(dict(zip(table["variant"], table["estimator"])))
         table = pd.concat([table, agg], ignore_index=True)
     _write_csv(table, table_out)
-    variants = sorted({r["variant"] for r in loaded.values()})
-    fig = reliability_figure(
-        {f"{r['variant']} seed {r['seed']}": r for r in loaded.values()},
-        title=f"Reliability on the test split ({', '.join(variants)})",
-    )
+    comparisons = {c["variant"]: c for c in (json.loads(Path(p).read_text()) for p in estimators)}
+    if estimators_out is not None:
+        _write_csv(estimator_table(comparisons, [json.loads(Path(p).read_text()) for p in costs]), estimators_out)
+    if comparisons:
+        by_variant: dict[str, list] = {}
+        for r in loaded.values():
+            by_variant.setdefault(r["variant"], []).append(r)
+        fig = estimator_reliability_figure(comparisons, by_variant)
+    else:
+        variants = sorted({r["variant"] for r in loaded.values()})
+        fig = reliability_figure(
+            {f"{r['variant']} seed {r['seed']}": r for r in loaded.values()},
+            title=f"Reliability on the test split ({', '.join(variants)})",
+        )
     save_figure(fig, png_out, pdf_out)
     return table
+
+
+def estimator_table(comparisons: Mapping[str, Mapping], costs: Sequence[Mapping] = ()) -> pd.DataFrame:
+    """One row per (variant, estimator, split): AUROC for the worst frames and Spearman (mean, SD
+    over seeds), whether it feeds the gate / is the paper's, and its measured streaming cost."""
+    from ultrasodm.uncertainty.estimators import LABELS
+
+    cost = {(c["variant"], e["estimator"]): e for c in costs for e in c["estimators"]}
+    rows = []
+    for variant, comp in comparisons.items():
+        for r in comp["summary"]:
+            c = cost.get((variant, r["estimator"]), {})
+            rows.append(
+                {
+                    "variant": variant,
+                    "estimator": r["estimator"],
+                    "label": LABELS.get(r["estimator"], r["estimator"]),
+                    "split": r["split"],
+                    "gate": r["chosen"],
+                    "paper": r["estimator"] == comp["paper"],
+                    "seeds": r["seeds"],
+                    "auroc_worst_mean": r["auroc_worst_mean"],
+                    "auroc_worst_sd": r["auroc_worst_sd"],
+                    "spearman_mean": r["spearman_mean"],
+                    "spearman_sd": r["spearman_sd"],
+                    "selected_by": f"validation {comp['criterion']}",
+                    "forward_passes_per_frame": c.get("forward_passes"),
+                    "stream_ms_per_frame_p50": c.get("ms_per_frame_p50"),
+                    "stream_ms_per_frame_p90": c.get("ms_per_frame_p90"),
+                }
+            )
+    return pd.DataFrame(rows)
 
 
 # --------------------------------------------------------------------------- evaluate_prompts
@@ -227,6 +348,7 @@ def evaluate_prompts_job(
     levels = gate_levels(table["sigma2"].to_numpy(), th.tau1, th.tau2)
     rules = {k: v for k, v in pcfg.items() if k != "history"}
     long_rows, summary = [], {"variant": variant, "seed": int(seed), "n_frames": len(table), "rules": rules}
+    summary["estimator"] = th.details.get("estimator", "mc_dropout")  # whose sigma^2 gates the prompts
     for mode, gated in (("gated", True), ("ungated", False)):
         prompts = scan_prompts(table, levels, rules, gated=gated)
         table[f"prompt_{mode}"] = [NO_PROMPT if p is None else p for p in prompts]
@@ -238,6 +360,7 @@ def evaluate_prompts_job(
             for j, c in enumerate(cols)
         ]
     table["level"] = [LEVEL_NAMES[c] for c in levels]
+    table["estimator"] = summary["estimator"]
     _write_csv(pd.DataFrame(long_rows), confusion_out)
     _write_csv(table, frames_out)
     write_json(summary_out, summary)
@@ -270,6 +393,8 @@ def plot_prompts_job(
 
     counts = pd.concat([pd.read_csv(p) for p in confusions.values()], ignore_index=True)
     cols = [NO_PROMPT, *PROMPTS]
+    loaded = [json.loads(Path(p).read_text()) for p in summaries.values()]
+    gates = ", ".join(sorted({f"{s['variant']}: {s.get('estimator', 'mc_dropout')}" for s in loaded}))
     panels = []
     for mode in ("gated", "ungated"):
         pivot = (
@@ -280,19 +405,19 @@ def plot_prompts_job(
             .reindex(index=list(EVENT_NAMES), columns=cols, fill_value=0)
         )
         title = (
-            "gated: prompts at caution / critical (the paper)"
+            f"gated: prompts at caution / critical (the paper), gate sigma^2 of {gates}"
             if mode == "gated"
             else "ungated: the diagnostic rules on every frame"
         )
         panels.append((f"{title}; test frames of all seeds", pivot.to_numpy()))
     save_figure(confusion_figure(panels, list(EVENT_NAMES), cols), png_out, pdf_out)
     rows = []
-    for name, path in summaries.items():
-        s = json.loads(Path(path).read_text())
+    for s in loaded:
         for mode in ("gated", "ungated"):
             row = {
                 "variant": s["variant"],
                 "seed": s["seed"],
+                "estimator": s.get("estimator", "mc_dropout") if mode == "gated" else "none",
                 "mode": mode,
                 **{k: s[mode][k] for k in ("accuracy", "accuracy_when_prompted", "false_prompt_rate")},
             }
@@ -305,7 +430,7 @@ def plot_prompts_job(
             )
             rows.append(row)
     table = pd.DataFrame(rows)
-    stats = table.drop(columns=["seed"]).groupby(["variant", "mode"])
+    stats = table.drop(columns=["seed"]).groupby(["variant", "estimator", "mode"])
     mean, sd = stats.mean(numeric_only=True).reset_index(), stats.std(numeric_only=True).reset_index()
     mean["seed"], sd["seed"] = "mean", "sd"
     table = pd.concat([table, mean, sd], ignore_index=True)
@@ -409,9 +534,15 @@ def reacquire_job(
     table_out,
     summary_out,
     threads: int = 1,
+    frames_csv=None,
 ) -> dict:
     """Rule ``reacquire_critical``: closed-loop reacquisition of the test scans
-    (``ultrasodm.hitl.reacquisition``); per scan and condition FD, DE and the re-rendered frames."""
+    (``ultrasodm.hitl.reacquisition``); per scan and condition FD, DE and the re-rendered frames.
+
+    With ``frames_csv`` (the calibration's per-frame test table: key, frame, level of the chosen
+    estimator) the critical frames are that table's; otherwise the predictor's MC-dropout levels.
+    The predictor's own levels (``critical_frames`` after re-rendering) exist only when the gate's
+    estimator is MC-dropout, the one the predictor computes; else that column is empty."""
     import zlib
 
     from ultrasodm.data import io
@@ -420,10 +551,16 @@ def reacquire_job(
     from ultrasodm.metrics import trajectory_metrics
     from ultrasodm.simulate import load_phantom, render
     from ultrasodm.submission.apply import ScanPredictor, select_refs, settings_from_config
+    from ultrasodm.uncertainty.gate import load_thresholds
 
     set_threads(threads)
     root = cfg["data"]["root"]
-    settings = settings_from_config(cfg, mc=True, calibration=thresholds_path, encoder=encoder_path)
+    estimator = load_thresholds(thresholds_path).details.get("estimator", "mc_dropout")
+    calibration = thresholds_path if estimator == "mc_dropout" else None
+    settings = settings_from_config(cfg, mc=True, calibration=calibration, encoder=encoder_path)
+    listed = None
+    if frames_csv is not None:
+        listed = pd.read_csv(frames_csv, dtype={"key": str}, usecols=["key", "frame", "level"])
     predictor = ScanPredictor(model_path, settings, device=cfg.get("device", "cpu"))
     S, C = io.read_calib(io.calib_path(root))
     with open_cache(test_cache) as cache:
@@ -437,10 +574,12 @@ def reacquire_job(
         phantom = load_phantom(root, ref.subject)
         before = predictor.predict(frames, key=ref.key)
         events = scan.events if scan.events is not None else np.zeros(n, np.uint8)
-        chosen = {
-            "before": np.zeros(0, int),
-            "reacquired": critical_frames(before.level),
-        }
+        if listed is not None:
+            rows_of_scan = listed[(listed["key"] == ref.key) & (listed["level"] == "critical")]
+            flagged = np.sort(rows_of_scan["frame"].to_numpy(dtype=int))
+        else:
+            flagged = critical_frames(before.level)
+        chosen = {"before": np.zeros(0, int), "reacquired": flagged}
         chosen["random_control"] = random_frames(n, len(chosen["reacquired"]), zlib.crc32(f"{seed}/{ref.key}".encode()))
         chosen["all_events_removed"] = np.flatnonzero(events > 0)
         for condition in CONDITIONS:
@@ -457,11 +596,12 @@ def reacquire_job(
                 {
                     "variant": variant,
                     "seed": int(seed),
+                    "estimator": estimator,
                     "key": ref.key,
                     "condition": condition,
                     "reacquired_frames": int(len(idx)),
                     "reacquired_event_frames": int(np.count_nonzero(events[idx])) if len(idx) else 0,
-                    "critical_frames": int(len(critical_frames(pred.level))),
+                    "critical_frames": int(len(critical_frames(pred.level))) if pred.level is not None else None,
                     "FD": m["FD"],
                     "DE": m["DE"],
                     "MD": m["MD"],
@@ -477,6 +617,7 @@ def reacquire_job(
     summary = {
         "variant": variant,
         "seed": int(seed),
+        "estimator": estimator,
         "scans": int(table["key"].nunique()),
         "conditions": reacquisition_summary(table),
     }
@@ -500,7 +641,7 @@ def reacquisition_summary(table: pd.DataFrame) -> list[dict]:
             "scans": int(len(g)),
             "reacquired_frames": int(g["reacquired_frames"].sum()),
             "reacquired_event_frames": int(g["reacquired_event_frames"].sum()),
-            "critical_frames_after": int(g["critical_frames"].sum()),
+            "critical_frames_after": int(g["critical_frames"].sum()) if g["critical_frames"].notna().any() else None,
         }
         paired = g.set_index(["seed", "key"])
         for m in ("FD", "DE"):
@@ -519,5 +660,8 @@ def plot_reacquisition_job(tables: Mapping[str, str], table_out, png_out, pdf_ou
     table = pd.concat([pd.read_csv(p) for p in tables.values()], ignore_index=True)
     summary = pd.DataFrame(reacquisition_summary(table))
     _write_csv(summary, table_out)
-    save_figure(reacquisition_figure(summary.to_dict("records")), png_out, pdf_out)
+    gates = ", ".join(
+        sorted({f"{v}: {e}" for v, e in zip(table["variant"], table.get("estimator", ["mc_dropout"] * len(table)))})
+    )
+    save_figure(reacquisition_figure(summary.to_dict("records"), gates), png_out, pdf_out)
     return summary

@@ -48,22 +48,42 @@ class HitlPlan:
         """That split's cache / flow / embedding / group files, as the variant reads them."""
         return variant_inputs(self.cfg, variant, split)
 
-    def calibrate_inputs(self, wildcards) -> dict:
-        """The model, every MC split's files the variant reads, the MLflow marker."""
+    def predict_inputs(self, wildcards) -> dict:
+        """Rule ``predict_uncertainty``: the model and every MC split's files the variant reads."""
         files: dict[str, Any] = {"model": MODEL.format(variant=wildcards.variant, seed=wildcards.seed)}
         for split in MC_SPLITS:
             files.update(self.split_files(wildcards.variant, split))
-        files["tracking"] = self.tracking_marker
         return files
 
     @staticmethod
-    def calibrate_outputs() -> dict[str, str]:
-        run = UNCERTAINTY_DIR
+    def predict_outputs() -> dict[str, str]:
+        return {f"{split}_pred": f"{UNCERTAINTY_DIR}/{split}.h5" for split in MC_SPLITS}
+
+    def seed_paths(self, variant: str, name: str) -> list[str]:
+        """``UNCERTAINTY_DIR/name`` of every seed of ``variant`` (which may be ``{variant}``)."""
+        return [f"{UNCERTAINTY_DIR.format(variant=variant, seed=s)}/{name}" for s in self.seeds]
+
+    def calibrate_inputs(self, wildcards) -> dict:
+        """Rule ``calibrate_uncertainty`` (one job per variant): every seed's MC predictions of the
+        MC splits (the seed ensemble needs them all), the splits' caches (ground truth), the MLflow marker."""
+        v = wildcards.variant
+        files: dict[str, Any] = {f"{split}_preds": self.seed_paths(v, f"{split}.h5") for split in MC_SPLITS}
+        files.update({f"{split}_cache": f"results/cache/{split}.h5" for split in MC_SPLITS})
+        files["tracking"] = self.tracking_marker
+        return files
+
+    def calibrate_outputs(self) -> dict[str, Any]:
+        """Named outputs of ``calibrate_uncertainty``, ``{variant}`` kept: the estimator comparison
+        and, per seed (lists in ``self.seeds`` order), its gate files, the thresholds of the gate's
+        estimator and of MC dropout, the test report and the per-frame test table."""
+        v = "{variant}"
         return {
-            **{f"{split}_pred": f"{run}/{split}.h5" for split in MC_SPLITS},
-            "thresholds": f"{run}/thresholds.json",
-            "report": f"{run}/test_report.json",
-            "frames": f"{run}/test_frames.csv",
+            "estimators": f"results/uncertainty/{v}/estimators.json",
+            **{f"{split}_gates": self.seed_paths(v, f"gate_{split}.h5") for split in MC_SPLITS},
+            "thresholds": self.seed_paths(v, "thresholds.json"),
+            "mc_thresholds": self.seed_paths(v, "thresholds_mc_dropout.json"),
+            "reports": self.seed_paths(v, "test_report.json"),
+            "frames": self.seed_paths(v, "test_frames.csv"),
         }
 
     def example_frames(self) -> str | None:
@@ -102,6 +122,8 @@ class HitlPlan:
         files = {
             "model": MODEL.format(variant=v, seed=s),
             "thresholds": f"{UNCERTAINTY_DIR.format(variant=v, seed=s)}/thresholds.json",
+            # the calibrated gate's levels of the chosen estimator: which frames are critical
+            "frames": f"{UNCERTAINTY_DIR.format(variant=v, seed=s)}/test_frames.csv",
             "test_cache": "results/cache/test.h5",
             "root": self.data_root,
             "tracking": self.tracking_marker,
@@ -113,3 +135,7 @@ class HitlPlan:
     def runs(self, pattern: str) -> list[str]:
         """``pattern`` (with {variant}, {seed}) for every HITL variant and seed, variant-major."""
         return [pattern.format(variant=v, seed=s) for v in self.variants for s in self.seeds]
+
+    def per_variant(self, pattern: str) -> list[str]:
+        """``pattern`` (with {variant}) for every HITL variant."""
+        return [pattern.format(variant=v) for v in self.variants]

@@ -7,6 +7,11 @@ per-component mean and standard deviation (buffers, saved with the weights). Its
 at zero, so an untrained network predicts the training-set mean motion (the constant-motion prior
 of the ``linear`` row) and learns the residual. The ``nn.Dropout`` layers are where MC-dropout
 samples at inference (``ultrasodm.models.enable_mc_dropout``).
+
+Heteroscedastic option (a variant's ``heteroscedastic: true``): the last layer has 12 outputs, the
+six z and a log-variance per DoF of the standardised residual, log s_z^2; the variance in the
+parameters' own units is ``scale^2 * exp(log s_z^2)`` (``TargetScaling.variance``). It starts at
+zero too: an untrained head predicts the training-set variance of every DoF.
 """
 
 from __future__ import annotations
@@ -32,19 +37,25 @@ class TargetScaling(nn.Module):
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         return self.mean + self.scale * z
 
+    def variance(self, log_var_z: torch.Tensor) -> torch.Tensor:
+        """Per-DoF variance in parameter units (rad^2, mm^2) from log s_z^2. (..., 6) -> (..., 6)"""
+        return self.scale**2 * torch.exp(log_var_z)
+
 
 class Regressor(nn.Module):
-    """(B, T', D) -> standardised 6-DoF z (B, T', 6); dropout before each linear layer."""
+    """(B, T', D) -> standardised 6-DoF z (B, T', 6), or with ``heteroscedastic`` z and log s_z^2
+    (B, T', 12); dropout before each linear layer."""
 
-    def __init__(self, dim: int, hidden: int, dropout: float):
+    def __init__(self, dim: int, hidden: int, dropout: float, heteroscedastic: bool = False):
         super().__init__()
+        self.heteroscedastic = bool(heteroscedastic)
         self.net = nn.Sequential(
             nn.LayerNorm(dim),
             nn.Dropout(dropout),
             nn.Linear(dim, hidden),
             nn.GELU(),
             nn.Dropout(dropout),
-            nn.Linear(hidden, 6),
+            nn.Linear(hidden, 12 if self.heteroscedastic else 6),
         )
         nn.init.zeros_(self.net[-1].weight)
         nn.init.zeros_(self.net[-1].bias)

@@ -16,6 +16,7 @@ frame pairs (I_{t-1}, I_t), N tokens per pair on an (H, W) grid, width D.
     F_fused   = CrossAttention(q = mean_i O_dual, [O_F, O_N])    (B, T', D)           fusion.py
               (without streams: F = mean_i y_in)
     params    = mean + scale * Regressor(Dropout(F_fused))       (B, T', 6) local T_{t-1<-t}  head.py
+    [log_var  = log s_z^2 per DoF, the regressor's 6 more outputs (B, T', 6) heteroscedastic variants only]
 
 Every part is built once, in the constructor, from the variant's components; the choices (flow
 input or blend, priors or not, which temporal module, streams or the token mean) are made there,
@@ -99,7 +100,13 @@ def _frame_pairs_and_flow(frames: torch.Tensor, flow: torch.Tensor | None) -> to
 class PoseNet(nn.Module):
     """Composable pose network; the full UltrasODM pass is the module docstring's."""
 
-    def __init__(self, components: Mapping[str, Any], arch: Mapping[str, Any], embedding_dim: int | None):
+    def __init__(
+        self,
+        components: Mapping[str, Any],
+        arch: Mapping[str, Any],
+        embedding_dim: int | None,
+        heteroscedastic: bool = False,
+    ):
         super().__init__()
         c = dict(components)
         D = arch["dim"]
@@ -147,8 +154,9 @@ class PoseNet(nn.Module):
             self.orderings = self._no_orderings
             self.pair_features = self._token_mean
 
-        # params = mean + scale * Regressor(F_fused)
-        self.regressor = Regressor(D, arch["head_hidden"], arch["dropout"])
+        # params = mean + scale * Regressor(F_fused) [and log s_z^2: a heteroscedastic variant]
+        self.heteroscedastic = bool(heteroscedastic)
+        self.regressor = Regressor(D, arch["head_hidden"], arch["dropout"], self.heteroscedastic)
         self.scaling = TargetScaling()
         self.gradient_checkpointing = False
 
@@ -229,9 +237,13 @@ class PoseNet(nn.Module):
     # ------------------------------------------------------------------ params
     def head(self, features: torch.Tensor) -> torch.Tensor:
         """F_fused (B, T', D) -> local 6-DoF (B, T', 6): regressor (dropout) and target scaling."""
-        return self.scaling(self.regressor(features))
+        return self.scaling(self.regressor(features)[..., :6])
 
     def forward(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         trunk = self.pair_tokens(batch)
         features = self.temporal_features(trunk["tokens"], trunk["orders"])
-        return {"params": self.head(features), "features": features}
+        z = self.regressor(features)  # (B, T', 6), or (B, T', 12) with the variance head
+        out = {"params": self.scaling(z[..., :6]), "features": features}
+        if self.heteroscedastic:
+            out["log_var"] = z[..., 6:]  # log s_z^2 (B, T', 6); variance: self.scaling.variance
+        return out

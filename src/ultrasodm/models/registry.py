@@ -33,7 +33,12 @@ def build_from_spec(spec: Mapping[str, Any], embedding_dim: int | None = None) -
     """Build the model a resolved variant spec describes (``variants.variant_spec``)."""
     if spec["model"] == "constant_motion":
         return ConstantMotion()
-    return PoseNet(spec["components"], spec["architecture"], embedding_dim if needs_priors(spec) else None)
+    return PoseNet(
+        spec["components"],
+        spec["architecture"],
+        embedding_dim if needs_priors(spec) else None,
+        heteroscedastic=bool(spec.get("heteroscedastic", False)),
+    )
 
 
 def build_model(variant_name: str, cfg: Mapping[str, Any], embedding_dim: int | None = None) -> nn.Module:

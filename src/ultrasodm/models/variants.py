@@ -11,6 +11,8 @@ A variant is a config entry ``variants.<name>`` (schema: workflow/schemas/config
       priors: true            # contrastive embeddings + DBSCAN group changes added to the tokens
       temporal: inner_mamba   # none | attention | inner_mamba | bi_mamba
       streams: [fps, nps]     # dual-stream sampling + Dual Mamba + gate + cross-attention
+    heteroscedastic: true     # opt-in: the regressor also predicts a log-variance per DoF, trained
+                              # with a Gaussian NLL (weight uncertainty.heteroscedastic.nll_weight)
     loss: {ranking: 0.1}      # overrides of training.loss
     architecture: {dim: 64}   # overrides of training.architecture
     label: UltrasODM          # how tables, figures and MLflow name it (default: the key)
@@ -76,6 +78,13 @@ def variant_spec(cfg: Mapping[str, Any], name: str) -> dict:
             training["architecture"], entry.get("architecture") or {}, f"variants.{name}.architecture"
         ),
     }
+    if entry.get("heteroscedastic", False):
+        if spec["model"] != "network":
+            raise ConfigError(f"variants.{name}.heteroscedastic: needs model: network")
+        # only set when on, so that the paper's variants keep exactly the spec (and weights) they had
+        spec["heteroscedastic"] = True
+        nll = ((cfg.get("uncertainty") or {}).get("heteroscedastic") or {}).get("nll_weight", 1.0)
+        spec["loss"]["nll"] = float(nll)
     if spec["model"] == "network":
         _check_components(spec["components"], f"variants.{name}.components")
     elif spec["model"] != "constant_motion":
@@ -94,6 +103,10 @@ def _check_components(c: dict, where: str) -> None:
         raise ConfigError(f"{where}.streams: FPS/NPS sample patch tokens; set tokens: patch")
     c["streams"] = streams
     c["priors"] = bool(c.get("priors", False))
+
+
+def is_heteroscedastic(spec: Mapping[str, Any]) -> bool:
+    return bool(spec.get("heteroscedastic", False))
 
 
 def needs_flow(spec: Mapping[str, Any]) -> bool:

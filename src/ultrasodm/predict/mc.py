@@ -13,6 +13,10 @@ Output (the layout of ``results/predictions`` plus sigma^2, docs/design.md)::
     /scans/<key>/global_pred        float64 [N,4,4]  T_{0<-i} chained from mu
     /scans/<key>/local_params_pred  float64 [N-1,6]  mu of T_{t-1<-t}
     /scans/<key>/sigma2             float64 [N]      sigma_t^2, frame 0: 0
+    /scans/<key>/aleatoric          float64 [N]      heteroscedastic variants only: the head's
+                                                     predicted variance, summed over the 6 DoF
+                                                     (same units as sigma_t^2), one deterministic
+                                                     pass per window; frame 0: 0
     root attrs variant, split, window, stride, mc_samples, mc_seed, model
 """
 
@@ -28,6 +32,7 @@ import torch
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path, set_threads
+from ultrasodm.uncertainty.heteroscedastic import aleatoric_sigma2
 from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
 
 
@@ -63,11 +68,15 @@ def mc_predict_split(
     files = files.for_spec(spec)
     data = load_split(files)
     T = int(window) if window else int(record.get("window", 7))
+    hetero = bool(spec.get("heteroscedastic", False))
 
     def predict(batch: dict) -> torch.Tensor:
         batch = {name: v for name, v in batch.items() if name not in ("local", "local_params")}
         mu, sigma2 = mc_dropout_predict(model, batch, k, seed, passes_per_call)  # (b, T-1, 6), (b, T-1)
-        return torch.cat([mu, sigma2.unsqueeze(-1)], dim=-1)  # (b, T-1, 7)
+        cols = [mu, sigma2.unsqueeze(-1)]
+        if hetero:
+            cols.append(aleatoric_sigma2(model, batch).unsqueeze(-1))
+        return torch.cat(cols, dim=-1)  # (b, T-1, 7 or 8)
 
     t0 = time.perf_counter()
     n_frames = 0
@@ -80,6 +89,7 @@ def mc_predict_split(
             mc_samples=int(k),
             mc_seed=int(seed),
             model=str(model_path),
+            heteroscedastic=hetero,
         )
         for scan in data.scans:
             merged = predict_scan_params(predict, scan, data.has, T, stride, batch_size, dev)  # (N-1, 7)
@@ -87,6 +97,8 @@ def mc_predict_split(
             g["local_params_pred"] = merged[:, :6]
             g["global_pred"] = params_to_global(merged[:, :6])
             g["sigma2"] = scan_sigma2(merged[:, 6])
+            if hetero:
+                g["aleatoric"] = scan_sigma2(merged[:, 7])
             n_frames += scan.n_frames
     seconds = time.perf_counter() - t0
     print(
@@ -98,7 +110,9 @@ def mc_predict_split(
 
 
 def read_uncertainty_predictions(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
-    """``{key: {"global_pred": (N,4,4), "sigma2": (N,)}}`` of a file written by ``mc_predict_split``."""
+    """``{key: {"global_pred": (N,4,4), "sigma2": (N,)}}`` of a file written by ``mc_predict_split``
+    (plus ``local_params_pred`` (N-1, 6), ``aleatoric`` (N,) and the estimators' ``score_<name>`` (N,)
+    of a gate file, ``ultrasodm.hitl.compare``, where the file has them)."""
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: prediction file not found")
@@ -110,4 +124,11 @@ def read_uncertainty_predictions(path: str | Path) -> dict[str, dict[str, np.nda
             if "sigma2" not in g or "global_pred" not in g:
                 raise DataError(f"{path}: scan {key} lacks sigma2 or global_pred (not an MC-dropout prediction)")
             out[key] = {"global_pred": g["global_pred"][()], "sigma2": g["sigma2"][()]}
+            out[key].update(
+                {
+                    name: g[name][()]
+                    for name in g
+                    if name in ("local_params_pred", "aleatoric") or name.startswith("score_")
+                }
+            )
     return out

@@ -103,8 +103,9 @@ def hitl_per_seed(
     """One row per (variant, seed) of the HITL layer on the test split, the keys of
     ``tables.HITL_TABLE``:
 
-    - ``auroc``, ``spearman_rho``: from ``results/uncertainty/{v}/seed{s}/test_report.json`` (AUROC
-      of sigma^2 as a detector of frames whose local error exceeds the acceptable error; Spearman
+    - ``auroc``, ``auroc_worst``, ``spearman_rho``: from ``results/uncertainty/{v}/seed{s}/test_report.json``
+      (sigma^2 of the gate's estimator; AUROC as a detector of frames whose local error exceeds the
+      acceptable error, and of the worst-decile frames; Spearman
       correlation of sigma^2 and error over the test frames);
     - ``prompt_accuracy``, ``false_prompt_rate`` (%): gated prompts, from
       ``results/hitl/prompts/{v}/seed{s}/summary.json``;
@@ -126,6 +127,8 @@ def hitl_per_seed(
                 "variant": str(variant),
                 "seed": str(seed),
                 "auroc": number(rep["auroc_unacceptable"]),
+                # the worst-decile AUROC of the gate's estimator (older reports: not there)
+                "auroc_worst": number(rep.get("auroc_worst")),
                 "spearman_rho": number(rep["spearman_rho"]),
             }
         except KeyError as exc:

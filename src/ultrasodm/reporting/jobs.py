@@ -151,3 +151,35 @@ def plot_safety_loop(
         scan=scan,
         n_examples=n_examples,
     )
+
+
+def uncertainty_targets_job(
+    targets: Mapping[str, float],
+    estimators: Sequence[PathLike],
+    reports: Sequence[PathLike],
+    prompts: Sequence[PathLike] | None,
+    reacquisition: Sequence[PathLike] | None,
+    table_out: PathLike,
+):
+    """Step ``uncertainty_targets`` of rule ``make_hitl_table`` (``ultrasodm.reporting.targets``)."""
+    import json
+    from pathlib import Path
+
+    import pandas as pd
+
+    from ultrasodm.core.utils import atomic_path
+    from ultrasodm.reporting.targets import uncertainty_targets
+
+    def load(paths):
+        return [json.loads(Path(p).read_text()) for p in paths]
+
+    table = uncertainty_targets(
+        targets,
+        load(estimators),
+        load(reports),
+        load(prompts) if prompts is not None else None,
+        [pd.read_csv(p, dtype={"key": str}) for p in reacquisition] if reacquisition is not None else None,
+    )
+    with atomic_path(table_out) as tmp:
+        table.to_csv(tmp, index=False)
+    return table

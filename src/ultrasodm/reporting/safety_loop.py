@@ -1,6 +1,7 @@
 """The HITL safety loop on one real test scan: uncertainty -> gate level -> explanation -> prompt.
 
-Top: sigma_t^2 of every frame of the scan (MC dropout) with the calibrated thresholds tau1, tau2;
+Top: sigma_t^2 of every frame of the scan (the gate's estimator, ``estimator`` of the per-frame
+table: MC dropout or the one chosen on validation, ``ultrasodm.hitl.compare``) with the calibrated thresholds tau1, tau2;
 each frame coloured by its gate level (safe / caution / critical), the simulator's injected events
 shaded along the bottom, a triangle where the gated prompt rule fired. Below: a few example frames
 of the same scan (the most uncertain critical frame, a caution frame, the least uncertain safe
@@ -105,13 +106,24 @@ def explain_frames(
     return out
 
 
+def _estimator_label(name: str) -> str:
+    from ultrasodm.uncertainty.estimators import LABELS
+
+    return LABELS.get(name, name)
+
+
 def _event_name(code) -> str:
     code = int(code)
     return EVENT_NAMES[code] if 0 <= code < len(EVENT_NAMES) else "n/a"
 
 
 def safety_loop_figure(
-    scan_frames: pd.DataFrame, tau1: float, tau2: float, examples: Mapping[int, Mapping], title: str = ""
+    scan_frames: pd.DataFrame,
+    tau1: float,
+    tau2: float,
+    examples: Mapping[int, Mapping],
+    title: str = "",
+    estimator: str = "mc_dropout",
 ):
     """The figure described in the module docstring. ``scan_frames``: the per-frame rows of one scan
     (``key, frame, sigma2, level`` and, when present, ``event``, ``error_mm``, ``prompt_gated``);
@@ -180,12 +192,14 @@ def safety_loop_figure(
         )
     ax.set_xlim(x.min() - 1, x.max() + 1)
     ax.set_xlabel("frame")
-    ax.set_ylabel(r"MC-dropout $\sigma_t^2$")
+    ax.set_ylabel(rf"{_estimator_label(estimator)} $\sigma_t^2$")
     lo, hi = ax.get_ylim()
     ax.set_ylim(lo, hi * (hi / lo) ** 0.25)  # head room for the prompt row and the letters
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.005, 1.0), frameon=False)
     ax.set_title(
-        title or f"Safety loop on test scan {f['key'].iloc[0]}: uncertainty -> gate -> explanation -> prompt",
+        title
+        or f"Safety loop on test scan {f['key'].iloc[0]}: uncertainty ({_estimator_label(estimator)}) -> gate -> "
+        "explanation -> prompt",
         fontsize=10,
     )
 
@@ -256,5 +270,6 @@ def plot_safety_loop(
     scan_frames = frames[frames["key"] == key]
     picks = choose_frames(scan_frames, n_examples)
     examples = explain_frames(model_path, files, key, picks, window, ig_steps, k, seed)
-    save_figure(safety_loop_figure(scan_frames, th.tau1, th.tau2, examples), outputs)
+    estimator = str(frames["estimator"].iloc[0]) if "estimator" in frames else th.details.get("estimator", "mc_dropout")
+    save_figure(safety_loop_figure(scan_frames, th.tau1, th.tau2, examples, estimator=estimator), outputs)
     return {"scan": key, "frames": picks}

@@ -122,6 +122,7 @@ HITL_TABLE = TableSpec(
     "Uncertainty, operator prompts and closed-loop reacquisition (test split)",
     (
         Column("auroc", "AUROC", None, better="higher", decimals=3),
+        Column("auroc_worst", "AUROC worst 10 %", None, better="higher", decimals=3),
         Column("spearman_rho", "Spearman", None, better="higher", decimals=3),
         Column("prompt_accuracy", "Prompt accuracy", "%", better="higher", decimals=1),
         Column("false_prompt_rate", "False prompts", "%", decimals=1),

@@ -35,7 +35,8 @@ class ApplyPlan:
     def inputs(self, wildcards) -> dict:
         """Validation summaries and models of every seed (the job picks one), the split and
         validation report, the raw data root, the encoder for variants with priors, and the gate
-        thresholds of every seed when the variant gets the uncertainty layer."""
+        MC-dropout thresholds of every seed when the variant gets the uncertainty layer (the apply
+        path computes MC-dropout sigma^2, whatever estimator feeds the HITL gate)."""
         v = wildcards.variant
         files: dict[str, Any] = {
             "summaries": [f"results/metrics/{v}/seed{s}/val_summary.json" for s in self.seeds],
@@ -48,7 +49,7 @@ class ApplyPlan:
         if needs_priors(variant_spec(self.cfg, v)):
             files["encoder"] = "results/contrastive/encoder.pt"
         if self.uses_uncertainty(v):
-            files["calibrations"] = [f"results/uncertainty/{v}/seed{s}/thresholds.json" for s in self.seeds]
+            files["calibrations"] = [f"results/uncertainty/{v}/seed{s}/thresholds_mc_dropout.json" for s in self.seeds]
         return files
 
     def outputs(self, directory=None) -> dict:

@@ -32,6 +32,12 @@ parameters (a1, a2, a3 in rad, ZYX; tx, ty, tz in mm); ^ marks predictions.
       L_std = 1/(T' 6) sum_t sum_k ((^p_tk - p_tk) / sigma_k)^2 ,
   so each degree of freedom counts by how much it varies, not by its unit (mm or lever-armed rad):
   a small but systematic motion (the sweep's elevational component) weighs as much as a large one.
+- L_NLL (heteroscedastic variants only, weight ``nll``): the Gaussian negative log-likelihood of
+  the standardised residual under the predicted per-DoF variance s_z^2 (the head's ``log_var``),
+      L_NLL = 1/(T' 6) sum_t sum_k 1/2 ( log s_z^2 + (^z - z)^2 / s_z^2 ),  z = p / SD_train,
+  with ^z DETACHED: the variance learns the mean's residual, the mean keeps learning from the
+  paper's terms alone (NLL gradients on the mean would down-weight the hard frames, the very frames
+  the variance is meant to flag). log s_z^2 is clamped to [-12, 12] against overflow.
 
 With ``weights`` (B, T') per-pair loss weights (uncertainty-weighted training), L_point and L_MSE
 become weighted means over pairs; L_velocity, L_corr and L_rank are not per-pair terms and stay plain.
@@ -47,8 +53,9 @@ import torch
 import torch.nn.functional as F
 
 from ultrasodm.core.geometry import chain_local, image_points, params_to_matrix_torch
+from ultrasodm.uncertainty.heteroscedastic import LOG_VAR_RANGE
 
-TERMS = ("point", "velocity", "corr", "mse", "ranking", "endpoint", "std")
+TERMS = ("point", "velocity", "corr", "mse", "ranking", "endpoint", "std", "nll")
 
 
 def loss_points_mm(S: np.ndarray, image_size: Sequence[int]) -> np.ndarray:
@@ -147,6 +154,17 @@ def ranking_loss(features: torch.Tensor, true: torch.Tensor, scale: torch.Tensor
     return F.relu(margin - s * gap)[valid].mean()
 
 
+def gaussian_nll(
+    pred: torch.Tensor, true: torch.Tensor, log_var: torch.Tensor, scale: torch.Tensor | None, weights=None
+):
+    """L_NLL of the module docstring. pred/true (B, T', 6) parameters, log_var (B, T', 6) log s_z^2."""
+    s = scale if scale is not None else torch.ones(6, device=pred.device, dtype=pred.dtype)
+    z2 = ((pred.detach() - true) / s) ** 2  # (B, T', 6)
+    lv = log_var.clamp(*LOG_VAR_RANGE)
+    per_pair = (0.5 * (lv + z2 * torch.exp(-lv))).mean(dim=-1)  # (B, T')
+    return _weighted_mean(per_pair, weights)
+
+
 def _component_weights(lever_arm: float, like: torch.Tensor) -> torch.Tensor:
     return torch.tensor([lever_arm] * 3 + [1.0] * 3, dtype=like.dtype, device=like.device)
 
@@ -189,5 +207,7 @@ class PoseLoss(torch.nn.Module):
         if self.weights["ranking"] > 0 and "features" in output:
             s = scale if scale is not None else torch.ones(6, device=pred.device)
             terms["ranking"] = ranking_loss(output["features"].float(), true, s, self.margin)
+        if self.weights["nll"] > 0 and "log_var" in output:
+            terms["nll"] = gaussian_nll(pred, true, output["log_var"].float(), scale, weights)
         total = sum(self.weights[k] * v for k, v in terms.items())
         return {**terms, "total": total}

@@ -22,6 +22,11 @@ quantiles of the validation sigma^2 (an alert budget: e.g. the 20 % / 5 % most u
 are flagged), whatever their error; the error levels are still resolved and reported, so the test
 AUROC says whether the flagged frames are the bad ones.
 
+Alternative rule ``sensitivity`` (``calibration.rule: sensitivity``): tau_j is the largest sigma^2
+at which the gate still flags at least ``target_sensitivity`` of the validation frames with error
+above e_j (with n such frames, the ceil(target n)-th largest of their sigma^2): the gate is set to catch the bad frames
+it should, at the price of the alarms that the score's ranking brings with it (tau2 >= tau1 enforced).
+
 Evaluation (``evaluate_thresholds``), on the test split with the validation e1, e2, tau1, tau2:
 AUROC of sigma^2 for detecting frames with error > e1 (and > e2), Spearman correlation of sigma^2
 with the error, a reliability table (equal-count bins of sigma^2: mean sigma^2, mean error, SE) and
@@ -130,12 +135,42 @@ def quantile_thresholds(sigma2, q1: float, q2: float, acceptable_mm: float, crit
     return Thresholds(tau1=tau1, tau2=tau2, details=details)
 
 
+def sensitivity_thresholds(sigma2, error, acceptable_mm: float, critical_mm: float, target: float) -> Thresholds:
+    """tau1, tau2 that flag >= ``target`` of the validation frames above e1, e2 (rule ``sensitivity``)."""
+    s = np.asarray(sigma2, dtype=np.float64).ravel()
+    e = np.asarray(error, dtype=np.float64).ravel()
+    if not 0 < target <= 1:
+        raise ValueError(f"target sensitivity must be in (0, 1], got {target}")
+    taus, hits = [], []
+    for level in (acceptable_mm, critical_mm):
+        bad = s[e > level]
+        hits.append(bool(bad.size))
+        if bad.size:  # the largest tau with at least ceil(target n) of the n bad frames at sigma2 >= tau
+            need = math.ceil(target * bad.size - 1e-9)
+            taus.append(float(np.sort(bad)[bad.size - need]))
+        else:
+            taus.append(float(np.nextafter(s.max(), math.inf)))
+    details = {
+        "rule": f"flag >= {target} of the validation frames above each error level (ultrasodm.uncertainty.calibration)",
+        "acceptable_error_mm": float(acceptable_mm),
+        "critical_error_mm": float(critical_mm),
+        "tau1_reached_on_validation": hits[0],
+        "tau2_reached_on_validation": hits[1],
+        "n_frames": int(s.size),
+        "sigma2_range": [float(s.min()), float(s.max())],
+    }
+    return Thresholds(tau1=taus[0], tau2=max(taus[1], taus[0]), details=details)
+
+
 def calibrate(sigma2, error, cfg: dict) -> Thresholds:
     """Thresholds from validation frames by the rule of config section ``uncertainty.calibration``."""
     e1, e2, how = resolve_error_levels(error, cfg)
-    if cfg.get("rule", "isotonic") == "quantile":
+    rule = cfg.get("rule", "isotonic")
+    if rule == "quantile":
         q1, q2 = cfg["sigma2_quantiles"]
         th = quantile_thresholds(sigma2, q1, q2, e1, e2)
+    elif rule == "sensitivity":
+        th = sensitivity_thresholds(sigma2, error, e1, e2, cfg.get("target_sensitivity", 0.8))
     else:
         th = fit_thresholds(sigma2, error, e1, e2)
     th.details["error_levels"] = how

@@ -1,0 +1,144 @@
+"""Step ``compare_estimators`` of rule ``calibrate_uncertainty`` (one job per variant, after every
+seed's ``predict_uncertainty``): the uncertainty estimators of one variant compared on the same
+frames (``ultrasodm.uncertainty.estimators``), the choice of the gate's estimator on VALIDATION,
+and the gate files that carry its scores to the rest of the HITL stage.
+
+Inputs: the MC-dropout predictions of every seed on the validation and test splits
+(``results/uncertainty/{variant}/seed{s}/{split}.h5``: mu, sigma^2 and, for a heteroscedastic
+variant, the aleatoric variance) and the two caches (ground truth). Outputs:
+
+- ``results/uncertainty/{variant}/estimators.json``: per split, estimator and seed the metrics
+  (AUROC for the worst-decile frames, Spearman, reliability table), the per-estimator mean / SD
+  over seeds, and ``chosen``;
+- ``results/uncertainty/{variant}/seed{s}/gate_{split}.h5``: the layout of the MC-dropout file with
+  ``sigma2`` = the chosen estimator's score and every estimator's ``score_<name>`` beside it
+  (root attrs ``estimator``, ``variant``, ``seed``, ``split``); calibration, prompts, reacquisition
+  and the report's figures read these, so all of them show the chosen estimator.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any, Mapping
+
+import h5py
+import numpy as np
+
+from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import atomic_path, set_threads, write_json
+from ultrasodm.hitl.frames import frame_table
+from ultrasodm.predict.mc import read_uncertainty_predictions
+from ultrasodm.uncertainty.estimators import (
+    PAPER_ESTIMATOR,
+    available_estimators,
+    choose_estimator,
+    estimator_metrics,
+    scan_scores,
+)
+
+SPLITS = ("val", "test")
+
+
+def _is_heteroscedastic(runs) -> bool:
+    has = [all("aleatoric" in p for p in r.values()) for r in runs]
+    if any(has) and not all(has):
+        raise DataError("some seeds' predictions carry an aleatoric variance and some do not")
+    return bool(has and all(has))
+
+
+def compare_estimators_job(
+    cfg: Mapping[str, Any],
+    variant: str,
+    preds: Mapping[str, Mapping[str, str]],
+    caches: Mapping[str, str],
+    report_out,
+    gate_outs: Mapping[str, Mapping[str, str]],
+    threads: int = 1,
+) -> dict:
+    """``preds[split][seed]`` MC-dropout prediction files, ``caches[split]`` cache files,
+    ``gate_outs[split][seed]`` the gate files to write. Returns the report (estimators.json)."""
+    set_threads(threads)
+    ecfg = cfg["uncertainty"]["estimators"]
+    q, n_bins = float(ecfg["worst_quantile"]), int(cfg["uncertainty"]["calibration"]["n_bins"])
+    seeds = list(preds["val"])
+    if list(preds["test"]) != seeds:
+        raise DataError(f"variant {variant}: validation seeds {seeds} and test seeds {list(preds['test'])} differ")
+    runs = {split: [read_uncertainty_predictions(preds[split][s]) for s in seeds] for split in SPLITS}
+    hetero = _is_heteroscedastic(runs["val"] + runs["test"])
+    names = available_estimators(ecfg["candidates"], len(seeds), hetero)
+    if not names:
+        names = [PAPER_ESTIMATOR]  # nothing else is possible: the paper's estimator is always there
+    metrics: dict[str, dict[str, list]] = {split: {n: [] for n in names} for split in SPLITS}
+    scores: dict[tuple[str, str], dict] = {}
+    for split in SPLITS:
+        for i, seed in enumerate(seeds):
+            table = frame_table(preds[split][seed], caches[split])  # key, frame, sigma2, error_mm, event
+            keys = list(dict.fromkeys(table["key"]))
+            try:
+                per_est = scan_scores(runs[split], i, names)
+            except ValueError as exc:
+                raise DataError(f"{preds[split][seed]}: {exc}") from None
+            scores[(split, seed)] = per_est
+            err = table["error_mm"].to_numpy()
+            for name in names:
+                s = np.concatenate([per_est[name][k][1:] for k in keys])  # the table's frame order
+                metrics[split][name].append({"seed": int(seed), **estimator_metrics(s, err, q, n_bins)})
+    chosen = choose_estimator(metrics["val"], ecfg["select"])
+    report = {
+        "variant": variant,
+        "seeds": [int(s) for s in seeds],
+        "heteroscedastic": hetero,
+        "criterion": ecfg["select"],
+        "worst_quantile": q,
+        "estimators": names,
+        "paper": PAPER_ESTIMATOR,
+        "chosen": chosen,
+        "splits": metrics,
+        "summary": summary_rows(metrics, chosen),
+    }
+    write_json(report_out, report)
+    for (split, seed), per_est in scores.items():
+        _write_gate_file(gate_outs[split][seed], runs[split][seeds.index(seed)], per_est, chosen, variant, seed, split)
+    print(
+        f"estimators {variant}: chosen {chosen} by validation {ecfg['select']}; "
+        + ", ".join(
+            f"{r['estimator']} {r['split']} {r['auroc_worst_mean']}"
+            for r in report["summary"]
+            if r["auroc_worst_mean"] is not None
+        ),
+        file=sys.stderr,
+    )
+    return report
+
+
+def summary_rows(metrics: Mapping[str, Mapping[str, list]], chosen: str) -> list[dict]:
+    """One row per (split, estimator): mean and SD over seeds of AUROC (worst) and Spearman."""
+    rows = []
+    for split, per_est in metrics.items():
+        for name, per_seed in per_est.items():
+            row = {"split": split, "estimator": name, "chosen": name == chosen, "seeds": len(per_seed)}
+            for m in ("auroc_worst", "spearman"):
+                vals = [r[m] for r in per_seed if r[m] is not None]
+                row[f"{m}_mean"] = float(np.mean(vals)) if vals else None
+                row[f"{m}_sd"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else (0.0 if vals else None)
+            rows.append(row)
+    return rows
+
+
+def _write_gate_file(path, run: Mapping[str, Mapping], per_est: Mapping, chosen: str, variant, seed, split) -> None:
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs.update(estimator=chosen, variant=variant, seed=int(seed), split=split)
+        for key, p in run.items():
+            g = f.create_group(f"scans/{key}")
+            g["global_pred"] = p["global_pred"]
+            if "local_params_pred" in p:
+                g["local_params_pred"] = p["local_params_pred"]
+            g["sigma2"] = per_est[chosen][key]
+            for name, by_key in per_est.items():
+                g[f"score_{name}"] = by_key[key]
+
+
+def gate_estimator(path) -> str:
+    """The estimator whose scores a gate file's ``sigma2`` holds (an MC-dropout file: the paper's)."""
+    with h5py.File(path, "r") as f:
+        return str(f.attrs.get("estimator", PAPER_ESTIMATOR))

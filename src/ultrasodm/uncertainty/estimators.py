@@ -1,0 +1,161 @@
+"""Per-frame uncertainty estimators compared on the same frames, and the choice of the gate's one.
+
+Every estimator gives each local transform T_{t-1<-t} of a scan a score sigma_t^2 (frame 0: 0);
+all are variances of the 6-DoF parameters summed over the DoF (rad^2 + mm^2, unscaled, as the
+paper's MC-dropout sigma^2). For the predictions of training seed s of a variant:
+
+- ``mc_dropout`` (the paper): the variance over K dropout passes of seed s's network
+  (``ultrasodm.uncertainty.mc_dropout``);
+- ``ensemble``: the variance over the S trained seeds of their predictions of the same pair,
+  1/S sum_s || mu_s - mean_s mu_s ||^2 (the paper's estimator with seeds in place of dropout
+  masks; denominator S as its K); the same score for every seed's frames;
+- ``heteroscedastic``: seed s's predicted (aleatoric) variance (``uncertainty.heteroscedastic``);
+  only for a variant with ``heteroscedastic: true``;
+- ``combined``: the deep-ensemble total variance, law of total variance over the seeds:
+  aleatoric (mean over seeds of the predicted variance) + epistemic (the ensemble's variance).
+
+The frames and the error are the same for every estimator: frame t of seed s's prediction with
+its per-frame error (``calibration.local_point_error`` of seed s's MC-dropout mean), so the
+comparison is of scores only. Each estimator is scored (``estimator_metrics``) by
+
+- ``auroc_worst``: AUROC of the score for the frames whose error exceeds the ``worst_quantile``
+  (0.9: the worst decile) of the split's errors: does the score rank the bad frames first?
+- ``spearman``: rank correlation of score and error;
+- a reliability table (equal-count bins of the score: mean score, mean error, SE).
+
+``choose_estimator`` picks, on the VALIDATION split, the estimator with the highest mean over
+seeds of the configured criterion; its scores feed the gate. This module is pure numpy.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy.stats import spearmanr
+from sklearn.metrics import roc_auc_score
+
+from ultrasodm.uncertainty.calibration import reliability_table
+
+ESTIMATORS = ("mc_dropout", "ensemble", "heteroscedastic", "combined")
+PAPER_ESTIMATOR = "mc_dropout"
+CRITERIA = ("auroc_worst", "spearman")
+LABELS = {
+    "mc_dropout": "MC dropout (paper)",
+    "ensemble": "seed ensemble",
+    "heteroscedastic": "heteroscedastic head",
+    "combined": "ensemble + heteroscedastic",
+}
+
+
+def seed_variance(params: np.ndarray) -> np.ndarray:
+    """(S, n, 6) predictions of the same n pairs by S seeds -> (n,) 1/S sum_s ||p_s - mean||^2."""
+    p = np.asarray(params, dtype=np.float64)
+    if p.ndim != 3 or p.shape[-1] != 6:
+        raise ValueError(f"need (seeds, pairs, 6) predictions, got {p.shape}")
+    return ((p - p.mean(0)) ** 2).sum(-1).mean(0)
+
+
+def available_estimators(candidates: Sequence[str], n_seeds: int, heteroscedastic: bool) -> list[str]:
+    """The candidates a variant can give: ensemble / combined need >= 2 seeds, heteroscedastic /
+    combined a heteroscedastic head."""
+    out = []
+    for name in candidates:
+        if name not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})")
+        if name in ("ensemble", "combined") and n_seeds < 2:
+            continue
+        if name in ("heteroscedastic", "combined") and not heteroscedastic:
+            continue
+        out.append(name)
+    return out
+
+
+def scan_scores(runs: Sequence[Mapping[str, Mapping[str, np.ndarray]]], index: int, estimators: Sequence[str]):
+    """Scores of every estimator for the frames of seed ``runs[index]``.
+
+    ``runs``: one dict per seed, ``{key: {"sigma2" (N,), "local_params_pred" (N-1, 6)[, "aleatoric" (N,)]}}``
+    (``ultrasodm.predict.mc.read_uncertainty_predictions``), all over the same scans.
+    Returns ``{estimator: {key: (N,) score, frame 0 = 0}}``.
+    """
+    own = runs[index]
+    for i, r in enumerate(runs):
+        if set(r) != set(own):
+            raise ValueError(f"seed {i} predicts other scans than seed {index}")
+    out: dict[str, dict[str, np.ndarray]] = {name: {} for name in estimators}
+    for key, p in own.items():
+        n = len(p["sigma2"])
+        need_seeds = any(e in ("ensemble", "combined") for e in estimators)
+        if need_seeds:
+            stack = np.stack([np.asarray(r[key]["local_params_pred"], dtype=np.float64) for r in runs])
+            if stack.shape[1] != n - 1:
+                raise ValueError(f"scan {key}: {stack.shape[1]} predicted pairs for {n} frames")
+            epistemic = np.concatenate([[0.0], seed_variance(stack)])
+        for name in estimators:
+            if name == "mc_dropout":
+                s = np.asarray(p["sigma2"], dtype=np.float64)
+            elif name == "ensemble":
+                s = epistemic
+            elif name == "heteroscedastic":
+                s = _aleatoric(p, key)
+            else:  # combined
+                s = np.mean([_aleatoric(r[key], key) for r in runs], axis=0) + epistemic
+            out[name][key] = s
+    return out
+
+
+def _aleatoric(p: Mapping[str, np.ndarray], key: str) -> np.ndarray:
+    if "aleatoric" not in p:
+        raise ValueError(f"scan {key}: no aleatoric variance (not a heteroscedastic variant's prediction)")
+    return np.asarray(p["aleatoric"], dtype=np.float64)
+
+
+def auroc_worst(score, error, quantile: float = 0.9) -> float | None:
+    """AUROC of ``score`` for the frames with error above the ``quantile`` of ``error`` (None when
+    one class is empty: an undefined AUROC is not reported as 0.5)."""
+    s = np.asarray(score, dtype=np.float64).ravel()
+    e = np.asarray(error, dtype=np.float64).ravel()
+    positive = e > np.quantile(e, quantile)
+    if positive.all() or not positive.any():
+        return None
+    return float(roc_auc_score(positive.astype(int), s))
+
+
+def estimator_metrics(score, error, quantile: float = 0.9, n_bins: int = 10) -> dict:
+    """``auroc_worst``, ``spearman``, the worst-frame error threshold and the reliability table."""
+    s = np.asarray(score, dtype=np.float64).ravel()
+    e = np.asarray(error, dtype=np.float64).ravel()
+    if s.shape != e.shape or s.size < 2:
+        raise ValueError(f"need matching score/error arrays with >= 2 frames, got {s.shape} and {e.shape}")
+    if not (np.isfinite(s).all() and np.isfinite(e).all()):
+        raise ValueError("scores and errors must be finite")
+    rho = spearmanr(s, e).statistic if np.ptp(s) > 0 and np.ptp(e) > 0 else float("nan")
+    return {
+        "n_frames": int(s.size),
+        "worst_error_mm": float(np.quantile(e, quantile)),
+        "auroc_worst": auroc_worst(s, e, quantile),
+        "spearman": None if math.isnan(rho) else float(rho),
+        "reliability": reliability_table(s, e, n_bins),
+    }
+
+
+def mean_criterion(per_seed: Sequence[Mapping], criterion: str) -> float | None:
+    """Mean over seeds of one metric, None where no seed has it."""
+    vals = [m[criterion] for m in per_seed if m.get(criterion) is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def choose_estimator(val_metrics: Mapping[str, Sequence[Mapping]], criterion: str) -> str:
+    """The estimator with the highest mean validation ``criterion`` (ties and undefined values: the
+    earlier estimator in ``val_metrics``' order, the paper's first)."""
+    if criterion not in CRITERIA:
+        raise ValueError(f"unknown criterion {criterion!r} (known: {', '.join(CRITERIA)})")
+    if not val_metrics:
+        raise ValueError("no estimator to choose from")
+    best, best_value = None, -math.inf
+    for name, per_seed in val_metrics.items():
+        v = mean_criterion(per_seed, criterion)
+        if v is not None and v > best_value:
+            best, best_value = name, v
+    return best if best is not None else next(iter(val_metrics))

@@ -1,0 +1,17 @@
+"""Rule predict_uncertainty: MC-dropout sliding-window prediction (mu, sigma^2) of the validation and
+test scans of one (variant, seed)."""
+
+from ultrasodm.core.rulekit import rule_job
+
+with rule_job(snakemake) as smk:
+    from ultrasodm.hitl.jobs import predict_job
+    from ultrasodm.training.data import SplitFiles
+
+    inp, out = smk.input, smk.output
+    predict_job(
+        smk.config,
+        inp.model,
+        {split: SplitFiles.from_inputs(inp, split) for split in smk.params.splits},
+        {split: out[f"{split}_pred"] for split in smk.params.splits},
+        threads=smk.threads,
+    )
