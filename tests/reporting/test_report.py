@@ -20,7 +20,6 @@ from __future__ import annotations
 import html as html_lib
 import json
 import re
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -30,8 +29,10 @@ import numpy as np
 import pytest
 import yaml
 
+from testkit import browser
+
 REPO = Path(__file__).resolve().parents[2]
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM = browser.CHROMIUM
 needs_chromium = pytest.mark.skipif(
     CHROMIUM is None,
     reason="Debian's 'chromium' is not installed (setup.sh installs it; apt-get install chromium)",
@@ -84,25 +85,8 @@ def report_contents(report_html: Path) -> tuple[dict, dict]:
 
 
 def chromium(args: list[str], tmp: Path, timeout: int = 120) -> subprocess.CompletedProcess:
-    """Headless Chromium with no network, sync, GPU or sandbox (root in a container)."""
-    profile = tmp / "chromium-profile"
-    profile.mkdir(parents=True, exist_ok=True)
-    cmd = [
-        CHROMIUM,
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        f"--user-data-dir={profile}",
-        "--hide-scrollbars",
-        "--virtual-time-budget=8000",
-        *args,
-    ]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    """The report's pages are laid out without scrollbars and given 8 s of virtual time."""
+    return browser.chromium(["--hide-scrollbars", "--virtual-time-budget=8000", *args], tmp, timeout)
 
 
 def _with_script(report_html: Path, script: str, out: Path) -> Path:

@@ -16,7 +16,6 @@ import html
 import json
 import os
 import re
-import shutil
 import signal
 import socket
 import subprocess
@@ -29,9 +28,11 @@ from pathlib import Path
 import pytest
 import yaml
 
+from testkit import browser
+
 REPO = Path(__file__).resolve().parents[2]
 SEEDS = [0, 1]
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM = browser.CHROMIUM
 needs_chromium = pytest.mark.skipif(
     CHROMIUM is None,
     reason="Debian's 'chromium' is not installed (setup.sh installs it; apt-get install chromium)",
@@ -244,25 +245,13 @@ def page_text(dom: str) -> str:
 def render_ui(url: str, tmp: Path) -> str:
     """The DOM of ``url`` after MLflow's single-page app has fetched and rendered it (headless
     Chromium; the virtual-time budget lets the app's requests and timers run before the dump)."""
-    profile = tmp / "chromium-profile"
-    profile.mkdir(parents=True, exist_ok=True)
-    cmd = [
-        CHROMIUM,
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        f"--user-data-dir={profile}",
+    args = [
         "--window-size=2400,1400",  # wide: every column of the view is laid out (the grid virtualises)
         "--virtual-time-budget=30000",
         "--dump-dom",
         url,
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    proc = browser.chromium(args, tmp, timeout=180)
     assert proc.returncode == 0 and "<html" in proc.stdout, f"chromium failed:\n{proc.stderr[-2000:]}"
     return proc.stdout
 
