@@ -33,6 +33,7 @@ simulate:
   bone_rise: [0.6, 0.9]            # along the arm: bones (and muscle) shallower towards the wrist, per 150 mm
   tendon_echo: [0.6, 1.0]          #   and muscle brighter (tendons), log-amplitude per 100 mm
   consistent_pennation: true       #   and muscle fibres tilted the same anatomical way in every arm
+  path_length_mm: 250.0            # C / S paths laid out over a real sweep's length; each sweep runs along a stretch
   reversals_per_100_frames: 1.0    # short back-and-forth segments
   events: {rapid_motion: 0.5, poor_contact: 0.5, gain: 0.5, slip: 0.5}   # expected per 100 frames
   tracker_noise_mm: 0.1            # 0: stored poses are the exact render poses

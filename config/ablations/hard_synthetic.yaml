@@ -16,3 +16,4 @@ simulate:
   bone_rise: [0.0, 0.0]
   tendon_echo: [0.0, 0.0]
   consistent_pennation: false
+  path_length_mm: 0.0

@@ -183,3 +183,21 @@ def test_habitual_tilt_keeps_its_side_and_moves_the_speckle_axially_with_the_tra
         assert np.abs(np.median(_local_params(up)[:, 4] / _local_params(up)[:, 5])) < 0.02  # upright: no drift
         assert np.sign(np.median(tz)) == (1 if direction == "DtP" else -1)
     np.testing.assert_allclose(list(ratios.values()), -np.tan(np.deg2rad(10.0)), rtol=0.1)
+
+
+def test_curved_paths_turn_the_probe_as_slowly_as_a_real_sweep():
+    """An S path laid out over a real sweep's 250 mm turns the probe (yaw about the depth axis, a2)
+    by at most ~0.3 deg/frame; fitted into the short sweep itself (path_length_mm: 0, the earlier
+    simulator) the same S turns it by > 1 deg/frame, four times a real S-curve."""
+    still = {**QUIET, "tremor_deg": 0.0, "tremor_mm": 0.0, "wobble_deg": 0.0, "wobble_mm": 0.0}
+    still.update(lean_deg=[0, 0], habit_tilt_deg=[0, 0], speed_mm_per_frame=[0.5, 0.5])
+    phantom = make_phantom(3, 0)
+    geo = fan_geometry(SIZE, scaled_S(SIZE))
+    protocol = Protocol.parse("RH_Per_S_DtP")
+    yaw = {}
+    for length in (250.0, 0.0):
+        cfg = SimConfig.from_dict({**still, "path_length_mm": length})
+        sweep = simulate_sweep(phantom, protocol, 120, cfg, np.random.default_rng(4), geo.face_centre)
+        yaw[length] = np.degrees(np.abs(_local_params(sweep)[:, 1])).max()
+    assert yaw[250.0] < 0.35, yaw
+    assert yaw[0.0] > 1.0, yaw

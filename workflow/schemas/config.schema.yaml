@@ -97,6 +97,11 @@ properties:
         default: [0.6, 1.0]
         description: per-subject log-amplitude rise of the muscle echo per 100 mm towards the wrist (muscle to tendon)
       consistent_pennation: {type: boolean, default: true, description: muscle fibres tilt the same anatomical way in every arm (false = random senses)}
+      path_length_mm:
+        type: number
+        minimum: 0
+        default: 250.0
+        description: nominal length of a real sweep (mm) over which C and S paths are laid out; a sweep runs along a random stretch of it; 0 = the path is fitted to the sweep itself (the earlier simulator)
       reversals_per_100_frames: {type: number, minimum: 0, default: 1.0}
       events:
         type: object

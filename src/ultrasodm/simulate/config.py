@@ -93,6 +93,13 @@ class SimConfig:
     # Pennate muscle fibres tilt 5-14 deg (tan 0.08-0.25) to the arm's axis with the same anatomical
     # sense in every forearm (phantom.Anatomy.consistent_pennation); false: random senses (earlier).
     consistent_pennation: bool = True
+    # Real forearm sweeps cover 200-300 mm (~500 frames at 0.4-0.6 mm/frame, simulator_notes.md);
+    # the CPU default's sweeps are shorter (n_frames * speed, ~60 mm). A C or S path is laid out over
+    # this nominal length and the short sweep runs along a random stretch of it, so the probe turns
+    # as slowly as on a real S-curve (~0.1-0.3 deg/frame). 0: the path is fitted to the short sweep
+    # itself (the earlier simulator): a whole S in 60 mm turns the probe ~1-2 deg/frame, 4x a real
+    # sweep, and that yaw, through the lever arm to the image corner, dominated the elevational labels.
+    path_length_mm: float = 250.0
     reversals_per_100_frames: float = 1.0
     events: dict = field(default_factory=lambda: {"rapid_motion": 0.5, "poor_contact": 0.5, "gain": 0.5, "slip": 0.5})
     tracker_noise_mm: float = 0.1

@@ -276,20 +276,27 @@ def simulate_sweep(
 
     # path on the skin, parameterised by arc length (dense polyline, inverted by interpolation)
     length = n_frames * base
+    # the path's shape is laid out over the nominal real sweep length (SimConfig.path_length_mm)
+    path_length = max(float(cfg.path_length_mm), length) if cfg.path_length_mm > 0 else length
     amp_range = {"L": (0.0, 0.0), "C": (0.10, 0.15), "S": (0.06, 0.10)}[protocol.path]
-    amplitude = float(np.clip(rng.uniform(*amp_range) * length, 0.0, 15.0)) * float(rng.choice([-1, 1]))
+    amplitude = float(np.clip(rng.uniform(*amp_range) * path_length, 0.0, 15.0)) * float(rng.choice([-1, 1]))
     w_start = -direction * length / 2 + rng.uniform(-15.0, 15.0)
     u0 = rng.uniform(-12.0, 12.0)
+    # where along the nominal path this sweep's stretch starts (no draw without a nominal length:
+    # the earlier sweeps stay exact)
+    phase = float(rng.uniform(0.0, path_length - length)) if cfg.path_length_mm > 0 else 0.0
     t = np.arange(s.min() - 10.0, s.max() + 10.0, 0.05)
-    du, dudt = _path_shape(protocol.path, t, length, amplitude)
+    du, dudt = _path_shape(protocol.path, t + phase, path_length, amplitude)
+    u_phase = _path_shape(protocol.path, np.array([phase]), path_length, amplitude)[0][0]
+    du = du - u_phase  # the stretch starts at u0, wherever along the path it lies (0 when phase = 0)
     pu, pw = u0 + du, w_start + direction * t
     pv = arm.skin_top(torch.from_numpy(pu), torch.from_numpy(pw)).numpy()
     seg = np.sqrt(np.diff(pu) ** 2 + np.diff(pv) ** 2 + np.diff(pw) ** 2)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     arc -= np.interp(0.0, t, arc)
     t_frames = np.interp(s, arc, t)
-    u_path, dudt_f = _path_shape(protocol.path, t_frames, length, amplitude)
-    u = u0 + u_path
+    u_path, dudt_f = _path_shape(protocol.path, t_frames + phase, path_length, amplitude)
+    u = u0 + (u_path - u_phase)
     w = w_start + direction * t_frames
     heading = np.stack([dudt_f * direction, np.ones_like(dudt_f)], axis=1)  # (du, dw) with dw > 0
     heading /= np.linalg.norm(heading, axis=1, keepdims=True)
