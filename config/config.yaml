@@ -17,6 +17,7 @@ simulate:
   seed: 2024
   n_subjects: 10
   scans_per_subject: 4
+  protocol_design: paired           # a subject: one arm, both planes, each in both directions (unconfounded direction)
   n_frames: 120
   image_size: [120, 160]           # H, W rendered (S rescaled from 480 x 640)
   landmarks_per_scan: 20

@@ -17,3 +17,4 @@ simulate:
   tendon_echo: [0.0, 0.0]
   consistent_pennation: false
   path_length_mm: 0.0
+  protocol_design: half_fraction

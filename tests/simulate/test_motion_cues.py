@@ -135,6 +135,7 @@ def test_hard_synthetic_overlay_is_the_earlier_regime():
     assert (cfg.tremor_deg, cfg.tremor_mm, cfg.tremor_hz) == (1.5, 0.3, (1.0, 4.0))
     assert cfg.wobble_deg == 0 and cfg.wobble_mm == 0 and cfg.lean_deg == (0.0, 0.0)
     assert cfg.bone_rise == (0.0, 0.0) and cfg.tendon_echo == (0.0, 0.0) and not cfg.consistent_pennation
+    assert cfg.path_length_mm == 0 and cfg.protocol_design == "half_fraction"
     # no random draw for a term that is off: the sweep equals one built without those terms' code paths
     phantom = make_phantom(2024, 0)
     geo = fan_geometry(SIZE, scaled_S(SIZE))

@@ -123,13 +123,34 @@ def test_label_maths_recovers_the_true_relative_poses(exact_root, tmp_path):
     np.testing.assert_allclose(np.swapaxes(R, 1, 2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
 
 
-def test_protocol_assignment_covers_every_factor():
+def test_paired_design_sweeps_every_plane_both_ways_within_a_subject():
     names = {p.name for k in range(6) for p in protocols_for_subject(k, 4)}
     assert len(names) == 24  # six subjects x four scans use every protocol once
     for k in range(10):
         mine = protocols_for_subject(k, 4)
+        assert len({p.arm for p in mine}) == 1 and {p.path for p in mine} == {"L", "C", "S"}
+        # each plane in both directions: within a subject the direction is confounded with nothing
+        assert sorted((p.plane, p.direction) for p in mine) == [
+            ("Par", "DtP"),
+            ("Par", "PtD"),
+            ("Per", "DtP"),
+            ("Per", "PtD"),
+        ]
+    assert {protocols_for_subject(k, 4)[0].arm for k in range(2)} == {"LH", "RH"}  # arms alternate
+
+
+def test_half_fraction_design_is_the_earlier_assignment():
+    names = {p.name for k in range(6) for p in protocols_for_subject(k, 4, "half_fraction")}
+    assert len(names) == 24
+    for k in range(10):
+        mine = protocols_for_subject(k, 4, "half_fraction")
         assert {p.arm for p in mine} == {"LH", "RH"} and {p.plane for p in mine} == {"Par", "Per"}
         assert {p.direction for p in mine} == {"DtP", "PtD"} and {p.path for p in mine} == {"L", "C", "S"}
+        # the confound the paired design removes: the arm decides each plane's direction
+        per = {p.arm: p.direction for p in mine if p.plane == "Per"}
+        assert per["LH"] != per["RH"]
+    with pytest.raises(ValueError, match="protocol_design"):
+        protocols_for_subject(0, 4, "random")
     assert Protocol.parse("RH_Per_S_PtD").name == "RH_Per_S_PtD" and len(PROTOCOL_ORDER) == 24
     with pytest.raises(ValueError):
         Protocol.parse("RH_Oblique_S_PtD")

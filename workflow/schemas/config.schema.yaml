@@ -97,6 +97,11 @@ properties:
         default: [0.6, 1.0]
         description: per-subject log-amplitude rise of the muscle echo per 100 mm towards the wrist (muscle to tendon)
       consistent_pennation: {type: boolean, default: true, description: muscle fibres tilt the same anatomical way in every arm (false = random senses)}
+      protocol_design:
+        type: string
+        enum: [paired, half_fraction]
+        default: paired
+        description: how protocols are dealt to subjects; paired = one arm per subject, both planes in both directions; half_fraction = the earlier design (within a subject the arm decides each plane's direction)
       path_length_mm:
         type: number
         minimum: 0

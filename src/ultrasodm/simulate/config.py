@@ -46,6 +46,9 @@ class SimConfig:
     seed: int = 2024
     n_subjects: int = 10
     scans_per_subject: int = 4
+    # paired: each subject one arm, both planes in both directions; half_fraction: the earlier
+    # design, where within a subject the arm decides each plane's direction (trajectory.PROTOCOL_DESIGNS)
+    protocol_design: str = "paired"
     n_frames: int = 120
     image_size: tuple[int, int] = (120, 160)
     landmarks_per_scan: int = 20
@@ -128,6 +131,8 @@ class SimConfig:
         if "events" in kwargs:
             kwargs["events"] = {**cls().events, **dict(kwargs["events"])}
         out = cls(**kwargs)
+        if out.protocol_design not in ("paired", "half_fraction"):
+            raise ValueError(f"simulate.protocol_design: {out.protocol_design!r} is not 'paired' or 'half_fraction'")
         lo, hi = out.speed_mm_per_frame
         if not 0 < lo <= hi:
             raise ValueError(f"simulate.speed_mm_per_frame: need 0 < min <= max, got {list(out.speed_mm_per_frame)}")

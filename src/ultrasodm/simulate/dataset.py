@@ -105,7 +105,7 @@ def _simulate_subject(root: str, cfg: SimConfig, k: int) -> tuple[str, list[str]
         cfg.seed, k, cfg.psf_fwhm_mm, cfg.dynamic_range_db, cfg.bone_rise, cfg.tendon_echo, cfg.consistent_pennation
     )
     landmarks, scans, n_events = {}, [], 0
-    for protocol in protocols_for_subject(k, cfg.scans_per_subject):
+    for protocol in protocols_for_subject(k, cfg.scans_per_subject, cfg.protocol_design):
         scan = simulate_scan(phantom, protocol, cfg, _scan_rng(cfg.seed, k, protocol))
         io.write_scan(
             Path(root) / "frames_transfs" / sub / f"{protocol.name}.h5",

@@ -95,15 +95,43 @@ def _balanced_order() -> list[Protocol]:
     return out
 
 
-PROTOCOL_ORDER = tuple(_balanced_order())
+PROTOCOL_ORDER = tuple(_balanced_order())  # also the index of each scan's random stream (dataset._scan_rng)
 
 
-def protocols_for_subject(subject_index: int, scans_per_subject: int) -> list[Protocol]:
-    """Which protocols subject ``subject_index`` gets: consecutive blocks of PROTOCOL_ORDER, so that
-    each subject covers both arms, planes, directions and (with >= 3 scans) all paths, and every
-    protocol is used once 24 scans have been handed out (e.g. 6 subjects x 4)."""
+def _paired_order() -> list[Protocol]:
+    """The 24 protocols in blocks of 4 that each hold ONE arm with both planes in both directions
+    (arms alternate between blocks); within a block three paths, and over the three blocks of an arm
+    every (plane, direction) gets all three paths."""
+    combos = [("Par", "DtP"), ("Per", "PtD"), ("Par", "PtD"), ("Per", "DtP")]
+    out = []
+    for block in range(6):
+        arm = ARMS[block % 2]
+        for j, (plane, direction) in enumerate(combos):
+            out.append(Protocol(arm, plane, PATHS[(j + block // 2) % 3], direction))
+    assert len({p.name for p in out}) == 24
+    return out
+
+
+PAIRED_ORDER = tuple(_paired_order())
+# How the protocols are dealt to subjects (config simulate.protocol_design):
+# - paired: a subject's scans are one arm, swept along each plane in BOTH directions, so that within
+#   every subject the direction of travel is the only thing that tells a DtP scan from its PtD
+#   partner (with four real-looking protocols per subject, the way to keep direction unconfounded);
+# - half_fraction (the earlier simulator): each block of 4 is a half fraction of arm x plane x
+#   direction, so within a subject the arm decides the direction of each plane (LH Per is PtD
+#   whenever RH Per is DtP), and a network can read the direction off the mirrored anatomy.
+PROTOCOL_DESIGNS = {"paired": PAIRED_ORDER, "half_fraction": PROTOCOL_ORDER}
+
+
+def protocols_for_subject(subject_index: int, scans_per_subject: int, design: str = "paired") -> list[Protocol]:
+    """Which protocols subject ``subject_index`` gets: consecutive blocks of the design's order
+    (``PROTOCOL_DESIGNS``), so that every protocol is used once 24 scans have been handed out
+    (e.g. 6 subjects x 4)."""
+    if design not in PROTOCOL_DESIGNS:
+        raise ValueError(f"simulate.protocol_design: {design!r} is not one of {sorted(PROTOCOL_DESIGNS)}")
+    order = PROTOCOL_DESIGNS[design]
     n = int(scans_per_subject)
-    picks = [PROTOCOL_ORDER[(n * subject_index + j) % 24] for j in range(n)]
+    picks = [order[(n * subject_index + j) % 24] for j in range(n)]
     return sorted(picks, key=lambda p: p.name)
 
 
