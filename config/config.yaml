@@ -194,8 +194,10 @@ uncertainty:
   seed: 0                          # seed of the dropout masks
   passes_per_call: null            # MC passes batched into one forward call (null: all K)
   calibration:
-    rule: isotonic                 # isotonic: tied to per-frame error; quantile: sigma^2 alert budget;
-                                   # sensitivity: flag target_sensitivity of the bad validation frames
+    rule: false_alarm              # isotonic: tied to per-frame error; quantile: sigma^2 alert budget;
+                                   # sensitivity: flag target_sensitivity of the bad validation frames;
+                                   # false_alarm: at most false_alarm_rates of the event-free frames flagged
+    false_alarm_rates: [0.05, 0.01]  # caution / critical under rule false_alarm (the prompt budget)
     sigma2_quantiles: [0.8, 0.95]  # tau1, tau2 under rule quantile
     target_sensitivity: 0.8        # under rule sensitivity
     acceptable_error_mm: null      # null: the quantile below of validation per-frame errors
@@ -209,9 +211,14 @@ uncertainty:
   heteroscedastic:                 # variants with heteroscedastic: true (config/ablations/heteroscedastic.yaml)
     nll_weight: 1.0                # weight of the Gaussian NLL of the predicted variance (mean detached)
   estimators:                      # compared on the same frames (ultrasodm.uncertainty.estimators)
-    candidates: [mc_dropout, ensemble, heteroscedastic, combined]   # those a variant can give (the head and
-                                   # combined: only a heteroscedastic variant, config/ablations/heteroscedastic.yaml)
-    select: auroc_worst            # VALIDATION criterion choosing the gate's estimator: auroc_worst | spearman
+    candidates: [mc_dropout, ensemble, heteroscedastic, combined, acquisition]   # those a variant can give
+                                   # (the head and combined: only a heteroscedastic variant,
+                                   # config/ablations/heteroscedastic.yaml; acquisition: synthetic data)
+    select: auroc_flag             # VALIDATION criterion choosing the gate's estimator: auroc_worst | spearman |
+                                   # auroc_flag (worst-decile frames or acquisition events: what the gate is for)
+    acquisition:                   # the acquisition-failure classifier (ultrasodm.hitl.acquisition)
+      C: 1.0                       # inverse L2 strength of its logistic regression (fitted on train)
+      seed: 0
     worst_quantile: 0.9            # auroc_worst: frames above this error quantile (the worst decile)
   targets:                         # reports/tables/uncertainty_targets.csv: met / missed, by how much
     auroc_worst: 0.8

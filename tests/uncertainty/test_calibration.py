@@ -138,3 +138,28 @@ def test_sensitivity_rule_flags_the_target_share_of_bad_validation_frames():
     nxt = above[above > th.tau1][0]
     assert (s2[err > e1] >= nxt).mean() < 0.8
     assert th.tau1 <= th.tau2
+
+
+def test_false_alarm_rule_budgets_the_event_free_frames():
+    """Event-free scores 0..99 and 20 event frames scoring high: at most 5 % / 1 % of the 100
+    event-free frames reach tau1 / tau2, whatever the event frames score; without event codes the
+    budget is over all frames."""
+    from ultrasodm.uncertainty.calibration import calibrate
+
+    quiet = np.arange(100, dtype=float)
+    s = np.r_[quiet, np.full(20, 50.5)]
+    events = np.r_[np.zeros(100, int), np.full(20, 2)]
+    error = np.linspace(0.1, 1.0, s.size)
+    cfg = {
+        "rule": "false_alarm",
+        "false_alarm_rates": [0.05, 0.01],
+        "acceptable_error_quantile": 0.8,
+        "critical_error_quantile": 0.95,
+    }
+    th = calibrate(s, error, cfg, events=events)
+    assert (quiet >= th.tau1).sum() == 5 and (quiet >= th.tau2).sum() == 1
+    assert 94 < th.tau1 <= 95 and th.details["event_free_frames"] == 100
+    all_frames = calibrate(s, error, cfg)  # no events: every frame counts
+    assert (s >= all_frames.tau1).sum() == 6 and not all_frames.details["events_known"]
+    with pytest.raises(ValueError, match="critical rate"):
+        calibrate(s, error, {**cfg, "false_alarm_rates": [0.01, 0.05]}, events=events)

@@ -175,3 +175,21 @@ def test_ensemble_flags_both_kinds(controlled):
     # the seeds disagree on the noisy pairs and on black pairs they never saw
     assert _auroc(controlled, "ensemble", 1) > 0.8
     assert _auroc(controlled, "ensemble", 2) > 0.85
+
+
+def test_event_aurocs():
+    """auroc_flag counts the worst decile and the event frames as positives; without events it is
+    auroc_worst."""
+    from ultrasodm.uncertainty.estimators import estimator_metrics
+
+    rng = np.random.default_rng(0)
+    err = rng.uniform(0, 1, 200)
+    events = np.zeros(200, int)
+    events[:30] = 1
+    err[:30] = 0.1  # the event frames are not the worst ones
+    score = (events > 0).astype(float) + 0.01 * rng.uniform(0, 1, 200)
+    m = estimator_metrics(score, err, 0.9, 5, events)
+    assert m["auroc_event"] == pytest.approx(1.0)
+    assert 0.5 < m["auroc_flag"] < 0.9  # finds the events, not the worst decile
+    plain = estimator_metrics(score, err, 0.9, 5)
+    assert plain["auroc_flag"] == plain["auroc_worst"] and "auroc_event" not in plain

@@ -447,9 +447,9 @@ properties:
         properties:
           rule:
             type: string
-            enum: [isotonic, quantile, sensitivity]
+            enum: [isotonic, quantile, sensitivity, false_alarm]
             default: isotonic
-            description: "isotonic: tau where E[error|sigma2] reaches the error levels; quantile: sigma2 quantiles (alert budget); sensitivity: the largest tau that still flags target_sensitivity of the validation frames above each error level"
+            description: "isotonic: tau where E[error|sigma2] reaches the error levels; quantile: sigma2 quantiles (alert budget); sensitivity: the largest tau that still flags target_sensitivity of the validation frames above each error level; false_alarm: the smallest tau flagging at most false_alarm_rates of the event-free validation frames (all frames when the data carry no events)"
           sigma2_quantiles:
             type: array
             items: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
@@ -457,6 +457,13 @@ properties:
             maxItems: 2
             default: [0.8, 0.95]
             description: validation sigma2 quantiles giving tau1, tau2 under rule quantile
+          false_alarm_rates:
+            type: array
+            items: {type: number, minimum: 0, exclusiveMaximum: 1}
+            minItems: 2
+            maxItems: 2
+            default: [0.05, 0.01]
+            description: "rule false_alarm: the shares of event-free validation frames at caution or above (tau1) and critical (tau2), at most"
           target_sensitivity: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.8, description: "rule sensitivity: share of the validation frames above the acceptable / critical error that tau1 / tau2 flag"}
           acceptable_error_mm: {type: [number, "null"], exclusiveMinimum: 0, default: null}
           critical_error_mm: {type: [number, "null"], exclusiveMinimum: 0, default: null}
@@ -484,16 +491,24 @@ properties:
         properties:
           candidates:
             type: array
-            items: {type: string, enum: [mc_dropout, ensemble, heteroscedastic, combined]}
+            items: {type: string, enum: [mc_dropout, ensemble, heteroscedastic, combined, acquisition]}
             uniqueItems: true
             minItems: 1
-            default: [mc_dropout, ensemble, heteroscedastic, combined]
-            description: "estimators considered (those a variant cannot give are skipped: ensemble and combined need >= 2 seeds, heteroscedastic and combined a heteroscedastic variant)"
+            default: [mc_dropout, ensemble, heteroscedastic, combined, acquisition]
+            description: "estimators considered (those a variant cannot give are skipped: ensemble and combined need >= 2 seeds, heteroscedastic and combined a heteroscedastic variant, acquisition the synthetic data's events)"
           select:
             type: string
-            enum: [auroc_worst, spearman]
+            enum: [auroc_worst, spearman, auroc_flag]
             default: auroc_worst
-            description: "validation criterion choosing the gate's estimator (mean over seeds, highest wins; ties: the order of candidates)"
+            description: "validation criterion choosing the gate's estimator (mean over seeds, highest wins; ties: the order of candidates); auroc_flag: AUROC for the worst-decile frames or those with an acquisition event"
+          acquisition:
+            type: object
+            additionalProperties: false
+            default: {}
+            description: "the acquisition-failure classifier (ultrasodm.hitl.acquisition): logistic regression on the frame diagnostics, fitted on the train split"
+            properties:
+              C: {type: number, exclusiveMinimum: 0, default: 1.0, description: "inverse L2 regularisation strength of the logistic regression"}
+              seed: {type: integer, default: 0, description: "random_state of the fit"}
           worst_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.9, description: "frames above this quantile of a split's per-frame errors are the positives of auroc_worst (0.9: the worst decile)"}
       targets:
         type: object

@@ -21,4 +21,7 @@ with rule_job(snakemake) as smk:
         {"val": by_seed(out.val_gates), "test": by_seed(out.test_gates)},
         {name: by_seed(out[name]) for name in ("thresholds", "mc_thresholds", "reports", "frames")},
         threads=smk.threads,
+        # the acquisition estimator's inputs, present when it is a candidate (ultrasodm.hitl.plan)
+        train_cache=inp.get("train_cache"),
+        flows={split: inp[f"{split}_flow"] for split in ("train", "val", "test")} if inp.get("train_flow") else None,
     )

@@ -5,7 +5,9 @@ and the gate files that carry its scores to the rest of the HITL stage.
 
 Inputs: the MC-dropout predictions of every seed on the validation and test splits
 (``results/uncertainty/{variant}/seed{s}/{split}.h5``: mu, sigma^2 and, for a heteroscedastic
-variant, the aleatoric variance) and the two caches (ground truth). Outputs:
+variant, the aleatoric variance) and the two caches (ground truth); for the ``acquisition``
+estimator (``ultrasodm.hitl.acquisition``) also the train cache and the three splits' flow: its
+classifier is fitted on the train split's frames and events, then scores validation and test. Outputs:
 
 - ``results/uncertainty/{variant}/estimators.json``: per split, estimator and seed the metrics
   (AUROC for the worst-decile frames, Spearman, reliability table), the per-estimator mean / SD
@@ -29,6 +31,7 @@ from ultrasodm.core.utils import atomic_path, set_threads, write_json
 from ultrasodm.hitl.frames import frame_table
 from ultrasodm.predict.mc import read_uncertainty_predictions
 from ultrasodm.uncertainty.estimators import (
+    MODEL_ESTIMATORS,
     PAPER_ESTIMATOR,
     available_estimators,
     choose_estimator,
@@ -54,9 +57,13 @@ def compare_estimators_job(
     report_out,
     gate_outs: Mapping[str, Mapping[str, str]],
     threads: int = 1,
+    train_cache=None,
+    flows: Mapping[str, str] | None = None,
 ) -> dict:
     """``preds[split][seed]`` MC-dropout prediction files, ``caches[split]`` cache files,
-    ``gate_outs[split][seed]`` the gate files to write. Returns the report (estimators.json)."""
+    ``gate_outs[split][seed]`` the gate files to write; ``train_cache`` and ``flows[split]`` (train,
+    val, test) for the acquisition estimator (without them it is not a candidate). Returns the
+    report (estimators.json)."""
     set_threads(threads)
     ecfg = cfg["uncertainty"]["estimators"]
     q, n_bins = float(ecfg["worst_quantile"]), int(cfg["uncertainty"]["calibration"]["n_bins"])
@@ -65,7 +72,9 @@ def compare_estimators_job(
         raise DataError(f"variant {variant}: validation seeds {seeds} and test seeds {list(preds['test'])} differ")
     runs = {split: [read_uncertainty_predictions(preds[split][s]) for s in seeds] for split in SPLITS}
     hetero = _is_heteroscedastic(runs["val"] + runs["test"])
-    names = available_estimators(ecfg["candidates"], len(seeds), hetero)
+    acquisition = train_cache is not None and flows is not None
+    names = available_estimators(ecfg["candidates"], len(seeds), hetero, acquisition)
+    acq_scores = _acquisition_scores(cfg, train_cache, flows, caches) if "acquisition" in names else {}
     if not names:
         names = [PAPER_ESTIMATOR]  # nothing else is possible: the paper's estimator is always there
     metrics: dict[str, dict[str, list]] = {split: {n: [] for n in names} for split in SPLITS}
@@ -75,14 +84,19 @@ def compare_estimators_job(
             table = frame_table(preds[split][seed], caches[split])  # key, frame, sigma2, error_mm, event
             keys = list(dict.fromkeys(table["key"]))
             try:
-                per_est = scan_scores(runs[split], i, names)
+                per_est = scan_scores(runs[split], i, [n for n in names if n in MODEL_ESTIMATORS])
             except ValueError as exc:
                 raise DataError(f"{preds[split][seed]}: {exc}") from None
+            if acq_scores:
+                per_est["acquisition"] = _matched(acq_scores[split], runs[split][i], preds[split][seed])
+            per_est = {n: per_est[n] for n in names}  # the candidates' order
             scores[(split, seed)] = per_est
             err = table["error_mm"].to_numpy()
+            events = table["event"].to_numpy()
+            events = events if (events >= 0).all() else None
             for name in names:
                 s = np.concatenate([per_est[name][k][1:] for k in keys])  # the table's frame order
-                metrics[split][name].append({"seed": int(seed), **estimator_metrics(s, err, q, n_bins)})
+                metrics[split][name].append({"seed": int(seed), **estimator_metrics(s, err, q, n_bins, events)})
     chosen = choose_estimator(metrics["val"], ecfg["select"])
     report = {
         "variant": variant,
@@ -96,6 +110,8 @@ def compare_estimators_job(
         "splits": metrics,
         "summary": summary_rows(metrics, chosen),
     }
+    if acq_scores:
+        report["acquisition"] = acq_scores["fit"]
     write_json(report_out, report)
     for (split, seed), per_est in scores.items():
         _write_gate_file(gate_outs[split][seed], runs[split][seeds.index(seed)], per_est, chosen, variant, seed, split)
@@ -117,12 +133,48 @@ def summary_rows(metrics: Mapping[str, Mapping[str, list]], chosen: str) -> list
     for split, per_est in metrics.items():
         for name, per_seed in per_est.items():
             row = {"split": split, "estimator": name, "chosen": name == chosen, "seeds": len(per_seed)}
-            for m in ("auroc_worst", "spearman"):
-                vals = [r[m] for r in per_seed if r[m] is not None]
+            for m in ("auroc_worst", "spearman", "auroc_flag", "auroc_event"):
+                vals = [r[m] for r in per_seed if r.get(m) is not None]
                 row[f"{m}_mean"] = float(np.mean(vals)) if vals else None
                 row[f"{m}_sd"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else (0.0 if vals else None)
             rows.append(row)
     return rows
+
+
+def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str, str], caches) -> dict:
+    """The acquisition classifier fitted on the train split, its scores ``{split: {key: (N,)}}`` of
+    validation and test, and under ``fit`` what it was fitted on."""
+    from ultrasodm.hitl.acquisition import diagnostic_table, fit_classifier
+    from ultrasodm.hitl.acquisition import scan_scores as acquisition_scan_scores
+
+    acfg = cfg["uncertainty"]["estimators"]["acquisition"]
+    history = int(cfg["hitl"]["prompts"]["history"])
+    train = diagnostic_table(train_cache, flows["train"], history)
+    model = fit_classifier(train, seed=int(acfg["seed"]), C=float(acfg["C"]), source=str(train_cache))
+    out: dict[str, Any] = {
+        split: acquisition_scan_scores(model, diagnostic_table(caches[split], flows[split], history))
+        for split in SPLITS
+    }
+    counts = train["event"].value_counts().sort_index()
+    out["fit"] = {
+        "split": "train",
+        "frames": int(len(train)),
+        "event_frames": {str(int(k)): int(v) for k, v in counts.items()},
+        "C": float(acfg["C"]),
+        "seed": int(acfg["seed"]),
+        "history": history,
+    }
+    return out
+
+
+def _matched(by_key: Mapping[str, np.ndarray], run: Mapping[str, Mapping], path) -> dict[str, np.ndarray]:
+    """The acquisition scores of the scans of one prediction file, checked against its frame counts."""
+    out = {}
+    for key, p in run.items():
+        if key not in by_key or len(by_key[key]) != len(p["sigma2"]):
+            raise DataError(f"{path}: scan {key} has no diagnostics of as many frames in the cache and flow")
+        out[key] = by_key[key]
+    return out
 
 
 def _write_gate_file(path, run: Mapping[str, Mapping], per_est: Mapping, chosen: str, variant, seed, split) -> None:

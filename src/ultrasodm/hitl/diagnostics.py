@@ -12,6 +12,9 @@ that the rules do not depend on the resolution the model runs at:
                 lowers it
 - flow_speed:   mean flow magnitude over the imaged (non-black) pixels, mm/frame
 - flow_dx:      mean horizontal flow over the imaged pixels, mm/frame (signed)
+- decorrelation: 1 - normalised cross-correlation of frame t with frame t-1 (0 for frame 0): speckle
+                decorrelates with elevational (out-of-plane) motion, which the in-plane flow does not
+                see, so fast sweeps across the image plane show here
 
 Relative features (``relative_features``) compare each frame with a causal baseline, the median of
 the previous ``history`` frames, so the same numbers come out offline and in the streaming API
@@ -22,7 +25,8 @@ the previous ``history`` frames, so the same numbers come out offline and in the
 - sharpness_ratio  = sharpness / baseline
 - speed_ratio      = flow_speed / max(baseline, speed_floor)
 - dx_jump          = flow_dx - baseline (mm/frame)
-Frames without history (frame 0) get the neutral values 1, 0, 1, 1, 0.
+- decorrelation_ratio = decorrelation / max(baseline, decorrelation_floor)
+Frames without history (frame 0) get the neutral values 1, 0, 1, 1, 0, 1.
 
 """
 
@@ -34,19 +38,47 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-RAW_FEATURES = ("brightness", "log_left", "log_right", "sharpness", "flow_speed", "flow_dx")
-RELATIVE_FEATURES = ("brightness_ratio", "side_asymmetry", "sharpness_ratio", "speed_ratio", "dx_jump")
-NEUTRAL = {"brightness_ratio": 1.0, "side_asymmetry": 0.0, "sharpness_ratio": 1.0, "speed_ratio": 1.0, "dx_jump": 0.0}
+RAW_FEATURES = ("brightness", "log_left", "log_right", "sharpness", "flow_speed", "flow_dx", "decorrelation")
+RELATIVE_FEATURES = (
+    "brightness_ratio",
+    "side_asymmetry",
+    "sharpness_ratio",
+    "speed_ratio",
+    "dx_jump",
+    "decorrelation_ratio",
+)
+NEUTRAL = {
+    "brightness_ratio": 1.0,
+    "side_asymmetry": 0.0,
+    "sharpness_ratio": 1.0,
+    "speed_ratio": 1.0,
+    "dx_jump": 0.0,
+    "decorrelation_ratio": 1.0,
+}
 
 _EPS = 1e-6
 # Pixels at or below this grey level are the black background outside the fan (or lost signal):
 # the flow there is meaningless, so flow averages skip them.
 _IMAGED_LEVEL = 8
+# Decorrelation of two consecutive frames of a resting probe is close to 0 (only the noise): this floor
+# keeps decorrelation_ratio finite there.
+_DECORRELATION_FLOOR = 1e-3
 
 
-def frame_features(frame: np.ndarray, flow: np.ndarray | None, pixel_mm=(1.0, 1.0)) -> dict[str, float]:
+def decorrelation(prev: np.ndarray, frame: np.ndarray) -> float:
+    """1 - normalised cross-correlation of two frames (0: identical up to gain and offset)."""
+    a = np.asarray(prev, dtype=np.float64).ravel()
+    b = np.asarray(frame, dtype=np.float64).ravel()
+    a, b = a - a.mean(), b - b.mean()
+    den = float(np.sqrt((a @ a) * (b @ b)))
+    return 1.0 - float(a @ b) / den if den > _EPS else 0.0
+
+
+def frame_features(
+    frame: np.ndarray, flow: np.ndarray | None, pixel_mm=(1.0, 1.0), prev: np.ndarray | None = None
+) -> dict[str, float]:
     """(h, w) frame (uint8 or float in 0..255), (2, h, w) flow into it in pixels (None for frame 0),
-    ``pixel_mm`` = (x, y) pixel spacing in mm."""
+    ``pixel_mm`` = (x, y) pixel spacing in mm, ``prev`` the frame before (None for frame 0)."""
     img = np.asarray(frame, dtype=np.float32)
     h, w = img.shape
     half = max(w // 2, 1)
@@ -59,6 +91,7 @@ def frame_features(frame: np.ndarray, flow: np.ndarray | None, pixel_mm=(1.0, 1.
         "sharpness": float(lap.var()) / (brightness**2 + _EPS),
         "flow_speed": 0.0,
         "flow_dx": 0.0,
+        "decorrelation": decorrelation(prev, img) if prev is not None else 0.0,
     }
     if flow is not None:
         flow = np.asarray(flow, dtype=np.float32)
@@ -98,6 +131,8 @@ class CausalBaseline:
                     dx = float(np.median([p["flow_dx"] for p in flow_past]))
                     rel["speed_ratio"] = feats["flow_speed"] / max(speed, self.speed_floor)
                     rel["dx_jump"] = feats["flow_dx"] - dx
+                    dec = float(np.median([p["decorrelation"] for p in flow_past]))
+                    rel["decorrelation_ratio"] = feats["decorrelation"] / max(dec, _DECORRELATION_FLOOR)
         self._past.append({**feats, "_has_flow": has_flow})
         return rel
 
@@ -112,7 +147,7 @@ def relative_features(
     baseline = CausalBaseline(history, speed_floor)
     out = {k: np.zeros(n) for k in (*RAW_FEATURES, *RELATIVE_FEATURES)}
     for t in range(n):
-        feats = frame_features(frames[t], flow[t - 1] if t > 0 else None, pixel_mm)
+        feats = frame_features(frames[t], flow[t - 1] if t > 0 else None, pixel_mm, frames[t - 1] if t > 0 else None)
         rel = baseline.update(feats, has_flow=t > 0)
         for k, v in {**feats, **rel}.items():
             out[k][t] = v

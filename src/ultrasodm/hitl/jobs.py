@@ -103,7 +103,7 @@ def calibrate_uncertainty_job(
     test = frame_table(test_pred, test_cache)
 
     def fit(column: str, name: str):
-        th = calibrate(val[column].to_numpy(), val["error_mm"].to_numpy(), cal)
+        th = calibrate(val[column].to_numpy(), val["error_mm"].to_numpy(), cal, events=val["event"].to_numpy())
         th.details.update(
             variant=variant,
             seed=int(seed),
@@ -176,17 +176,30 @@ def uncertainty_job(
     gate_outs: Mapping[str, Mapping[str, Any]],
     seed_outs: Mapping[str, Mapping[str, Any]],
     threads: int = 1,
+    train_cache=None,
+    flows: Mapping[str, Any] | None = None,
 ) -> dict:
     """Rule ``calibrate_uncertainty`` (one variant, all its seeds; the ensemble needs every seed's
     predictions): step ``compare_estimators`` (``ultrasodm.hitl.compare``: ``preds[split][seed]``
     MC-dropout files -> ``estimators_out`` and the gate files ``gate_outs[split][seed]``), then step
     ``calibrate_uncertainty`` of every seed on its gate files. ``seed_outs[name][seed]`` for name
-    in ``thresholds``, ``mc_thresholds``, ``reports``, ``frames``. Returns the estimator
-    comparison with the test report of each seed under ``calibration``."""
+    in ``thresholds``, ``mc_thresholds``, ``reports``, ``frames``; ``train_cache`` and
+    ``flows[split]`` feed the acquisition estimator. Returns the estimator comparison with the test
+    report of each seed under ``calibration``."""
     from ultrasodm.hitl.compare import compare_estimators_job
 
     with step("compare_estimators"):
-        comparison = compare_estimators_job(cfg, variant, preds, caches, estimators_out, gate_outs, threads=threads)
+        comparison = compare_estimators_job(
+            cfg,
+            variant,
+            preds,
+            caches,
+            estimators_out,
+            gate_outs,
+            threads=threads,
+            train_cache=train_cache,
+            flows=flows,
+        )
     reports = {}
     for seed in preds["val"]:
         with step(f"calibrate_uncertainty seed{seed}"):
@@ -308,6 +321,9 @@ def estimator_table(comparisons: Mapping[str, Mapping], costs: Sequence[Mapping]
                     "auroc_worst_sd": r["auroc_worst_sd"],
                     "spearman_mean": r["spearman_mean"],
                     "spearman_sd": r["spearman_sd"],
+                    "auroc_flag_mean": r.get("auroc_flag_mean"),
+                    "auroc_flag_sd": r.get("auroc_flag_sd"),
+                    "auroc_event_mean": r.get("auroc_event_mean"),
                     "selected_by": f"validation {comp['criterion']}",
                     "forward_passes_per_frame": c.get("forward_passes"),
                     "stream_ms_per_frame_p50": c.get("ms_per_frame_p50"),

@@ -37,6 +37,8 @@ class HitlPlan:
         self.tracking_marker = tracking_marker
         self.variants = hitl_variants(cfg)
         self.synthetic = is_synthetic(cfg)
+        # the acquisition estimator needs the simulator's event codes of the train split
+        self.acquisition = self.synthetic and "acquisition" in cfg["uncertainty"]["estimators"]["candidates"]
 
     # ---- the example run drawn in the saliency and safety-loop figures
     @property
@@ -69,6 +71,9 @@ class HitlPlan:
         v = wildcards.variant
         files: dict[str, Any] = {f"{split}_preds": self.seed_paths(v, f"{split}.h5") for split in MC_SPLITS}
         files.update({f"{split}_cache": f"results/cache/{split}.h5" for split in MC_SPLITS})
+        if self.acquisition:  # its classifier: fitted on the train split's diagnostics, scores val / test
+            files["train_cache"] = "results/cache/train.h5"
+            files.update({f"{split}_flow": f"results/flow/{split}.h5" for split in ("train", *MC_SPLITS)})
         files["tracking"] = self.tracking_marker
         return files
 

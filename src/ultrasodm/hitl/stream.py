@@ -88,7 +88,8 @@ class HITLStream:
         if t > 0 and flow is None:
             flow = self._flow(self._prev, frame).astype(np.float16).astype(np.float32)  # (2, h, w)
         res = self.predictor.push(frame, flow=flow if t > 0 else None, embedding=embedding, group=group)
-        rel = self.baseline.update(frame_features(frame, flow if t > 0 else None, self.pixel_mm), has_flow=t > 0)
+        feats = frame_features(frame, flow if t > 0 else None, self.pixel_mm, self._prev if t > 0 else None)
+        rel = self.baseline.update(feats, has_flow=t > 0)
         self._prev = frame
         if res is None:  # frame 0: the reference, nothing to estimate
             return HITLFrame(0, np.eye(4), np.zeros(6), 0.0, LEVEL_NAMES[SAFE], None, rel)

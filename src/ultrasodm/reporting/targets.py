@@ -10,7 +10,9 @@ One row per (HITL variant, target), on the TEST split, means over the training s
   of event frames given the expected prompt, at least; the share of event-free frames prompted, at
   most);
 - ``reacquisition_cut``: on the affected scans (those with >= 1 critical frame), 1 - mean FD after
-  reacquiring the critical frames / mean FD after re-rendering as many random frames, at least.
+  reacquiring the critical frames / mean FD after re-rendering as many random frames, at least; the
+  note gives the oracle that re-renders every injected event frame: re-rendering only removes the
+  image-side effects of an event, so when even the oracle leaves FD as it is, no choice of frames can.
 
 ``shortfall`` is how far the value is from the target (0 when met); ``note`` gives the numbers that
 say why (e.g. the ungated prompt accuracy separates the rules from the gate).
@@ -59,7 +61,7 @@ def reacquisition_cut(table: pd.DataFrame) -> dict:
     if not len(affected) or "random_control" not in pivot:
         return {**out, "cut": None}
     p = pivot.loc[affected]
-    fd = {c: float(p[c].mean()) for c in ("before", "reacquired", "random_control") if c in p}
+    fd = {c: float(p[c].mean()) for c in ("before", "reacquired", "random_control", "all_events_removed") if c in p}
     return {**out, "cut": 1.0 - fd["reacquired"] / fd["random_control"], **{f"FD_{c}": v for c, v in fd.items()}}
 
 
@@ -136,7 +138,8 @@ def uncertainty_targets(
             note = (
                 f"{cut.get('affected_scans', 0)} of {cut.get('scans', 0)} scans affected; FD before "
                 f"{_fmt(cut.get('FD_before'))}, reacquired {_fmt(cut.get('FD_reacquired'))}, "
-                f"random {_fmt(cut.get('FD_random_control'))} mm"
+                f"random {_fmt(cut.get('FD_random_control'))} mm; every event frame re-rendered (oracle) "
+                f"{_fmt(cut.get('FD_all_events_removed'))} mm: the drift a reacquisition can remove"
             )
             rows.append(_row(v, "reacquisition_cut", chosen, cut["cut"], targets["reacquisition_cut"], True, note))
     return pd.DataFrame(rows)

@@ -27,6 +27,13 @@ at which the gate still flags at least ``target_sensitivity`` of the validation 
 above e_j (with n such frames, the ceil(target n)-th largest of their sigma^2): the gate is set to catch the bad frames
 it should, at the price of the alarms that the score's ranking brings with it (tau2 >= tau1 enforced).
 
+Alternative rule ``false_alarm`` (``calibration.rule: false_alarm``): an alarm budget on the frames
+that should not be flagged. tau_j is the smallest score at which at most ``false_alarm_rates[j]`` of
+the validation frames without an acquisition event (simulator code 0) are at or above it (caution:
+the budget of prompts on event-free frames; critical: a smaller one); on data without event codes
+every frame counts as event-free (the rule is then a score quantile). It suits a score that is not a
+variance, such as the acquisition classifier's probability (``ultrasodm.hitl.acquisition``).
+
 Evaluation (``evaluate_thresholds``), on the test split with the validation e1, e2, tau1, tau2:
 AUROC of sigma^2 for detecting frames with error > e1 (and > e2), Spearman correlation of sigma^2
 with the error, a reliability table (equal-count bins of sigma^2: mean sigma^2, mean error, SE) and
@@ -162,11 +169,48 @@ def sensitivity_thresholds(sigma2, error, acceptable_mm: float, critical_mm: flo
     return Thresholds(tau1=taus[0], tau2=max(taus[1], taus[0]), details=details)
 
 
-def calibrate(sigma2, error, cfg: dict) -> Thresholds:
-    """Thresholds from validation frames by the rule of config section ``uncertainty.calibration``."""
+def false_alarm_thresholds(sigma2, rates, acceptable_mm: float, critical_mm: float, events=None) -> Thresholds:
+    """tau1, tau2 flagging at most ``rates`` (caution, critical) of the event-free validation frames
+    (rule ``false_alarm``); ``events`` codes per frame (None, or any code < 0: all frames count)."""
+    s = np.asarray(sigma2, dtype=np.float64).ravel()
+    r1, r2 = (float(r) for r in rates)
+    if not 0 <= r2 <= r1 < 1:
+        raise ValueError(f"need 0 <= critical rate <= caution rate < 1, got {r1}, {r2}")
+    known = events is not None and (np.asarray(events) >= 0).all()
+    if known:
+        ev = np.asarray(events).ravel()
+        if ev.shape != s.shape:
+            raise ValueError(f"{ev.shape} event codes for {s.shape} scores")
+        quiet = s[ev == 0]
+    else:
+        quiet = s
+    if quiet.size < 1:
+        raise ValueError("no event-free validation frame to calibrate the false-alarm rates on")
+    desc = np.sort(quiet)[::-1]
+    # the largest count allowed above tau, then tau just above the next score: ties stay below tau
+    taus = [
+        float(np.nextafter(desc[min(int(math.floor(r * desc.size + 1e-9)), desc.size - 1)], math.inf)) for r in (r1, r2)
+    ]
+    details = {
+        "rule": f"at most {r1} / {r2} of the event-free validation frames flagged (ultrasodm.uncertainty.calibration)",
+        "acceptable_error_mm": float(acceptable_mm),
+        "critical_error_mm": float(critical_mm),
+        "event_free_frames": int(quiet.size),
+        "events_known": bool(known),
+        "n_frames": int(s.size),
+        "sigma2_range": [float(s.min()), float(s.max())],
+    }
+    return Thresholds(tau1=taus[0], tau2=max(taus[1], taus[0]), details=details)
+
+
+def calibrate(sigma2, error, cfg: dict, events=None) -> Thresholds:
+    """Thresholds from validation frames by the rule of config section ``uncertainty.calibration``
+    (``events``: the frames' event codes, read by rule ``false_alarm`` only)."""
     e1, e2, how = resolve_error_levels(error, cfg)
     rule = cfg.get("rule", "isotonic")
-    if rule == "quantile":
+    if rule == "false_alarm":
+        th = false_alarm_thresholds(sigma2, cfg["false_alarm_rates"], e1, e2, events)
+    elif rule == "quantile":
         q1, q2 = cfg["sigma2_quantiles"]
         th = quantile_thresholds(sigma2, q1, q2, e1, e2)
     elif rule == "sensitivity":

@@ -12,7 +12,10 @@ paper's MC-dropout sigma^2). For the predictions of training seed s of a variant
 - ``heteroscedastic``: seed s's predicted (aleatoric) variance (``uncertainty.heteroscedastic``);
   only for a variant with ``heteroscedastic: true``;
 - ``combined``: the deep-ensemble total variance, law of total variance over the seeds:
-  aleatoric (mean over seeds of the predicted variance) + epistemic (the ensemble's variance).
+  aleatoric (mean over seeds of the predicted variance) + epistemic (the ensemble's variance);
+- ``acquisition``: not a variance but the probability of an acquisition failure of the frame from a
+  classifier of the frame diagnostics fitted on the training split (``ultrasodm.hitl.acquisition``,
+  which computes it; only on data with simulator events); the same score for every seed's frames.
 
 The frames and the error are the same for every estimator: frame t of seed s's prediction with
 its per-frame error (``calibration.local_point_error`` of seed s's MC-dropout mean), so the
@@ -21,6 +24,10 @@ comparison is of scores only. Each estimator is scored (``estimator_metrics``) b
 - ``auroc_worst``: AUROC of the score for the frames whose error exceeds the ``worst_quantile``
   (0.9: the worst decile) of the split's errors: does the score rank the bad frames first?
 - ``spearman``: rank correlation of score and error;
+- with the frames' event codes: ``auroc_event``, the AUROC for the frames with an injected event, and
+  ``auroc_flag``, the AUROC for the frames the gate should flag: worst decile OR an event (what the
+  gate is for: the prompts answer the events, the reacquisition the large errors); on data without
+  events it equals ``auroc_worst``;
 - a reliability table (equal-count bins of the score: mean score, mean error, SE).
 
 ``choose_estimator`` picks, on the VALIDATION split, the estimator with the highest mean over
@@ -38,14 +45,17 @@ from sklearn.metrics import roc_auc_score
 
 from ultrasodm.uncertainty.calibration import reliability_table
 
-ESTIMATORS = ("mc_dropout", "ensemble", "heteroscedastic", "combined")
+ESTIMATORS = ("mc_dropout", "ensemble", "heteroscedastic", "combined", "acquisition")
+# The estimators computed from the network's predictions (scan_scores); the others come from elsewhere.
+MODEL_ESTIMATORS = ESTIMATORS[:4]
 PAPER_ESTIMATOR = "mc_dropout"
-CRITERIA = ("auroc_worst", "spearman")
+CRITERIA = ("auroc_worst", "spearman", "auroc_flag")
 LABELS = {
     "mc_dropout": "MC dropout (paper)",
     "ensemble": "seed ensemble",
     "heteroscedastic": "heteroscedastic head",
     "combined": "ensemble + heteroscedastic",
+    "acquisition": "acquisition-failure classifier",
 }
 
 
@@ -57,9 +67,11 @@ def seed_variance(params: np.ndarray) -> np.ndarray:
     return ((p - p.mean(0)) ** 2).sum(-1).mean(0)
 
 
-def available_estimators(candidates: Sequence[str], n_seeds: int, heteroscedastic: bool) -> list[str]:
+def available_estimators(
+    candidates: Sequence[str], n_seeds: int, heteroscedastic: bool, acquisition: bool = False
+) -> list[str]:
     """The candidates a variant can give: ensemble / combined need >= 2 seeds, heteroscedastic /
-    combined a heteroscedastic head."""
+    combined a heteroscedastic head, acquisition data with events (``acquisition``)."""
     out = []
     for name in candidates:
         if name not in ESTIMATORS:
@@ -67,6 +79,8 @@ def available_estimators(candidates: Sequence[str], n_seeds: int, heteroscedasti
         if name in ("ensemble", "combined") and n_seeds < 2:
             continue
         if name in ("heteroscedastic", "combined") and not heteroscedastic:
+            continue
+        if name == "acquisition" and not acquisition:
             continue
         out.append(name)
     return out
@@ -83,6 +97,9 @@ def scan_scores(runs: Sequence[Mapping[str, Mapping[str, np.ndarray]]], index: i
     for i, r in enumerate(runs):
         if set(r) != set(own):
             raise ValueError(f"seed {i} predicts other scans than seed {index}")
+    unknown = [e for e in estimators if e not in MODEL_ESTIMATORS]
+    if unknown:
+        raise ValueError(f"not computed from the predictions: {', '.join(unknown)}")
     out: dict[str, dict[str, np.ndarray]] = {name: {} for name in estimators}
     for key, p in own.items():
         n = len(p["sigma2"])
@@ -122,8 +139,17 @@ def auroc_worst(score, error, quantile: float = 0.9) -> float | None:
     return float(roc_auc_score(positive.astype(int), s))
 
 
-def estimator_metrics(score, error, quantile: float = 0.9, n_bins: int = 10) -> dict:
-    """``auroc_worst``, ``spearman``, the worst-frame error threshold and the reliability table."""
+def auroc_of(score, positive) -> float | None:
+    """AUROC of ``score`` for the ``positive`` frames (None when one class is empty)."""
+    positive = np.asarray(positive, dtype=bool).ravel()
+    if positive.all() or not positive.any():
+        return None
+    return float(roc_auc_score(positive.astype(int), np.asarray(score, dtype=np.float64).ravel()))
+
+
+def estimator_metrics(score, error, quantile: float = 0.9, n_bins: int = 10, events=None) -> dict:
+    """``auroc_worst``, ``spearman``, the worst-frame error threshold and the reliability table; with
+    ``events`` (codes per frame, 0 = none, < 0 = unknown) ``auroc_event`` and ``auroc_flag``."""
     s = np.asarray(score, dtype=np.float64).ravel()
     e = np.asarray(error, dtype=np.float64).ravel()
     if s.shape != e.shape or s.size < 2:
@@ -131,13 +157,22 @@ def estimator_metrics(score, error, quantile: float = 0.9, n_bins: int = 10) -> 
     if not (np.isfinite(s).all() and np.isfinite(e).all()):
         raise ValueError("scores and errors must be finite")
     rho = spearmanr(s, e).statistic if np.ptp(s) > 0 and np.ptp(e) > 0 else float("nan")
-    return {
+    out = {
         "n_frames": int(s.size),
         "worst_error_mm": float(np.quantile(e, quantile)),
         "auroc_worst": auroc_worst(s, e, quantile),
         "spearman": None if math.isnan(rho) else float(rho),
         "reliability": reliability_table(s, e, n_bins),
     }
+    event = np.zeros(s.shape, dtype=bool)
+    if events is not None:
+        ev = np.asarray(events).ravel()
+        if ev.shape != s.shape:
+            raise ValueError(f"{ev.shape} event codes for {s.shape} scores")
+        event = ev > 0
+        out["auroc_event"] = auroc_of(s, event)
+    out["auroc_flag"] = auroc_of(s, (e > np.quantile(e, quantile)) | event)
+    return out
 
 
 def mean_criterion(per_seed: Sequence[Mapping], criterion: str) -> float | None:

@@ -1,0 +1,131 @@
+"""The ``acquisition`` uncertainty estimator: a classifier of acquisition failures on the frame
+diagnostics, the event-aware score beside the model's own (MC dropout, ensemble, head).
+
+The model estimators measure how unsure the network is of a pose; none of them looks at whether the
+frame itself was acquired badly (lost contact, a slip, a fast sweep), and on the synthetic data the
+pose error separates the injected event frames barely better than chance. This estimator scores
+exactly that: per frame, the probability of an acquisition failure, ``1 - P(no event | x_t)``, from
+a multinomial logistic regression (scikit-learn, standardised inputs, balanced class weights) on the
+causal relative diagnostics x_t of ``ultrasodm.hitl.diagnostics`` (each frame against the median of
+the frames before it: no look-ahead, the same numbers offline and streaming).
+
+It is fitted on the TRAIN split's frames and their simulator event codes only (the model's training
+frames: no model output is needed, so nothing of validation or test enters the fit); the gate's
+thresholds are calibrated on validation as for every estimator, and the test split is only scored.
+The inputs are ratios and logs of ratios to the causal baseline (and the flow in mm), so they do not
+depend on the image or flow resolution. Every estimator's frame 0 scores 0 (the reference frame)."""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import h5py
+import numpy as np
+import pandas as pd
+
+from ultrasodm.core.errors import DataError
+from ultrasodm.hitl.diagnostics import relative_features
+
+# The classifier's inputs from the relative diagnostics: logs of the ratio features (a darkening and a
+# brightening of the same size weigh the same), signed and absolute side asymmetry and lateral jump
+# (the side tells slip left from right and contact loss on either side), and the absolute brightness
+# change (a gain change goes either way).
+INPUTS = (
+    "side_asymmetry",
+    "abs_side_asymmetry",
+    "dx_jump",
+    "abs_dx_jump",
+    "log_brightness_ratio",
+    "abs_log_brightness_ratio",
+    "log_sharpness_ratio",
+    "log_speed_ratio",
+    "log_decorrelation_ratio",
+)
+_LOG_FLOOR = 1e-3
+
+
+def design_matrix(rel: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Relative diagnostics (a dict or DataFrame of ``diagnostics.RELATIVE_FEATURES``) -> (n, len(INPUTS))."""
+
+    def log(name):
+        return np.log(np.clip(np.asarray(rel[name], dtype=np.float64), _LOG_FLOOR, None))
+
+    asym = np.asarray(rel["side_asymmetry"], dtype=np.float64)
+    dx = np.asarray(rel["dx_jump"], dtype=np.float64)
+    cols = {
+        "side_asymmetry": asym,
+        "abs_side_asymmetry": np.abs(asym),
+        "dx_jump": dx,
+        "abs_dx_jump": np.abs(dx),
+        "log_brightness_ratio": log("brightness_ratio"),
+        "abs_log_brightness_ratio": np.abs(log("brightness_ratio")),
+        "log_sharpness_ratio": log("sharpness_ratio"),
+        "log_speed_ratio": log("speed_ratio"),
+        "log_decorrelation_ratio": log("decorrelation_ratio"),
+    }
+    x = np.column_stack([cols[k] for k in INPUTS])
+    if not np.isfinite(x).all():
+        raise ValueError("diagnostic features are not finite")
+    return x
+
+
+def diagnostic_table(cache_path, flow_path, history: int = 30) -> pd.DataFrame:
+    """key, frame (t >= 1), event and the relative diagnostics of every frame of a split."""
+    from ultrasodm.data.preprocess import open_cache
+
+    rows = []
+    with open_cache(cache_path) as cache, h5py.File(flow_path, "r") as flows:
+        pixel_mm = (cache.S_model[0, 0], cache.S_model[1, 1])
+        for key in cache.keys:
+            scan = cache.read(key, ("frames", "events"))
+            n = scan["n_frames"]
+            if key not in flows.get("scans", {}):
+                raise DataError(f"{flow_path}: no flow for scan {key}")
+            flow = flows["scans"][key]["flow"][()].astype(np.float32)
+            if len(flow) != n - 1:
+                raise DataError(f"{flow_path}: scan {key} has {len(flow)} flow pairs for {n} frames")
+            feats = relative_features(scan["frames"], flow, history=history, pixel_mm=pixel_mm)
+            events = scan["events"] if scan["events"] is not None else np.full(n, -1)
+            table = {"key": key, "frame": np.arange(1, n), "event": np.asarray(events, dtype=np.int64)[1:]}
+            table.update({name: v[1:] for name, v in feats.items()})
+            rows.append(pd.DataFrame(table))
+    if not rows:
+        raise DataError(f"{cache_path}: no scans")
+    return pd.concat(rows, ignore_index=True)
+
+
+def fit_classifier(table: pd.DataFrame, seed: int = 0, C: float = 1.0, source: str = "training frames"):
+    """Multinomial logistic regression of the event code on ``design_matrix(table)`` (a fitted
+    scikit-learn pipeline). ``source`` names the data in the error raised when it has no events."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    y = table["event"].to_numpy(dtype=np.int64)
+    if (y < 0).any() or not (y == 0).any() or not (y > 0).any():
+        raise DataError(f"{source}: the acquisition estimator needs event-free frames and frames with events")
+    model = make_pipeline(
+        StandardScaler(),
+        LogisticRegression(C=float(C), class_weight="balanced", max_iter=5000, random_state=int(seed)),
+    )
+    model.fit(design_matrix(table), y)
+    return model
+
+
+def failure_probability(model, rel: Mapping[str, np.ndarray]) -> np.ndarray:
+    """1 - P(no event) of every frame (the estimator's score)."""
+    proba = model.predict_proba(design_matrix(rel))
+    classes = list(model.classes_)
+    return 1.0 - proba[:, classes.index(0)]
+
+
+def scan_scores(model, table: pd.DataFrame) -> dict[str, np.ndarray]:
+    """``{key: (N,) score}`` of the scans of a ``diagnostic_table`` (frame 0 = 0, as every estimator)."""
+    p = failure_probability(model, table)
+    out = {}
+    for key, idx in table.groupby("key", sort=False).indices.items():
+        frames = table["frame"].to_numpy()[idx]
+        s = np.zeros(int(frames.max()) + 1)
+        s[frames] = p[idx]
+        out[str(key)] = s
+    return out
