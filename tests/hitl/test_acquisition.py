@@ -169,3 +169,17 @@ def test_comparison_fits_the_classifier_on_train_and_chooses_it_for_the_events(t
     # without the train split's diagnostics the estimator is no candidate
     rep2 = compare_estimators_job(CFG, "v", preds, {k: caches[k] for k in ("val", "test")}, tmp_path / "e2.json", gates)
     assert rep2["estimators"] == ["mc_dropout", "ensemble"]
+
+
+def test_scores_are_causal():
+    """Streaming: the score of frame t depends on frames 0..t only (the scan cut after frame 24
+    scores its frames exactly as the whole scan does)."""
+    model = fit_classifier(_table(np.random.default_rng(0), 400, 0.2), seed=0)
+    frames, _ = speckle_scan(N, H, W, 3)
+    frames[20:30][:, left_wedge(H, W)] *= 0.1
+    u8 = np.clip(frames, 0, 255).astype(np.uint8)
+    flow = np.random.default_rng(4).normal(0, 0.3, (N - 1, 2, H, W)).astype(np.float32)
+    whole = failure_probability(model, relative_features(u8, flow, history=15))
+    cut = failure_probability(model, relative_features(u8[:25], flow[:24], history=15))
+    assert np.array_equal(whole[:25], cut)
+    assert whole[20:25].min() > whole[5:20].max()  # and the wedge frames score above the quiet ones
