@@ -32,22 +32,24 @@ rule train_model:
         "../workflow/scripts/train_model.py"
 
 
-# One job per (variant, seed) predicts the validation and test scans with a sliding window and
-# scores each split (steps predict_scans and evaluate_predictions, named in its log): one
-# start-up of Python, torch and MLflow instead of four.
+# One job per variant predicts the validation and test scans of every seed's model with a sliding
+# window and scores each (steps predict_scans and evaluate_predictions per seed and split, named
+# in its log): one start-up of Python, torch, MLflow and matplotlib instead of one per seed. Its
+# outputs are the per-(variant, seed) files of docs/design.md.
 rule evaluate_model:
     input:
         unpack(MODELS.evaluate_inputs),
     output:
         **MODELS.evaluate_outputs(),
     log:
-        "logs/metrics/{variant}/seed{seed}/evaluate.log",
+        "logs/metrics/{variant}/evaluate.log",
     benchmark:
-        "benchmarks/metrics/{variant}/seed{seed}/evaluate.tsv"
+        "benchmarks/metrics/{variant}/evaluate.tsv"
     conda:
         ENV
     threads: 1
     params:
+        seeds=MODELS.seeds,
         splits=list(MODELS.splits),
         predict=config["training"]["predict"],
         window=MODELS.window,

@@ -116,3 +116,64 @@ def test_evaluate_model_job_predicts_and_scores_every_split(tracked, capsys):
     run = next(r for r in client.search_runs([exp.experiment_id]) if r.info.run_name == f"{name} seed2")
     for s in ("val", "train"):
         assert run.data.metrics[f"{s}_DE"] == pytest.approx(summaries[s]["metrics"]["DE"]["mean"])
+
+
+@pytest.mark.slow
+def test_evaluate_variant_job_writes_what_per_seed_jobs_write(tracked, capsys):
+    """The evaluate_model job of one variant: for every seed, the same prediction file, per-scan
+    table and summary as that seed's job run on its own, each step named with its seed in the log,
+    and each seed's scores in that seed's MLflow run."""
+    import json
+
+    import h5py
+    import numpy as np
+    import pandas as pd
+    from mlflow import MlflowClient
+
+    from ultrasodm.metrics.jobs import SplitOutputs, evaluate_model_job, evaluate_variant_job
+    from ultrasodm.training.data import SplitFiles
+    from ultrasodm.training.jobs import train_model_job
+
+    d, files, cfg = tracked
+    name = next(n for n in cfg["variants"] if cfg["variants"][n]["model"] == "network")
+    inputs = {f"{s}_{k}": path for s in files for k, path in files[s].items()}
+    seeds = (3, 4)
+    models = {}
+    for seed in seeds:
+        models[seed] = d / f"v/seed{seed}/model.pt"
+        train_model_job(cfg, name, seed, inputs, models[seed], d / f"v/seed{seed}/stats.json")
+    split_files = {s: SplitFiles(*(files[s][k] for k in ("cache", "flow", "embedding", "group"))) for s in files}
+
+    def outputs(root, seed):
+        return {s: SplitOutputs(*(root / f"seed{seed}/{s}.{e}" for e in ("h5", "csv", "json"))) for s in split_files}
+
+    kw = dict(window=4, stride=2, batch_size=4)
+    for seed in seeds:  # what one job per (variant, seed) wrote
+        evaluate_model_job(cfg, name, seed, models[seed], split_files, outputs(d / "alone", seed), **kw)
+    capsys.readouterr()
+    summaries = evaluate_variant_job(
+        cfg, name, models, split_files, {s: outputs(d / "together", s) for s in seeds}, **kw
+    )
+    log = capsys.readouterr().err
+    client = MlflowClient(tracking_uri=cfg["tracking"]["uri"])
+    exp = client.get_experiment_by_name("test-models")
+    for seed in seeds:
+        run = next(r for r in client.search_runs([exp.experiment_id]) if r.info.run_name == f"{name} seed{seed}")
+        for s in split_files:
+            assert (
+                f"step predict_scans seed{seed} {s}: " in log and f"step evaluate_predictions seed{seed} {s}: " in log
+            )
+            alone, together = outputs(d / "alone", seed)[s], outputs(d / "together", seed)[s]
+            with h5py.File(alone.predictions) as a, h5py.File(together.predictions) as t:
+                assert sorted(a["scans"]) == sorted(t["scans"])
+                for key in a["scans"]:
+                    for ds in ("global_pred", "local_params_pred"):
+                        np.testing.assert_array_equal(a["scans"][key][ds][()], t["scans"][key][ds][()])
+            pd.testing.assert_frame_equal(pd.read_csv(alone.table), pd.read_csv(together.table))
+            assert json.loads(open(alone.summary).read()) == json.loads(open(together.summary).read())
+            assert summaries[seed][s]["seed"] == seed and summaries[seed][s]["split"] == s
+            assert run.data.metrics[f"{s}_DE"] == summaries[seed][s]["metrics"]["DE"]["mean"]
+    # the two seeds' models differ, so equal files above are not two copies of one seed's
+    assert not pd.read_csv(outputs(d / "together", 3)["val"].table).equals(
+        pd.read_csv(outputs(d / "together", 4)["val"].table)
+    )

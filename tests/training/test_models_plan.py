@@ -3,7 +3,7 @@
 from types import SimpleNamespace
 
 from testkit.config import load_config
-from ultrasodm.training.plan import ModelsPlan
+from ultrasodm.training.plan import ModelsPlan, evaluate_key
 
 
 def wc(**kw):
@@ -18,12 +18,15 @@ def test_train_and_evaluate_inputs_follow_the_variants_needs():
         "val_cache": "results/cache/val.h5",
         "tracking": "MARKER",
     }
-    full = plan.evaluate_inputs(wc(variant="ultrasodm", seed="2"))
-    assert full["model"] == "results/models/ultrasodm/seed2/model.pt" and full["tracking"] == "MARKER"
+    full = plan.evaluate_inputs(wc(variant="ultrasodm"))
+    assert full["tracking"] == "MARKER"
+    assert [full[f"model_seed{s}"] for s in cfg["seeds"]] == [
+        f"results/models/ultrasodm/seed{s}/model.pt" for s in cfg["seeds"]
+    ]
     for split in ("val", "test"):
         assert {f"{split}_{k}" for k in ("cache", "flow", "embedding", "group")} <= set(full)
-    assert set(plan.evaluate_inputs(wc(variant="cnn_of", seed="0"))) == {
-        "model",
+    assert set(plan.evaluate_inputs(wc(variant="cnn_of"))) == {
+        *(f"model_seed{s}" for s in cfg["seeds"]),
         "tracking",
         "val_cache",
         "val_flow",
@@ -32,12 +35,17 @@ def test_train_and_evaluate_inputs_follow_the_variants_needs():
     }
 
 
-def test_evaluate_outputs_keep_the_per_split_paths():
-    out = ModelsPlan.evaluate_outputs()
-    assert out["val_predictions"] == "results/predictions/{variant}/seed{seed}/val.h5"
-    assert out["test_table"] == "results/metrics/{variant}/seed{seed}/test_per_scan.csv"
-    assert out["test_summary"] == "results/metrics/{variant}/seed{seed}/test_summary.json"
-    assert len(out) == 3 * len(ModelsPlan.splits)
+def test_evaluate_outputs_keep_the_per_seed_and_split_paths():
+    """One evaluate_model job per variant writes every seed's files at the per-(variant, seed)
+    paths that the downstream rules (hitl, apply, report) ask for."""
+    cfg = load_config({"seeds": [3, 5]})
+    out = ModelsPlan(cfg, "m").evaluate_outputs()
+    assert out["seed3_val_predictions"] == "results/predictions/{variant}/seed3/val.h5"
+    assert out["seed5_test_table"] == "results/metrics/{variant}/seed5/test_per_scan.csv"
+    assert out["seed5_test_summary"] == "results/metrics/{variant}/seed5/test_summary.json"
+    assert out[evaluate_key(3, "test", "predictions")] == "results/predictions/{variant}/seed3/test.h5"
+    assert len(out) == len(set(out.values())) == 3 * len(ModelsPlan.splits) * 2
+    assert all("{seed}" not in p and "{split}" not in p for p in out.values())
 
 
 def test_params_are_what_a_model_depends_on():

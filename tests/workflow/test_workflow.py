@@ -52,14 +52,15 @@ def test_default_dag_dry_run_plans_every_stage(default_plan):
         assert f"rule {rule}:" in default_plan, f"{rule} missing from the default DAG"
 
 
-def test_default_dag_pays_start_up_once_per_variant_and_seed(default_plan):
-    """Prediction and scoring of every split is one job per (variant, seed), the whole apply stage
-    one job per variant: start-up (~10 s of imports per job) is not multiplied by splits and steps."""
+def test_default_dag_pays_start_up_once_per_variant(default_plan):
+    """Training is one job per (variant, seed); prediction and scoring of every seed and split one
+    job per variant, and so is the whole apply stage: start-up (~5-10 s of imports per job) is not
+    multiplied by seeds, splits and steps."""
     cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
     counts = job_counts(default_plan)
     runs = len(cfg["variants"]) * len(cfg["seeds"])
-    assert counts["train_model"] == counts["evaluate_model"] == runs
-    assert counts["apply_best_model"] == len(cfg["variants"])
+    assert counts["train_model"] == runs
+    assert counts["evaluate_model"] == counts["apply_best_model"] == len(cfg["variants"])
     # MC prediction per (variant, seed); the estimator comparison and calibration once per variant
     hitl = hitl_variants(load_config())
     assert counts["predict_uncertainty"] == len(hitl) * len(cfg["seeds"])

@@ -1,19 +1,26 @@
-"""Rule evaluate_model: predict every split of one (variant, seed) with the sliding window, score it."""
+"""Rule evaluate_model: predict every split of every seed of one variant with the sliding window, score it."""
 
 from ultrasodm.core.rulekit import rule_job
 
 with rule_job(snakemake) as smk:
-    from ultrasodm.metrics.jobs import SplitOutputs, evaluate_model_job
+    from ultrasodm.metrics.jobs import SplitOutputs, evaluate_variant_job
     from ultrasodm.training.data import SplitFiles
+    from ultrasodm.training.plan import evaluate_key
 
     out, p = smk.output, smk.params
-    evaluate_model_job(
+
+    def outputs(seed):
+        return {
+            s: SplitOutputs(*(out[evaluate_key(seed, s, w)] for w in ("predictions", "table", "summary")))
+            for s in p.splits
+        }
+
+    evaluate_variant_job(
         smk.config,
         smk.wildcards.variant,
-        int(smk.wildcards.seed),
-        smk.input.model,
+        {seed: smk.input[evaluate_key(seed, "", "model")] for seed in p.seeds},
         {split: SplitFiles.from_inputs(smk.input, split) for split in p.splits},
-        {s: SplitOutputs(out[f"{s}_predictions"], out[f"{s}_table"], out[f"{s}_summary"]) for s in p.splits},
+        {seed: outputs(seed) for seed in p.seeds},
         window=p.window,
         stride=p.predict["stride"],
         batch_size=p.predict["batch_size"],

@@ -27,14 +27,22 @@ def predict_window(cfg: Mapping[str, Any]) -> int:
     return int(training["predict"].get("window") or training["curriculum"]["end"])
 
 
+def evaluate_key(seed: int | str, split: str, what: str) -> str:
+    """Name of one input / output of ``evaluate_model``: ``model_seed{seed}`` (``what="model"``, no
+    split) or ``seed{seed}_{split}_{what}`` (what: predictions, table, summary)."""
+    return f"model_seed{seed}" if what == "model" else f"seed{seed}_{split}_{what}"
+
+
 class ModelsPlan:
-    """Inputs and params of ``train_model`` and ``evaluate_model``."""
+    """Inputs and params of ``train_model`` (one job per (variant, seed)) and ``evaluate_model``
+    (one job per variant: every seed's model predicted and scored on every split of EVAL_SPLITS)."""
 
     splits = EVAL_SPLITS
 
     def __init__(self, cfg: Mapping[str, Any], tracking_marker: Any):
         self.cfg = cfg
         self.tracking_marker = tracking_marker
+        self.seeds = [int(s) for s in cfg["seeds"]]
 
     def train_inputs(self, wildcards) -> dict:
         """The train and validation files the variant reads, and the MLflow marker."""
@@ -46,8 +54,10 @@ class ModelsPlan:
         }
 
     def evaluate_inputs(self, wildcards) -> dict:
-        """The model and, for every split of EVAL_SPLITS, the files the variant reads."""
-        files: dict[str, Any] = {"model": MODEL.format(variant=wildcards.variant, seed=wildcards.seed)}
+        """Every seed's model (``model_seed{seed}``) and, for every split of EVAL_SPLITS, the files
+        the variant reads (the same for every seed)."""
+        v = wildcards.variant
+        files: dict[str, Any] = {evaluate_key(s, "", "model"): MODEL.format(variant=v, seed=s) for s in self.seeds}
         for split in EVAL_SPLITS:
             files.update(variant_inputs(self.cfg, wildcards.variant, split))
         files["tracking"] = self.tracking_marker
@@ -73,12 +83,14 @@ class ModelsPlan:
     def window(self) -> int:
         return predict_window(self.cfg)
 
-    @staticmethod
-    def evaluate_outputs() -> dict[str, str]:
-        """Named outputs of ``evaluate_model``: ``{split}_predictions``, ``{split}_table``, ``{split}_summary``."""
+    def evaluate_outputs(self) -> dict[str, str]:
+        """Named outputs of ``evaluate_model`` (wildcard ``{variant}``): for every seed and split,
+        ``seed{seed}_{split}_predictions``, ``..._table``, ``..._summary`` at the per-(variant, seed)
+        paths of docs/design.md, so downstream rules ask for the same files as before."""
         out = {}
-        for split in EVAL_SPLITS:
-            out[f"{split}_predictions"] = PREDICTIONS.replace("{split}", split)
-            out[f"{split}_table"] = PER_SCAN.replace("{split}", split)
-            out[f"{split}_summary"] = SUMMARY.replace("{split}", split)
+        for seed in self.seeds:
+            for split in EVAL_SPLITS:
+                for what, pattern in (("predictions", PREDICTIONS), ("table", PER_SCAN), ("summary", SUMMARY)):
+                    path = pattern.replace("{seed}", str(seed)).replace("{split}", split)
+                    out[evaluate_key(seed, split, what)] = path
         return out
