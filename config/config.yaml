@@ -245,7 +245,7 @@ apply:                             # best seed per variant -> raw held-out scans
   split: test                      # the held-out split applied to (its subjects from split.json)
   select_metric: final_score       # validation-split metric choosing the seed (*_score: highest; errors: lowest)
   uncertainty: true                # MC-dropout sigma^2 (+ gate levels) for variants with stages: [uncertainty]
-  compression: lzf                 # HDF5 filter of the exported GP/LP: none | lzf | gzip (with byte shuffle)
+  compression: lzf                 # HDF5 filter of a kept export's GP/LP: none | lzf | gzip (with byte shuffle)
   keep_exports: false              # false: the DDF files are deleted once scored (~15 MB per synthetic scan)
 
 performance:                       # benchmarks of rules/performance.smk

@@ -297,3 +297,23 @@ def test_apply_variant_job_selects_predicts_exports_and_scores(tmp_path, cfg, ca
     assert left == sorted(["predictions.h5", "summary.csv", "scores.csv", "scores.json", *kept])
     if keep_exports:
         assert sorted(p.stem for p in (out / "export").glob("*.h5")) == sorted(ours)
+        with h5py.File(next((out / "export").glob("*.h5"))) as f:
+            assert f["GP"].compression == job_cfg["apply"]["compression"] == "lzf"  # a kept export is packed
+    else:
+        # the throwaway export is not packed: the scores are those of a compressed export, exactly
+        from ultrasodm.submission.export import export_predictions
+        from ultrasodm.submission.score import score_dir
+
+        export_predictions(out / "predictions.h5", root, tmp_path / "lzf", chunk_frames=4, compression="lzf")
+        packed, _ = score_dir(tmp_path / "lzf", root, chunk_frames=4)
+        cols = [c for c in packed.columns if c != "key"]
+        packed = packed.set_index(packed["key"].astype(str)).loc[scores["key"], cols].reset_index(drop=True)
+        pd.testing.assert_frame_equal(scores[cols], packed, check_exact=True, check_dtype=False)
+
+
+def test_only_a_kept_export_is_compressed():
+    from ultrasodm.submission.jobs import export_compression
+
+    assert export_compression({"compression": "gzip", "keep_exports": True}) == "gzip"
+    assert export_compression({"compression": "gzip", "keep_exports": False}) == "none"
+    assert export_compression({}) == "none"

@@ -561,7 +561,7 @@ properties:
       split: {type: string, enum: [train, val, test], default: test, description: split whose raw scans are predicted}
       select_metric: {type: string, default: final_score, description: "validation metric that picks the seed (names ending in 'score': highest wins; others: lowest)"}
       uncertainty: {type: boolean, default: true, description: MC-dropout sigma^2 and gate levels for the variants whose stages name uncertainty}
-      compression: {type: string, enum: [none, lzf, gzip], default: lzf, description: HDF5 filter of the exported pixel DDFs GP and LP}
+      compression: {type: string, enum: [none, lzf, gzip], default: lzf, description: HDF5 filter of the exported pixel DDFs GP and LP of a kept export (keep_exports; a deleted one is written unfiltered)}
       keep_exports: {type: boolean, default: false, description: "keep the DDF export folders (large: 2 x (N-1) x 3 x H x W float32 per scan); false deletes them once scored"}
 
   performance:

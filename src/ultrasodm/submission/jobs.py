@@ -13,7 +13,8 @@ is paid once per variant instead of four times:
    (``apply.score_apply_job``, ``ultrasodm score``).
 
 The export (~15 MB per synthetic scan) is written to a temporary folder beside the outputs and
-deleted once scored, unless ``apply.keep_exports`` keeps it as ``export/``.
+deleted once scored, unless ``apply.keep_exports`` keeps it as ``export/``. Only a kept export is
+compressed (``apply.compression``, see ``export_compression``).
 """
 
 from __future__ import annotations
@@ -31,6 +32,14 @@ from ultrasodm.submission.export import export_predictions
 from ultrasodm.submission.layout import EXPORT_DIR, PREDICTIONS_FILE
 
 PathLike = str | os.PathLike
+
+
+def export_compression(apply_cfg: Mapping[str, Any]) -> str:
+    """The HDF5 filter of the export: ``apply.compression`` when ``apply.keep_exports`` keeps it,
+    else ``"none"``. An export deleted once scored gains nothing from being small, and the filters
+    are lossless (the scores are the same); LZF packing and unpacking 2 x 8 scans of 120 x 160 DDFs
+    was ~5 s of the ~17 s job in the default run (profiled, 2-core machine)."""
+    return apply_cfg.get("compression", "none") if apply_cfg.get("keep_exports") else "none"
 
 
 def apply_variant_job(
@@ -86,7 +95,7 @@ def apply_variant_job(
                 data_root,
                 export_tmp,
                 chunk_frames=int((cfg.get("evaluation") or {}).get("chunk_frames") or 4),
-                compression=apply_cfg.get("compression", "none"),
+                compression=export_compression(apply_cfg),
             )
         with step("score_exports"):
             summary = score_apply_job(
