@@ -21,6 +21,7 @@ PATTERNS = {
     "train_model": "benchmarks/models/{variant}/seed{seed}/train.tsv",
     "predict_scans": "benchmarks/predictions/{variant}/seed{seed}/{split}.tsv",
     "precompute_flow": "benchmarks/flow/{split}.tsv",
+    "pretrain_contrastive": "benchmarks/contrastive/encoder.tsv",
 }
 CONSTRAINTS = {"variant": ["ultrasodm", "linear"], "seed": ["0", "1"], "split": ["train", "val", "test"]}
 
@@ -68,15 +69,18 @@ def test_collect_table_totals_and_outputs(tmp_path):
     write_tsv(b / "models/ultrasodm/seed0/train.tsv", [[100, "0:01:40", 1200, 0, 0, 0, 0, 0, 0, 99]], mtime=t0 + 130)
     write_tsv(b / "models/linear/seed0/train.tsv", [[2, "0:00:02", 400, 0, 0, 0, 0, 0, 0, 1]], mtime=t0 + 40)
     write_tsv(b / "models/old_variant/seed0/train.tsv", [[50, "0:00:50", 1, 0, 0, 0, 0, 0, 0, 1]], mtime=t0)
+    write_tsv(b / "contrastive/encoder.tsv", [[8, "0:00:08", 500, 0, 0, 0, 0, 0, 0, 7]], mtime=t0 + 20)
     table, skipped = collect_benchmarks(b, PATTERNS, CONSTRAINTS, base=tmp_path)
     assert skipped == ["benchmarks/models/old_variant/seed0/train.tsv"]
-    assert list(table["rule"]) == ["precompute_flow", "train_model", "train_model"]
-    assert list(table["wildcards"]) == ["split=train", "variant=linear, seed=0", "variant=ultrasodm, seed=0"]
+    assert list(table["rule"]) == ["precompute_flow", "pretrain_contrastive", "train_model", "train_model"]
+    assert list(table["wildcards"]) == ["split=train", "", "variant=linear, seed=0", "variant=ultrasodm, seed=0"]
     totals = runtime_totals(table, budget_s=1800)
-    assert totals["sum_s"] == 132 and totals["span_s"] == pytest.approx(130)  # t0 .. t0+130
+    assert totals["sum_s"] == 140 and totals["span_s"] == pytest.approx(130)  # t0 .. t0+130
     assert totals["within_budget"] and runtime_totals(table, budget_s=100)["within_budget"] is False
-    assert totals["training_s"] == 102 and totals["training_share"] == pytest.approx(102 / 132)
-    assert runtime_totals(table, training_rules=["precompute_flow"])["training_share"] == pytest.approx(30 / 132)
+    # training = the pose networks and the contrastive encoder, each rule's part kept apart
+    assert totals["training_s"] == 110 and totals["training_share"] == pytest.approx(110 / 140)
+    assert totals["training_by_rule"] == {"train_model": 102, "pretrain_contrastive": 8}
+    assert runtime_totals(table, training_rules=["precompute_flow"])["training_share"] == pytest.approx(30 / 140)
     speed = {
         "python_loop_s": 0.1,
         "numpy_matmul_s": 0.2,
@@ -101,10 +105,10 @@ def test_collect_table_totals_and_outputs(tmp_path):
         machine_speed_path=tmp_path / "speed.json",
     )
     csv = pd.read_csv(out["csv"])
-    assert list(csv.columns) == ["rule", "wildcards", "s", "max_rss_mb", "cpu_time_s"] and len(csv) == 3
+    assert list(csv.columns) == ["rule", "wildcards", "s", "max_rss_mb", "cpu_time_s"] and len(csv) == 4
     md = out["md"].read_text()
     assert "| train_model | 2 | 102.0 |" in md and "within budget" in md and "left out" in md
-    assert "- training (train_model): 102 s, 77 % of the summed job time" in md
+    assert "- training (train_model 102 s, pretrain_contrastive 8 s): 110 s, 79 % of the summed job time" in md
     assert "machine-speed reference (this run, one thread, Test CPU): Python loop 0.100 s" in md
     assert "`import torch` 4.00 s" in md
     per_rule = json.loads(out["json"].read_text())["per_rule"]

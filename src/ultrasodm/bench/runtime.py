@@ -34,7 +34,9 @@ from ultrasodm.core.utils import atomic_path, write_json
 from ultrasodm.reporting.figures import save_figure
 
 BUDGET_S = 30 * 60  # the default reproduction's budget on a 2-core machine
-TRAINING_RULES = ("train_model",)  # the learning the budget is for
+# The learning the budget is for: the pose networks (train_model) and the contrastive frame
+# encoder f_phi that their priors come from (pretrain_contrastive, the paper's triplet stage).
+TRAINING_RULES = ("train_model", "pretrain_contrastive")
 
 
 def pattern_regex(pattern: str, constraints: Mapping[str, Sequence[str]] | None = None) -> re.Pattern:
@@ -139,12 +141,14 @@ def runtime_totals(
             "within_budget": True,
             "training_rules": list(training_rules),
             "training_s": 0.0,
+            "training_by_rule": {},
             "training_share": math.nan,
         }
     start = (table["end_time"] - table["s"]).min()
     span = float(table["end_time"].max() - start)
     total = float(table["s"].sum())
-    training = float(table.loc[table["rule"].isin(list(training_rules)), "s"].sum())
+    by_rule = {r: float(table.loc[table["rule"] == r, "s"].sum()) for r in training_rules}
+    training = sum(by_rule.values())
     return {
         "jobs": int(len(table)),
         "sum_s": total,
@@ -155,6 +159,7 @@ def runtime_totals(
         "within_budget": bool(span <= budget_s),
         "training_rules": list(training_rules),
         "training_s": training,
+        "training_by_rule": by_rule,
         "training_share": training / total if total > 0 else math.nan,
     }
 
@@ -217,8 +222,9 @@ def write_runtime_tables(
         + ("within budget" if totals["within_budget"] else "OVER budget"),
     ]
     share = totals.get("training_share", math.nan)
+    parts = totals.get("training_by_rule") or {r: math.nan for r in totals.get("training_rules", TRAINING_RULES)}
     text.append(
-        f"- training ({', '.join(totals.get('training_rules', TRAINING_RULES))}): {totals.get('training_s', 0.0):.0f} s, "
+        f"- training ({', '.join(f'{r} {s:.0f} s' for r, s in parts.items())}): {totals.get('training_s', 0.0):.0f} s, "
         + ("n/a" if math.isnan(share) else f"{100 * share:.0f} %")
         + " of the summed job time"
     )
