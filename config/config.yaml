@@ -59,6 +59,7 @@ flow:
 learnability:                      # no network: label audit, ceilings, linear probe, decorrelation (rules/learnability.smk)
   fit_split: train
   eval_split: val
+  compare_split: test              # the ceilings (probe included) also on test, to read the networks against
   context: 2                       # +-2 pairs averaged into the window features (a 5-pair window; networks see 6)
   ridge_alpha: 0.01
   smooth_frames: 9

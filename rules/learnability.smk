@@ -4,6 +4,15 @@
 # pass criterion (probe FD <= 0.5 x no-motion FD on the val split, Par and Per separately).
 # No network, ~10 s on one core. The logic is in ultrasodm.learnability.
 LEARN = config["learnability"]
+# the optional second split the ceilings are also reported on (for reading the networks' results)
+LEARN_COMPARE = (
+    {
+        "compare_cache": f"results/cache/{LEARN['compare_split']}.h5",
+        "compare_flow": f"results/flow/{LEARN['compare_split']}.h5",
+    }
+    if LEARN.get("compare_split")
+    else {}
+)
 
 
 rule assess_learnability:
@@ -12,6 +21,7 @@ rule assess_learnability:
         fit_flow=f"results/flow/{LEARN['fit_split']}.h5",
         eval_cache=f"results/cache/{LEARN['eval_split']}.h5",
         eval_flow=f"results/flow/{LEARN['eval_split']}.h5",
+        **LEARN_COMPARE,
     output:
         csv=report(
             "reports/tables/learnability.csv",

@@ -177,3 +177,22 @@ def test_missing_flow_names_the_file(tmp_path):
         load_scans(cache, flow)
     with pytest.raises(DataError, match="nothere"):
         load_scans(cache, tmp_path / "nothere.h5")
+
+
+def test_compare_split_reports_the_same_ceilings_on_a_second_split(tmp_path):
+    fit = _write_split(tmp_path, "train", range(3), 30, True, 1)
+    ev = _write_split(tmp_path, "val", range(3, 4), 30, True, 2)
+    cmp = _write_split(tmp_path, "test", range(4, 5), 30, True, 3)
+    out = [tmp_path / "learnability.csv", tmp_path / "learnability.md", tmp_path / "learnability.png"]
+    cfg = {"ridge_alpha": 0.01, "compare_split": "test", "decorrelation": {"max_lag": 3, "bin_mm": 1.0, "max_mm": 4.0}}
+    table = run_learnability(*fit, *ev, *out, cfg, compare_cache=cmp[0], compare_flow=cmp[1])
+    # the val rows are those of a run without the second split; the test rows are their own numbers
+    alone, _ = _run(tmp_path / "alone", visible=True)
+    pd.testing.assert_frame_equal(table[table.section != "compare"].reset_index(drop=True), alone)
+    compare = table[table.section == "compare"]
+    assert set(compare.dof) == {"no_motion", "linear", "scan_mean", "in_plane_perfect", "smoothed_gt", "probe"}
+    for plane in ("Par", "Per"):
+        probe = _value(table, "compare", plane, "probe", "FD")
+        assert probe < 0.3 * _value(table, "compare", plane, "no_motion", "FD")
+        assert probe != _value(table, "ceilings", plane, "probe", "FD")  # another split, other scans
+    assert "ceilings on the test split" in out[1].read_text()

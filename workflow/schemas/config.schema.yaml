@@ -169,6 +169,11 @@ properties:
     properties:
       fit_split: {type: string, enum: [train, val, test], default: train, description: split the linear probe is fit on}
       eval_split: {type: string, enum: [train, val, test], default: val, description: split the ceilings, probe and criterion are measured on}
+      compare_split:
+        type: [string, "null"]
+        enum: [train, val, test, null]
+        default: test
+        description: a second split the ceilings (probe included) are also reported on, to read the networks' results against; null = none
       context: {type: integer, minimum: 0, default: 2, description: pairs on each side averaged into the probe's window features}
       ridge_alpha: {type: number, exclusiveMinimum: 0, default: 0.01, description: ridge penalty per sample on standardised features}
       smooth_frames: {type: integer, minimum: 1, default: 9, description: moving-average width of the smoothed ground-truth ceiling}

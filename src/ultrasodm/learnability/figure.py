@@ -46,6 +46,18 @@ def table_markdown(table: pd.DataFrame, cfg: Mapping) -> str:
         piv = piv.reindex([k for k in CEILING_ORDER if k in piv.index])
         piv.index.name = metric
         out += [_md(piv), ""]
+    cmp = table[table.section == "compare"]
+    if not cmp.empty:
+        out += [
+            f"## The same ceilings on the {cfg['compare_split']} split (probe fitted on {cfg['fit_split']}; "
+            "for reading the networks' results, nothing is chosen on it)",
+            "",
+        ]
+        for metric in ("FD", "DE", "GPE_score"):
+            piv = cmp[cmp.metric == metric].pivot(index="dof", columns="group", values="value")
+            piv = piv.reindex([k for k in CEILING_ORDER if k in piv.index])
+            piv.index.name = metric
+            out += [_md(piv), ""]
     out += [f"## Linear probe: R^2 per degree of freedom on the {cfg['eval_split']} split", ""]
     p = table[(table.section == "probe") & (table.metric == "R2")].pivot(index="group", columns="dof", values="value")
     p = p[[d for d in DOF_ORDER if d in p.columns]]

@@ -21,6 +21,10 @@ no network, a minute or two on one core. Four parts, all in one long table
 4. ``decorrelation``: 1 - NCC between frames i and i + lag (1..max_lag) at model resolution against
    the elevational displacement of the image centre between them, binned, per plane.
 
+``compare`` rows (when ``compare_split`` is set, e.g. ``test``): the same ceilings, the probe
+fitted on the fit split as before, on a second split, so that the networks' test results can be
+read against them (nothing is chosen on it; the criterion stays on ``eval_split``).
+
 ``criterion`` rows: the probe's FD over the no-motion FD per plane, passing when at most
 ``pass_ratio`` (0.5): a linear map of flow and similarity features must at least halve the drift
 of not moving at all, or no network can be expected to learn from these frames in a few hundred steps.
@@ -52,6 +56,7 @@ COLUMNS = ("section", "group", "dof", "metric", "value", "unit")
 DEFAULTS = {
     "fit_split": "train",
     "eval_split": "val",
+    "compare_split": None,
     "context": 2,
     "ridge_alpha": 1.0e-2,
     "smooth_frames": 9,
@@ -309,9 +314,12 @@ def decorrelation_curve(
 
 
 # --------------------------------------------------------------------------- the whole stage
-def learnability_rows(fit_cache, fit_flow, eval_cache, eval_flow, cfg: Mapping | None = None) -> list[dict]:
+def learnability_rows(
+    fit_cache, fit_flow, eval_cache, eval_flow, cfg: Mapping | None = None, compare_cache=None, compare_flow=None
+) -> list[dict]:
     """Every row of the learnability table (module docstring): audit of the fit split's labels,
-    ceilings, probe and criterion on the evaluation split, decorrelation on the evaluation split."""
+    ceilings, probe and criterion on the evaluation split, decorrelation on the evaluation split,
+    and, given ``compare_cache`` / ``compare_flow``, the ceilings on that split (section ``compare``)."""
     cfg = {**DEFAULTS, **dict(cfg or {})}
     dec = {**DEFAULTS["decorrelation"], **dict(cfg.get("decorrelation") or {})}
     fit, geo = load_scans(fit_cache, fit_flow)
@@ -322,17 +330,34 @@ def learnability_rows(fit_cache, fit_flow, eval_cache, eval_flow, cfg: Mapping |
     rows += [{**r, "group": f"{cfg['eval_split']}:{r['group']}"} for r in label_audit(evals)]
     rows += probe_and_ceilings(fit, evals, geo_eval, cfg)
     rows += decorrelation_curve(evals, geo_eval, int(dec["max_lag"]), float(dec["bin_mm"]), float(dec["max_mm"]))
+    if compare_cache is not None:
+        compare, geo_compare = load_scans(compare_cache, compare_flow)
+        rows += [
+            {**r, "section": "compare"}
+            for r in probe_and_ceilings(fit, compare, geo_compare, cfg)
+            if r["section"] == "ceilings"
+        ]
     return rows
 
 
 def run_learnability(
-    fit_cache, fit_flow, eval_cache, eval_flow, csv_path, md_path, png_path, cfg: Mapping | None = None
+    fit_cache,
+    fit_flow,
+    eval_cache,
+    eval_flow,
+    csv_path,
+    md_path,
+    png_path,
+    cfg: Mapping | None = None,
+    compare_cache=None,
+    compare_flow=None,
 ) -> pd.DataFrame:
     """Workflow entry point: the table (CSV + Markdown) and the figure; returns the table."""
     from ultrasodm.learnability.figure import plot_learnability, table_markdown
 
     cfg = {**DEFAULTS, **dict(cfg or {})}
-    table = pd.DataFrame(learnability_rows(fit_cache, fit_flow, eval_cache, eval_flow, cfg), columns=list(COLUMNS))
+    rows = learnability_rows(fit_cache, fit_flow, eval_cache, eval_flow, cfg, compare_cache, compare_flow)
+    table = pd.DataFrame(rows, columns=list(COLUMNS))
     with atomic_path(csv_path) as tmp:
         table.to_csv(tmp, index=False, float_format="%.6g")
     with atomic_path(md_path) as tmp:
