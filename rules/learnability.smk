@@ -17,11 +17,11 @@ LEARN_COMPARE = (
 
 rule assess_learnability:
     input:
+        **LEARN_COMPARE,
         fit_cache=f"results/cache/{LEARN['fit_split']}.h5",
         fit_flow=f"results/flow/{LEARN['fit_split']}.h5",
         eval_cache=f"results/cache/{LEARN['eval_split']}.h5",
         eval_flow=f"results/flow/{LEARN['eval_split']}.h5",
-        **LEARN_COMPARE,
     output:
         csv=report(
             "reports/tables/learnability.csv",
