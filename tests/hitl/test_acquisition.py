@@ -2,15 +2,25 @@
 fitted on training frames, and its place in the estimator comparison (constructed data where the
 failing frames are known)."""
 
+import json
+
 import h5py
 import numpy as np
 import pandas as pd
 import pytest
 
-from testkit.hitl import left_wedge, speckle_scan
+from testkit.hitl import event_split, left_wedge, speckle_scan
 from ultrasodm.core.errors import DataError
-from ultrasodm.data.preprocess import write_cache
-from ultrasodm.hitl.acquisition import diagnostic_table, failure_probability, fit_classifier, scan_scores
+from ultrasodm.hitl.acquisition import (
+    as_classifier,
+    design_matrix,
+    diagnostic_table,
+    failure_probability,
+    fit_classifier,
+    load_classifier,
+    save_classifier,
+    scan_scores,
+)
 from ultrasodm.hitl.compare import compare_estimators_job
 from ultrasodm.hitl.diagnostics import NEUTRAL, decorrelation, relative_features
 from ultrasodm.uncertainty.estimators import auroc_of
@@ -95,48 +105,7 @@ CFG = {
 
 
 def _split(tmp_path, name: str, seed: int):
-    """Two speckle scans with dark-wedge (poor contact) intervals, their flow (zero: a resting probe)
-    and, for two training seeds, exact predictions whose sigma2 is noise."""
-    rng = np.random.default_rng(seed)
-    items, preds = [], {s: {} for s in SEEDS}
-    for k in range(2):
-        frames, _ = speckle_scan(N, H, W, seed * 10 + k)
-        events = np.zeros(N, np.uint8)
-        start = int(rng.integers(18, 28))
-        events[start : start + 6] = 2
-        wedge = left_wedge(H, W)
-        for t in np.flatnonzero(events):
-            frames[t][wedge] *= 0.1
-        key = f"sub{seed:03d}__scan{k}"
-        items.append(
-            {
-                "key": key,
-                "subject": f"{seed:03d}",
-                "scan": f"scan{k}",
-                "frames": np.clip(frames, 0, 255).astype(np.uint8),
-                "tforms": np.repeat(np.eye(4)[None], N, 0),
-                "events": events,
-            }
-        )
-        for s in SEEDS:
-            preds[s][key] = {
-                "global_pred": np.repeat(np.eye(4)[None], N, 0),
-                "local_params_pred": rng.normal(0, 0.01, (N - 1, 6)),
-                "sigma2": np.r_[0.0, rng.uniform(0, 1, N - 1)],
-            }
-    cache, flow = tmp_path / f"{name}_cache.h5", tmp_path / f"{name}_flow.h5"
-    write_cache(cache, items, S_orig=np.diag([0.5, 0.5, 1.0, 1.0]), C=np.eye(4), orig_size=(H, W), split=name)
-    with h5py.File(flow, "w") as f:
-        for it in items:
-            f[f"scans/{it['key']}/flow"] = np.zeros((N - 1, 2, H, W), np.float16)
-    paths = {}
-    for s in SEEDS:
-        paths[s] = tmp_path / f"{name}_seed{s}.h5"
-        with h5py.File(paths[s], "w") as f:
-            for key, p in preds[s].items():
-                for field, v in p.items():
-                    f[f"scans/{key}/{field}"] = v
-    return cache, flow, paths
+    return event_split(tmp_path, name, seed, SEEDS, N, H, W)
 
 
 def test_comparison_fits_the_classifier_on_train_and_chooses_it_for_the_events(tmp_path):
@@ -155,6 +124,7 @@ def test_comparison_fits_the_classifier_on_train_and_chooses_it_for_the_events(t
         gates,
         train_cache=caches["train"],
         flows=flows,
+        classifier_out=tmp_path / "acquisition.json",
     )
     assert rep["estimators"] == ["mc_dropout", "ensemble", "acquisition"]
     assert rep["acquisition"]["split"] == "train" and rep["acquisition"]["event_frames"]["2"] == 12
@@ -166,9 +136,56 @@ def test_comparison_fits_the_classifier_on_train_and_chooses_it_for_the_events(t
         key = table["key"].iloc[0]
         g = f[f"scans/{key}"]
         assert np.array_equal(g["sigma2"][()], g["score_acquisition"][()]) and "score_mc_dropout" in g
+        gate = {k: f[f"scans/{k}/sigma2"][()] for k in f["scans"]}
+    # the saved classifier reproduces the gate's scores (what the streaming loop loads)
+    clf = load_classifier(tmp_path / "acquisition.json")
+    assert clf.history == 15 and clf.fit["split"] == "train"
+    for k, v in scan_scores(clf, table).items():
+        np.testing.assert_allclose(v, gate[k], rtol=1e-12, atol=1e-15)
     # without the train split's diagnostics the estimator is no candidate
     rep2 = compare_estimators_job(CFG, "v", preds, {k: caches[k] for k in ("val", "test")}, tmp_path / "e2.json", gates)
     assert rep2["estimators"] == ["mc_dropout", "ensemble"]
+    with pytest.raises(DataError, match="no candidate"):  # a classifier file it cannot write
+        compare_estimators_job(
+            CFG,
+            "v",
+            preds,
+            {k: caches[k] for k in ("val", "test")},
+            tmp_path / "e3.json",
+            gates,
+            classifier_out="x.json",
+        )
+
+
+@pytest.mark.parametrize("classes", [(0, 2), (0, 1, 2, 4)])  # binary (one coefficient row) and softmax
+def test_saved_classifier_scores_as_the_fitted_one(tmp_path, classes):
+    rng = np.random.default_rng(1)
+    table = _table(rng, 400, 0.3)
+    bad = np.flatnonzero(table["event"] > 0)
+    table.loc[bad, "event"] = rng.choice(classes[1:], len(bad))
+    model = fit_classifier(table, seed=0)
+    save_classifier(tmp_path / "c.json", as_classifier(model, history=12, fit={"frames": 400}))
+    clf = load_classifier(tmp_path / "c.json")
+    held_out = _table(rng, 200, 0.3)
+    np.testing.assert_allclose(failure_probability(clf, held_out), failure_probability(model, held_out), rtol=1e-12)
+    np.testing.assert_allclose(clf.predict_proba(design_matrix(held_out)).sum(1), 1.0)
+    assert list(clf.classes_) == list(classes) and clf.history == 12 and clf.fit == {"frames": 400}
+
+
+def test_a_bad_classifier_file_is_one_data_error(tmp_path):
+    path = tmp_path / "c.json"
+    with pytest.raises(DataError, match="c.json: cannot read"):
+        load_classifier(path)
+    model = fit_classifier(_table(np.random.default_rng(0), 200, 0.3), seed=0)
+    save_classifier(path, as_classifier(model, history=15))
+    obj = json.loads(path.read_text())
+    obj["coef"] = [row[:-1] for row in obj["coef"]]  # one input short
+    path.write_text(json.dumps(obj))
+    with pytest.raises(DataError, match="do not fit 9 inputs"):
+        load_classifier(path)
+    path.write_text(json.dumps({**obj, "format": "pickle"}))
+    with pytest.raises(DataError, match="not an acquisition classifier file"):
+        load_classifier(path)
 
 
 def test_scores_are_causal():

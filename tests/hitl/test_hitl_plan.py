@@ -28,6 +28,8 @@ def test_hitl_inputs_and_the_example_run():
     assert out["estimators"] == "results/uncertainty/{variant}/estimators.json"
     assert out["test_gates"] == [f"results/uncertainty/{{variant}}/seed{s}/gate_test.h5" for s in "01"]
     assert out["mc_thresholds"][1] == "results/uncertainty/{variant}/seed1/thresholds_mc_dropout.json"
+    # synthetic data with the acquisition estimator a candidate: its classifier is an output
+    assert out["acquisition"] == "results/uncertainty/{variant}/acquisition.json"
     assert plan.per_variant("{variant}.json") == [f"{x}.json" for x in plan.variants]
     sal = plan.saliency_inputs()
     assert sal["frames"] == f"results/hitl/prompts/{v}/seed0/test_frames.csv"
@@ -42,6 +44,7 @@ def test_real_data_draw_the_calibration_levels_and_no_variant_means_no_inputs():
     real_cfg = load_config({"data": {"source": "tusrec"}})
     v = _first_hitl_variant(real_cfg)
     real = HitlPlan(real_cfg, ["0"], "root", "m")
+    assert "acquisition" not in real.calibrate_outputs()  # no events: no classifier
     assert real.saliency_inputs()["frames"] == f"results/uncertainty/{v}/seed0/test_frames.csv"
     cfg = load_config()
     none_cfg = dict(cfg, variants={n: {**e, "stages": []} for n, e in cfg["variants"].items()})

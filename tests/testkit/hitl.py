@@ -70,3 +70,55 @@ def ultrasodm_model(embedding_dim=8, seed=0, token_dropout=0.0):
     model = build_model("ultrasodm", cfg, embedding_dim=embedding_dim)
     nn.init.normal_(model.regressor.net[-1].weight, std=0.5)
     return model.eval()
+
+
+def event_split(tmp_path, name: str, seed: int, seeds, n=40, h=48, w=64):
+    """Two speckle scans with dark-wedge (poor contact, event code 2) intervals, their flow (zero: a
+    resting probe) and, for each training seed of ``seeds``, exact predictions whose sigma2 is noise:
+    the data where the acquisition estimator finds the events and MC dropout cannot. Returns the
+    cache, the flow file and ``{seed: prediction file}``."""
+    import h5py
+    import numpy as np
+
+    from ultrasodm.data.preprocess import write_cache
+
+    rng = np.random.default_rng(seed)
+    items, preds = [], {s: {} for s in seeds}
+    for k in range(2):
+        frames, _ = speckle_scan(n, h, w, seed * 10 + k)
+        events = np.zeros(n, np.uint8)
+        start = int(rng.integers(18, 28))
+        events[start : start + 6] = 2
+        wedge = left_wedge(h, w)
+        for t in np.flatnonzero(events):
+            frames[t][wedge] *= 0.1
+        key = f"sub{seed:03d}__scan{k}"
+        items.append(
+            {
+                "key": key,
+                "subject": f"{seed:03d}",
+                "scan": f"scan{k}",
+                "frames": np.clip(frames, 0, 255).astype(np.uint8),
+                "tforms": np.repeat(np.eye(4)[None], n, 0),
+                "events": events,
+            }
+        )
+        for s in seeds:
+            preds[s][key] = {
+                "global_pred": np.repeat(np.eye(4)[None], n, 0),
+                "local_params_pred": rng.normal(0, 0.01, (n - 1, 6)),
+                "sigma2": np.r_[0.0, rng.uniform(0, 1, n - 1)],
+            }
+    cache, flow = tmp_path / f"{name}_cache.h5", tmp_path / f"{name}_flow.h5"
+    write_cache(cache, items, S_orig=np.diag([0.5, 0.5, 1.0, 1.0]), C=np.eye(4), orig_size=(h, w), split=name)
+    with h5py.File(flow, "w") as f:
+        for it in items:
+            f[f"scans/{it['key']}/flow"] = np.zeros((n - 1, 2, h, w), np.float16)
+    paths = {}
+    for s in seeds:
+        paths[s] = tmp_path / f"{name}_seed{s}.h5"
+        with h5py.File(paths[s], "w") as f:
+            for key, p in preds[s].items():
+                for field, v in p.items():
+                    f[f"scans/{key}/{field}"] = v
+    return cache, flow, paths

@@ -24,4 +24,5 @@ with rule_job(snakemake) as smk:
         # the acquisition estimator's inputs, present when it is a candidate (ultrasodm.hitl.plan)
         train_cache=inp.get("train_cache"),
         flows={split: inp[f"{split}_flow"] for split in ("train", "val", "test")} if inp.get("train_flow") else None,
+        classifier_out=out.get("acquisition"),
     )

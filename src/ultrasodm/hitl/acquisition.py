@@ -13,17 +13,26 @@ It is fitted on the TRAIN split's frames and their simulator event codes only (t
 frames: no model output is needed, so nothing of validation or test enters the fit); the gate's
 thresholds are calibrated on validation as for every estimator, and the test split is only scored.
 The inputs are ratios and logs of ratios to the causal baseline (and the flow in mm), so they do not
-depend on the image or flow resolution. Every estimator's frame 0 scores 0 (the reference frame)."""
+depend on the image or flow resolution. Every estimator's frame 0 scores 0 (the reference frame).
+
+The fitted classifier is saved as plain JSON (``save_classifier``: the input names, the scaler's
+means and scales, the coefficients and intercepts, the diagnostics' history; no pickle) next to the
+gate's thresholds, and ``load_classifier`` gives back an :class:`AcquisitionClassifier` that scores
+frames with numpy alone: the streaming safety loop (``ultrasodm.hitl.stream``) gates on it."""
 
 from __future__ import annotations
 
-from typing import Mapping
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
 
 import h5py
 import numpy as np
 import pandas as pd
 
 from ultrasodm.core.errors import DataError
+from ultrasodm.core.utils import write_json
 from ultrasodm.hitl.diagnostics import relative_features
 
 # The classifier's inputs from the relative diagnostics: logs of the ratio features (a darkening and a
@@ -129,3 +138,105 @@ def scan_scores(model, table: pd.DataFrame) -> dict[str, np.ndarray]:
         s[frames] = p[idx]
         out[str(key)] = s
     return out
+
+
+# --------------------------------------------------------------------------- the saved classifier
+FORMAT = "ultrasodm.acquisition-classifier/1"
+
+
+@dataclass(frozen=True)
+class AcquisitionClassifier:
+    """A fitted classifier as numbers: standardise with ``mean`` / ``scale``, then a logistic
+    (one row of ``coef``: two classes, scikit-learn's binary form) or softmax regression. It has
+    the ``classes_`` / ``predict_proba`` of the scikit-learn pipeline, so ``failure_probability``
+    and ``scan_scores`` take either."""
+
+    inputs: tuple[str, ...]
+    classes_: np.ndarray  # (n_classes,) event codes
+    mean: np.ndarray  # (n_inputs,)
+    scale: np.ndarray  # (n_inputs,)
+    coef: np.ndarray  # (1 or n_classes, n_inputs)
+    intercept: np.ndarray  # (1 or n_classes,)
+    history: int = 30  # frames of the causal baseline of the diagnostics it was fitted on
+    fit: Mapping[str, Any] | None = None  # what it was fitted on (documentation only)
+
+    def predict_proba(self, x: np.ndarray) -> np.ndarray:
+        z = ((np.asarray(x, dtype=np.float64) - self.mean) / self.scale) @ self.coef.T + self.intercept
+        if self.coef.shape[0] == 1:  # binary: P(class 1) = sigmoid(z)
+            p1 = 1.0 / (1.0 + np.exp(-z[:, 0]))
+            return np.column_stack([1.0 - p1, p1])
+        z = z - z.max(axis=1, keepdims=True)
+        e = np.exp(z)
+        return e / e.sum(axis=1, keepdims=True)
+
+
+def as_classifier(model, history: int, fit: Mapping[str, Any] | None = None) -> AcquisitionClassifier:
+    """The numbers of a ``fit_classifier`` pipeline (scaler, logistic regression)."""
+    scaler, logreg = model[0], model[-1]
+    return AcquisitionClassifier(
+        inputs=INPUTS,
+        classes_=np.asarray(logreg.classes_, dtype=np.int64),
+        mean=np.asarray(scaler.mean_, dtype=np.float64),
+        scale=np.asarray(scaler.scale_, dtype=np.float64),
+        coef=np.asarray(logreg.coef_, dtype=np.float64),
+        intercept=np.asarray(logreg.intercept_, dtype=np.float64),
+        history=int(history),
+        fit=dict(fit or {}),
+    )
+
+
+def save_classifier(path, clf: AcquisitionClassifier) -> None:
+    """Write ``clf`` as JSON (atomically: ``core.utils.write_json``)."""
+    write_json(
+        path,
+        {
+            "format": FORMAT,
+            "estimator": "acquisition",
+            "inputs": list(clf.inputs),
+            "classes": [int(c) for c in clf.classes_],
+            "scaler": {"mean": clf.mean.tolist(), "scale": clf.scale.tolist()},
+            "coef": clf.coef.tolist(),
+            "intercept": clf.intercept.tolist(),
+            "history": int(clf.history),
+            "fit": dict(clf.fit or {}),
+        },
+    )
+
+
+def load_classifier(path) -> AcquisitionClassifier:
+    """Read a file of ``save_classifier``; a missing, malformed or mismatched file raises DataError."""
+    path = Path(path)
+    try:
+        obj = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DataError(f"{path}: cannot read the acquisition classifier ({exc})") from None
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        raise DataError(f"{path}: not an acquisition classifier file (format {FORMAT} expected)")
+    if tuple(obj.get("inputs", ())) != INPUTS:
+        raise DataError(f"{path}: classifier inputs {obj.get('inputs')} are not this version's {list(INPUTS)}")
+    try:
+        clf = AcquisitionClassifier(
+            inputs=INPUTS,
+            classes_=np.asarray(obj["classes"], dtype=np.int64),
+            mean=np.asarray(obj["scaler"]["mean"], dtype=np.float64),
+            scale=np.asarray(obj["scaler"]["scale"], dtype=np.float64),
+            coef=np.atleast_2d(np.asarray(obj["coef"], dtype=np.float64)),
+            intercept=np.atleast_1d(np.asarray(obj["intercept"], dtype=np.float64)),
+            history=int(obj["history"]),
+            fit=obj.get("fit") or {},
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{path}: not a valid acquisition classifier ({exc})") from None
+    n, k = len(INPUTS), len(clf.classes_)
+    rows = 1 if k == 2 else k
+    if (
+        clf.mean.shape != (n,)
+        or clf.scale.shape != (n,)
+        or clf.coef.shape != (rows, n)
+        or clf.intercept.shape != (rows,)
+        or 0 not in clf.classes_
+        or not all(np.isfinite(a).all() for a in (clf.mean, clf.scale, clf.coef, clf.intercept))
+        or (clf.scale <= 0).any()
+    ):
+        raise DataError(f"{path}: acquisition classifier arrays do not fit {n} inputs and classes {list(clf.classes_)}")
+    return clf

@@ -15,7 +15,10 @@ classifier is fitted on the train split's frames and events, then scores validat
 - ``results/uncertainty/{variant}/seed{s}/gate_{split}.h5``: the layout of the MC-dropout file with
   ``sigma2`` = the chosen estimator's score and every estimator's ``score_<name>`` beside it
   (root attrs ``estimator``, ``variant``, ``seed``, ``split``); calibration, prompts, reacquisition
-  and the report's figures read these, so all of them show the chosen estimator.
+  and the report's figures read these, so all of them show the chosen estimator;
+- with the acquisition estimator, ``results/uncertainty/{variant}/acquisition.json``: its fitted
+  classifier (``ultrasodm.hitl.acquisition.save_classifier``), which the streaming safety loop
+  (``ultrasodm.hitl.stream``) loads to score frames as they arrive.
 """
 
 from __future__ import annotations
@@ -59,11 +62,12 @@ def compare_estimators_job(
     threads: int = 1,
     train_cache=None,
     flows: Mapping[str, str] | None = None,
+    classifier_out=None,
 ) -> dict:
     """``preds[split][seed]`` MC-dropout prediction files, ``caches[split]`` cache files,
     ``gate_outs[split][seed]`` the gate files to write; ``train_cache`` and ``flows[split]`` (train,
-    val, test) for the acquisition estimator (without them it is not a candidate). Returns the
-    report (estimators.json)."""
+    val, test) for the acquisition estimator (without them it is not a candidate), whose fitted
+    classifier goes to ``classifier_out`` (JSON). Returns the report (estimators.json)."""
     set_threads(threads)
     ecfg = cfg["uncertainty"]["estimators"]
     q, n_bins = float(ecfg["worst_quantile"]), int(cfg["uncertainty"]["calibration"]["n_bins"])
@@ -112,6 +116,12 @@ def compare_estimators_job(
     }
     if acq_scores:
         report["acquisition"] = acq_scores["fit"]
+        if classifier_out is not None:
+            from ultrasodm.hitl.acquisition import save_classifier
+
+            save_classifier(classifier_out, acq_scores["classifier"])
+    elif classifier_out is not None:
+        raise DataError(f"{classifier_out}: asked for, but the acquisition estimator is no candidate of {variant}")
     write_json(report_out, report)
     for (split, seed), per_est in scores.items():
         _write_gate_file(gate_outs[split][seed], runs[split][seeds.index(seed)], per_est, chosen, variant, seed, split)
@@ -143,20 +153,17 @@ def summary_rows(metrics: Mapping[str, Mapping[str, list]], chosen: str) -> list
 
 def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str, str], caches) -> dict:
     """The acquisition classifier fitted on the train split, its scores ``{split: {key: (N,)}}`` of
-    validation and test, and under ``fit`` what it was fitted on."""
-    from ultrasodm.hitl.acquisition import diagnostic_table, fit_classifier
+    validation and test, under ``fit`` what it was fitted on and under ``classifier`` its numbers
+    (``acquisition.AcquisitionClassifier``: what scored validation and test, and what is saved)."""
+    from ultrasodm.hitl.acquisition import as_classifier, diagnostic_table, fit_classifier
     from ultrasodm.hitl.acquisition import scan_scores as acquisition_scan_scores
 
     acfg = cfg["uncertainty"]["estimators"]["acquisition"]
     history = int(cfg["hitl"]["prompts"]["history"])
     train = diagnostic_table(train_cache, flows["train"], history)
     model = fit_classifier(train, seed=int(acfg["seed"]), C=float(acfg["C"]), source=str(train_cache))
-    out: dict[str, Any] = {
-        split: acquisition_scan_scores(model, diagnostic_table(caches[split], flows[split], history))
-        for split in SPLITS
-    }
     counts = train["event"].value_counts().sort_index()
-    out["fit"] = {
+    fit = {
         "split": "train",
         "frames": int(len(train)),
         "event_frames": {str(int(k)): int(v) for k, v in counts.items()},
@@ -164,6 +171,12 @@ def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str,
         "seed": int(acfg["seed"]),
         "history": history,
     }
+    # the saved numbers score validation and test, so the file reproduces the gate files exactly
+    clf = as_classifier(model, history, fit)
+    out: dict[str, Any] = {
+        split: acquisition_scan_scores(clf, diagnostic_table(caches[split], flows[split], history)) for split in SPLITS
+    }
+    out["fit"], out["classifier"] = fit, clf
     return out
 
 

@@ -178,14 +178,16 @@ def uncertainty_job(
     threads: int = 1,
     train_cache=None,
     flows: Mapping[str, Any] | None = None,
+    classifier_out=None,
 ) -> dict:
     """Rule ``calibrate_uncertainty`` (one variant, all its seeds; the ensemble needs every seed's
     predictions): step ``compare_estimators`` (``ultrasodm.hitl.compare``: ``preds[split][seed]``
     MC-dropout files -> ``estimators_out`` and the gate files ``gate_outs[split][seed]``), then step
     ``calibrate_uncertainty`` of every seed on its gate files. ``seed_outs[name][seed]`` for name
     in ``thresholds``, ``mc_thresholds``, ``reports``, ``frames``; ``train_cache`` and
-    ``flows[split]`` feed the acquisition estimator. Returns the estimator comparison with the test
-    report of each seed under ``calibration``."""
+    ``flows[split]`` feed the acquisition estimator, ``classifier_out`` receives its fitted
+    classifier (JSON). Returns the estimator comparison with the test report of each seed under
+    ``calibration``."""
     from ultrasodm.hitl.compare import compare_estimators_job
 
     with step("compare_estimators"):
@@ -199,6 +201,7 @@ def uncertainty_job(
             threads=threads,
             train_cache=train_cache,
             flows=flows,
+            classifier_out=classifier_out,
         )
     reports = {}
     for seed in preds["val"]:

@@ -80,8 +80,10 @@ class HitlPlan:
     def calibrate_outputs(self) -> dict[str, Any]:
         """Named outputs of ``calibrate_uncertainty``, ``{variant}`` kept: the estimator comparison
         and, per seed (lists in ``self.seeds`` order), its gate files, the thresholds of the gate's
-        estimator and of MC dropout, the test report and the per-frame test table."""
+        estimator and of MC dropout, the test report and the per-frame test table; with the
+        acquisition estimator its fitted classifier (what the streaming safety loop scores with)."""
         v = "{variant}"
+        extra = {"acquisition": f"results/uncertainty/{v}/acquisition.json"} if self.acquisition else {}
         return {
             "estimators": f"results/uncertainty/{v}/estimators.json",
             **{f"{split}_gates": self.seed_paths(v, f"gate_{split}.h5") for split in MC_SPLITS},
@@ -89,6 +91,7 @@ class HitlPlan:
             "mc_thresholds": self.seed_paths(v, "thresholds_mc_dropout.json"),
             "reports": self.seed_paths(v, "test_report.json"),
             "frames": self.seed_paths(v, "test_frames.csv"),
+            **extra,
         }
 
     def example_frames(self) -> str | None:

@@ -1,4 +1,4 @@
-"""The HITL safety loop per incoming frame: frames in, (pose, sigma^2, level, prompt) out.
+"""The HITL safety loop per incoming frame: frames in, (pose, gate score, level, prompt) out.
 
 Built on the project's streaming predictor (``ultrasodm.predict.streaming.StreamingPredictor``: cached
 per-pair features, the trailing window re-run per frame, K MC-dropout passes of the regressor),
@@ -10,6 +10,19 @@ The optical flow from the previous frame is computed here (``ultrasodm.priors.fl
 as the pipeline stores it) unless the caller passes it; it feeds both the model (flow variants)
 and the diagnostics. Variants with contrastive priors also need each frame's embedding and DBSCAN
 group from the caller (``StreamingPredictor.push``).
+
+The gate thresholds the score of the estimator they were calibrated for (``details.estimator`` of
+the thresholds file: the one chosen on validation, ``ultrasodm.hitl.compare``), as the offline path:
+
+- ``mc_dropout``: the streamed MC-dropout sigma_t^2 of the trailing window (the offline score is
+  the mean over the windows covering the pair; the two agree when a window holds one pair);
+- ``acquisition``: the saved classifier's failure probability (``ultrasodm.hitl.acquisition``) of
+  the frame's relative diagnostics, the same causal numbers as the offline scores frame by frame;
+  its baseline history is the classifier's. The network then gives the pose only (``k`` may be 0).
+
+The estimators that need every seed's network (ensemble, combined) or the variance head are not
+streamed here: such thresholds are refused. ``load_gate`` reads a thresholds file with the
+classifier it needs.
 """
 
 from __future__ import annotations
@@ -20,9 +33,13 @@ from typing import Mapping
 import numpy as np
 from torch import nn
 
+from ultrasodm.core.errors import DataError
+from ultrasodm.hitl.acquisition import failure_probability, load_classifier
 from ultrasodm.hitl.diagnostics import CausalBaseline, frame_features
 from ultrasodm.hitl.prompts import DEFAULT_RULES, choose_prompt
-from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds
+from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds, gate_level, load_thresholds
+
+STREAMED_ESTIMATORS = ("mc_dropout", "acquisition")
 
 
 @dataclass
@@ -32,10 +49,28 @@ class HITLFrame:
     frame: int
     pose: np.ndarray  # (4, 4) causal T_{0<-t}
     local_params: np.ndarray  # (6,) mu of T_{t-1<-t} (zeros at frame 0)
-    sigma2: float  # 0 at frame 0 (the reference)
-    level: str  # safe | caution | critical
+    sigma2: float | None  # MC-dropout sigma^2 of the pose (0 at frame 0, the reference; None when k = 0)
+    level: str  # safe | caution | critical, of ``score``
     prompt: str | None  # operator prompt, None when safe
     diagnostics: dict = field(default_factory=dict)  # relative features (diagnostics.RELATIVE_FEATURES)
+    score: float = 0.0  # the gate's score (the thresholds' estimator); 0 at frame 0
+    estimator: str = "mc_dropout"  # whose score gates
+
+
+def load_gate(thresholds_path, classifier_path=None):
+    """(thresholds, classifier or None) of a calibrated gate: the acquisition estimator's
+    thresholds need its classifier file (``results/uncertainty/{variant}/acquisition.json``)."""
+    th = load_thresholds(thresholds_path)
+    estimator = th.details.get("estimator", "mc_dropout")
+    if estimator not in STREAMED_ESTIMATORS:
+        raise DataError(
+            f"{thresholds_path}: estimator {estimator!r} is not streamed (only {', '.join(STREAMED_ESTIMATORS)})"
+        )
+    if estimator != "acquisition":
+        return th, None
+    if classifier_path is None:
+        raise DataError(f"{thresholds_path}: the acquisition estimator's gate needs its classifier file")
+    return th, load_classifier(classifier_path)
 
 
 class HITLStream:
@@ -52,21 +87,40 @@ class HITLStream:
         seed: int = 0,
         passes_per_call: int | None = None,
         rules: Mapping[str, float] | None = None,
-        history: int = 30,
+        history: int | None = None,
         flow_cfg: Mapping | None = None,
+        classifier=None,
     ):
-        """``pixel_mm``: (x, y) spacing in mm of a model-resolution pixel (the cache's S_model diagonal)."""
+        """``pixel_mm``: (x, y) spacing in mm of a model-resolution pixel (the cache's S_model diagonal);
+        ``classifier``: the acquisition estimator's (``acquisition.load_classifier``), needed when
+        the thresholds are that estimator's; ``history`` defaults to the classifier's, else 30."""
         from ultrasodm.predict.streaming import StreamingPredictor
         from ultrasodm.priors.flow import flow_estimator
 
-        if k < 2:
-            raise ValueError(f"the gate needs a variance: k >= 2 MC-dropout passes, got {k}")
+        self.estimator = str(thresholds.details.get("estimator", "mc_dropout"))
+        if self.estimator not in STREAMED_ESTIMATORS:
+            raise ValueError(f"estimator {self.estimator!r} is not streamed (only {', '.join(STREAMED_ESTIMATORS)})")
+        if self.estimator == "mc_dropout" and k < 2:
+            raise ValueError(f"the MC-dropout gate needs a variance: k >= 2 MC-dropout passes, got {k}")
+        if self.estimator == "acquisition":
+            if classifier is None:
+                raise ValueError("the acquisition estimator's thresholds need its classifier")
+            if history is not None and int(history) != classifier.history:
+                raise ValueError(f"history {history} differs from the classifier's {classifier.history}")
+            history = classifier.history
+        self.classifier = classifier if self.estimator == "acquisition" else None
+        # the predictor gates only its own MC-dropout sigma^2; other scores are gated here
         self.predictor = StreamingPredictor(
-            model, window, k=k, seed=seed, passes_per_call=passes_per_call, thresholds=thresholds
+            model,
+            window,
+            k=k,
+            seed=seed,
+            passes_per_call=passes_per_call,
+            thresholds=thresholds if self.estimator == "mc_dropout" else None,
         )
         self.thresholds = thresholds
         self.rules = dict(DEFAULT_RULES if rules is None else rules)
-        self.history = int(history)
+        self.history = 30 if history is None else int(history)
         self.pixel_mm = (float(pixel_mm[0]), float(pixel_mm[1]))
         fc = dict(flow_cfg or {})
         self._flow = flow_estimator(
@@ -92,14 +146,21 @@ class HITLStream:
         rel = self.baseline.update(feats, has_flow=t > 0)
         self._prev = frame
         if res is None:  # frame 0: the reference, nothing to estimate
-            return HITLFrame(0, np.eye(4), np.zeros(6), 0.0, LEVEL_NAMES[SAFE], None, rel)
-        level = int(res.immediate.level)
+            return HITLFrame(0, np.eye(4), np.zeros(6), 0.0, LEVEL_NAMES[SAFE], None, rel, 0.0, self.estimator)
+        sigma2 = None if res.immediate.sigma2 is None else float(res.immediate.sigma2)
+        score = sigma2 if self.classifier is None else self._failure_probability(rel)
+        level = gate_level(score, self.thresholds)
         return HITLFrame(
             t,
             res.pose,
             res.immediate.params,
-            float(res.immediate.sigma2),
+            sigma2,
             LEVEL_NAMES[level],
             choose_prompt(rel, level, self.rules),
             rel,
+            score,
+            self.estimator,
         )
+
+    def _failure_probability(self, rel: Mapping[str, float]) -> float:
+        return float(failure_probability(self.classifier, {k: np.array([v]) for k, v in rel.items()})[0])
