@@ -1,12 +1,26 @@
-"""Streaming safety loop on the real UltrasODM network: per frame pose, sigma^2, level, prompt."""
+"""Streaming safety loop on the real UltrasODM network: per frame pose, gate score, level, prompt; the
+chosen estimator's score and thresholds gate it, as offline."""
 
+import h5py
 import numpy as np
+import pandas as pd
 import pytest
+import torch
 
-from testkit.hitl import left_wedge, speckle_scan, ultrasodm_model
+from testkit.config import tiny_config
+from testkit.hitl import event_split, left_wedge, speckle_scan, ultrasodm_model
+from testkit.models import write_tiny_split
+from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import params_to_matrix
+from ultrasodm.data.preprocess import open_cache
+from ultrasodm.hitl import jobs
 from ultrasodm.hitl.prompts import CONTACT
-from ultrasodm.hitl.stream import HITLStream
+from ultrasodm.hitl.stream import HITLStream, load_gate
+from ultrasodm.models import build_model
+from ultrasodm.models.registry import load_model, model_record
+from ultrasodm.models.variants import variant_spec
+from ultrasodm.predict.mc import mc_predict_split
+from ultrasodm.training.data import SplitFiles
 from ultrasodm.uncertainty.gate import Thresholds, gate_levels
 
 H, W, N = 48, 64, 20
@@ -50,3 +64,141 @@ def test_outputs_follow_the_gate_and_the_contact_frame_gets_its_prompt(scan):
     assert [o.level for o in again[1:]] == [("safe", "caution", "critical")[c] for c in expected]
     assert all(o.prompt is None for o in again if o.level == "safe")
     assert all(o.prompt is not None for o in again[1:] if o.level != "safe")
+
+
+# ------------------------------------------------------------- the chosen estimator gates the stream
+CAL = {
+    "rule": "quantile",
+    "sigma2_quantiles": [0.7, 0.9],
+    "acceptable_error_mm": None,
+    "critical_error_mm": None,
+    "acceptable_error_quantile": 0.8,
+    "critical_error_quantile": 0.95,
+    "n_bins": 5,
+}
+
+
+def _calibrate(tmp_path, cfg, preds, caches, **acq):
+    """Rule calibrate_uncertainty's job (comparison, then every seed's calibration) -> its outputs."""
+    seeds = list(preds["val"])
+    gates = {split: {s: tmp_path / f"gate_{split}_{s}.h5" for s in seeds} for split in ("val", "test")}
+    names = ("thresholds", "mc_thresholds", "reports", "frames")
+    per_seed = {k: {s: tmp_path / f"{s}_{k}.out" for s in seeds} for k in names}
+    rep = jobs.uncertainty_job(cfg, "v", preds, caches, tmp_path / "est.json", gates, per_seed, **acq)
+    return rep, per_seed
+
+
+def _stream_levels(stream, cache_path, flow_path, extra=None):
+    """Every test scan pushed frame by frame with the pipeline's flow: {(key, t): (level, score)} for t >= 1."""
+    out = {}
+    with open_cache(cache_path) as cache, h5py.File(flow_path, "r") as flows:
+        for key in cache.keys:
+            frames = cache.read(key, ("frames",))["frames"]
+            flow = flows[f"scans/{key}/flow"][()].astype(np.float32)
+            stream.reset()
+            for t in range(len(frames)):
+                kw = extra(key, t) if extra else {}
+                o = stream.push(frames[t], flow=flow[t - 1] if t else None, **kw)
+                if t:
+                    out[(key, t)] = (o.level, o.score)
+    return out
+
+
+def _offline(frames_csv):
+    table = pd.read_csv(frames_csv, dtype={"key": str})
+    return {(k, int(t)): (lv, s) for k, t, lv, s in zip(table["key"], table["frame"], table["level"], table["sigma2"])}
+
+
+def test_stream_gates_with_the_acquisition_classifier_as_offline(tmp_path):
+    """The acquisition estimator chosen on validation: the stream, with the saved classifier and the
+    calibrated thresholds, gives every test frame the offline score and level (no MC passes needed)."""
+    seeds = ["0", "1"]
+    caches, flows, preds = {}, {}, {}
+    for split, seed in (("train", 0), ("val", 1), ("test", 2)):
+        caches[split], flows[split], p = event_split(tmp_path, split, seed, seeds)
+        if split != "train":
+            preds[split] = p
+    cfg = {
+        "data": {"name": "tiny"},
+        "hitl": {"prompts": {"history": 15}},
+        "uncertainty": {
+            "k": 4,
+            "calibration": CAL,
+            "estimators": {
+                "candidates": ["mc_dropout", "acquisition"],
+                "select": "auroc_flag",
+                "worst_quantile": 0.9,
+                "acquisition": {"C": 1.0, "seed": 0},
+            },
+        },
+    }
+    rep, per_seed = _calibrate(
+        tmp_path,
+        cfg,
+        preds,
+        {k: caches[k] for k in ("val", "test")},
+        train_cache=caches["train"],
+        flows=flows,
+        classifier_out=tmp_path / "acquisition.json",
+    )
+    assert rep["chosen"] == "acquisition"
+    th, clf = load_gate(per_seed["thresholds"]["0"], tmp_path / "acquisition.json")
+    assert th.details["estimator"] == "acquisition" and clf.history == 15
+    with open_cache(caches["test"]) as cache:
+        pixel_mm = (cache.S_model[0, 0], cache.S_model[1, 1])
+    stream = HITLStream(ultrasodm_model(), th, window=4, k=0, pixel_mm=pixel_mm, classifier=clf)
+    emb = np.random.default_rng(0).normal(size=(40, 8)).astype(np.float32)
+    streamed = _stream_levels(stream, caches["test"], flows["test"], lambda key, t: {"embedding": emb[t], "group": 0})
+    offline = _offline(per_seed["frames"]["0"])
+    assert streamed.keys() == offline.keys()
+    assert [streamed[k][0] for k in offline] == [offline[k][0] for k in offline]
+    np.testing.assert_allclose([streamed[k][1] for k in offline], [offline[k][1] for k in offline], rtol=1e-9)
+    assert len({v[0] for v in offline.values()}) >= 2  # the levels are not all alike
+
+    # without its classifier, the acquisition gate is refused
+    with pytest.raises(DataError, match="needs its classifier"):
+        load_gate(per_seed["thresholds"]["0"])
+    with pytest.raises(ValueError, match="need its classifier"):
+        HITLStream(ultrasodm_model(), th, window=4, k=0, pixel_mm=pixel_mm)
+
+
+def test_stream_gates_with_mc_dropout_as_offline_when_it_is_chosen(tmp_path):
+    """MC dropout the only candidate: the offline path (mc_predict_split, comparison, calibration)
+    and the stream with the same thresholds give every test frame the same level. With a window of
+    two frames each pair has one window, so the causal sigma^2 is the offline one (batch size 1:
+    the same dropout masks)."""
+    cfg = tiny_config()
+    cfg["uncertainty"]["calibration"] = CAL
+    cfg["uncertainty"]["estimators"]["candidates"] = ["mc_dropout"]
+    torch.manual_seed(0)
+    model = build_model("ultrasodm", cfg, 3)
+    with torch.no_grad():
+        for p in model.regressor.parameters():
+            p.normal_(0, 0.5)
+    torch.save(model_record(model, variant_spec(cfg, "ultrasodm"), 3), tmp_path / "model.pt")
+    files, preds, caches = {}, {}, {}
+    for split, seed in (("val", 1), ("test", 2)):
+        files[split] = write_tiny_split(tmp_path / split, split, n_frames=12, seed=seed)
+        preds[split] = {"0": tmp_path / f"{split}.h5"}
+        caches[split] = files[split]["cache"]
+        mc_predict_split(
+            tmp_path / "model.pt", SplitFiles(**files[split]), preds[split]["0"], k=4, seed=3, window=2, batch_size=1
+        )
+    rep, per_seed = _calibrate(tmp_path, cfg, preds, caches)
+    assert rep["chosen"] == "mc_dropout"
+    th, clf = load_gate(per_seed["thresholds"]["0"])
+    assert clf is None and th.details["estimator"] == "mc_dropout"
+    loaded, _ = load_model(tmp_path / "model.pt")
+    stream = HITLStream(loaded, th, window=2, k=4, seed=3, pixel_mm=(1.0, 1.0))
+    f = files["test"]
+    with h5py.File(f["embedding"]) as em, h5py.File(f["group"]) as gr:
+        emb = {k: em[f"scans/{k}/embedding"][()] for k in em["scans"]}
+        grp = {k: gr[f"scans/{k}/group"][()] for k in gr["scans"]}
+    streamed = _stream_levels(
+        stream, f["cache"], f["flow"], lambda key, t: {"embedding": emb[key][t], "group": int(grp[key][t])}
+    )
+    offline = _offline(per_seed["frames"]["0"])
+    assert streamed.keys() == offline.keys()
+    np.testing.assert_allclose([streamed[k][1] for k in offline], [offline[k][1] for k in offline], rtol=1e-4)
+    assert [streamed[k][0] for k in offline] == [offline[k][0] for k in offline]
+    assert len({v[0] for v in offline.values()}) == 3
