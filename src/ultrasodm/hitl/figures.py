@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ultrasodm.core.utils import atomic_path  # noqa: E402
+from ultrasodm.uncertainty.estimators import LABELS, PAPER_ESTIMATOR, score_quantity  # noqa: E402
 
 LEVEL_COLOURS = {"safe": "#2ca02c", "caution": "#ff7f0e", "critical": "#d62728"}
 
@@ -31,11 +32,12 @@ def save_figure(fig, *paths: str | os.PathLike | None, dpi: int = 150) -> None:
     plt.close(fig)
 
 
-def reliability_figure(runs: Mapping[str, Mapping], title: str = ""):
-    """One curve per run (e.g. seed): binned mean sigma^2 vs mean per-frame error with SE bars;
+def reliability_figure(runs: Mapping[str, Mapping], title: str = "", estimator: str = PAPER_ESTIMATOR):
+    """One curve per run (e.g. seed): binned mean gate score vs mean per-frame error with SE bars;
     the run's tau1, tau2 (vertical) and acceptable / critical errors (horizontal, dashed).
 
-    ``runs``: name -> test report of ``calibration.evaluate_thresholds``.
+    ``runs``: name -> test report of ``calibration.evaluate_thresholds``; ``estimator``: whose score
+    the gate thresholds (the x axis says what it is).
     """
     fig, ax = plt.subplots(figsize=(5.2, 3.8))
     for i, (name, rep) in enumerate(runs.items()):
@@ -53,7 +55,7 @@ def reliability_figure(runs: Mapping[str, Mapping], title: str = ""):
             ax.axhline(rep["acceptable_error_mm"], color="grey", ls="--", lw=0.8, label="acceptable error")
             ax.axhline(rep["critical_error_mm"], color="black", ls="--", lw=0.8, label="critical error")
     ax.set_xscale("log")
-    ax.set_xlabel(r"MC-dropout variance $\sigma_t^2$ (bin mean; dotted $\tau_1$, dash-dot $\tau_2$)")
+    ax.set_xlabel(rf"{score_quantity(estimator)} (bin mean; dotted $\tau_1$, dash-dot $\tau_2$)")
     ax.set_ylabel("per-frame local error (mm)")
     if title:
         ax.set_title(title, fontsize=10)
@@ -73,8 +75,6 @@ def estimator_reliability_figure(
     ``comparisons``: variant -> ``estimators.json`` (``ultrasodm.hitl.compare``);
     ``calibrations``: variant -> that variant's test reports (``calibrate_uncertainty``).
     """
-    from ultrasodm.uncertainty.estimators import LABELS
-
     n_cols = max(len(c["estimators"]) for c in comparisons.values())
     fig, axes = plt.subplots(len(comparisons), n_cols, figsize=(3.3 * n_cols, 2.9 * len(comparisons)), squeeze=False)
     for row, (variant, comp) in zip(axes, comparisons.items()):
@@ -110,7 +110,7 @@ def estimator_reliability_figure(
             )
             if all(r["sigma2_mean"] > 0 for m in comp["splits"]["test"][name] for r in m["reliability"]):
                 ax.set_xscale("log")
-            ax.set_xlabel(r"score $\sigma_t^2$ (bin mean)", fontsize=7)
+            ax.set_xlabel(f"{score_quantity(name)} (bin mean)", fontsize=7)
             ax.set_ylabel("per-frame error (mm)", fontsize=7)
             ax.tick_params(which="both", labelsize=6)
             ax.legend(fontsize=6, frameon=False)
@@ -154,8 +154,24 @@ def confusion_figure(panels: Sequence[tuple[str, np.ndarray]], rows: Sequence[st
     return fig
 
 
-def saliency_figure(examples: Sequence[Mapping]):
-    """One row per example: frame, pose-saliency overlay, uncertainty-heatmap overlay.
+# The heatmap is the gradient of MC-dropout sigma^2 of the pose regressor (ultrasodm.hitl.saliency),
+# whichever estimator gates: its title says so.
+HEATMAP_TITLE = r"MC-dropout heatmap ($\partial\sigma^2$ of the pose regressor)"
+
+
+def heatmap_note(estimator: str) -> str | None:
+    """What a figure with saliency maps must say when another estimator than MC dropout gates."""
+    if estimator == PAPER_ESTIMATOR:
+        return None
+    return (
+        "Saliency and heatmap explain the pose regressor (its MC-dropout $\\sigma^2$), not the gate's score "
+        f"({LABELS.get(estimator, estimator)}: {score_quantity(estimator)})"
+    )
+
+
+def saliency_figure(examples: Sequence[Mapping], estimator: str = PAPER_ESTIMATOR):
+    """One row per example: frame, pose-saliency overlay, uncertainty-heatmap overlay (the MC-dropout
+    sigma^2 gradient; ``estimator``: the gate's, named in a note when it is not MC dropout).
 
     Each example: {"frame": (h, w), "saliency": (h, w) in [0, 1], "heatmap": (h, w) in [0, 1],
     "title": str}.
@@ -172,8 +188,11 @@ def saliency_figure(examples: Sequence[Mapping]):
         row[0].set_ylabel(ex["title"], fontsize=7)
     axes[0, 0].set_title("frame", fontsize=9)
     axes[0, 1].set_title("pose saliency (IG)", fontsize=9)
-    axes[0, 2].set_title(r"uncertainty heatmap ($\partial\sigma^2$)", fontsize=9)
+    axes[0, 2].set_title(HEATMAP_TITLE, fontsize=8)
     fig.tight_layout()
+    note = heatmap_note(estimator)
+    if note:
+        fig.suptitle(note, fontsize=7, y=1.0 + 0.02 / max(n, 1), va="bottom")
     return fig
 
 

@@ -293,9 +293,11 @@ def summarize_uncertainty_job(
         fig = estimator_reliability_figure(comparisons, by_variant)
     else:
         variants = sorted({r["variant"] for r in loaded.values()})
+        gates = sorted({r.get("estimator", "mc_dropout") for r in loaded.values()})
         fig = reliability_figure(
             {f"{r['variant']} seed {r['seed']}": r for r in loaded.values()},
             title=f"Reliability on the test split ({', '.join(variants)})",
+            estimator=gates[0] if len(gates) == 1 else "the gate's estimator",
         )
     save_figure(fig, png_out, pdf_out)
     return table
@@ -413,7 +415,7 @@ def plot_prompts_job(
     counts = pd.concat([pd.read_csv(p) for p in confusions.values()], ignore_index=True)
     cols = [NO_PROMPT, *PROMPTS]
     loaded = [json.loads(Path(p).read_text()) for p in summaries.values()]
-    gates = ", ".join(sorted({f"{s['variant']}: {s.get('estimator', 'mc_dropout')}" for s in loaded}))
+    gates = ", ".join(sorted({f"{s['variant']}: {_gate_name(s.get('estimator', 'mc_dropout'))}" for s in loaded}))
     panels = []
     for mode in ("gated", "ungated"):
         pivot = (
@@ -424,7 +426,7 @@ def plot_prompts_job(
             .reindex(index=list(EVENT_NAMES), columns=cols, fill_value=0)
         )
         title = (
-            f"gated: prompts at caution / critical (the paper), gate sigma^2 of {gates}"
+            f"gated: prompts at caution / critical (the paper), gate score of {gates}"
             if mode == "gated"
             else "ungated: the diagnostic rules on every frame"
         )
@@ -455,6 +457,13 @@ def plot_prompts_job(
     table = pd.concat([table, mean, sd], ignore_index=True)
     _write_csv(table, table_out)
     return table
+
+
+def _gate_name(estimator: str) -> str:
+    """The gate's estimator and its quantity, as the figures name it."""
+    from ultrasodm.uncertainty.estimators import LABELS, score_quantity
+
+    return f"{LABELS.get(estimator, estimator)} ({score_quantity(estimator)})"
 
 
 # --------------------------------------------------------------------------- explain_saliency
@@ -498,7 +507,9 @@ def explain_saliency_job(
     threads: int = 1,
 ) -> list[dict]:
     """Rule ``explain_saliency``: pose saliency and uncertainty heatmap of example caution /
-    critical test frames (``ultrasodm.hitl.saliency``), as one figure."""
+    critical test frames (``ultrasodm.hitl.saliency``), as one figure. The maps explain the pose
+    regressor (its MC-dropout sigma^2); the frames' level and score are the gate's estimator's
+    (``estimator`` of the per-frame table), and the figure says so when that is not MC dropout."""
     from ultrasodm.core.errors import DataError
     from ultrasodm.hitl.figures import saliency_figure, save_figure
     from ultrasodm.hitl.prompts import EVENT_NAMES
@@ -517,7 +528,11 @@ def explain_saliency_job(
     examples = pick_examples(table, scfg["n_examples"])
     if examples.empty:
         raise DataError(f"{frames_csv}: no frames to explain")
+    from ultrasodm.uncertainty.estimators import score_symbol
+
     T = int(cfg["training"]["predict"].get("window") or cfg["training"]["curriculum"]["end"])
+    estimator = str(table["estimator"].iloc[0]) if "estimator" in table else "mc_dropout"
+    symbol = score_symbol(estimator)
     shown = []
     for _, row in examples.iterrows():
         t = int(row["frame"])
@@ -529,7 +544,7 @@ def explain_saliency_job(
                 "frame": ex["frame"],
                 "saliency": ex["saliency"],
                 "heatmap": ex["heatmap"],
-                "title": f"{row['key']} #{t}\nevent: {event}\n{row['level']}, $\\sigma^2$={row['sigma2']:.3g}\n{prompt}",
+                "title": f"{row['key']} #{t}\nevent: {event}\n{row['level']}, {symbol}={row['sigma2']:.3g}\n{prompt}",
                 "key": row["key"],
                 "t": t,
                 "event": event,
@@ -537,7 +552,7 @@ def explain_saliency_job(
                 "sigma2_window": ex["sigma2"],
             }
         )
-    save_figure(saliency_figure(shown), png_out, pdf_out)
+    save_figure(saliency_figure(shown, estimator), png_out, pdf_out)
     return [{k: v for k, v in ex.items() if k in ("key", "t", "event", "level", "sigma2_window")} for ex in shown]
 
 
@@ -680,7 +695,12 @@ def plot_reacquisition_job(tables: Mapping[str, str], table_out, png_out, pdf_ou
     summary = pd.DataFrame(reacquisition_summary(table))
     _write_csv(summary, table_out)
     gates = ", ".join(
-        sorted({f"{v}: {e}" for v, e in zip(table["variant"], table.get("estimator", ["mc_dropout"] * len(table)))})
+        sorted(
+            {
+                f"{v}: {_gate_name(e)}"
+                for v, e in zip(table["variant"], table.get("estimator", ["mc_dropout"] * len(table)))
+            }
+        )
     )
     save_figure(reacquisition_figure(summary.to_dict("records"), gates), png_out, pdf_out)
     return summary

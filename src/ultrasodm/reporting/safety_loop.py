@@ -1,11 +1,14 @@
 """The HITL safety loop on one real test scan: uncertainty -> gate level -> explanation -> prompt.
 
-Top: sigma_t^2 of every frame of the scan (the gate's estimator, ``estimator`` of the per-frame
-table: MC dropout or the one chosen on validation, ``ultrasodm.hitl.compare``) with the calibrated thresholds tau1, tau2;
+Top: the gate's score of every frame of the scan (the gate's estimator, ``estimator`` of the per-frame
+table: MC dropout or the one chosen on validation, ``ultrasodm.hitl.compare``; the axis names its
+quantity: a variance sigma_t^2, or the acquisition classifier's probability) with the calibrated thresholds tau1, tau2;
 each frame coloured by its gate level (safe / caution / critical), the simulator's injected events
 shaded along the bottom, a triangle where the gated prompt rule fired. Below: a few example frames
 of the same scan (the most uncertain critical frame, a caution frame, the least uncertain safe
-frame), each with its pose saliency, uncertainty heatmap and what the loop tells the operator.
+frame), each with its pose saliency, uncertainty heatmap and what the loop tells the operator. The
+maps explain the pose regressor (the heatmap is its MC-dropout sigma^2 gradient) whichever
+estimator gates; the figure says so when the gate's is another.
 
 The inputs are the HITL stage's outputs: its per-frame test table (sigma2, level, event, error,
 gated prompt), its thresholds and the trained model; the maps come from the HITL stage's own
@@ -26,9 +29,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ultrasodm.core.errors import DataError  # noqa: E402
-from ultrasodm.hitl.figures import LEVEL_COLOURS  # noqa: E402
+from ultrasodm.hitl.figures import HEATMAP_TITLE, LEVEL_COLOURS, heatmap_note  # noqa: E402
 from ultrasodm.hitl.prompts import NO_PROMPT  # noqa: E402
 from ultrasodm.simulate.events import EVENT_NAMES  # noqa: E402
+from ultrasodm.uncertainty.estimators import LABELS, score_quantity, score_symbol  # noqa: E402
 from ultrasodm.uncertainty.gate import LEVEL_NAMES  # noqa: E402
 
 EVENT_COLOURS = {1: "#1f77b4", 2: "#9467bd", 3: "#8c564b", 4: "#e377c2", 5: "#17becf"}  # by event code
@@ -107,8 +111,6 @@ def explain_frames(
 
 
 def _estimator_label(name: str) -> str:
-    from ultrasodm.uncertainty.estimators import LABELS
-
     return LABELS.get(name, name)
 
 
@@ -192,7 +194,7 @@ def safety_loop_figure(
         )
     ax.set_xlim(x.min() - 1, x.max() + 1)
     ax.set_xlabel("frame")
-    ax.set_ylabel(rf"{_estimator_label(estimator)} $\sigma_t^2$")
+    ax.set_ylabel(score_quantity(estimator), fontsize=8)
     lo, hi = ax.get_ylim()
     ax.set_ylim(lo, hi * (hi / lo) ** 0.25)  # head room for the prompt row and the letters
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.005, 1.0), frameon=False)
@@ -215,13 +217,11 @@ def safety_loop_figure(
         axes[2].imshow(ex["heatmap"], cmap="jet", alpha=0.45, vmin=0, vmax=1)
         axes[0].set_ylabel(f"{letter}: frame {t}", fontsize=9)
         if r == 1:
-            for a, name in zip(
-                axes, ("frame", "pose saliency (IG)", r"uncertainty heatmap ($\partial\sigma^2$)", "what the loop does")
-            ):
-                a.set_title(name, fontsize=9)
+            for a, name in zip(axes, ("frame", "pose saliency (IG)", HEATMAP_TITLE, "what the loop does")):
+                a.set_title(name, fontsize=9 if name != HEATMAP_TITLE else 7.5)
         level = info["level"]
         relation = {"safe": r"< $\tau_1$", "caution": r"in [$\tau_1$, $\tau_2$)", "critical": r"$\geq \tau_2$"}[level]
-        lines = [f"level: {level.upper()}", rf"$\sigma^2$ = {info['sigma2']:.3g} {relation}"]
+        lines = [f"level: {level.upper()}", f"{score_symbol(estimator)} = {info['sigma2']:.3g} {relation}"]
         if "error_mm" in info:
             lines.append(f"true local error: {info['error_mm']:.2f} mm")
         if "event" in info:
@@ -241,6 +241,9 @@ def safety_loop_figure(
             fontsize=8.5,
             bbox={"boxstyle": "round", "facecolor": LEVEL_COLOURS[level], "alpha": 0.18, "lw": 0},
         )
+    note = heatmap_note(estimator)
+    if note and examples:
+        fig.text(0.5, 0.04, note, ha="center", va="top", fontsize=8)
     return fig
 
 

@@ -57,6 +57,32 @@ LABELS = {
     "combined": "ensemble + heteroscedastic",
     "acquisition": "acquisition-failure classifier",
 }
+# What each estimator's score is (figure axes, matplotlib mathtext), and its symbol in short labels:
+# the acquisition score is a probability, not a variance, so no figure may call it sigma^2.
+QUANTITIES = {
+    "mc_dropout": r"MC-dropout variance $\sigma_t^2$",
+    "ensemble": r"seed-ensemble variance $\sigma_t^2$",
+    "heteroscedastic": r"predicted variance $\sigma_{a,t}^2$",
+    "combined": r"total variance $\sigma_{a,t}^2 + \sigma_{e,t}^2$",
+    "acquisition": r"acquisition-failure probability $p_t$",
+}
+SYMBOLS = {
+    "mc_dropout": r"$\sigma^2$",
+    "ensemble": r"$\sigma^2$",
+    "heteroscedastic": r"$\sigma_a^2$",
+    "combined": r"$\sigma_a^2+\sigma_e^2$",
+    "acquisition": r"$p$",
+}
+
+
+def score_quantity(name: str) -> str:
+    """Axis label of an estimator's score (an unknown name: "score of <name>")."""
+    return QUANTITIES.get(name, f"score of {name}")
+
+
+def score_symbol(name: str) -> str:
+    """Short symbol of an estimator's score in figure text."""
+    return SYMBOLS.get(name, "score")
 
 
 def seed_variance(params: np.ndarray) -> np.ndarray:
