@@ -136,3 +136,56 @@ def test_tiny_run_runtime_table_covers_every_rule(tiny_run):
     assert {"train_model", "apply_best_model", "embed_frames"} <= planned
     timed = set(pd.read_csv(tiny_run / "reports" / "tables" / "runtime.csv")["rule"])
     assert planned - timed == {"all", "collect_benchmarks"}
+
+
+def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):
+    """The classifier that calibrate_uncertainty saved, loaded by the streaming safety loop with the
+    trained model and pushed the test frames one by one (the pipeline's flow, embeddings, groups),
+    scores every frame as the gate files do and gives it the offline level."""
+    import h5py
+    import numpy as np
+
+    from ultrasodm.data.preprocess import open_cache
+    from ultrasodm.hitl.acquisition import load_classifier
+    from ultrasodm.hitl.stream import HITLStream, load_gate
+    from ultrasodm.models.registry import load_model
+    from ultrasodm.uncertainty.gate import LEVEL_NAMES, Thresholds, gate_levels
+
+    res = tiny_run / "results"
+    unc = res / "uncertainty" / "ultrasodm"
+    chosen = json.loads((unc / "estimators.json").read_text())["chosen"]
+    clf = load_classifier(unc / "acquisition.json")
+    with h5py.File(unc / "seed0" / "gate_test.h5") as f:
+        offline = {k: f[f"scans/{k}/score_acquisition"][()] for k in f["scans"]}
+    if chosen == "acquisition":  # the run's own gate: thresholds and classifier as the stream loads them
+        th, clf = load_gate(unc / "seed0" / "thresholds.json", unc / "acquisition.json")
+        frames = pd.read_csv(unc / "seed0" / "test_frames.csv", dtype={"key": str})
+        levels = {(k, int(t)): lv for k, t, lv in zip(frames["key"], frames["frame"], frames["level"])}
+    else:  # another estimator gates this run: an acquisition gate of its own, set on its test scores
+        s = np.concatenate([v[1:] for v in offline.values()])
+        th = Thresholds(*map(float, np.quantile(s, [0.7, 0.9])), details={"estimator": "acquisition"})
+        levels = {
+            (k, t): LEVEL_NAMES[c] for k, v in offline.items() for t, c in enumerate(gate_levels(v, th.tau1, th.tau2))
+        }
+    cfg = yaml.safe_load((tiny_run / "config" / "config.yaml").read_text())
+    model, _ = load_model(res / "models" / "ultrasodm" / "seed0" / "model.pt")
+    window = cfg["training"]["predict"].get("window") or cfg["training"]["curriculum"]["end"]
+    with open_cache(res / "cache" / "test.h5") as cache:
+        pixel_mm = (cache.S_model[0, 0], cache.S_model[1, 1])
+        stream = HITLStream(model, th, window=int(window), k=0, pixel_mm=pixel_mm, classifier=clf)
+        with (
+            h5py.File(res / "flow" / "test.h5") as fl,
+            h5py.File(res / "embeddings" / "test.h5") as em,
+            h5py.File(res / "groups" / "test.h5") as gr,
+        ):
+            for key in cache.keys:
+                frames = cache.read(key, ("frames",))["frames"]
+                flow = fl[f"scans/{key}/flow"][()].astype(np.float32)
+                emb, grp = em[f"scans/{key}/embedding"][()], gr[f"scans/{key}/group"][()]
+                stream.reset()
+                out = [
+                    stream.push(frames[t], flow=flow[t - 1] if t else None, embedding=emb[t], group=int(grp[t]))
+                    for t in range(len(frames))
+                ]
+                np.testing.assert_allclose([o.score for o in out], offline[key], rtol=1e-9, atol=1e-12)
+                assert [o.level for o in out[1:]] == [levels[(key, t)] for t in range(1, len(frames))]
