@@ -11,12 +11,14 @@ import pytest
 
 from testkit.hitl import event_split, left_wedge, speckle_scan
 from ultrasodm.core.errors import DataError
+from ultrasodm.data.preprocess import open_cache
 from ultrasodm.hitl.acquisition import (
     as_classifier,
     design_matrix,
     diagnostic_table,
     failure_probability,
     fit_classifier,
+    frame_scores,
     load_classifier,
     save_classifier,
     scan_scores,
@@ -137,11 +139,17 @@ def test_comparison_fits_the_classifier_on_train_and_chooses_it_for_the_events(t
         g = f[f"scans/{key}"]
         assert np.array_equal(g["sigma2"][()], g["score_acquisition"][()]) and "score_mc_dropout" in g
         gate = {k: f[f"scans/{k}/sigma2"][()] for k in f["scans"]}
-    # the saved classifier reproduces the gate's scores (what the streaming loop loads)
+    # the saved classifier reproduces the gate's scores (what the streaming loop loads), also on
+    # frames and flow given as arrays (the reacquisition's re-rendered scans)
     clf = load_classifier(tmp_path / "acquisition.json")
     assert clf.history == 15 and clf.fit["split"] == "train"
     for k, v in scan_scores(clf, table).items():
         np.testing.assert_allclose(v, gate[k], rtol=1e-12, atol=1e-15)
+    with open_cache(caches["test"]) as cache, h5py.File(flows["test"]) as fl:
+        for k in cache.keys:
+            frames = cache.read(k, ("frames",))["frames"]
+            got = frame_scores(clf, frames, fl[f"scans/{k}/flow"][()], (cache.S_model[0, 0], cache.S_model[1, 1]), 15)
+            np.testing.assert_allclose(got, gate[k], rtol=1e-12, atol=1e-15)
     # without the train split's diagnostics the estimator is no candidate
     rep2 = compare_estimators_job(CFG, "v", preds, {k: caches[k] for k in ("val", "test")}, tmp_path / "e2.json", gates)
     assert rep2["estimators"] == ["mc_dropout", "ensemble"]

@@ -37,6 +37,7 @@ def test_hitl_inputs_and_the_example_run():
     re = plan.reacquire_inputs(SimpleNamespace(variant=v, seed="1"))
     assert re["encoder"] == "results/contrastive/encoder.pt" and re["root"] == "results/data/synthetic"
     assert re["frames"] == f"results/uncertainty/{v}/seed1/test_frames.csv"  # the gate's levels
+    assert re["classifier"] == f"results/uncertainty/{v}/acquisition.json"  # re-scores re-rendered scans
     assert plan.runs("{variant}/{seed}")[:2] == [f"{v}/0", f"{v}/1"]
 
 

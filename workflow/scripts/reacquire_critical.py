@@ -18,4 +18,5 @@ with rule_job(snakemake) as smk:
         out.summary,
         threads=smk.threads,
         frames_csv=inp.get("frames"),
+        classifier_path=inp.get("classifier"),
     )

@@ -140,6 +140,15 @@ def scan_scores(model, table: pd.DataFrame) -> dict[str, np.ndarray]:
     return out
 
 
+def frame_scores(model, frames: np.ndarray, flow: np.ndarray, pixel_mm, history: int) -> np.ndarray:
+    """(N,) score of one scan from its frames (N, h, w) at model resolution and flow (N-1, 2, h, w)
+    in pixels (frame 0 = 0): what ``scan_scores`` gives a cached scan, for frames the pipeline has
+    not cached (the re-rendered scans of the reacquisition)."""
+    rel = relative_features(frames, np.asarray(flow, dtype=np.float32), history=history, pixel_mm=pixel_mm)
+    p = failure_probability(model, {k: v[1:] for k, v in rel.items()})
+    return np.r_[0.0, p]
+
+
 # --------------------------------------------------------------------------- the saved classifier
 FORMAT = "ultrasodm.acquisition-classifier/1"
 

@@ -569,14 +569,17 @@ def reacquire_job(
     summary_out,
     threads: int = 1,
     frames_csv=None,
+    classifier_path=None,
 ) -> dict:
     """Rule ``reacquire_critical``: closed-loop reacquisition of the test scans
     (``ultrasodm.hitl.reacquisition``); per scan and condition FD, DE and the re-rendered frames.
 
     With ``frames_csv`` (the calibration's per-frame test table: key, frame, level of the chosen
     estimator) the critical frames are that table's; otherwise the predictor's MC-dropout levels.
-    The predictor's own levels (``critical_frames`` after re-rendering) exist only when the gate's
-    estimator is MC-dropout, the one the predictor computes; else that column is empty."""
+    The critical frames after re-rendering (``critical_frames``) are the gate's estimator's: the
+    predictor's MC-dropout levels, or, for the acquisition estimator, its saved classifier
+    (``classifier_path``) on the re-rendered frames' diagnostics; for the other estimators (which
+    need every seed's network) that column is empty."""
     import zlib
 
     from ultrasodm.data import io
@@ -589,8 +592,12 @@ def reacquire_job(
 
     set_threads(threads)
     root = cfg["data"]["root"]
-    estimator = load_thresholds(thresholds_path).details.get("estimator", "mc_dropout")
+    thresholds = load_thresholds(thresholds_path)
+    estimator = thresholds.details.get("estimator", "mc_dropout")
     calibration = thresholds_path if estimator == "mc_dropout" else None
+    rescore = None
+    if estimator == "acquisition" and classifier_path is not None:
+        rescore = _acquisition_rescorer(cfg, classifier_path, thresholds, test_cache)
     settings = settings_from_config(cfg, mc=True, calibration=calibration, encoder=encoder_path)
     listed = None
     if frames_csv is not None:
@@ -620,10 +627,11 @@ def reacquire_job(
             if condition == "random_control" and not cfg["hitl"]["reacquisition"]["random_control"]:
                 continue
             idx = chosen[condition]
+            clean = None
             if not len(idx):  # nothing re-rendered: the scan is the one already estimated
                 pred = before
             else:
-                clean = render(phantom, poses[idx], frames.shape[1:], S) if len(idx) else frames[:0]
+                clean = render(phantom, poses[idx], frames.shape[1:], S)
                 pred = predictor.predict(replace_frames(frames, idx, clean), key=ref.key)
             m = trajectory_metrics(gts[ref.key], pred.global_pred, S_orig, orig_size)
             rows.append(
@@ -635,7 +643,7 @@ def reacquire_job(
                     "condition": condition,
                     "reacquired_frames": int(len(idx)),
                     "reacquired_event_frames": int(np.count_nonzero(events[idx])) if len(idx) else 0,
-                    "critical_frames": int(len(critical_frames(pred.level))) if pred.level is not None else None,
+                    "critical_frames": _critical_after(pred, rescore, frames, idx, clean),
                     "FD": m["FD"],
                     "DE": m["DE"],
                     "MD": m["MD"],
@@ -662,6 +670,38 @@ def reacquire_job(
         )
         tracker.log_artifact(table_out)
     return summary
+
+
+def _acquisition_rescorer(cfg: Mapping[str, Any], classifier_path, thresholds, test_cache):
+    """raw frames (N, H, W) uint8 -> gate levels (N,) of the acquisition estimator: resized and
+    flow computed as the pipeline's cache and flow files (``submission.apply``), then the saved
+    classifier on the causal diagnostics, thresholded by the calibrated gate."""
+    from ultrasodm.data.preprocess import open_cache, resize_frames
+    from ultrasodm.hitl.acquisition import frame_scores, load_classifier
+    from ultrasodm.priors.flow import scan_flow
+    from ultrasodm.submission.apply import ScanPredictor
+    from ultrasodm.uncertainty.gate import gate_levels
+
+    clf = load_classifier(classifier_path)
+    with open_cache(test_cache) as cache:
+        size, pixel_mm = tuple(cache.image_size), (cache.S_model[0, 0], cache.S_model[1, 1])
+    flow_fn = ScanPredictor._flow_estimator(cfg.get("flow") or {})
+
+    def levels(raw: np.ndarray) -> np.ndarray:
+        small = resize_frames(raw, size)
+        scores = frame_scores(clf, small, scan_flow(small, flow_fn), pixel_mm, clf.history)
+        return gate_levels(scores, thresholds.tau1, thresholds.tau2)
+
+    return levels
+
+
+def _critical_after(pred, rescore, frames: np.ndarray, idx: np.ndarray, clean) -> int | None:
+    """Critical frames of a condition's scan by the gate's estimator (None where it cannot be scored)."""
+    from ultrasodm.hitl.reacquisition import critical_frames, replace_frames
+
+    if rescore is not None:
+        return int(len(critical_frames(rescore(frames if clean is None else replace_frames(frames, idx, clean)))))
+    return int(len(critical_frames(pred.level))) if pred.level is not None else None
 
 
 def reacquisition_summary(table: pd.DataFrame) -> list[dict]:

@@ -138,6 +138,8 @@ class HitlPlan:
         }
         if needs_priors(variant_spec(self.cfg, v)):
             files["encoder"] = "results/contrastive/encoder.pt"
+        if self.acquisition:  # scores the re-rendered scans when the acquisition estimator gates
+            files["classifier"] = f"results/uncertainty/{v}/acquisition.json"
         return files
 
     def runs(self, pattern: str) -> list[str]:
