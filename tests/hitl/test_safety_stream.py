@@ -160,6 +160,12 @@ def test_stream_gates_with_the_acquisition_classifier_as_offline(tmp_path):
         load_gate(per_seed["thresholds"]["0"])
     with pytest.raises(ValueError, match="need its classifier"):
         HITLStream(ultrasodm_model(), th, window=4, k=0, pixel_mm=pixel_mm)
+    with pytest.raises(ValueError, match="differs from the classifier's 15"):
+        HITLStream(ultrasodm_model(), th, window=4, k=0, pixel_mm=pixel_mm, classifier=clf, history=30)
+    # an estimator that needs every seed's network is not streamed: refused, not gated on sigma^2
+    ensemble = Thresholds(0.1, 0.2, details={"estimator": "ensemble"})
+    with pytest.raises(ValueError, match="'ensemble' is not streamed"):
+        HITLStream(ultrasodm_model(), ensemble, window=4, k=4, pixel_mm=pixel_mm)
 
 
 def test_stream_gates_with_mc_dropout_as_offline_when_it_is_chosen(tmp_path):
