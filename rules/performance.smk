@@ -133,8 +133,9 @@ rule collect_benchmarks:
         patterns=BENCH.benchmark_patterns,
         constraints={"variant": VARIANTS, "seed": SEEDS, "split": SPLITS},
         budget_s=30 * 60,
-        # the rules whose jobs are the learning the budget is for (their share is reported)
-        training_rules=["train_model"],
+        # the rules whose jobs are the learning the budget is for (their share is reported): the
+        # pose networks and the contrastive frame encoder (= ultrasodm.bench.runtime.TRAINING_RULES)
+        training_rules=["train_model", "pretrain_contrastive"],
     script:
         "../workflow/scripts/collect_benchmarks.py"
 
