@@ -1,6 +1,6 @@
 """Time and peak memory of ``tusrec_metrics`` on a long full-size synthetic scan.
 
-The measurement runs in a fresh Python subprocess so that its peak resident set size (``ru_maxrss``)
+The measurement runs in a fresh Python subprocess so that its peak resident set size (``core.utils.peak_rss_mb``: VmHWM, reset at exec)
 is that of the metric computation alone (imports included), not of whatever ran before. The issue's
 target: a 1600-frame 480 x 640 scan with 100 landmarks under 1.5 GB peak.
 
@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import time
@@ -26,7 +25,7 @@ from scipy.ndimage import uniform_filter1d
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import chain_local, params_to_matrix
-from ultrasodm.core.utils import write_json
+from ultrasodm.core.utils import peak_rss_mb, write_json
 from ultrasodm.metrics.ddf import DEFAULT_CHUNK_FRAMES
 from ultrasodm.metrics.tusrec import tusrec_metrics
 
@@ -70,7 +69,7 @@ def measure_in_process(
     """Run ``tusrec_metrics`` once in this process: wall and CPU time, tracemalloc peak of the
     allocations it makes (numpy reports its buffers to tracemalloc), and the process's peak RSS."""
     T_gt, T_pred, S, landmarks = synthetic_scan(n_frames, image_size, n_landmarks, seed)
-    rss_before_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+    rss_before_mb = peak_rss_mb()
     tracemalloc.start()
     wall, cpu = time.perf_counter(), time.process_time()
     metrics = tusrec_metrics(T_gt, T_pred, S, image_size, landmarks, chunk_frames=chunk_frames)
@@ -82,7 +81,7 @@ def measure_in_process(
         "cpu_s": cpu,
         "tracemalloc_peak_mb": traced_peak / 2**20,
         "peak_rss_before_mb": rss_before_mb,
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "peak_rss_mb": peak_rss_mb(),
         "metrics": metrics,
     }
 

@@ -1,7 +1,7 @@
 """Time, peak memory and file size of exporting and scoring one long full-size scan in the TUS-REC
 submission form (``ultrasodm.submission.export.write_scan_ddfs``, ``ultrasodm.submission.score.score_export``).
 
-Each step runs in a fresh Python subprocess so that its peak resident set size (``ru_maxrss``) is
+Each step runs in a fresh Python subprocess so that its peak resident set size (``core.utils.peak_rss_mb``: VmHWM, reset at exec) is
 that of the step alone (imports included). The claim checked: a 1600-frame 480 x 640 scan (two
 pixel fields of 5.9 GB each) is exported and scored with memory for a few frames only, and the
 score of the export equals ``tusrec_metrics`` on the transforms.
@@ -16,14 +16,13 @@ import argparse
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from ultrasodm.core.utils import write_json
+from ultrasodm.core.utils import peak_rss_mb, write_json
 
 
 def _child(step: str, args: dict) -> dict:
@@ -32,7 +31,7 @@ def _child(step: str, args: dict) -> dict:
     from ultrasodm.bench.metrics import synthetic_scan
 
     T_gt, T_pred, S, landmarks = synthetic_scan(args["n_frames"], args["image_size"], args["n_landmarks"], args["seed"])
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    rss0 = peak_rss_mb()
     wall = time.perf_counter()
     out: dict = {}
     if step == "export":
@@ -57,7 +56,7 @@ def _child(step: str, args: dict) -> dict:
     out.update(
         wall_s=time.perf_counter() - wall,
         peak_rss_before_mb=rss0,
-        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        peak_rss_mb=peak_rss_mb(),
     )
     if step == "score":
         from ultrasodm.metrics import tusrec_metrics

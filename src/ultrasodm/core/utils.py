@@ -101,3 +101,21 @@ def resolve_device(name: str):
     if name == "cuda" and not torch.cuda.is_available():
         raise ConfigError("device: cuda requested but torch sees no CUDA device")
     return torch.device(name)
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set size in MB: ``VmHWM`` of /proc/self/status, which exec
+    resets, so a benchmark child measures itself alone. ``ru_maxrss`` is not enough on Linux: a
+    child forked from a 2 GB process (a test run, Snakemake) and exec'ed reports the parent's 2 GB
+    as its own peak. Off Linux, ``ru_maxrss`` (kB on Linux, bytes on macOS)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
+    import resource
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024.0
