@@ -110,7 +110,7 @@ training:                          # shared by every variant; sized for ~40 s pe
     efficientnet: {width_mult: 0.25, depth_mult: 0.25, out_stride: 16}   # B1 = 1.0 / 1.1 (GPU config)
     mamba: {n_layers: 1, d_state: 8, expand: 2}
     sampling: {tokens: 8, k: 4, tau_grad: 1.0}
-  predict: {stride: 2}             # every pair in 3 windows of 7; stride 1 doubles the cost, same metrics to 0.1 %
+  predict: {stride: 3}             # every pair in 2 windows of 7; stride 2 (3 windows) gave the same test metrics to 0.1 %
 
 variants:                          # every variant is trained and evaluated for every seed; rows in this order
   # label: its name in tables, figures and MLflow; role: comparison | buildup | full | ablation | extra
