@@ -117,6 +117,18 @@ def test_gate_needs_mc_and_priors_need_the_encoder(tmp_path, cfg):
                 image_size=MODEL_SIZE, encoder=_save_encoder(tmp_path / "e.pt"), calibration=tmp_path / "t.json"
             ),
         )
+    # another estimator's thresholds (an acquisition-failure probability) cannot gate sigma^2
+    save_thresholds(tmp_path / "acq.json", Thresholds(0.9, 0.99, details={"estimator": "acquisition"}))
+    with pytest.raises(ConfigError, match=r"acq\.json: thresholds of the 'acquisition' estimator"):
+        apply.ScanPredictor(
+            ckpt,
+            apply.ApplySettings(
+                image_size=MODEL_SIZE,
+                encoder=_save_encoder(tmp_path / "e.pt"),
+                calibration=tmp_path / "acq.json",
+                mc_samples=4,
+            ),
+        )
 
 
 # --------------------------------------------------------------------------- same path as the pipeline

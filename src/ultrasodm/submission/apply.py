@@ -189,6 +189,14 @@ class ScanPredictor:
             if settings.mc_samples < 1:
                 raise ConfigError("gate levels need MC-dropout: give mc_samples >= 1 with a calibration file")
             self.thresholds = load_thresholds(settings.calibration)
+            estimator = self.thresholds.details.get("estimator", "mc_dropout")
+            if estimator != "mc_dropout":
+                # the gate here thresholds the MC-dropout sigma^2 of the K passes; another
+                # estimator's thresholds (e.g. an acquisition-failure probability) mean nothing on it
+                raise ConfigError(
+                    f"{settings.calibration}: thresholds of the '{estimator}' estimator; predict --mc gates "
+                    "MC-dropout sigma^2: give the variant's thresholds_mc_dropout.json"
+                )
 
     @staticmethod
     def _flow_estimator(flow_cfg: Mapping[str, Any]):
