@@ -1,7 +1,9 @@
 # The built-in data as it was up to commit 78c16dc (issue 13): hand tremor of +-1.5 deg / +-0.3 mm at
 # 1-4 Hz, no wobble, an upright probe and an arm that does not change along its length in any way
-# that tells the direction of travel. With these values the simulator writes byte-identical scans
-# to that version's (the new terms draw no random numbers when off; checked on a tiny dataset).
+# that tells the direction of travel, C / S paths fitted into the short sweep (path_length_mm: 0) and
+# half-fraction protocols (within a subject the arm decides each plane's direction). With these
+# values the simulator writes byte-identical scans to that version's (the new terms draw no random
+# numbers when off; checked on a tiny dataset, and the poses again after the path / protocol keys).
 # Measured there (issue 13): every variant near the no-motion prediction on the test split.
 #
 #   snakemake --cores 2 --configfile config/ablations/hard_synthetic.yaml
