@@ -32,6 +32,7 @@ of not moving at all, or no network can be expected to learn from these frames i
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -44,7 +45,7 @@ from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path
 from ultrasodm.data.preprocess import open_cache
 from ultrasodm.learnability.features import feature_names, ncc, probe_features, scan_base_features, window_mean
-from ultrasodm.learnability.probe import fit_ridge, r2_score
+from ultrasodm.learnability.probe import Ridge, fit_ridge, r2_score
 from ultrasodm.metrics import trajectory_metrics, tusrec_metrics
 
 DOFS = ("a1", "a2", "a3", "tx", "ty", "tz")
@@ -191,12 +192,28 @@ def design(scans: Sequence[Mapping], context: int) -> list[np.ndarray]:
     return [probe_features(scan_base_features(s["frames"], s["flow"]), context) for s in scans]
 
 
-def probe_and_ceilings(train: Sequence[Mapping], evals: Sequence[Mapping], geo: Mapping, cfg: Mapping) -> list[dict]:
-    """Rows of parts 2 and 3 (and the criterion rows) for the evaluation scans."""
+@dataclass(frozen=True)
+class Probe:
+    """The linear probe fitted on the fit split (its features are the costly part: fitted once,
+    it scores the evaluation split and the comparison split alike)."""
+
+    ridge: Ridge
+    train_mean: np.ndarray  # (6,) the fit split's mean local parameters (the Linear ceiling)
+    n_features: int
+    n_train_pairs: int
+
+
+def fit_probe(train: Sequence[Mapping], cfg: Mapping) -> Probe:
     X_train = np.concatenate(design(train, cfg["context"]))
     Y_train = np.concatenate([s["local_params"] for s in train])
-    train_mean = Y_train.mean(axis=0)
+    assert len(feature_names()) == X_train.shape[1]
     ridge = fit_ridge(X_train, Y_train, cfg["ridge_alpha"])
+    return Probe(ridge, Y_train.mean(axis=0), X_train.shape[1], len(X_train))
+
+
+def probe_and_ceilings(probe: Probe, evals: Sequence[Mapping], geo: Mapping, cfg: Mapping) -> list[dict]:
+    """Rows of parts 2 and 3 (and the criterion rows) for the evaluation scans."""
+    ridge, train_mean = probe.ridge, probe.train_mean
     X_eval = design(evals, cfg["context"])
     per_scan = []  # (plane, ceiling, metrics)
     preds, ys, planes = [], [], []
@@ -234,7 +251,7 @@ def probe_and_ceilings(train: Sequence[Mapping], evals: Sequence[Mapping], geo: 
             "group": "all",
             "dof": "",
             "metric": "n_features",
-            "value": float(X_train.shape[1]),
+            "value": float(probe.n_features),
             "unit": "",
         }
     )
@@ -244,7 +261,7 @@ def probe_and_ceilings(train: Sequence[Mapping], evals: Sequence[Mapping], geo: 
             "group": "all",
             "dof": "",
             "metric": "n_train_pairs",
-            "value": float(len(X_train)),
+            "value": float(probe.n_train_pairs),
             "unit": "",
         }
     )
@@ -270,7 +287,6 @@ def probe_and_ceilings(train: Sequence[Mapping], evals: Sequence[Mapping], geo: 
                 "unit": f"FD_ratio <= {cfg['pass_ratio']}",
             }
         )
-    assert len(feature_names()) == X_train.shape[1]
     return rows
 
 
@@ -328,13 +344,14 @@ def learnability_rows(
         raise DataError(f"{eval_cache}: image size or S differs from {fit_cache}")
     rows = [{**r, "group": f"{cfg['fit_split']}:{r['group']}"} for r in label_audit(fit)]
     rows += [{**r, "group": f"{cfg['eval_split']}:{r['group']}"} for r in label_audit(evals)]
-    rows += probe_and_ceilings(fit, evals, geo_eval, cfg)
+    probe = fit_probe(fit, cfg)
+    rows += probe_and_ceilings(probe, evals, geo_eval, cfg)
     rows += decorrelation_curve(evals, geo_eval, int(dec["max_lag"]), float(dec["bin_mm"]), float(dec["max_mm"]))
     if compare_cache is not None:
         compare, geo_compare = load_scans(compare_cache, compare_flow)
         rows += [
             {**r, "section": "compare"}
-            for r in probe_and_ceilings(fit, compare, geo_compare, cfg)
+            for r in probe_and_ceilings(probe, compare, geo_compare, cfg)
             if r["section"] == "ceilings"
         ]
     return rows
