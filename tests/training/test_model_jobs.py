@@ -22,25 +22,30 @@ def tracked(tmp_path_factory):
     return d, files, cfg
 
 
-@pytest.mark.slow
-def test_one_model_run_holds_training_evaluation_and_artifacts(tracked):
-    from mlflow import MlflowClient
-
-    from ultrasodm.metrics.evaluation import evaluate_predictions_job
+def _flow_variant_without_priors(cfg) -> str:
+    """A configured network variant that reads the flow but not the contrastive priors."""
     from ultrasodm.models.variants import needs_flow, needs_priors, variant_spec
-    from ultrasodm.predict.window import predict_scans
-    from ultrasodm.training.data import SplitFiles
-    from ultrasodm.training.jobs import train_model_job
 
-    d, files, cfg = tracked
-    # a configured network variant that reads the flow but not the contrastive priors
-    name = next(
+    return next(
         n
         for n in cfg["variants"]
         if cfg["variants"][n]["model"] == "network"
         and needs_flow(variant_spec(cfg, n))
         and not needs_priors(variant_spec(cfg, n))
     )
+
+
+@pytest.mark.slow
+def test_one_model_run_holds_training_evaluation_and_artifacts(tracked):
+    from mlflow import MlflowClient
+
+    from ultrasodm.metrics.evaluation import evaluate_predictions_job
+    from ultrasodm.predict.window import predict_scans
+    from ultrasodm.training.data import SplitFiles
+    from ultrasodm.training.jobs import train_model_job
+
+    d, files, cfg = tracked
+    name = _flow_variant_without_priors(cfg)
     inputs = {f"{s}_{k}": files[s][k] for s in files for k in ("cache", "flow")}
     stats = train_model_job(cfg, name, 1, inputs, d / "m/model.pt", d / "m/stats.json")
     assert stats["train_steps"] == 2
@@ -84,19 +89,12 @@ def test_evaluate_model_job_predicts_and_scores_every_split(tracked, capsys):
 
     from ultrasodm.metrics.evaluation import evaluate_predictions
     from ultrasodm.metrics.jobs import SplitOutputs, evaluate_model_job
-    from ultrasodm.models.variants import needs_flow, needs_priors, variant_spec
     from ultrasodm.predict.window import predict_scans
     from ultrasodm.training.data import SplitFiles
     from ultrasodm.training.jobs import train_model_job
 
     d, files, cfg = tracked
-    name = next(
-        n
-        for n in cfg["variants"]
-        if cfg["variants"][n]["model"] == "network"
-        and needs_flow(variant_spec(cfg, n))
-        and not needs_priors(variant_spec(cfg, n))
-    )
+    name = _flow_variant_without_priors(cfg)
     inputs = {f"{s}_{k}": files[s][k] for s in files for k in ("cache", "flow")}
     train_model_job(cfg, name, 2, inputs, d / "e/model.pt", d / "e/stats.json")
     split_files = {s: SplitFiles(files[s]["cache"], files[s]["flow"]) for s in ("val", "train")}
