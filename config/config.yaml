@@ -60,7 +60,9 @@ learnability:                      # no network: label audit, ceilings, linear p
   fit_split: train
   eval_split: val
   compare_split: test              # the ceilings (probe included) also on test, to read the networks against
-  context: 2                       # +-2 pairs averaged into the window features (a 5-pair window; networks see 6)
+  context: 2                       # +-2 pairs averaged into the window features (a 5-pair window; networks see 6): probe_window
+  direction_context: 15            # the criterion probe also averages its signed cues over +-15 pairs (1.5 s: the Per direction)
+  per_plane: true                  # one criterion probe per plane (Par / Per)
   ridge_alpha: 0.01
   smooth_frames: 9
   pass_ratio: 0.5                  # probe FD <= 0.5 x no-motion FD, Par and Per separately

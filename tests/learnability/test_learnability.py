@@ -13,8 +13,9 @@ from scipy.ndimage import gaussian_filter
 from ultrasodm.core import geometry
 from ultrasodm.core.errors import DataError
 from ultrasodm.data.preprocess import write_cache
+from ultrasodm.learnability.features import BASE_NAMES, SIGNED, feature_names, probe_features, window_mean
 from ultrasodm.learnability.probe import fit_ridge, r2_score
-from ultrasodm.learnability.stage import COLUMNS, label_audit, load_scans, run_learnability
+from ultrasodm.learnability.stage import COLUMNS, fit_probe, label_audit, load_scans, run_learnability
 from ultrasodm.priors.flow import flow_estimator, scan_flow
 
 C = np.array([[0.23, -0.22, 0.95, -70.7], [-0.19, -0.97, -0.18, -80.7], [0.95, -0.14, -0.26, -46.2], [0, 0, 0, 1.0]])
@@ -190,9 +191,51 @@ def test_compare_split_reports_the_same_ceilings_on_a_second_split(tmp_path):
     alone, _ = _run(tmp_path / "alone", visible=True)
     pd.testing.assert_frame_equal(table[table.section != "compare"].reset_index(drop=True), alone)
     compare = table[table.section == "compare"]
-    assert set(compare.dof) == {"no_motion", "linear", "scan_mean", "in_plane_perfect", "smoothed_gt", "probe"}
+    assert set(compare.dof) == {
+        "no_motion",
+        "linear",
+        "scan_mean",
+        "in_plane_perfect",
+        "smoothed_gt",
+        "probe_window",
+        "probe",
+    }
     for plane in ("Par", "Per"):
         probe = _value(table, "compare", plane, "probe", "FD")
         assert probe < 0.3 * _value(table, "compare", plane, "no_motion", "FD")
         assert probe != _value(table, "ceilings", plane, "probe", "FD")  # another split, other scans
     assert "ceilings on the test split" in out[1].read_text()
+
+
+def test_direction_context_adds_the_slow_signed_cues():
+    base = np.random.default_rng(0).normal(size=(40, len(BASE_NAMES)))
+    short = probe_features(base, 2)
+    assert short.shape[1] == len(feature_names(2))
+    np.testing.assert_array_equal(probe_features(base, 2, 2), short)  # no longer than context: nothing added
+    full = probe_features(base, 2, 10)
+    names = feature_names(2, 10)
+    assert full.shape == (40, len(names)) and full.shape[1] == short.shape[1] + 2 * len(SIGNED)
+    np.testing.assert_array_equal(full[:, : short.shape[1]], short)
+    slow = [names.index(f"slow_{BASE_NAMES[i]}") for i in SIGNED]
+    np.testing.assert_allclose(full[:, slow], window_mean(base, 10)[:, SIGNED])
+
+
+def test_per_plane_probe_fits_each_plane_its_own_map():
+    """Par and Per with opposite maps from the same features: a pooled probe averages them away,
+    the per-plane probe recovers each; a scan of another plane gets the pooled map."""
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(len(BASE_NAMES), 6))
+
+    def scan(plane, sign):
+        base = rng.normal(size=(60, len(BASE_NAMES)))
+        return {"plane": plane, "base": base, "local_params": sign * base @ A}
+
+    train = [scan("Par", 1.0), scan("Per", -1.0), scan("Par", 1.0), scan("Per", -1.0)]
+    test_par, test_per, other = scan("Par", 1.0), scan("Per", -1.0), scan("other", 1.0)
+    per_plane = fit_probe(train, 1e-6, 0, per_plane=True)
+    pooled = fit_probe(train, 1e-6, 0)
+    assert set(per_plane.ridges) == {"all", "Par", "Per"} and set(pooled.ridges) == {"all"}
+    for s in (test_par, test_per):
+        np.testing.assert_allclose(per_plane.predict(s), s["local_params"], atol=1e-3)
+        assert np.abs(pooled.predict(s) - s["local_params"]).mean() > 0.5 * np.abs(s["local_params"]).mean()
+    np.testing.assert_array_equal(per_plane.predict(other), pooled.predict(other))

@@ -175,6 +175,8 @@ properties:
         default: test
         description: a second split the ceilings (probe included) are also reported on, to read the networks' results against; null = none
       context: {type: integer, minimum: 0, default: 2, description: pairs on each side averaged into the probe's window features}
+      direction_context: {type: [integer, "null"], minimum: 0, default: 15, description: "pairs on each side over which the criterion probe also averages its signed cues (the direction of a Per sweep needs ~1.5 s); null: context only"}
+      per_plane: {type: boolean, default: true, description: one criterion probe per scanning plane (Par / Per); probe_window stays pooled}
       ridge_alpha: {type: number, exclusiveMinimum: 0, default: 0.01, description: ridge penalty per sample on standardised features}
       smooth_frames: {type: integer, minimum: 1, default: 9, description: moving-average width of the smoothed ground-truth ceiling}
       pass_ratio: {type: number, exclusiveMinimum: 0, default: 0.5, description: criterion, probe FD <= pass_ratio x no-motion FD per plane}

@@ -16,7 +16,11 @@ the pixels inside the fan (non-zero in both frames):
 The probe sees each pair's features together with their means over the ``context`` pairs on each
 side (a short window, as the networks see 7 frames), and the products of the mean decorrelation
 with every signed feature, so a linear map can give elevational motion a size (decorrelation) and
-a sign (a signed cue) at once.
+a sign (a signed cue) at once. With ``direction_context`` > ``context`` it also sees the signed
+features averaged over that longer window, alone and times the short-window decorrelation: the
+direction of a Per sweep is an axial drift of ~0.05 px/frame that the slow hand wobble masks over
+a few frames but not over ~1.5 s (measured: docs/simulator.md, "Direction needs context"), while
+the size of the motion stays local.
 """
 
 from __future__ import annotations
@@ -102,13 +106,23 @@ def window_mean(x: np.ndarray, context: int) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)[:, None]
 
 
-def probe_features(base: np.ndarray, context: int) -> np.ndarray:
+def probe_features(base: np.ndarray, context: int, direction_context: int | None = None) -> np.ndarray:
     """Design matrix of one scan: base features, their window means, and the window-mean
-    decorrelation times every signed window-mean feature (size x sign)."""
+    decorrelation times every signed window-mean feature (size x sign); with a
+    ``direction_context`` longer than ``context``, also the signed features' means over that
+    longer window and their products with the short-window decorrelation."""
     win = window_mean(base, context)
     d = win[:, DECORR].mean(axis=1, keepdims=True)
-    return np.hstack([base, win, d * win[:, SIGNED]])
+    parts = [base, win, d * win[:, SIGNED]]
+    if direction_context is not None and direction_context > context:
+        slow = window_mean(base, direction_context)[:, SIGNED]
+        parts += [slow, d * slow]
+    return np.hstack(parts)
 
 
-def feature_names() -> list[str]:
-    return list(BASE_NAMES) + [f"win_{n}" for n in BASE_NAMES] + [f"decorr_x_win_{BASE_NAMES[i]}" for i in SIGNED]
+def feature_names(context: int = 0, direction_context: int | None = None) -> list[str]:
+    """Column names of ``probe_features(base, context, direction_context)``."""
+    names = list(BASE_NAMES) + [f"win_{n}" for n in BASE_NAMES] + [f"decorr_x_win_{BASE_NAMES[i]}" for i in SIGNED]
+    if direction_context is not None and direction_context > context:
+        names += [f"slow_{BASE_NAMES[i]}" for i in SIGNED] + [f"decorr_x_slow_{BASE_NAMES[i]}" for i in SIGNED]
+    return names

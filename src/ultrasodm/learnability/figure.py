@@ -7,7 +7,7 @@ from typing import Mapping
 import numpy as np
 import pandas as pd
 
-CEILING_ORDER = ("no_motion", "linear", "in_plane_perfect", "probe", "scan_mean", "smoothed_gt")
+CEILING_ORDER = ("no_motion", "linear", "in_plane_perfect", "probe_window", "probe", "scan_mean", "smoothed_gt")
 DOF_ORDER = ("a1", "a2", "a3", "tx", "ty", "tz")
 
 
@@ -31,7 +31,11 @@ def table_markdown(table: pd.DataFrame, cfg: Mapping) -> str:
     passed = crit[crit.metric == "pass"].set_index("group")["value"]
     out.append(
         f"Criterion: on the {cfg['eval_split']} split the linear probe's final drift (FD) is at most "
-        f"{cfg['pass_ratio']} x the no-motion FD, for Par and for Per scans separately."
+        f"{cfg['pass_ratio']} x the no-motion FD, for Par and for Per scans separately. The probe "
+        f"({'one per plane, ' if cfg.get('per_plane') else ''}signed cues also averaged over +-"
+        f"{cfg.get('direction_context')} pairs) reads what the frames carry; `probe_window` (pooled, "
+        f"+-{cfg['context']} pairs, about the networks' 7-frame window) what a linear map reads from "
+        "a network's own input."
     )
     out.append("")
     for group in ratio.index:

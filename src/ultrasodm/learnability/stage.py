@@ -13,11 +13,15 @@ no network, a minute or two on one core. Four parts, all in one long table
    the original image size: ``no_motion`` (identity), ``linear`` (the training set's mean local
    transform, the Linear row), ``scan_mean`` (each scan's own mean: the best constant motion),
    ``in_plane_perfect`` (a1, tx, ty true, a2, a3, tz at the training mean), ``smoothed_gt`` (the
-   true parameters averaged over ``smooth_frames``: what a model blind to jitter could reach) and
-   ``probe`` (below).
+   true parameters averaged over ``smooth_frames``: what a model blind to jitter could reach),
+   ``probe`` and ``probe_window`` (below).
 3. ``probe``: closed-form ridge regression from the pair features of ``features.py`` to the six
-   parameters, fit on the training split; R^2 per degree of freedom and plane on the evaluation
-   split, and the FD of its chained prediction (a ceiling row).
+   parameters, fit on the training split, one per scanning plane (``per_plane``), its signed cues
+   also averaged over ``direction_context`` pairs on each side: what the frames carry. R^2 per
+   degree of freedom and plane on the evaluation split, and the FD of its chained prediction (a
+   ceiling row). ``probe_window`` is the same map pooled over the planes and seeing only the
+   ``context`` pairs on each side, about the networks' 7-frame window: what a linear map reads
+   from the input a network gets, the row to read the networks against.
 4. ``decorrelation``: 1 - NCC between frames i and i + lag (1..max_lag) at model resolution against
    the elevational displacement of the image centre between them, binned, per plane.
 
@@ -25,7 +29,7 @@ no network, a minute or two on one core. Four parts, all in one long table
 fitted on the fit split as before, on a second split, so that the networks' test results can be
 read against them (nothing is chosen on it; the criterion stays on ``eval_split``).
 
-``criterion`` rows: the probe's FD over the no-motion FD per plane, passing when at most
+``criterion`` rows: the (full) probe's FD over the no-motion FD per plane, passing when at most
 ``pass_ratio`` (0.5): a linear map of flow and similarity features must at least halve the drift
 of not moving at all, or no network can be expected to learn from these frames in a few hundred steps.
 """
@@ -52,13 +56,15 @@ DOFS = ("a1", "a2", "a3", "tx", "ty", "tz")
 IN_PLANE = (0, 3, 4)  # a1 (rotation about the elevational axis z), tx, ty
 DOF_UNITS = ("deg", "deg", "deg", "mm", "mm", "mm")
 PLANES = ("Par", "Per")
-CEILINGS = ("no_motion", "linear", "scan_mean", "in_plane_perfect", "smoothed_gt", "probe")
+CEILINGS = ("no_motion", "linear", "scan_mean", "in_plane_perfect", "smoothed_gt", "probe_window", "probe")
 COLUMNS = ("section", "group", "dof", "metric", "value", "unit")
 DEFAULTS = {
     "fit_split": "train",
     "eval_split": "val",
     "compare_split": None,
     "context": 2,
+    "direction_context": 15,
+    "per_plane": True,
     "ridge_alpha": 1.0e-2,
     "smooth_frames": 9,
     "pass_ratio": 0.5,
@@ -188,43 +194,78 @@ def ceiling_predictions(scan: Mapping, train_mean: np.ndarray, smooth_frames: in
     }
 
 
-def design(scans: Sequence[Mapping], context: int) -> list[np.ndarray]:
-    return [probe_features(scan_base_features(s["frames"], s["flow"]), context) for s in scans]
+def _base(scan: dict) -> np.ndarray:
+    """The scan's pair features, computed once (both probes and both splits' rows use them)."""
+    if "base" not in scan:
+        scan["base"] = scan_base_features(scan["frames"], scan["flow"])
+    return scan["base"]
 
 
 @dataclass(frozen=True)
 class Probe:
-    """The linear probe fitted on the fit split (its features are the costly part: fitted once,
-    it scores the evaluation split and the comparison split alike)."""
+    """A linear probe fitted on the fit split: one ridge map per scanning plane (key ``Par`` /
+    ``Per``) and one pooled over every scan (key ``all``, used for scans of another plane or when
+    not ``per_plane``). Its features are the costly part: fitted once, it scores the evaluation
+    split and the comparison split alike."""
 
-    ridge: Ridge
+    ridges: dict[str, Ridge]  # "all" | plane -> its ridge map
+    context: int
+    direction_context: int | None
     train_mean: np.ndarray  # (6,) the fit split's mean local parameters (the Linear ceiling)
     n_features: int
     n_train_pairs: int
 
+    def features(self, scan: dict) -> np.ndarray:
+        return probe_features(_base(scan), self.context, self.direction_context)
 
-def fit_probe(train: Sequence[Mapping], cfg: Mapping) -> Probe:
-    X_train = np.concatenate(design(train, cfg["context"]))
-    Y_train = np.concatenate([s["local_params"] for s in train])
-    assert len(feature_names()) == X_train.shape[1]
-    ridge = fit_ridge(X_train, Y_train, cfg["ridge_alpha"])
-    return Probe(ridge, Y_train.mean(axis=0), X_train.shape[1], len(X_train))
+    def predict(self, scan: dict) -> np.ndarray:
+        """Local parameters (N-1, 6) of one scan."""
+        return self.ridges.get(scan["plane"], self.ridges["all"]).predict(self.features(scan))
 
 
-def probe_and_ceilings(probe: Probe, evals: Sequence[Mapping], geo: Mapping, cfg: Mapping) -> list[dict]:
+def fit_probe(
+    train: Sequence[dict], alpha: float, context: int, direction_context: int | None = None, per_plane: bool = False
+) -> Probe:
+    def fit(scans):
+        X = np.concatenate([probe_features(_base(s), context, direction_context) for s in scans])
+        return fit_ridge(X, np.concatenate([s["local_params"] for s in scans]), alpha), X.shape
+
+    ridges = {}
+    ridges["all"], (n_pairs, n_features) = fit(train)
+    assert len(feature_names(context, direction_context)) == n_features
+    if per_plane:
+        for plane in PLANES:
+            members = [s for s in train if s["plane"] == plane]
+            if members:
+                ridges[plane] = fit(members)[0]
+    Y_mean = np.concatenate([s["local_params"] for s in train]).mean(axis=0)
+    return Probe(ridges, int(context), direction_context, Y_mean, n_features, n_pairs)
+
+
+def fit_probes(train: Sequence[dict], cfg: Mapping) -> dict[str, Probe]:
+    """The two probes of the stage: ``probe`` (per plane, long direction context: the criterion)
+    and ``probe_window`` (pooled, the networks' window)."""
+    alpha, context = float(cfg["ridge_alpha"]), int(cfg["context"])
+    return {
+        "probe": fit_probe(train, alpha, context, cfg.get("direction_context"), bool(cfg.get("per_plane", False))),
+        "probe_window": fit_probe(train, alpha, context),
+    }
+
+
+def probe_and_ceilings(probes: Mapping[str, Probe], evals: Sequence[dict], geo: Mapping, cfg: Mapping) -> list[dict]:
     """Rows of parts 2 and 3 (and the criterion rows) for the evaluation scans."""
-    ridge, train_mean = probe.ridge, probe.train_mean
-    X_eval = design(evals, cfg["context"])
+    train_mean = probes["probe"].train_mean
     per_scan = []  # (plane, ceiling, metrics)
     preds, ys, planes = [], [], []
-    for s, X in zip(evals, X_eval):
+    for s in evals:
         candidates = ceiling_predictions(s, train_mean, cfg["smooth_frames"])
-        candidates["probe"] = ridge.predict(X)
+        for name, probe in probes.items():
+            candidates[name] = probe.predict(s)
         for name in CEILINGS:
             per_scan.append((s["plane"], name, chained_metrics(s["global"], candidates[name], geo)))
         preds.append(candidates["probe"])
         ys.append(s["local_params"])
-        planes.append(np.full(len(X), s["plane"]))
+        planes.append(np.full(len(s["local_params"]), s["plane"]))
     rows = []
     groups = ["all"] + [p for p in PLANES if any(s["plane"] == p for s in evals)]
     fd = {}
@@ -251,7 +292,7 @@ def probe_and_ceilings(probe: Probe, evals: Sequence[Mapping], geo: Mapping, cfg
             "group": "all",
             "dof": "",
             "metric": "n_features",
-            "value": float(probe.n_features),
+            "value": float(probes["probe"].n_features),
             "unit": "",
         }
     )
@@ -261,7 +302,7 @@ def probe_and_ceilings(probe: Probe, evals: Sequence[Mapping], geo: Mapping, cfg
             "group": "all",
             "dof": "",
             "metric": "n_train_pairs",
-            "value": float(probe.n_train_pairs),
+            "value": float(probes["probe"].n_train_pairs),
             "unit": "",
         }
     )
@@ -344,14 +385,14 @@ def learnability_rows(
         raise DataError(f"{eval_cache}: image size or S differs from {fit_cache}")
     rows = [{**r, "group": f"{cfg['fit_split']}:{r['group']}"} for r in label_audit(fit)]
     rows += [{**r, "group": f"{cfg['eval_split']}:{r['group']}"} for r in label_audit(evals)]
-    probe = fit_probe(fit, cfg)
-    rows += probe_and_ceilings(probe, evals, geo_eval, cfg)
+    probes = fit_probes(fit, cfg)
+    rows += probe_and_ceilings(probes, evals, geo_eval, cfg)
     rows += decorrelation_curve(evals, geo_eval, int(dec["max_lag"]), float(dec["bin_mm"]), float(dec["max_mm"]))
     if compare_cache is not None:
         compare, geo_compare = load_scans(compare_cache, compare_flow)
         rows += [
             {**r, "section": "compare"}
-            for r in probe_and_ceilings(probe, compare, geo_compare, cfg)
+            for r in probe_and_ceilings(probes, compare, geo_compare, cfg)
             if r["section"] == "ceilings"
         ]
     return rows
