@@ -221,6 +221,7 @@ uncertainty:
                                    # auroc_flag (worst-decile frames or acquisition events: what the gate is for)
     acquisition:                   # the acquisition-failure classifier (ultrasodm.hitl.acquisition)
       C: 1.0                       # inverse L2 strength of its logistic regression (fitted on train)
+      spline_knots: 4              # each diagnostic through a cubic B-spline basis (0: linear); ba88632 data: gated prompts 0.42 -> 0.54
       seed: 0
     worst_quantile: 0.9            # auroc_worst: frames above this error quantile (the worst decile)
   targets:                         # reports/tables/uncertainty_targets.csv: met / missed, by how much

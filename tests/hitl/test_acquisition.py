@@ -22,6 +22,7 @@ from ultrasodm.hitl.acquisition import (
     load_classifier,
     save_classifier,
     scan_scores,
+    spline_basis,
 )
 from ultrasodm.hitl.compare import compare_estimators_job
 from ultrasodm.hitl.diagnostics import NEUTRAL, decorrelation, relative_features
@@ -80,6 +81,38 @@ def test_classifier_fitted_on_training_frames_finds_unseen_failures():
     assert auroc_of(p, held_out["event"] > 0) > 0.95
     scores = scan_scores(model, held_out)
     assert scores["k"][0] == 0.0 and np.allclose(scores["k"][1:], p)
+
+
+def test_spline_basis_is_scikit_learns_and_constant_outside_the_range():
+    from sklearn.preprocessing import SplineTransformer
+
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(300, 3))
+    inside = rng.uniform(X.min(0), X.max(0), size=(50, 3))
+    reference = SplineTransformer(n_knots=4, degree=3, extrapolation="constant").fit(X)
+    np.testing.assert_allclose(spline_basis(inside, X.min(0), X.max(0), 4), reference.transform(inside), atol=1e-12)
+    B = spline_basis(np.array([[-50.0, 50.0, 0.0]]), X.min(0), X.max(0), 4)
+    edge = spline_basis(np.array([[X[:, 0].min(), X[:, 1].max(), 0.0]]), X.min(0), X.max(0), 4)
+    np.testing.assert_allclose(B, edge)  # beyond the range: the value at its edge
+    np.testing.assert_allclose(B.reshape(3, -1).sum(1), 1.0)  # each input's functions sum to 1
+
+
+def test_spline_classifier_finds_failures_on_both_sides_of_normal():
+    """Events at both ends of one diagnostic (the speed far below and far above its recent median),
+    which a regression linear in it cannot separate and the spline basis can."""
+    rng = np.random.default_rng(3)
+
+    def table(n):
+        t = _table(rng, n, 0.0)
+        ev = rng.random(n) < 0.3
+        t["event"] = ev.astype(np.int64) * 3
+        t["speed_ratio"] = np.where(ev, rng.choice([0.2, 5.0], n), 1.0) * rng.lognormal(0, 0.3, n)
+        return t
+
+    train, held_out = table(600), table(400)
+    linear = auroc_of(failure_probability(fit_classifier(train, seed=0), held_out), held_out["event"] > 0)
+    spline = failure_probability(fit_classifier(train, seed=0, spline_knots=4), held_out)
+    assert auroc_of(spline, held_out["event"] > 0) > 0.95 > linear + 0.1
 
 
 def test_classifier_needs_frames_with_and_without_events():
@@ -165,15 +198,17 @@ def test_comparison_fits_the_classifier_on_train_and_chooses_it_for_the_events(t
         )
 
 
+@pytest.mark.parametrize("knots", [0, 4])  # linear, spline basis
 @pytest.mark.parametrize("classes", [(0, 2), (0, 1, 2, 4)])  # binary (one coefficient row) and softmax
-def test_saved_classifier_scores_as_the_fitted_one(tmp_path, classes):
+def test_saved_classifier_scores_as_the_fitted_one(tmp_path, classes, knots):
     rng = np.random.default_rng(1)
     table = _table(rng, 400, 0.3)
     bad = np.flatnonzero(table["event"] > 0)
     table.loc[bad, "event"] = rng.choice(classes[1:], len(bad))
-    model = fit_classifier(table, seed=0)
+    model = fit_classifier(table, seed=0, spline_knots=knots)
     save_classifier(tmp_path / "c.json", as_classifier(model, history=12, fit={"frames": 400}))
     clf = load_classifier(tmp_path / "c.json")
+    assert clf.n_knots == knots and clf.coef.shape[1] == 9 * (knots + 2 if knots else 1)
     held_out = _table(rng, 200, 0.3)
     np.testing.assert_allclose(failure_probability(clf, held_out), failure_probability(model, held_out), rtol=1e-12)
     np.testing.assert_allclose(clf.predict_proba(design_matrix(held_out)).sum(1), 1.0)

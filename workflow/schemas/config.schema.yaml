@@ -512,10 +512,11 @@ properties:
             type: object
             additionalProperties: false
             default: {}
-            description: "the acquisition-failure classifier (ultrasodm.hitl.acquisition): logistic regression on the frame diagnostics, fitted on the train split"
+            description: "the acquisition-failure classifier (ultrasodm.hitl.acquisition): logistic regression on the frame diagnostics (each through a spline basis), fitted on the train split"
             properties:
               C: {type: number, exclusiveMinimum: 0, default: 1.0, description: "inverse L2 regularisation strength of the logistic regression"}
               seed: {type: integer, default: 0, description: "random_state of the fit"}
+              spline_knots: {type: integer, minimum: 0, not: {const: 1}, default: 4, description: "knots of the cubic B-spline basis each standardised diagnostic goes through (0: linear in the diagnostics; >= 2 otherwise)"}
           worst_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.9, description: "frames above this quantile of a split's per-frame errors are the positives of auroc_worst (0.9: the worst decile)"}
       targets:
         type: object

@@ -9,6 +9,15 @@ a multinomial logistic regression (scikit-learn, standardised inputs, balanced c
 causal relative diagnostics x_t of ``ultrasodm.hitl.diagnostics`` (each frame against the median of
 the frames before it: no look-ahead, the same numbers offline and streaming).
 
+With ``spline_knots`` > 0 each standardised input first goes through a cubic B-spline basis
+(``spline_basis``: uniform knots over the input's training range, constant beyond it), so the
+regression is additive but not linear in each diagnostic: a 3x speed and a 1.3x speed are not
+just more and less of one thing, and a frame can be suspect for being too dark or too bright. On
+the default data (ba88632 run) that raised the test AUROC for event frames from 0.77 to 0.84 and the
+gated prompt accuracy from 0.42 to 0.54 (config/README.md, ``spline_knots``). The basis is written here in numpy (the
+Cox-de Boor recursion; scikit-learn's ``SplineTransformer`` computes the same kind of basis) so
+that the saved classifier scores frames without scikit-learn, as the streaming loop needs.
+
 It is fitted on the TRAIN split's frames and their simulator event codes only (the model's training
 frames: no model output is needed, so nothing of validation or test enters the fit); the gate's
 thresholds are calibrated on validation as for every estimator, and the test split is only scored.
@@ -51,6 +60,62 @@ INPUTS = (
     "log_decorrelation_ratio",
 )
 _LOG_FLOOR = 1e-3
+SPLINE_DEGREE = 3
+
+
+def spline_basis(
+    z: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_knots: int, degree: int = SPLINE_DEGREE
+) -> np.ndarray:
+    """Cubic (``degree``) B-spline basis of every column of ``z`` (n, F): ``n_knots`` uniform knots
+    from ``lo[j]`` to ``hi[j]`` (extended by ``degree`` knots on each side), values clipped to
+    [lo, hi] (constant extrapolation). Returns (n, F * (n_knots + degree - 1)), column j's basis
+    functions side by side; each column's functions sum to 1."""
+    z = np.asarray(z, dtype=np.float64)
+    n, n_inputs = z.shape
+    if n_knots < 2:
+        raise ValueError(f"spline basis needs >= 2 knots, got {n_knots}")
+    out = []
+    for j in range(n_inputs):
+        step = (hi[j] - lo[j]) / (n_knots - 1)
+        if not step > 0:  # a constant input: no basis functions carry anything
+            out.append(np.zeros((n, n_knots + degree - 1)))
+            continue
+        t = lo[j] + step * np.arange(-degree, n_knots + degree)  # knots
+        x = np.clip(z[:, j], lo[j], hi[j])[:, None]
+        B = ((x >= t[None, :-1]) & (x < t[None, 1:])).astype(np.float64)  # degree 0
+        B[x[:, 0] >= hi[j]] = 0.0
+        B[x[:, 0] >= hi[j], degree + n_knots - 2] = 1.0  # x = hi: the last interval, closed on the right
+        for d in range(1, degree + 1):  # Cox-de Boor
+            left = (x - t[None, : -(d + 1)]) / (t[d:-1] - t[: -(d + 1)])
+            right = (t[None, d + 1 :] - x) / (t[d + 1 :] - t[1:-d])
+            B = left * B[:, :-1] + right * B[:, 1:]
+        out.append(B)
+    return np.hstack(out)
+
+
+class SplineFeatures:
+    """The ``spline_basis`` as a scikit-learn transformer (its range: the training data's)."""
+
+    def __init__(self, n_knots: int = 4):
+        self.n_knots = n_knots
+
+    def fit(self, X, y=None):
+        X = np.asarray(X, dtype=np.float64)
+        self.lo_, self.hi_ = X.min(axis=0), X.max(axis=0)
+        return self
+
+    def transform(self, X):
+        return spline_basis(X, self.lo_, self.hi_, self.n_knots)
+
+    def fit_transform(self, X, y=None):
+        return self.fit(X).transform(X)
+
+    def get_params(self, deep=True):
+        return {"n_knots": self.n_knots}
+
+    def set_params(self, **params):
+        self.n_knots = params.get("n_knots", self.n_knots)
+        return self
 
 
 def design_matrix(rel: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -103,9 +168,12 @@ def diagnostic_table(cache_path, flow_path, history: int = 30) -> pd.DataFrame:
     return pd.concat(rows, ignore_index=True)
 
 
-def fit_classifier(table: pd.DataFrame, seed: int = 0, C: float = 1.0, source: str = "training frames"):
+def fit_classifier(
+    table: pd.DataFrame, seed: int = 0, C: float = 1.0, source: str = "training frames", spline_knots: int = 0
+):
     """Multinomial logistic regression of the event code on ``design_matrix(table)`` (a fitted
-    scikit-learn pipeline). ``source`` names the data in the error raised when it has no events."""
+    scikit-learn pipeline: scaler, [spline basis with ``spline_knots`` > 0,] regression).
+    ``source`` names the data in the error raised when it has no events."""
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
@@ -113,8 +181,9 @@ def fit_classifier(table: pd.DataFrame, seed: int = 0, C: float = 1.0, source: s
     y = table["event"].to_numpy(dtype=np.int64)
     if (y < 0).any() or not (y == 0).any() or not (y > 0).any():
         raise DataError(f"{source}: the acquisition estimator needs event-free frames and frames with events")
+    steps = [StandardScaler()] + ([SplineFeatures(int(spline_knots))] if spline_knots else [])
     model = make_pipeline(
-        StandardScaler(),
+        *steps,
         LogisticRegression(C=float(C), class_weight="balanced", max_iter=5000, random_state=int(seed)),
     )
     model.fit(design_matrix(table), y)
@@ -150,13 +219,15 @@ def frame_scores(model, frames: np.ndarray, flow: np.ndarray, pixel_mm, history:
 
 
 # --------------------------------------------------------------------------- the saved classifier
-FORMAT = "ultrasodm.acquisition-classifier/1"
+FORMAT = "ultrasodm.acquisition-classifier/2"  # /2: the optional spline basis ("basis")
+_FORMAT_LINEAR = "ultrasodm.acquisition-classifier/1"  # files before it: linear, still read
 
 
 @dataclass(frozen=True)
 class AcquisitionClassifier:
-    """A fitted classifier as numbers: standardise with ``mean`` / ``scale``, then a logistic
-    (one row of ``coef``: two classes, scikit-learn's binary form) or softmax regression. It has
+    """A fitted classifier as numbers: standardise with ``mean`` / ``scale``, expand by the spline
+    basis when ``n_knots`` > 0 (range ``lo`` / ``hi`` per input), then a logistic (one row of
+    ``coef``: two classes, scikit-learn's binary form) or softmax regression. It has
     the ``classes_`` / ``predict_proba`` of the scikit-learn pipeline, so ``failure_probability``
     and ``scan_scores`` take either."""
 
@@ -168,9 +239,20 @@ class AcquisitionClassifier:
     intercept: np.ndarray  # (1 or n_classes,)
     history: int = 30  # frames of the causal baseline of the diagnostics it was fitted on
     fit: Mapping[str, Any] | None = None  # what it was fitted on (documentation only)
+    n_knots: int = 0  # 0: linear in the standardised inputs
+    lo: np.ndarray | None = None  # (n_inputs,) the spline range, standardised units
+    hi: np.ndarray | None = None
+
+    @property
+    def n_features(self) -> int:
+        """Columns the regression sees."""
+        return len(self.inputs) * (self.n_knots + SPLINE_DEGREE - 1 if self.n_knots else 1)
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
-        z = ((np.asarray(x, dtype=np.float64) - self.mean) / self.scale) @ self.coef.T + self.intercept
+        z = (np.asarray(x, dtype=np.float64) - self.mean) / self.scale
+        if self.n_knots:
+            z = spline_basis(z, self.lo, self.hi, self.n_knots)
+        z = z @ self.coef.T + self.intercept
         if self.coef.shape[0] == 1:  # binary: P(class 1) = sigmoid(z)
             p1 = 1.0 / (1.0 + np.exp(-z[:, 0]))
             return np.column_stack([1.0 - p1, p1])
@@ -182,6 +264,7 @@ class AcquisitionClassifier:
 def as_classifier(model, history: int, fit: Mapping[str, Any] | None = None) -> AcquisitionClassifier:
     """The numbers of a ``fit_classifier`` pipeline (scaler, logistic regression)."""
     scaler, logreg = model[0], model[-1]
+    basis = model[1] if len(model) == 3 else None
     return AcquisitionClassifier(
         inputs=INPUTS,
         classes_=np.asarray(logreg.classes_, dtype=np.int64),
@@ -191,6 +274,9 @@ def as_classifier(model, history: int, fit: Mapping[str, Any] | None = None) -> 
         intercept=np.asarray(logreg.intercept_, dtype=np.float64),
         history=int(history),
         fit=dict(fit or {}),
+        n_knots=int(basis.n_knots) if basis is not None else 0,
+        lo=np.asarray(basis.lo_, dtype=np.float64) if basis is not None else None,
+        hi=np.asarray(basis.hi_, dtype=np.float64) if basis is not None else None,
     )
 
 
@@ -208,6 +294,15 @@ def save_classifier(path, clf: AcquisitionClassifier) -> None:
             "intercept": clf.intercept.tolist(),
             "history": int(clf.history),
             "fit": dict(clf.fit or {}),
+            "basis": None
+            if not clf.n_knots
+            else {
+                "kind": "bspline",
+                "degree": SPLINE_DEGREE,
+                "n_knots": int(clf.n_knots),
+                "lo": clf.lo.tolist(),
+                "hi": clf.hi.tolist(),
+            },
         },
     )
 
@@ -219,11 +314,14 @@ def load_classifier(path) -> AcquisitionClassifier:
         obj = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise DataError(f"{path}: cannot read the acquisition classifier ({exc})") from None
-    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+    if not isinstance(obj, dict) or obj.get("format") not in (FORMAT, _FORMAT_LINEAR):
         raise DataError(f"{path}: not an acquisition classifier file (format {FORMAT} expected)")
     if tuple(obj.get("inputs", ())) != INPUTS:
         raise DataError(f"{path}: classifier inputs {obj.get('inputs')} are not this version's {list(INPUTS)}")
     try:
+        basis = obj.get("basis")
+        if basis is not None and (basis.get("kind") != "bspline" or int(basis.get("degree", -1)) != SPLINE_DEGREE):
+            raise ValueError(f"basis {basis.get('kind')} of degree {basis.get('degree')} is not a cubic bspline")
         clf = AcquisitionClassifier(
             inputs=INPUTS,
             classes_=np.asarray(obj["classes"], dtype=np.int64),
@@ -233,6 +331,9 @@ def load_classifier(path) -> AcquisitionClassifier:
             intercept=np.atleast_1d(np.asarray(obj["intercept"], dtype=np.float64)),
             history=int(obj["history"]),
             fit=obj.get("fit") or {},
+            n_knots=int(basis["n_knots"]) if basis else 0,
+            lo=np.asarray(basis["lo"], dtype=np.float64) if basis else None,
+            hi=np.asarray(basis["hi"], dtype=np.float64) if basis else None,
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"{path}: not a valid acquisition classifier ({exc})") from None
@@ -241,7 +342,8 @@ def load_classifier(path) -> AcquisitionClassifier:
     if (
         clf.mean.shape != (n,)
         or clf.scale.shape != (n,)
-        or clf.coef.shape != (rows, n)
+        or clf.coef.shape != (rows, clf.n_features)
+        or (clf.n_knots and (clf.n_knots < 2 or clf.lo.shape != (n,) or clf.hi.shape != (n,)))
         or clf.intercept.shape != (rows,)
         or 0 not in clf.classes_
         or not all(np.isfinite(a).all() for a in (clf.mean, clf.scale, clf.coef, clf.intercept))

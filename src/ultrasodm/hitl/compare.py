@@ -161,13 +161,17 @@ def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str,
     acfg = cfg["uncertainty"]["estimators"]["acquisition"]
     history = int(cfg["hitl"]["prompts"]["history"])
     train = diagnostic_table(train_cache, flows["train"], history)
-    model = fit_classifier(train, seed=int(acfg["seed"]), C=float(acfg["C"]), source=str(train_cache))
+    knots = int(acfg.get("spline_knots", 0))
+    model = fit_classifier(
+        train, seed=int(acfg["seed"]), C=float(acfg["C"]), source=str(train_cache), spline_knots=knots
+    )
     counts = train["event"].value_counts().sort_index()
     fit = {
         "split": "train",
         "frames": int(len(train)),
         "event_frames": {str(int(k)): int(v) for k, v in counts.items()},
         "C": float(acfg["C"]),
+        "spline_knots": knots,
         "seed": int(acfg["seed"]),
         "history": history,
     }
