@@ -28,6 +28,9 @@ rule predict_uncertainty:
     threads: 1
     params:
         splits=list(HITL.splits),
+        # what the job reads from the config (a change reruns it): the MC passes, the window
+        mc_dropout={key: config["uncertainty"][key] for key in ("k", "seed", "passes_per_call")},
+        predict=config["training"]["predict"],
     script:
         "../workflow/scripts/predict_uncertainty.py"
 
@@ -50,6 +53,10 @@ rule calibrate_uncertainty:
     threads: 1
     params:
         seeds=HITL.seeds,
+        # what the job reads from the config (a change reruns it): estimators, calibration, and the
+        # diagnostics' history of the acquisition classifier
+        uncertainty=config["uncertainty"],
+        history=config["hitl"]["prompts"]["history"],
     script:
         "../workflow/scripts/calibrate_uncertainty.py"
 
