@@ -15,7 +15,7 @@ regression is additive but not linear in each diagnostic: a 3x speed and a 1.3x 
 just more and less of one thing, and a frame can be suspect for being too dark or too bright. On
 the default data (ba88632 run) that raised the test AUROC for event frames from 0.77 to 0.84 and the
 gated prompt accuracy from 0.42 to 0.54 (config/README.md, ``spline_knots``). The basis is written here in numpy (the
-Cox-de Boor recursion; scikit-learn's ``SplineTransformer`` computes the same kind of basis) so
+Cox-de Boor recursion; tested equal to scikit-learn's ``SplineTransformer`` with constant extrapolation) so
 that the saved classifier scores frames without scikit-learn, as the streaming loop needs.
 
 It is fitted on the TRAIN split's frames and their simulator event codes only (the model's training
@@ -94,7 +94,9 @@ def spline_basis(
 
 
 class SplineFeatures:
-    """The ``spline_basis`` as a scikit-learn transformer (its range: the training data's)."""
+    """The ``spline_basis`` as a scikit-learn pipeline step (its range: the training data's). Duck-typed,
+    not derived from scikit-learn's ``BaseEstimator``, so that importing this module (the streaming
+    loop does) does not import scikit-learn; only ``fit_classifier`` does."""
 
     def __init__(self, n_knots: int = 4):
         self.n_knots = n_knots
