@@ -109,6 +109,7 @@ training:                          # shared by every variant; sized for ~40 s pe
   loss: {point: 1.0, velocity: 1.0, corr: 1.0, mse: 1.0}
   architecture:
     dim: 32
+    flow_context: 31               # flow variants also get the mean flow of the last 31 pairs (1.5 s: the Per direction; 0: per-pair flow, the paper)
     efficientnet: {width_mult: 0.25, depth_mult: 0.25, out_stride: 16}   # B1 = 1.0 / 1.1 (GPU config)
     mamba: {n_layers: 1, d_state: 8, expand: 2}
     sampling: {tokens: 8, k: 4, tau_grad: 1.0}

@@ -38,7 +38,9 @@ def test_full_model_at_paper_size_runs_on_cpu_and_checkpointing_keeps_gradients(
     torch.manual_seed(0)
     model = build_model("ultrasodm", paper_cfg, embedding_dim=paper_cfg["contrastive"]["embedding_dim"])
     size = paper_cfg["preprocess"]["image_size"]
-    batch = random_batch(1, 2, size, paper_cfg["contrastive"]["embedding_dim"], "cpu")  # one frame pair
+    batch = random_batch(
+        1, 2, size, paper_cfg["contrastive"]["embedding_dim"], "cpu", flow_channels=model.flow_channels
+    )
     model.eval()
     with torch.no_grad():
         out = model(batch)["params"]

@@ -45,12 +45,17 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
     for path in overlays:
         cfg = load_config(path)
         added = set(cfg["variants"]) - base
-        # an ablation adds variants, or (a data regime such as hard_synthetic) changes the simulator
-        assert added or cfg["simulate"] != default["simulate"], f"{path.name} adds no variant and keeps the data"
+        # an ablation adds variants, or (a data regime such as hard_synthetic) changes the simulator, or
+        # (a regime of every variant such as per_pair_flow) the shared training settings
+        changes = cfg["simulate"] != default["simulate"] or cfg["training"] != default["training"]
+        assert added or changes, f"{path.name} adds no variant and keeps the data and the training"
         for name in added:
             variant_spec(cfg, name)  # resolves: components and architecture keys are known
     hard = load_config(REPO / "config" / "ablations" / "hard_synthetic.yaml")["simulate"]
     assert hard["tremor_hz"] == [1.0, 4.0] and hard["lean_deg"] == [0.0, 0.0] and not hard["consistent_pennation"]
+    per_pair = load_config(REPO / "config" / "ablations" / "per_pair_flow.yaml")
+    assert variant_spec(per_pair, "ultrasodm")["architecture"]["flow_context"] == 0
+    assert variant_spec(default, "ultrasodm")["architecture"]["flow_context"] == 31
     td = load_config(REPO / "config" / "ablations" / "token_dropout.yaml")
     assert variant_spec(td, "ultrasodm_td")["architecture"]["token_dropout"] == 0.3
     assert "ultrasodm_td" in hitl_variants(td) and "ultrasodm_td" in streaming_variants(td)

@@ -27,7 +27,7 @@ def tiny_batch(B=2, T=4, h=32, w=40, E=3, seed=0):
     g = torch.Generator().manual_seed(seed)
     return {
         "frames": torch.rand(B, T, h, w, generator=g),
-        "flow": torch.randn(B, T - 1, 2, h, w, generator=g),
+        "flow": torch.randn(B, T - 1, 4, h, w, generator=g),  # a pair's flow and its context (flow_context > 0)
         "embedding": torch.randn(B, T, E, generator=g),
         "group": torch.tensor([[0, 0, 1, 1], [-1, 0, 0, 2]])[:B, :T],
     }

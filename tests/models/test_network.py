@@ -21,8 +21,9 @@ E = 5
 
 def _reference(cfg, variant: str, token_dropout: float) -> dict:
     """What the reference file holds for one model: eval outputs, MC-dropout moments, a train-mode
-    pass and the state-dict names and shapes (the script that wrote it ran exactly this)."""
-    arch = {**cfg["training"]["architecture"], "dropout": 0.3, "token_dropout": token_dropout}
+    pass and the state-dict names and shapes (the script that wrote it ran exactly this; the per-pair
+    flow of that network: flow_context 0)."""
+    arch = {**cfg["training"]["architecture"], "dropout": 0.3, "token_dropout": token_dropout, "flow_context": 0}
     cfg = {**cfg, "training": {**cfg["training"], "architecture": arch}}
     torch.manual_seed(0)
     model = build_model(variant, cfg, embedding_dim=E)

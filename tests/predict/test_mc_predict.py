@@ -25,7 +25,7 @@ def setup(tmp_path_factory):
     path = tmp / "model.pt"
     torch.save(model_record(model, variant_spec(cfg, "ultrasodm"), 3, window=4), path)
     files = SplitFiles(paths["cache"], paths["flow"], paths["embedding"], paths["group"])
-    return model.eval(), path, files, tmp
+    return model.eval(), path, files.for_spec(variant_spec(cfg, "ultrasodm")), tmp
 
 
 def test_whole_scan_moments_match_the_window_and_are_seeded(setup):

@@ -26,9 +26,16 @@ def cfg():
     return tiny_config()
 
 
-def make_model(cfg, variant: str, seed: int = 0, dropout: float = 0.3, token_dropout: float = 0.0):
+def make_model(
+    cfg, variant: str, seed: int = 0, dropout: float = 0.3, token_dropout: float = 0.0, flow_context: int = 0
+):
     torch.manual_seed(seed)
-    arch = {**cfg["training"]["architecture"], "dropout": dropout, "token_dropout": token_dropout}
+    arch = {
+        **cfg["training"]["architecture"],
+        "dropout": dropout,
+        "token_dropout": token_dropout,
+        "flow_context": flow_context,
+    }
     cfg = {**cfg, "training": {**cfg["training"], "architecture": arch}}
     model = build_model(variant, cfg, embedding_dim=E)
     # The regressor's last layer starts at zero (every input -> the mean motion): give it weights so
@@ -90,6 +97,28 @@ def test_deterministic_stream_equals_window_predictor(cfg, variant, engine):
     )
     # a cache that ignored the new frame would give the same output for every pair
     assert np.ptp(streamed.final_params[:, 3]) > 1e-3
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("variant", ["flow_mamba", "cnn_of"])  # the flow stream (blend) and flow as input
+def test_stream_with_flow_context_equals_window_predictor(cfg, variant, engine):
+    """The flow context reaches back before the window (4 pairs, windows of 3 frames): the streaming
+    predictor's running context must be the loader's, frame by frame."""
+    model, scan, T = make_model(cfg, variant, flow_context=4), make_scan(), 3
+    assert model.flow_channels == 4
+    has = {**has_of(cfg, variant), "flow_context": 4}
+    streamed = stream_scan(StreamingPredictor(model, window=T, engine=engine), scan.arrays)
+    with torch.no_grad():
+        for t in range(1, scan.n_frames):
+            batch = window_batch(scan, max(0, t - T + 1), t + 1, has)
+            expected = model(batch)["params"][0, -1].numpy()
+            np.testing.assert_allclose(streamed.immediate_params[t - 1], expected, atol=ATOL, rtol=1e-4)
+        offline = predict_scan_params(lambda b: model(b)["params"], scan, has, T, stride=1, batch_size=4)
+        without = predict_scan_params(
+            lambda b: model(b)["params"], scan, {**has, "flow_context": 1}, T, stride=1, batch_size=4
+        )
+    np.testing.assert_allclose(streamed.final_params, offline, atol=ATOL, rtol=1e-4)
+    assert np.abs(offline - without).max() > 1e-3  # the context channels change the output
 
 
 @pytest.mark.parametrize("engine", ENGINES)

@@ -9,7 +9,7 @@ import pytest
 
 from testkit.sweeps import back_and_forth, speckle, write_sweep_cache
 from ultrasodm.core.errors import DataError
-from ultrasodm.priors.flow import flow_estimator, precompute_flow, scan_flow
+from ultrasodm.priors.flow import flow_estimator, precompute_flow, scan_flow, with_flow_context
 
 
 def _shifted_pair(dx, dy, h=64, w=80, seed=0):
@@ -75,3 +75,34 @@ def test_precompute_flow_rejects_a_non_cache(tmp_path):
     with pytest.raises(DataError, match="bad.h5"):
         precompute_flow(bad, tmp_path / "flow.h5", {})
     assert not (tmp_path / "flow.h5").exists()
+
+
+def test_flow_context_is_the_causal_mean_of_the_recent_pairs():
+    flows = np.arange(8, dtype=np.float32)[:, None, None, None] * np.ones((8, 2, 3, 4), np.float32)
+    out = with_flow_context(flows, 3)
+    assert out.shape == (8, 4, 3, 4)
+    np.testing.assert_array_equal(out[:, :2], flows)  # each pair's own flow first
+    means = [0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]  # pairs k-2..k, fewer at the start
+    np.testing.assert_allclose(out[:, 2:, 0, 0], np.repeat(np.array(means)[:, None], 2, axis=1))
+    # a slice that starts context - 1 pairs early gives the whole scan's rows
+    np.testing.assert_array_equal(with_flow_context(flows[3:], 3, first=2), out[5:])
+
+
+def test_loader_reads_the_flow_context_from_before_the_window():
+    from ultrasodm.training.data import Scan, scan_window
+
+    rng = np.random.default_rng(0)
+    n = 12
+    arrays = {
+        "frames": rng.integers(0, 255, (n, 6, 8), dtype=np.uint8),
+        "flow": rng.normal(size=(n - 1, 2, 6, 8)).astype(np.float16),
+        "local": np.zeros((n - 1, 4, 4), np.float32),
+        "local_params": np.zeros((n - 1, 6), np.float32),
+    }
+    scan = Scan("k", n, arrays)
+    whole = with_flow_context(arrays["flow"], 5)
+    item = scan_window(scan, 6, 4, {"flow": True, "flow_context": 5})
+    assert tuple(item["flow"].shape) == (3, 4, 6, 8)
+    np.testing.assert_array_equal(item["flow"].numpy(), whole[6:9])
+    plain = scan_window(scan, 6, 4, {"flow": True})["flow"].numpy()
+    np.testing.assert_array_equal(plain, arrays["flow"][6:9].astype(np.float32))

@@ -299,6 +299,7 @@ properties:
           head_hidden: {type: integer, minimum: 1, default: 64, description: hidden width of the regressor}
           dropout: {type: number, minimum: 0, maximum: 0.9, default: 0.1, description: regressor dropout (MC-dropout samples it)}
           token_dropout: {type: number, minimum: 0, maximum: 0.9, default: 0.0, description: "dropout on the tokens entering the temporal module (MC-dropout samples it too; 0: dropout in the regressor only)"}
+          flow_context: {type: integer, minimum: 0, default: 31, description: "flow variants: each pair's flow also carries the mean flow of the last flow_context pairs (causal, read from before the window; 2 more flow channels, standardised at the flow encoder's input), the ~1.5 s a Per sweep's direction needs (docs/simulator.md); 0: the pair's flow only (the paper)"}
           efficientnet:
             type: object
             additionalProperties: false

@@ -28,9 +28,12 @@ from ultrasodm.core.utils import seed_everything, set_threads, write_json
 from ultrasodm.models.variants import full_variant
 
 
-def random_batch(B: int, T: int, image_size, embedding_dim: int | None, device, seed: int = 0) -> dict:
+def random_batch(
+    B: int, T: int, image_size, embedding_dim: int | None, device, seed: int = 0, flow_channels: int = 2
+) -> dict:
     """A training batch of the model contract with random content: frames (B, T, h, w) in [0, 1],
-    flow (B, T-1, 2, h, w), embedding (B, T, E), group (B, T), targets local / local_params."""
+    flow (B, T-1, flow_channels, h, w) (4: with the flow context), embedding (B, T, E), group (B, T),
+    targets local / local_params."""
     from ultrasodm.core.geometry import params_to_matrix_torch
 
     g = torch.Generator().manual_seed(seed)
@@ -38,7 +41,7 @@ def random_batch(B: int, T: int, image_size, embedding_dim: int | None, device, 
     params = torch.randn(B, T - 1, 6, generator=g) * torch.tensor([0.01, 0.01, 0.01, 0.5, 0.5, 0.5])
     batch = {
         "frames": torch.rand(B, T, h, w, generator=g),
-        "flow": torch.randn(B, T - 1, 2, h, w, generator=g),
+        "flow": torch.randn(B, T - 1, flow_channels, h, w, generator=g),
         "local_params": params,
         "local": params_to_matrix_torch(params.double()).float(),
     }
@@ -46,6 +49,16 @@ def random_batch(B: int, T: int, image_size, embedding_dim: int | None, device, 
         batch["embedding"] = torch.nn.functional.normalize(torch.randn(B, T, embedding_dim, generator=g), dim=-1)
         batch["group"] = torch.randint(-1, 3, (B, T), generator=g)
     return {k: v.to(device) for k, v in batch.items()}
+
+
+def _window_flow(flows: np.ndarray, start: int, stop: int, context: int) -> np.ndarray:
+    """The window loader's flow of pairs start..stop-1 (with the flow context when ``context`` > 0)."""
+    if not context:
+        return flows[start:stop]
+    from ultrasodm.priors.flow import with_flow_context
+
+    lo = max(0, start - context + 1)
+    return with_flow_context(flows[lo:stop], context, first=start - lo)
 
 
 def _sync(device) -> None:
@@ -81,7 +94,7 @@ def training_steps(
     criterion = PoseLoss(spec["loss"], loss_points_mm(S, size), lever_arm_mm(S, size)).to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc["weight_decay"])
     amp = device.type == "cuda" and tc["mixed_precision"]
-    batch = random_batch(batch_size, window, size, E, device, seed)
+    batch = random_batch(batch_size, window, size, E, device, seed, getattr(model, "flow_channels", 2))
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     times, losses = [], []
@@ -156,7 +169,7 @@ def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int
         s = max(0, t - window + 1)
         batch = {
             "frames": torch.from_numpy(frames[s : t + 1].astype(np.float32) / 255.0)[None].to(device),
-            "flow": torch.from_numpy(flows[s:t])[None].to(device),
+            "flow": torch.from_numpy(_window_flow(flows, s, t, getattr(model, "flow_context", 0)))[None].to(device),
         }
         if E:
             batch["embedding"] = torch.from_numpy(emb[s : t + 1])[None].to(device)

@@ -193,12 +193,13 @@ def run_streaming_benchmark(
     from ultrasodm.models.registry import load_model
     from ultrasodm.models.variants import needs_flow, needs_priors
     from ultrasodm.predict.streaming import StreamingPredictor
-    from ultrasodm.training.data import SplitFiles, load_split
+    from ultrasodm.training.data import SplitFiles, flow_context_pairs, load_split
     from ultrasodm.uncertainty.gate import load_thresholds
 
     model, record = load_model(model_path)
     spec = record["spec"]
     has = {"flow": needs_flow(spec), "embedding": needs_priors(spec), "group": needs_priors(spec)}
+    has["flow_context"] = flow_context_pairs(spec)
     files = SplitFiles(
         split_files["cache"],
         split_files.get("flow") if has["flow"] else None,

@@ -1,7 +1,9 @@
 """The pose network, written as the paper's equations. Shapes: B windows of T frames, T' = T - 1
 frame pairs (I_{t-1}, I_t), N tokens per pair on an (H, W) grid, width D.
 
-    f_learned = Encoder(I_{t-1}, I_t [, flow])                   (B*T', C, h', w')   backbone.py
+    flow_t    = [u_{t-1->t}, mean_{k=t-C+1..t} u_{k-1->k}]       the pair's flow and its causal context
+                                                                 (C = architecture.flow_context; 0: u only)
+    f_learned = Encoder(I_{t-1}, I_t [, flow_t])                 (B*T', C, h', w')   backbone.py
     f_fused   = a f_learned + (1 - a) f_flow,                    a = sigmoid(W_a [f_learned, f_flow])
                                                                  flow stream: flow.py (flow=blend)
     e_{t,i,j} = Linear(Patch(f_fused)) + PE(t, i, j)             (B, T', N, D)       embedding.py
@@ -93,7 +95,7 @@ def _frame_pairs(frames: torch.Tensor, flow: torch.Tensor | None) -> torch.Tenso
 
 
 def _frame_pairs_and_flow(frames: torch.Tensor, flow: torch.Tensor | None) -> torch.Tensor:
-    """flow = input: the pairs plus their flow as two more channels, (B, T', 4, h, w)."""
+    """flow = input: the pairs plus their flow as more channels, (B, T', 2 + 2 or 4, h, w)."""
     return torch.cat([_frame_pairs(frames, None), flow], dim=2)
 
 
@@ -114,11 +116,16 @@ class PoseNet(nn.Module):
         self.streams = tuple(c["streams"])
 
         # f_learned = Encoder(I_{t-1}, I_t [, flow]); f_fused = a f_learned + (1 - a) f_flow
+        # the flow prior: each pair's flow (2 channels) [+ the mean flow of the last flow_context pairs]
+        self.flow_context = int(arch.get("flow_context", 0) or 0) if self.flow_mode != "none" else 0
+        self.flow_channels = 4 if self.flow_context else 2
         self.pair_input = _frame_pairs_and_flow if self.flow_mode == "input" else _frame_pairs
-        self.encoder = build_encoder(c["encoder"], 4 if self.flow_mode == "input" else 2, arch)
+        self.encoder = build_encoder(c["encoder"], 2 + self.flow_channels if self.flow_mode == "input" else 2, arch)
         C = self.encoder.out_channels
         if self.flow_mode == "blend":
-            self.flow_encoder = FlowEncoder(C, self.encoder.out_stride, arch["flow_encoder"]["widths"])
+            self.flow_encoder = FlowEncoder(
+                C, self.encoder.out_stride, arch["flow_encoder"]["widths"], in_channels=self.flow_channels
+            )
             self.blend = AttentionBlend(C)
             self.fuse_flow = self._blend_flow
         else:

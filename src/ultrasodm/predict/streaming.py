@@ -66,6 +66,7 @@ from torch import nn
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.predict.engines import ENGINES, engine_part
+from ultrasodm.priors.flow import flow_context_mean
 
 
 @dataclass
@@ -210,6 +211,7 @@ class StreamingPredictor:
         self.device = next(model.parameters()).device
         self.patch_tokens = isinstance(model.embed, VideoPatchEmbedding)
         self.uses_flow = model.flow_mode != "none"
+        self.flow_context = int(getattr(model, "flow_context", 0))  # pairs of causal flow context
         self.uses_prior = hasattr(model, "prior")
         self.engine = engine
         self.threads = int(threads)
@@ -224,6 +226,7 @@ class StreamingPredictor:
     def reset(self) -> None:
         """Forget the scan: the next frame pushed is frame 0."""
         self._pairs: deque[_Pair] = deque(maxlen=self.window - 1)
+        self._recent_flows: deque[np.ndarray] = deque(maxlen=max(1, self.flow_context))  # the context's flows
         self._t = -1
         self._prev: dict | None = None  # previous frame's tensors
         self._shape = None
@@ -349,9 +352,13 @@ class StreamingPredictor:
         if self.uses_flow and t > 0:
             if flow is None:
                 raise DataError(f"frame {t}: this variant needs the optical flow from frame {t - 1}")
-            flow_t = torch.as_tensor(np.asarray(flow, dtype=np.float32), device=self.device)
-            if tuple(flow_t.shape) != (2, *cur["frame"].shape):
-                raise DataError(f"frame {t}: flow has shape {tuple(flow_t.shape)}, expected {(2, *cur['frame'].shape)}")
+            flow = np.asarray(flow, dtype=np.float32)
+            if tuple(flow.shape) != (2, *cur["frame"].shape):
+                raise DataError(f"frame {t}: flow has shape {tuple(flow.shape)}, expected {(2, *cur['frame'].shape)}")
+            if self.flow_context:  # the window loader's channels: the pair's flow and the recent mean
+                self._recent_flows.append(flow)
+                flow = np.concatenate([flow, flow_context_mean(np.stack(self._recent_flows))])
+            flow_t = torch.as_tensor(flow, device=self.device)
         return cur, flow_t
 
     def push_from(self, arrays: Mapping[str, np.ndarray], t: int) -> FrameResult | None:

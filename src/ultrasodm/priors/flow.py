@@ -80,6 +80,28 @@ def scan_flow(frames: np.ndarray, estimate: FlowFn) -> np.ndarray:
     return out
 
 
+def flow_context_mean(flows: np.ndarray) -> np.ndarray:
+    """The flow context of the last pair of ``flows`` (m, 2, h, w): the mean of the m flows
+    (float32). The direction of an elevational sweep is an axial drift of ~0.05 px/frame that the
+    hand's slow wobble hides over a few pairs but not over ~1.5 s (docs/simulator.md, "Direction
+    needs context"); this mean of the recent flows carries it into the model. One function for the
+    window loader and the streaming predictor, so both give the same numbers."""
+    return np.asarray(flows, dtype=np.float32).mean(axis=0, dtype=np.float32)
+
+
+def with_flow_context(flows: np.ndarray, context: int, first: int = 0) -> np.ndarray:
+    """Pairs ``first..`` of ``flows`` (n, 2, h, w), each with its causal flow context appended:
+    (n - first, 4, h, w), channels 2-3 the mean over the ``context`` pairs ending at that pair
+    (fewer at the start of the scan). ``flows`` must begin at least ``context - 1`` pairs before
+    ``first`` (or at the scan's first pair)."""
+    flows = np.asarray(flows, dtype=np.float32)
+    rows = [
+        np.concatenate([flows[k], flow_context_mean(flows[max(0, k - context + 1) : k + 1])])
+        for k in range(first, len(flows))
+    ]
+    return np.stack(rows) if rows else np.zeros((0, 4, *flows.shape[2:]), np.float32)
+
+
 def precompute_flow(
     cache_path: str | os.PathLike,
     out_path: str | os.PathLike,

@@ -162,6 +162,7 @@ class ScanPredictor:
 
     def __init__(self, checkpoint: str | os.PathLike, settings: ApplySettings, device: str = "cpu"):
         from ultrasodm.models.variants import needs_flow, needs_priors
+        from ultrasodm.training.data import flow_context_pairs
 
         self.device = resolve_device(device)
         self.checkpoint = Path(checkpoint)
@@ -178,6 +179,7 @@ class ScanPredictor:
         self.image_size = (int(size[0]), int(size[1]))
         self.window = int(settings.window or self.record.get("window") or DEFAULT_WINDOW)
         self.has = {"flow": needs_flow(spec), "embedding": needs_priors(spec), "group": needs_priors(spec)}
+        self.has["flow_context"] = flow_context_pairs(spec)
         if settings.mc_samples < 0:
             raise ConfigError(f"mc_samples must be >= 0, got {settings.mc_samples}")
         self.flow_fn = self._flow_estimator(settings.flow) if self.has["flow"] else None

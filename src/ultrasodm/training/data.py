@@ -5,7 +5,9 @@ embeddings, DBSCAN groups and ground-truth local transforms (file formats: docs/
 each other) into :class:`SplitData`; :class:`WindowDataset` cuts it into windows of T frames:
 
     frames       float32 (T, h, w) in [0, 1]
-    flow         float32 (T-1, 2, h, w) pixels          (if a flow file is given)
+    flow         float32 (T-1, 2, h, w) pixels          (if a flow file is given; (T-1, 4, h, w) with
+                 a flow context C: channels 2-3 the mean flow of the C pairs ending at each pair,
+                 read from before the window, ``priors.flow.with_flow_context``)
     embedding    float32 (T, E)                          (if an embedding file is given)
     group        int64   (T,)                            (if a group file is given)
     local        float32 (T-1, 4, 4)  T_{t-1<-t}, image mm
@@ -26,6 +28,7 @@ import torch
 from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.data.preprocess import open_cache
 from ultrasodm.models.variants import needs_flow, needs_priors
+from ultrasodm.priors.flow import with_flow_context
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,7 @@ class SplitFiles:
     flow: str | None = None
     embedding: str | None = None
     group: str | None = None
+    flow_context: int = 0  # pairs of causal flow context appended to each pair's flow (0: none)
 
     @classmethod
     def from_inputs(cls, inputs, split: str) -> "SplitFiles":
@@ -53,8 +57,18 @@ class SplitFiles:
         if priors and (self.embedding is None or self.group is None):
             raise ConfigError(f"variant {spec['name']} uses contrastive priors but no embedding/group file was given")
         return SplitFiles(
-            self.cache, self.flow if flow else None, self.embedding if priors else None, self.group if priors else None
+            self.cache,
+            self.flow if flow else None,
+            self.embedding if priors else None,
+            self.group if priors else None,
+            flow_context_pairs(spec),
         )
+
+
+def flow_context_pairs(spec) -> int:
+    """The flow context (pairs) a variant's model reads: ``architecture.flow_context`` for variants
+    with optical flow, else 0."""
+    return int(spec.get("architecture", {}).get("flow_context", 0) or 0) if needs_flow(spec) else 0
 
 
 @dataclass
@@ -71,7 +85,7 @@ class Scan:
 class SplitData:
     scans: list[Scan]
     attrs: dict  # cache root attributes (image_size, orig_size, S_orig, S_model, ...)
-    has: dict  # which optional inputs are present: flow / embedding / group
+    has: dict  # which optional inputs are present: flow / embedding / group; flow_context (pairs)
     embedding_dim: int | None
 
     def all_local_params(self) -> np.ndarray:
@@ -149,7 +163,9 @@ def load_split(files: SplitFiles, in_memory: bool = True) -> SplitData:
     if in_memory:
         for h in handles:
             h.close()
-    return SplitData(scans, attrs, {k: k in opened for k in optional}, embedding_dim)
+    has = {k: k in opened for k in optional}
+    has["flow_context"] = int(files.flow_context) if has["flow"] else 0
+    return SplitData(scans, attrs, has, embedding_dim)
 
 
 def scan_window(scan: Scan, start: int, T: int, has: dict) -> dict[str, torch.Tensor]:
@@ -161,7 +177,13 @@ def scan_window(scan: Scan, start: int, T: int, has: dict) -> dict[str, torch.Te
         "local_params": torch.from_numpy(scan.read("local_params", start, stop - 1).astype(np.float32)),
     }
     if has.get("flow"):
-        item["flow"] = torch.from_numpy(scan.read("flow", start, stop - 1).astype(np.float32))
+        context = int(has.get("flow_context", 0))
+        if context:  # each pair's flow and the mean flow of the context pairs ending at it
+            lo = max(0, start - context + 1)
+            flow = with_flow_context(scan.read("flow", lo, stop - 1), context, first=start - lo)
+        else:
+            flow = scan.read("flow", start, stop - 1).astype(np.float32)
+        item["flow"] = torch.from_numpy(flow)
     if has.get("embedding"):
         item["embedding"] = torch.from_numpy(scan.read("embedding", start, stop).astype(np.float32))
     if has.get("group"):
