@@ -74,22 +74,27 @@ def window_batch(scan, start, stop, has):
     return {k: v[None] for k, v in item.items()}
 
 
-@pytest.mark.parametrize("engine", ENGINES)
-@pytest.mark.parametrize("variant", ["ultrasodm", "ultrasodm_nps_only", "ultrasom", "flow_mamba", "dc2net", "cnn_of"])
-def test_deterministic_stream_equals_window_predictor(cfg, variant, engine):
-    model, scan, T = make_model(cfg, variant), make_scan(), 5
-    has = has_of(cfg, variant)
+def stream_against_window(model, scan, T, has, engine):
+    """Stream ``scan`` and check it against the window predictor: each immediate output against the
+    network on the trailing window (growing while the first T frames arrive), the final outputs
+    against the sliding-window predictor (stride 1, windows averaged per pair). Returns (streamed,
+    offline final parameters)."""
     streamed = stream_scan(StreamingPredictor(model, window=T, engine=engine), scan.arrays)
-
     with torch.no_grad():
-        # immediate: the network on the trailing window (growing while the first T frames arrive)
         for t in range(1, scan.n_frames):
             batch = window_batch(scan, max(0, t - T + 1), t + 1, has)
             expected = model(batch)["params"][0, -1].numpy()
             np.testing.assert_allclose(streamed.immediate_params[t - 1], expected, atol=ATOL, rtol=1e-4)
-        # final: the sliding-window predictor (stride 1, windows averaged per pair)
         offline = predict_scan_params(lambda b: model(b)["params"], scan, has, T, stride=1, batch_size=4)
     np.testing.assert_allclose(streamed.final_params, offline, atol=ATOL, rtol=1e-4)
+    return streamed, offline
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("variant", ["ultrasodm", "ultrasodm_nps_only", "ultrasom", "flow_mamba", "dc2net", "cnn_of"])
+def test_deterministic_stream_equals_window_predictor(cfg, variant, engine):
+    model, scan, T = make_model(cfg, variant), make_scan(), 5
+    streamed, _ = stream_against_window(model, scan, T, has_of(cfg, variant), engine)
     assert streamed.final_sigma2 is None
     # the causal trajectory is the chain of the immediate estimates
     np.testing.assert_allclose(
@@ -107,17 +112,11 @@ def test_stream_with_flow_context_equals_window_predictor(cfg, variant, engine):
     model, scan, T = make_model(cfg, variant, flow_context=4), make_scan(), 3
     assert model.flow_channels == 4
     has = {**has_of(cfg, variant), "flow_context": 4}
-    streamed = stream_scan(StreamingPredictor(model, window=T, engine=engine), scan.arrays)
+    _, offline = stream_against_window(model, scan, T, has, engine)
     with torch.no_grad():
-        for t in range(1, scan.n_frames):
-            batch = window_batch(scan, max(0, t - T + 1), t + 1, has)
-            expected = model(batch)["params"][0, -1].numpy()
-            np.testing.assert_allclose(streamed.immediate_params[t - 1], expected, atol=ATOL, rtol=1e-4)
-        offline = predict_scan_params(lambda b: model(b)["params"], scan, has, T, stride=1, batch_size=4)
         without = predict_scan_params(
             lambda b: model(b)["params"], scan, {**has, "flow_context": 1}, T, stride=1, batch_size=4
         )
-    np.testing.assert_allclose(streamed.final_params, offline, atol=ATOL, rtol=1e-4)
     assert np.abs(offline - without).max() > 1e-3  # the context channels change the output
 
 
