@@ -627,12 +627,11 @@ def reacquire_job(
             if condition == "random_control" and not cfg["hitl"]["reacquisition"]["random_control"]:
                 continue
             idx = chosen[condition]
-            clean = None
             if not len(idx):  # nothing re-rendered: the scan is the one already estimated
-                pred = before
+                scan_frames, pred = frames, before
             else:
-                clean = render(phantom, poses[idx], frames.shape[1:], S)
-                pred = predictor.predict(replace_frames(frames, idx, clean), key=ref.key)
+                scan_frames = replace_frames(frames, idx, render(phantom, poses[idx], frames.shape[1:], S))
+                pred = predictor.predict(scan_frames, key=ref.key)
             m = trajectory_metrics(gts[ref.key], pred.global_pred, S_orig, orig_size)
             rows.append(
                 {
@@ -643,7 +642,7 @@ def reacquire_job(
                     "condition": condition,
                     "reacquired_frames": int(len(idx)),
                     "reacquired_event_frames": int(np.count_nonzero(events[idx])) if len(idx) else 0,
-                    "critical_frames": _critical_after(pred, rescore, frames, idx, clean),
+                    "critical_frames": _critical_after(pred, rescore, scan_frames),
                     "FD": m["FD"],
                     "DE": m["DE"],
                     "MD": m["MD"],
@@ -695,12 +694,13 @@ def _acquisition_rescorer(cfg: Mapping[str, Any], classifier_path, thresholds, t
     return levels
 
 
-def _critical_after(pred, rescore, frames: np.ndarray, idx: np.ndarray, clean) -> int | None:
-    """Critical frames of a condition's scan by the gate's estimator (None where it cannot be scored)."""
-    from ultrasodm.hitl.reacquisition import critical_frames, replace_frames
+def _critical_after(pred, rescore, scan_frames: np.ndarray) -> int | None:
+    """Critical frames of a condition's scan (its raw frames, re-rendered ones in place) by the
+    gate's estimator (None where it cannot be scored)."""
+    from ultrasodm.hitl.reacquisition import critical_frames
 
     if rescore is not None:
-        return int(len(critical_frames(rescore(frames if clean is None else replace_frames(frames, idx, clean)))))
+        return int(len(critical_frames(rescore(scan_frames))))
     return int(len(critical_frames(pred.level))) if pred.level is not None else None
 
 
