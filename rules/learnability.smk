@@ -3,7 +3,11 @@
 # closed-form linear probe on flow and similarity features, the speckle decorrelation curve, and the
 # pass criterion (probe FD <= 0.5 x no-motion FD on the val split, Par and Per separately).
 # No network, ~10 s on one core. The logic is in ultrasodm.learnability.
-LEARN = config["learnability"]
+# network_context: the flow variants' causal flow context (pairs), which the probe_network row is given too
+LEARN = {
+    **config["learnability"],
+    "network_context": config["training"]["architecture"].get("flow_context", 0),
+}
 # the optional second split the ceilings are also reported on (for reading the networks' results)
 LEARN_COMPARE = (
     {

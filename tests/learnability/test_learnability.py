@@ -13,7 +13,14 @@ from scipy.ndimage import gaussian_filter
 from ultrasodm.core import geometry
 from ultrasodm.core.errors import DataError
 from ultrasodm.data.preprocess import write_cache
-from ultrasodm.learnability.features import BASE_NAMES, SIGNED, feature_names, probe_features, window_mean
+from ultrasodm.learnability.features import (
+    BASE_NAMES,
+    SIGNED,
+    causal_mean,
+    feature_names,
+    probe_features,
+    window_mean,
+)
 from ultrasodm.learnability.probe import fit_ridge, r2_score
 from ultrasodm.learnability.stage import COLUMNS, fit_probe, label_audit, load_scans, run_learnability
 from ultrasodm.priors.flow import flow_estimator, scan_flow
@@ -198,6 +205,7 @@ def test_compare_split_reports_the_same_ceilings_on_a_second_split(tmp_path):
         "in_plane_perfect",
         "smoothed_gt",
         "probe_window",
+        "probe_network",
         "probe",
     }
     for plane in ("Par", "Per"):
@@ -218,6 +226,23 @@ def test_direction_context_adds_the_slow_signed_cues():
     np.testing.assert_array_equal(full[:, : short.shape[1]], short)
     slow = [names.index(f"slow_{BASE_NAMES[i]}") for i in SIGNED]
     np.testing.assert_allclose(full[:, slow], window_mean(base, 10)[:, SIGNED])
+
+
+def test_causal_direction_context_reads_only_the_past():
+    """The probe_network row's slow cues: the mean of the context pairs ending at each pair (the
+    networks' flow context), so changing a later pair changes no earlier row."""
+    base = np.random.default_rng(2).normal(size=(40, len(BASE_NAMES)))
+    mean = causal_mean(base, 5)
+    np.testing.assert_allclose(mean[10], base[6:11].mean(axis=0))
+    np.testing.assert_allclose(mean[2], base[:3].mean(axis=0))  # fewer at the start of the scan
+    names = feature_names(2, 5)
+    slow = [names.index(f"slow_{BASE_NAMES[i]}") for i in SIGNED]
+    causal = probe_features(base, 2, 5, causal=True)
+    np.testing.assert_allclose(causal[:, slow], mean[:, SIGNED])
+    assert not np.allclose(causal[:, slow], probe_features(base, 2, 5)[:, slow])  # not the centred mean
+    later = base.copy()
+    later[30:] += 1.0
+    np.testing.assert_array_equal(causal_mean(later, 5)[:30], mean[:30])
 
 
 def test_per_plane_probe_fits_each_plane_its_own_map():

@@ -20,7 +20,8 @@ a sign (a signed cue) at once. With ``direction_context`` > ``context`` it also 
 features averaged over that longer window, alone and times the short-window decorrelation: the
 direction of a Per sweep is an axial drift of ~0.05 px/frame that the slow hand wobble masks over
 a few frames but not over ~1.5 s (measured: docs/simulator.md, "Direction needs context"), while
-the size of the motion stays local.
+the size of the motion stays local. With ``causal`` that longer window is the ``direction_context``
+pairs ending at each pair instead (what a flow variant's causal flow context gives the networks).
 """
 
 from __future__ import annotations
@@ -106,16 +107,30 @@ def window_mean(x: np.ndarray, context: int) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)[:, None]
 
 
-def probe_features(base: np.ndarray, context: int, direction_context: int | None = None) -> np.ndarray:
+def causal_mean(x: np.ndarray, context: int) -> np.ndarray:
+    """Mean of rows k-context+1..k (fewer at the start of the scan), same shape as x: the rows'
+    version of the networks' flow context (``ultrasodm.priors.flow.with_flow_context``)."""
+    if context <= 1:
+        return x.copy()
+    c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x]), axis=0)
+    hi = np.arange(1, len(x) + 1)
+    lo = np.clip(hi - context, 0, None)
+    return (c[hi] - c[lo]) / (hi - lo)[:, None]
+
+
+def probe_features(
+    base: np.ndarray, context: int, direction_context: int | None = None, causal: bool = False
+) -> np.ndarray:
     """Design matrix of one scan: base features, their window means, and the window-mean
     decorrelation times every signed window-mean feature (size x sign); with a
     ``direction_context`` longer than ``context``, also the signed features' means over that
-    longer window and their products with the short-window decorrelation."""
+    longer window (``causal``: the ``direction_context`` pairs ending at each pair; else that many
+    pairs on each side) and their products with the short-window decorrelation."""
     win = window_mean(base, context)
     d = win[:, DECORR].mean(axis=1, keepdims=True)
     parts = [base, win, d * win[:, SIGNED]]
     if direction_context is not None and direction_context > context:
-        slow = window_mean(base, direction_context)[:, SIGNED]
+        slow = (causal_mean(base, direction_context) if causal else window_mean(base, direction_context))[:, SIGNED]
         parts += [slow, d * slow]
     return np.hstack(parts)
 

@@ -7,7 +7,16 @@ from typing import Mapping
 import numpy as np
 import pandas as pd
 
-CEILING_ORDER = ("no_motion", "linear", "in_plane_perfect", "probe_window", "probe", "scan_mean", "smoothed_gt")
+CEILING_ORDER = (
+    "no_motion",
+    "linear",
+    "in_plane_perfect",
+    "probe_window",
+    "probe_network",
+    "probe",
+    "scan_mean",
+    "smoothed_gt",
+)
 DOF_ORDER = ("a1", "a2", "a3", "tx", "ty", "tz")
 
 
@@ -35,7 +44,9 @@ def table_markdown(table: pd.DataFrame, cfg: Mapping) -> str:
         f"({'one per plane, ' if cfg.get('per_plane') else ''}signed cues also averaged over +-"
         f"{cfg.get('direction_context')} pairs) reads what the frames carry; `probe_window` (pooled, "
         f"+-{cfg['context']} pairs, about the networks' 7-frame window) what a linear map reads from "
-        "a network's own input."
+        f"a network's own window, and `probe_network` (the same, its signed cues also averaged over the "
+        f"last {cfg.get('network_context')} pairs, as the flow variants' flow context) from all that a "
+        "flow variant sees: the row to read the networks against."
     )
     out.append("")
     for group in ratio.index:

@@ -14,14 +14,17 @@ no network, a minute or two on one core. Four parts, all in one long table
    transform, the Linear row), ``scan_mean`` (each scan's own mean: the best constant motion),
    ``in_plane_perfect`` (a1, tx, ty true, a2, a3, tz at the training mean), ``smoothed_gt`` (the
    true parameters averaged over ``smooth_frames``: what a model blind to jitter could reach),
-   ``probe`` and ``probe_window`` (below).
+   ``probe``, ``probe_network`` and ``probe_window`` (below).
 3. ``probe``: closed-form ridge regression from the pair features of ``features.py`` to the six
    parameters, fit on the training split, one per scanning plane (``per_plane``), its signed cues
    also averaged over ``direction_context`` pairs on each side: what the frames carry. R^2 per
    degree of freedom and plane on the evaluation split, and the FD of its chained prediction (a
    ceiling row). ``probe_window`` is the same map pooled over the planes and seeing only the
    ``context`` pairs on each side, about the networks' 7-frame window: what a linear map reads
-   from the input a network gets, the row to read the networks against.
+   from a network's own window. ``probe_network`` is ``probe_window`` given, in addition, what the
+   flow variants' flow context gives them (``network_context``: the signed cues averaged over the
+   pairs ending at each pair, causal): the same information as a flow variant, the row to read the
+   networks against (a network below it leaves information on the table that a linear map uses).
 4. ``decorrelation``: 1 - NCC between frames i and i + lag (1..max_lag) at model resolution against
    the elevational displacement of the image centre between them, binned, per plane.
 
@@ -56,7 +59,16 @@ DOFS = ("a1", "a2", "a3", "tx", "ty", "tz")
 IN_PLANE = (0, 3, 4)  # a1 (rotation about the elevational axis z), tx, ty
 DOF_UNITS = ("deg", "deg", "deg", "mm", "mm", "mm")
 PLANES = ("Par", "Per")
-CEILINGS = ("no_motion", "linear", "scan_mean", "in_plane_perfect", "smoothed_gt", "probe_window", "probe")
+CEILINGS = (
+    "no_motion",
+    "linear",
+    "scan_mean",
+    "in_plane_perfect",
+    "smoothed_gt",
+    "probe_window",
+    "probe_network",
+    "probe",
+)
 COLUMNS = ("section", "group", "dof", "metric", "value", "unit")
 DEFAULTS = {
     "fit_split": "train",
@@ -65,6 +77,7 @@ DEFAULTS = {
     "context": 2,
     "direction_context": 15,
     "per_plane": True,
+    "network_context": 0,
     "ridge_alpha": 1.0e-2,
     "smooth_frames": 9,
     "pass_ratio": 0.5,
@@ -211,12 +224,13 @@ class Probe:
     ridges: dict[str, Ridge]  # "all" | plane -> its ridge map
     context: int
     direction_context: int | None
+    causal: bool  # direction_context: the pairs ending at each pair (True) or on each side
     train_mean: np.ndarray  # (6,) the fit split's mean local parameters (the Linear ceiling)
     n_features: int
     n_train_pairs: int
 
     def features(self, scan: dict) -> np.ndarray:
-        return probe_features(_base(scan), self.context, self.direction_context)
+        return probe_features(_base(scan), self.context, self.direction_context, self.causal)
 
     def predict(self, scan: dict) -> np.ndarray:
         """Local parameters (N-1, 6) of one scan."""
@@ -224,10 +238,15 @@ class Probe:
 
 
 def fit_probe(
-    train: Sequence[dict], alpha: float, context: int, direction_context: int | None = None, per_plane: bool = False
+    train: Sequence[dict],
+    alpha: float,
+    context: int,
+    direction_context: int | None = None,
+    per_plane: bool = False,
+    causal: bool = False,
 ) -> Probe:
     def fit(scans):
-        X = np.concatenate([probe_features(_base(s), context, direction_context) for s in scans])
+        X = np.concatenate([probe_features(_base(s), context, direction_context, causal) for s in scans])
         return fit_ridge(X, np.concatenate([s["local_params"] for s in scans]), alpha), X.shape
 
     ridges = {}
@@ -239,16 +258,19 @@ def fit_probe(
             if members:
                 ridges[plane] = fit(members)[0]
     Y_mean = np.concatenate([s["local_params"] for s in train]).mean(axis=0)
-    return Probe(ridges, int(context), direction_context, Y_mean, n_features, n_pairs)
+    return Probe(ridges, int(context), direction_context, bool(causal), Y_mean, n_features, n_pairs)
 
 
 def fit_probes(train: Sequence[dict], cfg: Mapping) -> dict[str, Probe]:
-    """The two probes of the stage: ``probe`` (per plane, long direction context: the criterion)
-    and ``probe_window`` (pooled, the networks' window)."""
+    """The three probes of the stage: ``probe`` (per plane, long direction context: the
+    criterion), ``probe_window`` (pooled, the networks' window) and ``probe_network`` (pooled, the
+    window and the causal ``network_context``: what a flow variant sees)."""
     alpha, context = float(cfg["ridge_alpha"]), int(cfg["context"])
+    network_context = int(cfg.get("network_context") or 0)
     return {
         "probe": fit_probe(train, alpha, context, cfg.get("direction_context"), bool(cfg.get("per_plane", False))),
         "probe_window": fit_probe(train, alpha, context),
+        "probe_network": fit_probe(train, alpha, context, network_context, causal=True),
     }
 
 
