@@ -101,7 +101,7 @@ training:                          # shared by every variant; sized for ~40 s pe
   steps_per_epoch: 50              # fixed step counts (never wall-clock): same config => same numbers
   batch_size: 8
   curriculum: {start: 3, end: 7}   # window length (frames) grows 3 -> 7 over the epochs
-  lr: 2.0e-3                       # AdamW; 250 steps want a high rate (the authors: 1e-4 over far more)
+  lr: 4.0e-3                       # AdamW; 250 steps want a high rate (the authors: 1e-4 over far more); 2e-3 -> 4e-3: val GPE UltrasODM 0.43 -> 0.49
   val_windows: 32
   weight_decay: 1.0e-5
   schedule: cosine
