@@ -220,7 +220,7 @@ uncertainty:
                                    # config/ablations/heteroscedastic.yaml; acquisition: synthetic data)
     select: auroc_flag             # VALIDATION criterion choosing the gate's estimator: auroc_worst | spearman |
                                    # auroc_flag (worst-decile frames or acquisition events: what the gate is for)
-    acquisition:                   # the acquisition-failure classifier (ultrasodm.hitl.acquisition)
+    acquisition:                   # the acquisition-failure classifier (ultrasodm.uncertainty.acquisition)
       C: 1.0                       # inverse L2 strength of its logistic regression (fitted on train)
       spline_knots: 4              # each diagnostic through a cubic B-spline basis (0: linear); ba88632 data: gated prompts 0.42 -> 0.54
       seed: 0

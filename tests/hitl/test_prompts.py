@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from testkit.hitl import left_wedge, speckle_scan
-from ultrasodm.hitl.diagnostics import relative_features
+from ultrasodm.uncertainty.diagnostics import relative_features
 from ultrasodm.hitl.prompts import (
     CONTACT,
     DEFAULT_RULES,

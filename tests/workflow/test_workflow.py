@@ -146,7 +146,7 @@ def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):
     import numpy as np
 
     from ultrasodm.data.preprocess import open_cache
-    from ultrasodm.hitl.acquisition import load_classifier
+    from ultrasodm.uncertainty.acquisition import load_classifier
     from ultrasodm.hitl.stream import HITLStream, load_gate
     from ultrasodm.models.registry import load_model
     from ultrasodm.uncertainty.gate import LEVEL_NAMES, Thresholds, gate_levels

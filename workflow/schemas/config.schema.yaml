@@ -513,7 +513,7 @@ properties:
             type: object
             additionalProperties: false
             default: {}
-            description: "the acquisition-failure classifier (ultrasodm.hitl.acquisition): logistic regression on the frame diagnostics (each through a spline basis), fitted on the train split"
+            description: "the acquisition-failure classifier (ultrasodm.uncertainty.acquisition): logistic regression on the frame diagnostics (each through a spline basis), fitted on the train split"
             properties:
               C: {type: number, exclusiveMinimum: 0, default: 1.0, description: "inverse L2 regularisation strength of the logistic regression"}
               seed: {type: integer, default: 0, description: "random_state of the fit"}

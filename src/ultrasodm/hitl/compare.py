@@ -6,7 +6,7 @@ and the gate files that carry its scores to the rest of the HITL stage.
 Inputs: the MC-dropout predictions of every seed on the validation and test splits
 (``results/uncertainty/{variant}/seed{s}/{split}.h5``: mu, sigma^2 and, for a heteroscedastic
 variant, the aleatoric variance) and the two caches (ground truth); for the ``acquisition``
-estimator (``ultrasodm.hitl.acquisition``) also the train cache and the three splits' flow: its
+estimator (``ultrasodm.uncertainty.acquisition``) also the train cache and the three splits' flow: its
 classifier is fitted on the train split's frames and events, then scores validation and test. Outputs:
 
 - ``results/uncertainty/{variant}/estimators.json``: per split, estimator and seed the metrics
@@ -17,7 +17,7 @@ classifier is fitted on the train split's frames and events, then scores validat
   (root attrs ``estimator``, ``variant``, ``seed``, ``split``); calibration, prompts, reacquisition
   and the report's figures read these, so all of them show the chosen estimator;
 - with the acquisition estimator, ``results/uncertainty/{variant}/acquisition.json``: its fitted
-  classifier (``ultrasodm.hitl.acquisition.save_classifier``), which the streaming safety loop
+  classifier (``ultrasodm.uncertainty.acquisition.save_classifier``), which the streaming safety loop
   (``ultrasodm.hitl.stream``) loads to score frames as they arrive.
 """
 
@@ -117,7 +117,7 @@ def compare_estimators_job(
     if acq_scores:
         report["acquisition"] = acq_scores["fit"]
         if classifier_out is not None:
-            from ultrasodm.hitl.acquisition import save_classifier
+            from ultrasodm.uncertainty.acquisition import save_classifier
 
             save_classifier(classifier_out, acq_scores["classifier"])
     elif classifier_out is not None:
@@ -155,8 +155,8 @@ def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str,
     """The acquisition classifier fitted on the train split, its scores ``{split: {key: (N,)}}`` of
     validation and test, under ``fit`` what it was fitted on and under ``classifier`` its numbers
     (``acquisition.AcquisitionClassifier``: what scored validation and test, and what is saved)."""
-    from ultrasodm.hitl.acquisition import as_classifier, diagnostic_table, fit_classifier
-    from ultrasodm.hitl.acquisition import scan_scores as acquisition_scan_scores
+    from ultrasodm.uncertainty.acquisition import as_classifier, diagnostic_table, fit_classifier
+    from ultrasodm.uncertainty.acquisition import scan_scores as acquisition_scan_scores
 
     acfg = cfg["uncertainty"]["estimators"]["acquisition"]
     history = int(cfg["hitl"]["prompts"]["history"])

@@ -4,7 +4,7 @@ One row per frame t >= 1 of every scan (frame 0 is the reference and has no loca
 key, frame, sigma2, error_mm (``calibration.local_point_error`` of the predicted mu against the
 ground truth, original-image mm), ``score_<estimator>`` of every compared estimator when the file is
 a gate file (``ultrasodm.hitl.compare``; sigma2 is then the chosen estimator's score), event (simulator code, or -1 when the data carry none) and, when
-a flow file is given, the relative diagnostics of ``ultrasodm.hitl.diagnostics``.
+a flow file is given, the relative diagnostics of ``ultrasodm.uncertainty.diagnostics``.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pandas as pd
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import global_to_local
-from ultrasodm.hitl.diagnostics import relative_features
+from ultrasodm.uncertainty.diagnostics import relative_features
 from ultrasodm.predict.mc import read_uncertainty_predictions
 from ultrasodm.uncertainty.calibration import local_point_error
 

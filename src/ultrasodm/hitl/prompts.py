@@ -3,7 +3,7 @@
 A prompt is issued when sigma_t^2 >= tau1 (caution or critical), as in the paper; ``gated=False``
 applies rules 1-4 to every frame, without the gate and without the fallback 5 (used to measure the
 diagnostic rules apart from the gate).
-Rules, first match wins (thresholds in config ``hitl.prompts``; features: ``ultrasodm.hitl.diagnostics``):
+Rules, first match wins (thresholds in config ``hitl.prompts``; features: ``ultrasodm.uncertainty.diagnostics``):
 
 1. poor acoustic coupling: |side_asymmetry| >= contact_asymmetry and
                            brightness_ratio <= contact_brightness_ratio -> "Increase contact pressure"
@@ -33,7 +33,7 @@ from typing import Mapping
 
 import numpy as np
 
-from ultrasodm.hitl.diagnostics import RELATIVE_FEATURES
+from ultrasodm.uncertainty.diagnostics import RELATIVE_FEATURES
 from ultrasodm.uncertainty.gate import SAFE
 
 CONTACT = "Increase contact pressure"

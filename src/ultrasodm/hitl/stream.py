@@ -16,7 +16,7 @@ the thresholds file: the one chosen on validation, ``ultrasodm.hitl.compare``), 
 
 - ``mc_dropout``: the streamed MC-dropout sigma_t^2 of the trailing window (the offline score is
   the mean over the windows covering the pair; the two agree when a window holds one pair);
-- ``acquisition``: the saved classifier's failure probability (``ultrasodm.hitl.acquisition``) of
+- ``acquisition``: the saved classifier's failure probability (``ultrasodm.uncertainty.acquisition``) of
   the frame's relative diagnostics, the same causal numbers as the offline scores frame by frame;
   its baseline history is the classifier's. The network then gives the pose only (``k`` may be 0).
 
@@ -34,8 +34,8 @@ import numpy as np
 from torch import nn
 
 from ultrasodm.core.errors import DataError
-from ultrasodm.hitl.acquisition import failure_probability, load_classifier
-from ultrasodm.hitl.diagnostics import CausalBaseline, frame_features
+from ultrasodm.uncertainty.acquisition import failure_probability, load_classifier
+from ultrasodm.uncertainty.diagnostics import CausalBaseline, frame_features
 from ultrasodm.hitl.prompts import DEFAULT_RULES, choose_prompt
 from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds, gate_level, load_thresholds
 

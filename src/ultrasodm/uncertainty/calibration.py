@@ -32,7 +32,7 @@ that should not be flagged. tau_j is the smallest score at which at most ``false
 the validation frames without an acquisition event (simulator code 0) are at or above it (caution:
 the budget of prompts on event-free frames; critical: a smaller one); on data without event codes
 every frame counts as event-free (the rule is then a score quantile). It suits a score that is not a
-variance, such as the acquisition classifier's probability (``ultrasodm.hitl.acquisition``).
+variance, such as the acquisition classifier's probability (``ultrasodm.uncertainty.acquisition``).
 
 Evaluation (``evaluate_thresholds``), on the test split with the validation e1, e2, tau1, tau2:
 AUROC of sigma^2 for detecting frames with error > e1 (and > e2), Spearman correlation of sigma^2

@@ -14,7 +14,7 @@ paper's MC-dropout sigma^2). For the predictions of training seed s of a variant
 - ``combined``: the deep-ensemble total variance, law of total variance over the seeds:
   aleatoric (mean over seeds of the predicted variance) + epistemic (the ensemble's variance);
 - ``acquisition``: not a variance but the probability of an acquisition failure of the frame from a
-  classifier of the frame diagnostics fitted on the training split (``ultrasodm.hitl.acquisition``,
+  classifier of the frame diagnostics fitted on the training split (``ultrasodm.uncertainty.acquisition``,
   which computes it; only on data with simulator events); the same score for every seed's frames.
 
 The frames and the error are the same for every estimator: frame t of seed s's prediction with

@@ -12,7 +12,7 @@ import pytest
 from testkit.hitl import event_split, left_wedge, speckle_scan
 from ultrasodm.core.errors import DataError
 from ultrasodm.data.preprocess import open_cache
-from ultrasodm.hitl.acquisition import (
+from ultrasodm.uncertainty.acquisition import (
     as_classifier,
     design_matrix,
     diagnostic_table,
@@ -25,7 +25,7 @@ from ultrasodm.hitl.acquisition import (
     spline_basis,
 )
 from ultrasodm.hitl.compare import compare_estimators_job
-from ultrasodm.hitl.diagnostics import NEUTRAL, decorrelation, relative_features
+from ultrasodm.uncertainty.diagnostics import NEUTRAL, decorrelation, relative_features
 from ultrasodm.uncertainty.estimators import auroc_of
 
 H, W, N = 48, 64, 40

@@ -6,7 +6,7 @@ frame itself was acquired badly (lost contact, a slip, a fast sweep), and on the
 pose error separates the injected event frames barely better than chance. This estimator scores
 exactly that: per frame, the probability of an acquisition failure, ``1 - P(no event | x_t)``, from
 a multinomial logistic regression (scikit-learn, standardised inputs, balanced class weights) on the
-causal relative diagnostics x_t of ``ultrasodm.hitl.diagnostics`` (each frame against the median of
+causal relative diagnostics x_t of ``ultrasodm.uncertainty.diagnostics`` (each frame against the median of
 the frames before it: no look-ahead, the same numbers offline and streaming).
 
 With ``spline_knots`` > 0 each standardised input first goes through a cubic B-spline basis
@@ -42,7 +42,7 @@ import pandas as pd
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import write_json
-from ultrasodm.hitl.diagnostics import relative_features
+from ultrasodm.uncertainty.diagnostics import relative_features
 
 # The classifier's inputs from the relative diagnostics: logs of the ratio features (a darkening and a
 # brightening of the same size weigh the same), signed and absolute side asymmetry and lateral jump
