@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from testkit.hitl import left_wedge, speckle_scan
-from ultrasodm.uncertainty.diagnostics import relative_features
 from ultrasodm.hitl.prompts import (
     CONTACT,
     DEFAULT_RULES,
@@ -21,6 +20,7 @@ from ultrasodm.hitl.prompts import (
     scan_prompts,
 )
 from ultrasodm.priors.flow import flow_estimator, scan_flow
+from ultrasodm.uncertainty.diagnostics import relative_features
 from ultrasodm.uncertainty.gate import CAUTION, CRITICAL, SAFE
 
 H, W, N = 48, 64, 30

@@ -71,11 +71,11 @@ def test_simulator_round_trip_and_contact_prompt(tmp_path):
     the diagnostics give the stored contact-loss frames the contact prompt."""
     from ultrasodm.data import io
     from ultrasodm.data.preprocess import model_scaling, resize_frames
-    from ultrasodm.uncertainty.diagnostics import relative_features
     from ultrasodm.hitl.prompts import CONTACT, DEFAULT_RULES, scan_prompts
     from ultrasodm.hitl.reacquisition import true_poses
     from ultrasodm.priors.flow import flow_estimator, scan_flow
     from ultrasodm.simulate import load_phantom, render, simulate_dataset
+    from ultrasodm.uncertainty.diagnostics import relative_features
     from ultrasodm.uncertainty.gate import CAUTION
 
     sim = {

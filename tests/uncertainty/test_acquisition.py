@@ -12,6 +12,7 @@ import pytest
 from testkit.hitl import event_split, left_wedge, speckle_scan
 from ultrasodm.core.errors import DataError
 from ultrasodm.data.preprocess import open_cache
+from ultrasodm.hitl.compare import compare_estimators_job
 from ultrasodm.uncertainty.acquisition import (
     as_classifier,
     design_matrix,
@@ -24,7 +25,6 @@ from ultrasodm.uncertainty.acquisition import (
     scan_scores,
     spline_basis,
 )
-from ultrasodm.hitl.compare import compare_estimators_job
 from ultrasodm.uncertainty.diagnostics import NEUTRAL, decorrelation, relative_features
 from ultrasodm.uncertainty.estimators import auroc_of
 

@@ -146,9 +146,9 @@ def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):
     import numpy as np
 
     from ultrasodm.data.preprocess import open_cache
-    from ultrasodm.uncertainty.acquisition import load_classifier
     from ultrasodm.hitl.stream import HITLStream, load_gate
     from ultrasodm.models.registry import load_model
+    from ultrasodm.uncertainty.acquisition import load_classifier
     from ultrasodm.uncertainty.gate import LEVEL_NAMES, Thresholds, gate_levels
 
     res = tiny_run / "results"

@@ -15,9 +15,9 @@ import pandas as pd
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import global_to_local
-from ultrasodm.uncertainty.diagnostics import relative_features
 from ultrasodm.predict.mc import read_uncertainty_predictions
 from ultrasodm.uncertainty.calibration import local_point_error
+from ultrasodm.uncertainty.diagnostics import relative_features
 
 
 def _flow_of(f: h5py.File | None, path, key: str, n_frames: int) -> np.ndarray | None:

@@ -676,9 +676,9 @@ def _acquisition_rescorer(cfg: Mapping[str, Any], classifier_path, thresholds, t
     flow computed as the pipeline's cache and flow files (``submission.apply``), then the saved
     classifier on the causal diagnostics, thresholded by the calibrated gate."""
     from ultrasodm.data.preprocess import open_cache, resize_frames
-    from ultrasodm.uncertainty.acquisition import frame_scores, load_classifier
     from ultrasodm.priors.flow import scan_flow
     from ultrasodm.submission.apply import ScanPredictor
+    from ultrasodm.uncertainty.acquisition import frame_scores, load_classifier
     from ultrasodm.uncertainty.gate import gate_levels
 
     clf = load_classifier(classifier_path)

@@ -34,9 +34,9 @@ import numpy as np
 from torch import nn
 
 from ultrasodm.core.errors import DataError
+from ultrasodm.hitl.prompts import DEFAULT_RULES, choose_prompt
 from ultrasodm.uncertainty.acquisition import failure_probability, load_classifier
 from ultrasodm.uncertainty.diagnostics import CausalBaseline, frame_features
-from ultrasodm.hitl.prompts import DEFAULT_RULES, choose_prompt
 from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds, gate_level, load_thresholds
 
 STREAMED_ESTIMATORS = ("mc_dropout", "acquisition")
