@@ -29,6 +29,13 @@ from ultrasodm.priors.flow import precompute_flow
 from ultrasodm.priors.grouping import group_file
 from ultrasodm.submission import apply
 from ultrasodm.training.data import SplitFiles
+from ultrasodm.uncertainty.acquisition import (
+    INPUTS,
+    AcquisitionClassifier,
+    diagnostic_table,
+    save_classifier,
+    scan_scores,
+)
 from ultrasodm.uncertainty.gate import Thresholds, gate_levels, save_thresholds
 
 MODEL_SIZE = (16, 24)  # model resolution (h, w); the tiny data are 24 x 32
@@ -117,9 +124,9 @@ def test_gate_needs_mc_and_priors_need_the_encoder(tmp_path, cfg):
                 image_size=MODEL_SIZE, encoder=_save_encoder(tmp_path / "e.pt"), calibration=tmp_path / "t.json"
             ),
         )
-    # another estimator's thresholds (an acquisition-failure probability) cannot gate sigma^2
+    # the acquisition estimator's thresholds gate its classifier's score: they need the classifier
     save_thresholds(tmp_path / "acq.json", Thresholds(0.9, 0.99, details={"estimator": "acquisition"}))
-    with pytest.raises(ConfigError, match=r"acq\.json: thresholds of the 'acquisition' estimator"):
+    with pytest.raises(ConfigError, match=r"acq\.json: thresholds of the 'acquisition' estimator: give its classifier"):
         apply.ScanPredictor(
             ckpt,
             apply.ApplySettings(
@@ -129,6 +136,80 @@ def test_gate_needs_mc_and_priors_need_the_encoder(tmp_path, cfg):
                 mc_samples=4,
             ),
         )
+    # the seed ensemble's thresholds: no single model gives that score
+    save_thresholds(tmp_path / "ens.json", Thresholds(0.1, 0.2, details={"estimator": "ensemble"}))
+    with pytest.raises(ConfigError, match=r"ens\.json: thresholds of the 'ensemble' estimator, which one model"):
+        apply.ScanPredictor(
+            ckpt,
+            apply.ApplySettings(
+                image_size=MODEL_SIZE,
+                encoder=_save_encoder(tmp_path / "e.pt"),
+                calibration=tmp_path / "ens.json",
+                mc_samples=4,
+            ),
+        )
+
+
+def test_gate_calibration_uses_the_chosen_estimator_where_it_applies(tmp_path):
+    """apply_best_model's thresholds: the gate's estimator when one model gives its score here
+    (MC dropout, the acquisition classifier), else MC dropout's."""
+    paths = {}
+    for name in ("mc_dropout", "acquisition", "ensemble"):
+        paths[name] = tmp_path / f"{name}.json"
+        save_thresholds(paths[name], Thresholds(0.1, 0.2, details={"estimator": name}))
+    mc = {"0": paths["mc_dropout"]}
+    assert apply.gate_calibration("0", {"0": paths["acquisition"]}, mc, "best") == paths["acquisition"]
+    assert apply.gate_calibration("0", {"0": paths["ensemble"]}, mc, "best") == paths["mc_dropout"]
+    assert apply.gate_calibration("0", None, None, "best") is None
+    with pytest.raises(DataError, match=r"best: no gate thresholds for seed 1"):
+        apply.gate_calibration("1", {"0": paths["ensemble"]}, mc, "best")
+
+
+def test_acquisition_gate_on_raw_scans_scores_what_the_hitl_gate_scores(tmp_path, cfg):
+    """The acquisition gate of apply (a variant without flow: the diagnostics' flow is computed for
+    them) gives, from the raw scans, the classifier's scores of the preprocess cache and the
+    precomputed flow (what calibrate_uncertainty gates), and levels by the thresholds."""
+    root = make_tiny_dataset(tmp_path / "data", n_subjects=2, n_frames=12, seed=3)
+    report = tmp_path / "report.json"
+    run_validation(root, report, min_frames=4)
+    split = tmp_path / "split.json"
+    split.write_text(json.dumps({"train": ["000"], "val": [], "test": ["001"]}))
+    cache, flow = tmp_path / "cache.h5", tmp_path / "flow.h5"
+    preprocess_split(report, split, "test", cache, MODEL_SIZE)
+    precompute_flow(cache, flow, cfg["flow"])
+    rng = np.random.default_rng(0)
+    n = len(INPUTS)
+    clf = AcquisitionClassifier(
+        inputs=INPUTS,
+        classes_=np.array([0, 1]),
+        mean=np.zeros(n),
+        scale=np.ones(n),
+        coef=rng.normal(0, 1.0, (1, n)),
+        intercept=np.zeros(1),
+        history=5,
+    )
+    save_classifier(tmp_path / "acquisition.json", clf)
+    expected = scan_scores(clf, diagnostic_table(cache, flow, history=5))
+    tau1, tau2 = np.quantile(np.concatenate([v[1:] for v in expected.values()]), [0.3, 0.7])
+    save_thresholds(tmp_path / "t.json", Thresholds(float(tau1), float(tau2), details={"estimator": "acquisition"}))
+    settings = apply.ApplySettings(
+        image_size=MODEL_SIZE,
+        window=4,
+        flow=cfg["flow"],
+        calibration=tmp_path / "t.json",
+        acquisition=tmp_path / "acquisition.json",
+    )
+    ckpt = _save_model(tmp_path / "model.pt", cfg, "baseline")
+    apply.predict_root(ckpt, root, tmp_path / "out", settings, subjects=["001"], progress=False)
+    ours = apply.read_prediction_file(tmp_path / "out")
+    assert sorted(ours) == sorted(expected) and len(ours) == 2
+    for key, got in ours.items():
+        assert "sigma2" not in got  # no MC dropout: the gate does not need it
+        np.testing.assert_allclose(got["gate_score"], expected[key], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(got["level"], gate_levels(expected[key], tau1, tau2))
+    assert len({int(v) for got in ours.values() for v in got["level"][1:]}) > 1  # the thresholds split the frames
+    with h5py.File(tmp_path / "out" / "predictions.h5", "r") as f:
+        assert f.attrs["gate_estimator"] == "acquisition"
 
 
 # --------------------------------------------------------------------------- same path as the pipeline

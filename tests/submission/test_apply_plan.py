@@ -12,10 +12,17 @@ def test_apply_inputs_follow_the_variant_and_the_uncertainty_layer():
     full = plan.inputs(SimpleNamespace(variant="ultrasodm"))
     assert full["summaries"] == [f"results/metrics/ultrasodm/seed{s}/val_summary.json" for s in "01"]
     assert full["models"] == [f"results/models/ultrasodm/seed{s}/model.pt" for s in "01"]
-    assert full["calibrations"] == [f"results/uncertainty/ultrasodm/seed{s}/thresholds_mc_dropout.json" for s in "01"]
+    # the gate's chosen estimator's thresholds, MC dropout's as the fallback, and the acquisition classifier
+    assert full["calibrations"] == [f"results/uncertainty/ultrasodm/seed{s}/thresholds.json" for s in "01"]
+    assert full["mc_calibrations"] == [
+        f"results/uncertainty/ultrasodm/seed{s}/thresholds_mc_dropout.json" for s in "01"
+    ]
+    assert full["acquisition"] == "results/uncertainty/ultrasodm/acquisition.json"
+    real = ApplyPlan(load_config({"data": {"source": "tusrec"}}), ["0"], "root", "m")
+    assert "acquisition" not in real.inputs(SimpleNamespace(variant="ultrasodm"))  # no events: no classifier
     assert full["encoder"] == "results/contrastive/encoder.pt" and full["tracking"] == "MARKER"
     plain = plan.inputs(SimpleNamespace(variant="flow"))
-    assert "encoder" not in plain and "calibrations" not in plain
+    assert "encoder" not in plain and "calibrations" not in plain and "acquisition" not in plain
     off = ApplyPlan(load_config({"apply": {"uncertainty": False}}), ["0"], "root", "m")
     assert "calibrations" not in off.inputs(SimpleNamespace(variant="ultrasodm"))
 

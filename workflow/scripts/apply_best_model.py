@@ -23,5 +23,7 @@ with rule_job(snakemake) as smk:
         report_path=inp.report,
         encoder=inp.get("encoder"),
         calibrations=dict(zip(seeds, inp.calibrations)) if "calibrations" in inp.keys() else None,
+        mc_calibrations=dict(zip(seeds, inp.mc_calibrations)) if "mc_calibrations" in inp.keys() else None,
+        acquisition=inp.get("acquisition"),
         threads=smk.threads,
     )

@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any, Mapping, Sequence
 
 from ultrasodm.models.variants import needs_priors, variant_inputs, variant_spec, variants_with_stage
+from ultrasodm.uncertainty.plan import ACQUISITION_CLASSIFIER, acquisition_enabled
 
 MODEL = "results/models/{variant}/seed{seed}/model.pt"
 UNCERTAINTY_DIR = "results/uncertainty/{variant}/seed{seed}"
@@ -38,7 +39,7 @@ class HitlPlan:
         self.variants = hitl_variants(cfg)
         self.synthetic = is_synthetic(cfg)
         # the acquisition estimator needs the simulator's event codes of the train split
-        self.acquisition = self.synthetic and "acquisition" in cfg["uncertainty"]["estimators"]["candidates"]
+        self.acquisition = acquisition_enabled(cfg)
 
     # ---- the example run drawn in the saliency and safety-loop figures
     @property
@@ -83,7 +84,7 @@ class HitlPlan:
         estimator and of MC dropout, the test report and the per-frame test table; with the
         acquisition estimator its fitted classifier (what the streaming safety loop scores with)."""
         v = "{variant}"
-        extra = {"acquisition": f"results/uncertainty/{v}/acquisition.json"} if self.acquisition else {}
+        extra = {"acquisition": ACQUISITION_CLASSIFIER.format(variant=v)} if self.acquisition else {}
         return {
             "estimators": f"results/uncertainty/{v}/estimators.json",
             **{f"{split}_gates": self.seed_paths(v, f"gate_{split}.h5") for split in MC_SPLITS},
@@ -139,7 +140,7 @@ class HitlPlan:
         if needs_priors(variant_spec(self.cfg, v)):
             files["encoder"] = "results/contrastive/encoder.pt"
         if self.acquisition:  # scores the re-rendered scans when the acquisition estimator gates
-            files["classifier"] = f"results/uncertainty/{v}/acquisition.json"
+            files["classifier"] = ACQUISITION_CLASSIFIER.format(variant=v)
         return files
 
     def runs(self, pattern: str) -> list[str]:

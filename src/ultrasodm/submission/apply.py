@@ -11,16 +11,24 @@ Per scan of a TUS-REC root (either layout, ``ultrasodm.data.io.list_scans``), fr
    the windows covering it, chained into global transforms T_{0<-i};
 4. with ``mc > 0``: K MC-dropout passes per window (``ultrasodm.uncertainty.mc_dropout``); mu replaces
    the deterministic prediction and sigma_t^2 is averaged over the windows covering the pair like
-   mu; with a calibration JSON (``ultrasodm.uncertainty.gate``) each frame also gets its gate level.
+   mu;
+5. with a calibration JSON (``ultrasodm.uncertainty.gate``) each frame also gets its gate level, from
+   the score of the estimator the thresholds were calibrated for: MC dropout's sigma_t^2 (needs
+   ``mc > 0``) or the acquisition classifier's failure probability (needs the classifier file,
+   ``ultrasodm.uncertainty.acquisition``; the frame diagnostics need the pixel size, read from the
+   root's calibration file). The other estimators (the seed ensemble, the heteroscedastic head) are
+   not computed here.
 
 Output folder ``DIR``::
 
     predictions.h5   /scans/<key>/global_pred       float64 [N,4,4]  T_{0<-i}
                      /scans/<key>/local_params_pred float64 [N-1,6]
                      /scans/<key>/sigma2            float64 [N]      (with --mc; frame 0: 0)
-                     /scans/<key>/level             int8    [N]      (with --mc and --calibration)
+                     /scans/<key>/gate_score        float64 [N]      (acquisition gate: failure probability)
+                     /scans/<key>/level             int8    [N]      (with --calibration)
                      scan attrs subject, scan, n_frames, image_size (H, W original)
                      root attrs variant, checkpoint, window, stride, mc_samples, mc_seed, image_size
+                     [, tau1, tau2, gate_estimator]
     summary.csv      one row per scan: key, n_frames, seconds, frames_per_s, [sigma2 stats,
                      share of safe / caution / critical frames]
 
@@ -114,7 +122,12 @@ class ApplySettings:
     flow: Mapping[str, Any] = field(default_factory=dict)
     grouping: Mapping[str, Any] = field(default_factory=dict)
     encoder: str | os.PathLike | None = None  # contrastive encoder.pt (variants with priors)
-    calibration: str | os.PathLike | None = None  # thresholds JSON (gate levels; needs mc_samples)
+    calibration: str | os.PathLike | None = None  # thresholds JSON (gate levels; of mc_dropout: needs mc_samples)
+    acquisition: str | os.PathLike | None = None  # the acquisition classifier JSON (thresholds of that estimator)
+
+
+# the estimators whose score one model and its frames give here (the ensemble needs every seed)
+APPLY_GATES = ("mc_dropout", "acquisition")
 
 
 def settings_from_config(cfg: Mapping[str, Any], *, mc: bool = False, **overrides) -> ApplySettings:
@@ -154,6 +167,7 @@ class ScanPrediction:
     local_params: np.ndarray  # float64 (N-1, 6)
     sigma2: np.ndarray | None  # float64 (N,) with sigma_0^2 = 0, or None without MC-dropout
     level: np.ndarray | None  # int8 (N,) gate level, or None without thresholds
+    gate_score: np.ndarray | None  # float64 (N,) the score the levels threshold (sigma2 for MC dropout)
     seconds: float
 
 
@@ -184,21 +198,35 @@ class ScanPredictor:
             raise ConfigError(f"mc_samples must be >= 0, got {settings.mc_samples}")
         self.flow_fn = self._flow_estimator(settings.flow) if self.has["flow"] else None
         self.encoder = self._encoder(settings.encoder) if self.has["embedding"] else None
-        self.thresholds = None
+        self.thresholds = self.classifier = self.gate_estimator = None
         if settings.calibration is not None:
-            from ultrasodm.uncertainty.gate import load_thresholds
+            self._load_gate(settings)
 
-            if settings.mc_samples < 1:
-                raise ConfigError("gate levels need MC-dropout: give mc_samples >= 1 with a calibration file")
-            self.thresholds = load_thresholds(settings.calibration)
-            estimator = self.thresholds.details.get("estimator", "mc_dropout")
-            if estimator != "mc_dropout":
-                # the gate here thresholds the MC-dropout sigma^2 of the K passes; another
-                # estimator's thresholds (e.g. an acquisition-failure probability) mean nothing on it
+    def _load_gate(self, settings: ApplySettings) -> None:
+        """The thresholds and what gives their score: MC dropout's K passes, or the acquisition
+        classifier on the frame diagnostics (which need each pair's flow, also for a variant
+        without flow). Thresholds of another estimator mean nothing on either score."""
+        from ultrasodm.uncertainty.gate import load_thresholds
+
+        self.thresholds = load_thresholds(settings.calibration)
+        self.gate_estimator = str(self.thresholds.details.get("estimator", "mc_dropout"))
+        if self.gate_estimator not in APPLY_GATES:
+            raise ConfigError(
+                f"{settings.calibration}: thresholds of the '{self.gate_estimator}' estimator, which one model "
+                "cannot give here: give the variant's thresholds_mc_dropout.json (or the acquisition estimator's)"
+            )
+        if self.gate_estimator == "mc_dropout" and settings.mc_samples < 1:
+            raise ConfigError("gate levels need MC-dropout: give mc_samples >= 1 with a calibration file")
+        if self.gate_estimator == "acquisition":
+            from ultrasodm.uncertainty.acquisition import load_classifier
+
+            if settings.acquisition is None:
                 raise ConfigError(
-                    f"{settings.calibration}: thresholds of the '{estimator}' estimator; predict --mc gates "
-                    "MC-dropout sigma^2: give the variant's thresholds_mc_dropout.json"
+                    f"{settings.calibration}: thresholds of the 'acquisition' estimator: give its classifier "
+                    "(--acquisition results/uncertainty/<variant>/acquisition.json)"
                 )
+            self.classifier = load_classifier(settings.acquisition)
+            self.diagnostics_flow_fn = self.flow_fn or self._flow_estimator(settings.flow)
 
     @staticmethod
     def _flow_estimator(flow_cfg: Mapping[str, Any]):
@@ -257,8 +285,9 @@ class ScanPredictor:
 
     # ------------------------------------------------------------------ prediction
     @torch.no_grad()
-    def predict(self, frames: np.ndarray, key: str = "scan", progress=None) -> ScanPrediction:
-        """Trajectory (and uncertainty) of one scan from its raw frames uint8 (N, H, W)."""
+    def predict(self, frames: np.ndarray, key: str = "scan", progress=None, pixel_mm=None) -> ScanPrediction:
+        """Trajectory (and uncertainty) of one scan from its raw frames uint8 (N, H, W); ``pixel_mm``:
+        the (x, y) size in mm of a model-resolution pixel, needed by the acquisition gate."""
         from ultrasodm.predict.window import average_over_windows, iter_window_batches, params_to_global
         from ultrasodm.training.data import Scan
         from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
@@ -282,14 +311,28 @@ class ScanPredictor:
                 progress.update(len(starts))
         merged = average_over_windows(scan.n_frames - 1, starts_all, np.concatenate(values))  # (N-1, 6|7)
         params = merged[:, :6]
-        sigma2 = level = None
-        if s.mc_samples > 0:
-            sigma2 = scan_sigma2(merged[:, 6])  # (N,), sigma_0^2 = 0
-            if self.thresholds is not None:
-                from ultrasodm.uncertainty.gate import gate_levels
+        sigma2 = scan_sigma2(merged[:, 6]) if s.mc_samples > 0 else None  # (N,), sigma_0^2 = 0
+        score = level = None
+        if self.thresholds is not None:
+            from ultrasodm.uncertainty.gate import gate_levels
 
-                level = gate_levels(sigma2, self.thresholds.tau1, self.thresholds.tau2)
-        return ScanPrediction(params_to_global(params), params, sigma2, level, time.perf_counter() - t0)
+            score = sigma2 if self.classifier is None else self._failure_probability(scan, key, pixel_mm)
+            level = gate_levels(score, self.thresholds.tau1, self.thresholds.tau2)
+        return ScanPrediction(params_to_global(params), params, sigma2, level, score, time.perf_counter() - t0)
+
+    def _failure_probability(self, scan, key: str, pixel_mm) -> np.ndarray:
+        """(N,) the acquisition classifier's score of a scan's model-resolution frames (frame 0: 0),
+        from the flow the model read (or, for a variant without flow, computed the same way)."""
+        from ultrasodm.priors.flow import scan_flow
+        from ultrasodm.uncertainty.acquisition import frame_scores
+
+        if pixel_mm is None:
+            raise ConfigError(f"{key}: the acquisition gate needs the model-resolution pixel size (pixel_mm)")
+        frames = scan.arrays["frames"]
+        flow = scan.arrays.get("flow")
+        if flow is None:
+            flow = scan_flow(frames, self.diagnostics_flow_fn)
+        return frame_scores(self.classifier, frames, flow, pixel_mm, self.classifier.history)
 
     def n_windows(self, n_frames: int) -> int:
         from ultrasodm.predict.window import window_starts
@@ -298,6 +341,15 @@ class ScanPredictor:
 
 
 # --------------------------------------------------------------------------- a dataset root
+def model_pixel_mm(S: np.ndarray, orig_size: Sequence[int], image_size: Sequence[int]) -> tuple[float, float]:
+    """(x, y) mm of a model-resolution pixel: the diagonal of the cache's S_model
+    (``ultrasodm.data.preprocess.model_scaling``), what the frame diagnostics were fitted with."""
+    from ultrasodm.data.preprocess import model_scaling
+
+    S_model = model_scaling(S, orig_size, image_size)
+    return float(S_model[0, 0]), float(S_model[1, 1])
+
+
 def summary_row(key: str, pred: ScanPrediction) -> dict:
     """One row of summary.csv."""
     n = len(pred.global_pred)
@@ -381,12 +433,18 @@ def predict_root(
             device=str(predictor.device),
         )
         if predictor.thresholds is not None:
-            f.attrs.update(tau1=predictor.thresholds.tau1, tau2=predictor.thresholds.tau2)
+            f.attrs.update(
+                tau1=predictor.thresholds.tau1,
+                tau2=predictor.thresholds.tau2,
+                gate_estimator=predictor.gate_estimator,
+            )
+        S = io.read_calib(io.calib_path(data_root))[0] if predictor.classifier is not None else None
         for ref in refs:
             frames = io.read_frames(ref.frames_path)  # (N, H, W) uint8, original size
             if bar is not None:
                 bar.set_postfix_str(ref.key)
-            pred = predictor.predict(frames, ref.key, progress=bar)
+            pixel_mm = None if S is None else model_pixel_mm(S, frames.shape[1:], predictor.image_size)
+            pred = predictor.predict(frames, ref.key, progress=bar, pixel_mm=pixel_mm)
             g = f.create_group(f"scans/{ref.key}")
             g.attrs.update(
                 subject=ref.subject,
@@ -400,6 +458,8 @@ def predict_root(
                 g.create_dataset("sigma2", data=pred.sigma2, track_times=False)
             if pred.level is not None:
                 g.create_dataset("level", data=pred.level.astype(np.int8), track_times=False)
+            if pred.gate_score is not None and pred.gate_score is not pred.sigma2:
+                g.create_dataset("gate_score", data=pred.gate_score, track_times=False)
             rows.append(summary_row(ref.key, pred))
     if bar is not None:
         bar.close()
@@ -410,7 +470,7 @@ def predict_root(
 
 
 def read_prediction_file(path: str | os.PathLike) -> dict[str, dict[str, np.ndarray]]:
-    """{key: {"global_pred", ["sigma2", "level"]}} of a prediction file (this module's or the
+    """{key: {"global_pred", ["sigma2", "level", "gate_score"]}} of a prediction file (this module's or the
     ``predict_scans`` rule's)."""
     path = Path(path)
     if path.is_dir():
@@ -428,7 +488,7 @@ def read_prediction_file(path: str | os.PathLike) -> dict[str, dict[str, np.ndar
         for key, g in f["scans"].items():
             if "global_pred" not in g:
                 raise DataError(f"{path}: scan {key} has no 'global_pred'")
-            out[key] = {name: g[name][()] for name in ("global_pred", "sigma2", "level") if name in g}
+            out[key] = {name: g[name][()] for name in ("global_pred", "sigma2", "level", "gate_score") if name in g}
     return out
 
 
@@ -495,13 +555,17 @@ def apply_best_model(
     report_path=None,
     encoder=None,
     calibrations: Mapping[str, str | os.PathLike] | None = None,
+    mc_calibrations: Mapping[str, str | os.PathLike] | None = None,
+    acquisition=None,
     threads: int = 1,
 ) -> pd.DataFrame:
     """Step ``apply_best_model`` (of the rule of that name): predict the ``split`` scans of the raw dataset root with the seed
     chosen by ``select_best_seed`` (``best_path``), through ``predict_root`` exactly as the
     command line does. MC-dropout (uncertainty.k passes) for the variants whose ``stages`` name
     ``uncertainty`` when ``apply.uncertainty`` is on, and gate levels from the chosen
-    seed's thresholds when ``calibrations`` ``{seed: thresholds.json}`` are given."""
+    seed's thresholds when ``calibrations`` ``{seed: thresholds.json}`` are given: the gate's
+    estimator when it is one that applies here (``APPLY_GATES``; the acquisition estimator with its
+    classifier file ``acquisition``), else MC dropout's (``mc_calibrations``, the same form)."""
     best = json.loads(Path(best_path).read_text())
     seed = str(best["seed"])
     if seed not in model_paths:
@@ -509,10 +573,10 @@ def apply_best_model(
     subjects, keys = split_keys(split_path, split, report_path)
     unc_variants = variants_with_stage(cfg, "uncertainty")
     mc = bool((cfg.get("apply") or {}).get("uncertainty", True)) and variant in unc_variants
-    calibration = (calibrations or {}).get(seed) if mc else None
-    if mc and calibrations and calibration is None:
-        raise DataError(f"{best_path}: no gate thresholds for seed {seed} among {sorted(calibrations)}")
-    settings = settings_from_config(cfg, mc=mc, encoder=encoder, calibration=calibration)
+    calibration = gate_calibration(seed, calibrations, mc_calibrations, best_path) if mc else None
+    settings = settings_from_config(
+        cfg, mc=mc, encoder=encoder, calibration=calibration, acquisition=acquisition if mc else None
+    )
     return predict_root(
         model_paths[seed],
         data_root,
@@ -523,6 +587,22 @@ def apply_best_model(
         keys=keys,
         threads=threads,
     )
+
+
+def gate_calibration(seed: str, calibrations, mc_calibrations, where) -> str | os.PathLike | None:
+    """The thresholds file ``seed``'s gate uses here: its chosen estimator's (``calibrations``)
+    when ``APPLY_GATES`` has it, else MC dropout's (``mc_calibrations``); None without either."""
+    from ultrasodm.uncertainty.gate import load_thresholds
+
+    if not calibrations and not mc_calibrations:
+        return None
+    chosen, mc = (calibrations or {}).get(seed), (mc_calibrations or {}).get(seed)
+    if chosen is not None and load_thresholds(chosen).details.get("estimator", "mc_dropout") in APPLY_GATES:
+        return chosen
+    if mc is None:
+        known = sorted({*(calibrations or {}), *(mc_calibrations or {})})
+        raise DataError(f"{where}: no gate thresholds for seed {seed} that apply here (seeds with thresholds: {known})")
+    return mc
 
 
 def score_apply_job(
@@ -626,7 +706,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="seed of the MC-dropout passes (default: the config's uncertainty.seed, else 0)",
     )
-    parser.add_argument("--calibration", default=None, help="gate thresholds JSON (tau1, tau2): adds per-frame levels")
+    parser.add_argument(
+        "--calibration",
+        default=None,
+        help="gate thresholds JSON (tau1, tau2): adds per-frame levels (MC dropout's need --mc, the acquisition "
+        "estimator's --acquisition)",
+    )
+    parser.add_argument(
+        "--acquisition",
+        default=None,
+        help="the acquisition classifier JSON (results/uncertainty/<variant>/acquisition.json): gates on it",
+    )
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
     parser.add_argument(
         "--image-size",
@@ -664,6 +754,7 @@ def main(args: argparse.Namespace) -> int:
         mc_seed=args.mc_seed,
         encoder=args.encoder,
         calibration=args.calibration,
+        acquisition=args.acquisition,
     )
     table = predict_root(
         args.checkpoint, args.data, args.out, settings, device=args.device, subjects=args.subjects, threads=args.threads

@@ -58,6 +58,8 @@ def apply_variant_job(
     report_path: PathLike | None = None,
     encoder: PathLike | None = None,
     calibrations: Mapping[str, PathLike] | None = None,
+    mc_calibrations: Mapping[str, PathLike] | None = None,
+    acquisition: PathLike | None = None,
     threads: int = 1,
 ) -> dict:
     """Select, predict, export and score one variant on ``split``; ``val_summaries`` and
@@ -84,6 +86,8 @@ def apply_variant_job(
             report_path=report_path,
             encoder=encoder,
             calibrations=calibrations,
+            mc_calibrations=mc_calibrations,
+            acquisition=acquisition,
             threads=threads,
         )
     predictions = out_dir / PREDICTIONS_FILE

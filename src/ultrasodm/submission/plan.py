@@ -11,6 +11,7 @@ from typing import Any, Mapping, Sequence
 
 from ultrasodm.models.variants import needs_priors, variant_spec, variants_with_stage
 from ultrasodm.submission.layout import EXPORT_DIR, PREDICTIONS_FILE, SUMMARY_FILE
+from ultrasodm.uncertainty.plan import ACQUISITION_CLASSIFIER, acquisition_enabled
 
 BEST_SEED = "results/apply/{variant}/best_seed.json"
 APPLY_DIR = "results/apply/{{variant}}/{split}"
@@ -34,9 +35,9 @@ class ApplyPlan:
 
     def inputs(self, wildcards) -> dict:
         """Validation summaries and models of every seed (the job picks one), the split and
-        validation report, the raw data root, the encoder for variants with priors, and the gate
-        MC-dropout thresholds of every seed when the variant gets the uncertainty layer (the apply
-        path computes MC-dropout sigma^2, whatever estimator feeds the HITL gate)."""
+        validation report, the raw data root, the encoder for variants with priors, and, when the
+        variant gets the uncertainty layer, every seed's gate thresholds (the chosen estimator's and
+        MC dropout's) and the acquisition classifier when the pipeline fits one."""
         v = wildcards.variant
         files: dict[str, Any] = {
             "summaries": [f"results/metrics/{v}/seed{s}/val_summary.json" for s in self.seeds],
@@ -49,7 +50,14 @@ class ApplyPlan:
         if needs_priors(variant_spec(self.cfg, v)):
             files["encoder"] = "results/contrastive/encoder.pt"
         if self.uses_uncertainty(v):
-            files["calibrations"] = [f"results/uncertainty/{v}/seed{s}/thresholds_mc_dropout.json" for s in self.seeds]
+            # the gate's chosen estimator where it applies here (MC dropout, the acquisition
+            # classifier), else MC dropout's thresholds (submission.apply.gate_calibration)
+            files["calibrations"] = [f"results/uncertainty/{v}/seed{s}/thresholds.json" for s in self.seeds]
+            files["mc_calibrations"] = [
+                f"results/uncertainty/{v}/seed{s}/thresholds_mc_dropout.json" for s in self.seeds
+            ]
+            if acquisition_enabled(self.cfg):
+                files["acquisition"] = ACQUISITION_CLASSIFIER.format(variant=v)
         return files
 
     def outputs(self, directory=None) -> dict:
