@@ -576,10 +576,11 @@ def reacquire_job(
 
     With ``frames_csv`` (the calibration's per-frame test table: key, frame, level of the chosen
     estimator) the critical frames are that table's; otherwise the predictor's MC-dropout levels.
-    The critical frames after re-rendering (``critical_frames``) are the gate's estimator's: the
-    predictor's MC-dropout levels, or, for the acquisition estimator, its saved classifier
-    (``classifier_path``) on the re-rendered frames' diagnostics; for the other estimators (which
-    need every seed's network) that column is empty."""
+    The critical frames after re-rendering (``critical_frames``) are the gate's estimator's, from
+    the predictor's own gate (``submission.apply.ScanPredictor``): MC dropout's levels, or, for
+    the acquisition estimator, its saved classifier (``classifier_path``) on the diagnostics of the
+    frames the predictor resized and the flow it computed; for the other estimators (which need
+    every seed's network) that column is empty."""
     import zlib
 
     from ultrasodm.data import io
@@ -587,18 +588,21 @@ def reacquire_job(
     from ultrasodm.hitl.reacquisition import CONDITIONS, critical_frames, random_frames, replace_frames, true_poses
     from ultrasodm.metrics import trajectory_metrics
     from ultrasodm.simulate import load_phantom, render
-    from ultrasodm.submission.apply import ScanPredictor, select_refs, settings_from_config
+    from ultrasodm.submission.apply import APPLY_GATES, ScanPredictor, model_pixel_mm, select_refs, settings_from_config
     from ultrasodm.uncertainty.gate import load_thresholds
 
     set_threads(threads)
     root = cfg["data"]["root"]
     thresholds = load_thresholds(thresholds_path)
     estimator = thresholds.details.get("estimator", "mc_dropout")
-    calibration = thresholds_path if estimator == "mc_dropout" else None
-    rescore = None
-    if estimator == "acquisition" and classifier_path is not None:
-        rescore = _acquisition_rescorer(cfg, classifier_path, thresholds, test_cache)
-    settings = settings_from_config(cfg, mc=True, calibration=calibration, encoder=encoder_path)
+    gated = estimator in APPLY_GATES and (estimator != "acquisition" or classifier_path is not None)
+    settings = settings_from_config(
+        cfg,
+        mc=True,
+        calibration=thresholds_path if gated else None,
+        acquisition=classifier_path if estimator == "acquisition" else None,
+        encoder=encoder_path,
+    )
     listed = None
     if frames_csv is not None:
         listed = pd.read_csv(frames_csv, dtype={"key": str}, usecols=["key", "frame", "level"])
@@ -611,9 +615,10 @@ def reacquire_job(
     for ref in select_refs(root, keys=keys):
         scan = io.load_scan(ref)
         frames, n = scan.frames, len(scan.frames)
+        pixel_mm = model_pixel_mm(S, frames.shape[1:], predictor.image_size)  # the acquisition gate's
         poses = true_poses(root, ref.subject, ref.scan, scan.tforms, C)
         phantom = load_phantom(root, ref.subject)
-        before = predictor.predict(frames, key=ref.key)
+        before = predictor.predict(frames, key=ref.key, pixel_mm=pixel_mm)
         events = scan.events if scan.events is not None else np.zeros(n, np.uint8)
         if listed is not None:
             rows_of_scan = listed[(listed["key"] == ref.key) & (listed["level"] == "critical")]
@@ -631,7 +636,7 @@ def reacquire_job(
                 scan_frames, pred = frames, before
             else:
                 scan_frames = replace_frames(frames, idx, render(phantom, poses[idx], frames.shape[1:], S))
-                pred = predictor.predict(scan_frames, key=ref.key)
+                pred = predictor.predict(scan_frames, key=ref.key, pixel_mm=pixel_mm)
             m = trajectory_metrics(gts[ref.key], pred.global_pred, S_orig, orig_size)
             rows.append(
                 {
@@ -642,7 +647,7 @@ def reacquire_job(
                     "condition": condition,
                     "reacquired_frames": int(len(idx)),
                     "reacquired_event_frames": int(np.count_nonzero(events[idx])) if len(idx) else 0,
-                    "critical_frames": _critical_after(pred, rescore, scan_frames),
+                    "critical_frames": _critical_after(pred),
                     "FD": m["FD"],
                     "DE": m["DE"],
                     "MD": m["MD"],
@@ -671,36 +676,11 @@ def reacquire_job(
     return summary
 
 
-def _acquisition_rescorer(cfg: Mapping[str, Any], classifier_path, thresholds, test_cache):
-    """raw frames (N, H, W) uint8 -> gate levels (N,) of the acquisition estimator: resized and
-    flow computed as the pipeline's cache and flow files (``submission.apply``), then the saved
-    classifier on the causal diagnostics, thresholded by the calibrated gate."""
-    from ultrasodm.data.preprocess import open_cache, resize_frames
-    from ultrasodm.priors.flow import scan_flow
-    from ultrasodm.submission.apply import ScanPredictor
-    from ultrasodm.uncertainty.acquisition import frame_scores, load_classifier
-    from ultrasodm.uncertainty.gate import gate_levels
-
-    clf = load_classifier(classifier_path)
-    with open_cache(test_cache) as cache:
-        size, pixel_mm = tuple(cache.image_size), (cache.S_model[0, 0], cache.S_model[1, 1])
-    flow_fn = ScanPredictor._flow_estimator(cfg.get("flow") or {})
-
-    def levels(raw: np.ndarray) -> np.ndarray:
-        small = resize_frames(raw, size)
-        scores = frame_scores(clf, small, scan_flow(small, flow_fn), pixel_mm, clf.history)
-        return gate_levels(scores, thresholds.tau1, thresholds.tau2)
-
-    return levels
-
-
-def _critical_after(pred, rescore, scan_frames: np.ndarray) -> int | None:
+def _critical_after(pred) -> int | None:
     """Critical frames of a condition's scan (its raw frames, re-rendered ones in place) by the
-    gate's estimator (None where it cannot be scored)."""
+    gate's estimator (None where the predictor does not gate)."""
     from ultrasodm.hitl.reacquisition import critical_frames
 
-    if rescore is not None:
-        return int(len(critical_frames(rescore(scan_frames))))
     return int(len(critical_frames(pred.level))) if pred.level is not None else None
 
 
