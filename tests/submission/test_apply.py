@@ -124,30 +124,19 @@ def test_gate_needs_mc_and_priors_need_the_encoder(tmp_path, cfg):
                 image_size=MODEL_SIZE, encoder=_save_encoder(tmp_path / "e.pt"), calibration=tmp_path / "t.json"
             ),
         )
-    # the acquisition estimator's thresholds gate its classifier's score: they need the classifier
-    save_thresholds(tmp_path / "acq.json", Thresholds(0.9, 0.99, details={"estimator": "acquisition"}))
-    with pytest.raises(ConfigError, match=r"acq\.json: thresholds of the 'acquisition' estimator: give its classifier"):
-        apply.ScanPredictor(
-            ckpt,
-            apply.ApplySettings(
-                image_size=MODEL_SIZE,
-                encoder=_save_encoder(tmp_path / "e.pt"),
-                calibration=tmp_path / "acq.json",
-                mc_samples=4,
-            ),
+    # another estimator's thresholds: the acquisition estimator's gate its classifier's score, so
+    # they need the classifier; no single model gives the seed ensemble's score
+    encoder = _save_encoder(tmp_path / "e.pt")
+    for estimator, message in (
+        ("acquisition", r"acquisition\.json: thresholds of the 'acquisition' estimator: give its classifier"),
+        ("ensemble", r"ensemble\.json: thresholds of the 'ensemble' estimator, which one model"),
+    ):
+        save_thresholds(tmp_path / f"{estimator}.json", Thresholds(0.9, 0.99, details={"estimator": estimator}))
+        settings = apply.ApplySettings(
+            image_size=MODEL_SIZE, encoder=encoder, calibration=tmp_path / f"{estimator}.json", mc_samples=4
         )
-    # the seed ensemble's thresholds: no single model gives that score
-    save_thresholds(tmp_path / "ens.json", Thresholds(0.1, 0.2, details={"estimator": "ensemble"}))
-    with pytest.raises(ConfigError, match=r"ens\.json: thresholds of the 'ensemble' estimator, which one model"):
-        apply.ScanPredictor(
-            ckpt,
-            apply.ApplySettings(
-                image_size=MODEL_SIZE,
-                encoder=_save_encoder(tmp_path / "e.pt"),
-                calibration=tmp_path / "ens.json",
-                mc_samples=4,
-            ),
-        )
+        with pytest.raises(ConfigError, match=message):
+            apply.ScanPredictor(ckpt, settings)
 
 
 def test_gate_calibration_uses_the_chosen_estimator_where_it_applies(tmp_path):

@@ -26,6 +26,7 @@ from ultrasodm.core.config import REPO, load_config
 from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.core.utils import seed_everything, set_threads, write_json
 from ultrasodm.models.variants import full_variant
+from ultrasodm.priors.flow import window_flow
 
 
 def random_batch(
@@ -49,16 +50,6 @@ def random_batch(
         batch["embedding"] = torch.nn.functional.normalize(torch.randn(B, T, embedding_dim, generator=g), dim=-1)
         batch["group"] = torch.randint(-1, 3, (B, T), generator=g)
     return {k: v.to(device) for k, v in batch.items()}
-
-
-def _window_flow(flows: np.ndarray, start: int, stop: int, context: int) -> np.ndarray:
-    """The window loader's flow of pairs start..stop-1 (with the flow context when ``context`` > 0)."""
-    if not context:
-        return flows[start:stop]
-    from ultrasodm.priors.flow import with_flow_context
-
-    lo = max(0, start - context + 1)
-    return with_flow_context(flows[lo:stop], context, first=start - lo)
 
 
 def _sync(device) -> None:
@@ -169,7 +160,7 @@ def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int
         s = max(0, t - window + 1)
         batch = {
             "frames": torch.from_numpy(frames[s : t + 1].astype(np.float32) / 255.0)[None].to(device),
-            "flow": torch.from_numpy(_window_flow(flows, s, t, getattr(model, "flow_context", 0)))[None].to(device),
+            "flow": torch.from_numpy(window_flow(flows, s, t, getattr(model, "flow_context", 0)))[None].to(device),
         }
         if E:
             batch["embedding"] = torch.from_numpy(emb[s : t + 1])[None].to(device)

@@ -102,6 +102,16 @@ def with_flow_context(flows: np.ndarray, context: int, first: int = 0) -> np.nda
     return np.stack(rows) if rows else np.zeros((0, 4, *flows.shape[2:]), np.float32)
 
 
+def window_flow(flows, start: int, stop: int, context: int = 0) -> np.ndarray:
+    """Pairs ``start..stop-1`` of a scan's flows (an array or an h5py dataset, (n, 2, h, w)) as a
+    model reads them, float32: the pairs' flow alone (``context`` 0) or with its causal context
+    (``with_flow_context``), for which the ``context - 1`` pairs before ``start`` are read too."""
+    if not context:
+        return np.asarray(flows[start:stop], dtype=np.float32)
+    lo = max(0, start - context + 1)
+    return with_flow_context(flows[lo:stop], context, first=start - lo)
+
+
 def precompute_flow(
     cache_path: str | os.PathLike,
     out_path: str | os.PathLike,

@@ -458,7 +458,7 @@ def predict_root(
                 g.create_dataset("sigma2", data=pred.sigma2, track_times=False)
             if pred.level is not None:
                 g.create_dataset("level", data=pred.level.astype(np.int8), track_times=False)
-            if pred.gate_score is not None and pred.gate_score is not pred.sigma2:
+            if pred.gate_score is not None and predictor.gate_estimator != "mc_dropout":  # else it is sigma2
                 g.create_dataset("gate_score", data=pred.gate_score, track_times=False)
             rows.append(summary_row(ref.key, pred))
     if bar is not None:

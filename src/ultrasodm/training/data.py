@@ -28,7 +28,7 @@ import torch
 from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.data.preprocess import open_cache
 from ultrasodm.models.variants import needs_flow, needs_priors
-from ultrasodm.priors.flow import with_flow_context
+from ultrasodm.priors.flow import window_flow
 
 
 @dataclass(frozen=True)
@@ -177,13 +177,8 @@ def scan_window(scan: Scan, start: int, T: int, has: dict) -> dict[str, torch.Te
         "local_params": torch.from_numpy(scan.read("local_params", start, stop - 1).astype(np.float32)),
     }
     if has.get("flow"):
-        context = int(has.get("flow_context", 0))
-        if context:  # each pair's flow and the mean flow of the context pairs ending at it
-            lo = max(0, start - context + 1)
-            flow = with_flow_context(scan.read("flow", lo, stop - 1), context, first=start - lo)
-        else:
-            flow = scan.read("flow", start, stop - 1).astype(np.float32)
-        item["flow"] = torch.from_numpy(flow)
+        # each pair's flow [and the mean flow of the context pairs ending at it]
+        item["flow"] = torch.from_numpy(window_flow(scan.arrays["flow"], start, stop - 1, has.get("flow_context", 0)))
     if has.get("embedding"):
         item["embedding"] = torch.from_numpy(scan.read("embedding", start, stop).astype(np.float32))
     if has.get("group"):
