@@ -15,7 +15,7 @@ data:
 
 simulate:
   seed: 2024
-  n_subjects: 10
+  n_subjects: 16                   # 12 train (networks gain val GPE 0.48 -> 0.71 from 6 to 12; flat to 20), 2 val, 2 test
   scans_per_subject: 4
   protocol_design: paired           # a subject: one arm, both planes, each in both directions (unconfounded direction)
   n_frames: 120
@@ -41,12 +41,12 @@ simulate:
   psf_fwhm_mm: [0.4, 0.8, 1.5]     # axial, lateral, elevational (speckle decorrelation)
   dynamic_range_db: 55
 
-split:
-  n_folds: 5
+split:                             # folds of 2 subjects: val and test as large as before, twice the training subjects
+  n_folds: 8                       # (tusrec2024.yaml: the baselines' 5 folds)
   seed: 4
-  train_folds: [0, 1, 2]
-  val_folds: [3]
-  test_folds: [4]
+  train_folds: [0, 1, 2, 3, 4, 5]
+  val_folds: [6]
+  test_folds: [7]
 
 preprocess:
   image_size: [64, 80]             # H, W at model resolution

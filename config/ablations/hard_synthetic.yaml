@@ -8,6 +8,7 @@
 #
 #   snakemake --cores 2 --configfile config/ablations/hard_synthetic.yaml
 simulate:
+  n_subjects: 10                   # that version's 10 subjects in 5 folds (the default now has 16 in 8)
   tremor_deg: 1.5
   tremor_mm: 0.3
   tremor_hz: [1.0, 4.0]
@@ -20,3 +21,8 @@ simulate:
   consistent_pennation: false
   path_length_mm: 0.0
   protocol_design: half_fraction
+split:
+  n_folds: 5
+  train_folds: [0, 1, 2]
+  val_folds: [3]
+  test_folds: [4]

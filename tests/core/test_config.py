@@ -51,8 +51,12 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
         assert added or changes, f"{path.name} adds no variant and keeps the data and the training"
         for name in added:
             variant_spec(cfg, name)  # resolves: components and architecture keys are known
-    hard = load_config(REPO / "config" / "ablations" / "hard_synthetic.yaml")["simulate"]
+    hard_cfg = load_config(REPO / "config" / "ablations" / "hard_synthetic.yaml")
+    hard = hard_cfg["simulate"]
     assert hard["tremor_hz"] == [1.0, 4.0] and hard["lean_deg"] == [0.0, 0.0] and not hard["consistent_pennation"]
+    # the earlier regime keeps its 10 subjects in 5 folds, while the default trains on 12 of 16
+    assert hard["n_subjects"] == 10 and hard_cfg["split"]["n_folds"] == 5 and hard_cfg["split"]["test_folds"] == [4]
+    assert default["simulate"]["n_subjects"] == 16 and len(default["split"]["train_folds"]) == 6
     per_pair = load_config(REPO / "config" / "ablations" / "per_pair_flow.yaml")
     assert variant_spec(per_pair, "ultrasodm")["architecture"]["flow_context"] == 0
     assert variant_spec(default, "ultrasodm")["architecture"]["flow_context"] == 31
