@@ -26,8 +26,9 @@ pairs ending at each pair instead (what a flow variant's causal flow context giv
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
+
+from ultrasodm.priors.flow import compensated_decorrelation
 
 N_BANDS = 3
 BASE_NAMES = (
@@ -38,23 +39,6 @@ BASE_NAMES = (
 )
 SIGNED = [i for i, n in enumerate(BASE_NAMES) if not n.startswith("decorr")]
 DECORR = [i for i, n in enumerate(BASE_NAMES) if n.startswith("decorr")]
-
-
-def ncc(a: np.ndarray, b: np.ndarray) -> float:
-    """Normalised cross-correlation of two equal-size pixel sets (1 = identical up to gain/offset)."""
-    a = a.astype(np.float64) - a.mean()
-    b = b.astype(np.float64) - b.mean()
-    den = np.sqrt((a * a).sum() * (b * b).sum())
-    return float((a * b).sum() / den) if den > 0 else 1.0
-
-
-def _warp_back(frame: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    """Frame k+1 sampled at x + flow(x): aligned with frame k where the flow is right."""
-    h, w = frame.shape
-    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    return cv2.remap(
-        frame.astype(np.float32), gx + flow[0], gy + flow[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-    )
 
 
 def pair_features(f0: np.ndarray, f1: np.ndarray, flow: np.ndarray) -> np.ndarray:
@@ -75,13 +59,7 @@ def pair_features(f0: np.ndarray, f1: np.ndarray, flow: np.ndarray) -> np.ndarra
     for b in range(N_BANDS):
         sel = band == b
         out += [float(u[sel].mean()) if sel.any() else 0.0, float(v[sel].mean()) if sel.any() else 0.0]
-    warped = _warp_back(f1, flow)
-    a, c = f0[ys, xs], warped[ys, xs]
-    left = xs < w / 2
-    for b in range(N_BANDS):
-        for side in (left, ~left):
-            sel = (band == b) & side
-            out.append(np.sqrt(max(0.0, 1.0 - ncc(a[sel], c[sel]))) if sel.sum() >= 16 else 0.0)
+    out += list(compensated_decorrelation(f0, f1, flow, N_BANDS))
     diff = f1[ys, xs].astype(np.float64) - f0[ys, xs].astype(np.float64)
     for b in range(N_BANDS):
         sel = band == b

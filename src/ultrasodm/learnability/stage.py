@@ -51,9 +51,10 @@ from ultrasodm.core import geometry
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path
 from ultrasodm.data.preprocess import open_cache
-from ultrasodm.learnability.features import feature_names, ncc, probe_features, scan_base_features, window_mean
+from ultrasodm.learnability.features import feature_names, probe_features, scan_base_features, window_mean
 from ultrasodm.learnability.probe import Ridge, fit_ridge, r2_score
 from ultrasodm.metrics import trajectory_metrics, tusrec_metrics
+from ultrasodm.priors.flow import ncc
 
 DOFS = ("a1", "a2", "a3", "tx", "ty", "tz")
 IN_PLANE = (0, 3, 4)  # a1 (rotation about the elevational axis z), tx, ty

@@ -80,6 +80,47 @@ def scan_flow(frames: np.ndarray, estimate: FlowFn) -> np.ndarray:
     return out
 
 
+def warp_to_previous(frame: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """Frame k+1 sampled at x + flow(x), flow = ``flow[k]`` (2, h, w) px: aligned with frame k where
+    the flow is right (in-plane motion compensated). float32 (h, w)."""
+    h, w = frame.shape
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    flow = np.asarray(flow, dtype=np.float32)
+    return cv2.remap(
+        frame.astype(np.float32), gx + flow[0], gy + flow[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+
+
+def ncc(a: np.ndarray, b: np.ndarray) -> float:
+    """Normalised cross-correlation of two equal-size pixel sets (1 = identical up to gain/offset)."""
+    a = a.astype(np.float64) - a.mean()
+    b = b.astype(np.float64) - b.mean()
+    den = np.sqrt((a * a).sum() * (b * b).sum())
+    return float((a * b).sum() / den) if den > 0 else 1.0
+
+
+def compensated_decorrelation(f0: np.ndarray, f1: np.ndarray, flow: np.ndarray, n_bands: int = 3) -> np.ndarray:
+    """sqrt(1 - NCC) between frame f0 and frame f1 warped back by the flow f0 -> f1, over the pixels
+    imaged in both (non-zero), in ``n_bands`` depth bands x 2 lateral halves: (2 n_bands,), band-major,
+    left before right; 0 for a region of fewer than 16 pixels. In-plane motion is compensated, so
+    what is left is the speckle decorrelation of out-of-plane (elevational) motion; the root is
+    roughly linear in the elevational displacement (for a Gaussian correlation 1 - rho ~ d^2 / 2
+    sigma^2). Regions, not the whole fan: each region's NCC removes its own mean, so the brightness
+    differences between depths do not pass for correlation."""
+    h, w = f0.shape
+    mask = (f0 > 0) & (f1 > 0)
+    ys, xs = np.nonzero(mask)
+    a, c = f0[ys, xs], warp_to_previous(f1, flow)[ys, xs]
+    band = np.minimum((ys * n_bands) // h, n_bands - 1)
+    left = xs < w / 2
+    out = []
+    for b in range(n_bands):
+        for side in (left, ~left):
+            sel = (band == b) & side
+            out.append(np.sqrt(max(0.0, 1.0 - ncc(a[sel], c[sel]))) if sel.sum() >= 16 else 0.0)
+    return np.asarray(out, dtype=np.float64)
+
+
 def flow_context_mean(flows: np.ndarray) -> np.ndarray:
     """The flow context of the last pair of ``flows`` (m, 2, h, w): the mean of the m flows
     (float32). The direction of an elevational sweep is an axial drift of ~0.05 px/frame that the
