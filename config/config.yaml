@@ -240,6 +240,7 @@ hitl:
     blur_sharpness_ratio: 0.5
     slip_dx_mm: 1.2                # mm/frame
     fast_speed_ratio: 2.0
+    fast_elevational_decorrelation: 0.3   # a flagged frame, no other cause: its motion-compensated decorrelation (chosen on val)
   saliency:
     n_examples: 4                  # example frames in reports/figures/saliency_examples
     ig_steps: 16                   # integrated-gradients steps

@@ -148,5 +148,6 @@ hitl:
     blur_sharpness_ratio: 0.5
     slip_dx_mm: 1.2
     fast_speed_ratio: 2.0
+    fast_elevational_decorrelation: 0.3   # the synthetic speckle's value: choose it again on real validation data (beam width)
   saliency: {n_examples: 4, ig_steps: 32}
   reacquisition: {random_control: true}   # the reacquisition rules run only on synthetic data

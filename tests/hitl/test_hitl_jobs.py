@@ -38,6 +38,7 @@ CFG = {
             "blur_sharpness_ratio": 0.6,
             "slip_dx_mm": 1.0,
             "fast_speed_ratio": 2.5,
+            "fast_elevational_decorrelation": 0.3,
         }
     },
 }

@@ -60,7 +60,14 @@ def test_blur_gives_slow_down_and_slip_gives_rescan_on_the_right_side():
 
 
 def test_gate_controls_whether_a_prompt_is_issued():
-    calm = {"side_asymmetry": 0.0, "sharpness_ratio": 1.0, "dx_jump": 0.0, "speed_ratio": 1.0, "brightness_ratio": 1.0}
+    calm = {
+        "side_asymmetry": 0.0,
+        "sharpness_ratio": 1.0,
+        "dx_jump": 0.0,
+        "speed_ratio": 1.0,
+        "brightness_ratio": 1.0,
+        "elevational_decorrelation": 0.2,
+    }
     contact = {**calm, "side_asymmetry": 0.5, "brightness_ratio": 0.8}
     assert (
         choose_prompt({**contact, "brightness_ratio": 1.1}, CAUTION, DEFAULT_RULES) != CONTACT
@@ -72,6 +79,14 @@ def test_gate_controls_whether_a_prompt_is_issued():
     assert choose_prompt({**calm, "speed_ratio": 4.0}, CAUTION, DEFAULT_RULES) == SLOW_DOWN
     assert choose_prompt(calm, SAFE, DEFAULT_RULES, gated=False) is None
     assert choose_prompt(calm, CRITICAL, DEFAULT_RULES, gated=False) is None  # ungated: causes only
+    # fast elevational motion names a flagged frame's cause, and only a flagged frame's
+    sweeping = {**calm, "elevational_decorrelation": 0.45}
+    assert choose_prompt(sweeping, CAUTION, DEFAULT_RULES) == SLOW_DOWN
+    assert choose_prompt(sweeping, SAFE, DEFAULT_RULES) is None
+    assert choose_prompt(sweeping, CAUTION, DEFAULT_RULES, gated=False) is None
+    assert (
+        choose_prompt({**sweeping, "side_asymmetry": 0.5, "brightness_ratio": 0.8}, CAUTION, DEFAULT_RULES) == CONTACT
+    )
 
 
 def test_confusion_matrix_and_accuracy():

@@ -14,6 +14,7 @@ from ultrasodm.core.errors import DataError
 from ultrasodm.data.preprocess import open_cache
 from ultrasodm.hitl.compare import compare_estimators_job
 from ultrasodm.uncertainty.acquisition import (
+    INPUTS,
     as_classifier,
     design_matrix,
     diagnostic_table,
@@ -52,6 +53,24 @@ def test_a_jump_across_the_plane_raises_the_decorrelation_ratio():
     assert ratio[25] > 3 * np.median(ratio[1:25]) and ratio[24] < 2 * np.median(ratio[1:24])
 
 
+def test_elevational_decorrelation_sees_motion_across_the_plane_not_in_it():
+    """An in-plane shift that the flow describes leaves the motion-compensated decorrelation near 0,
+    while the plain decorrelation sees it; fresh speckle (the probe left the plane) raises both."""
+    frames, _ = speckle_scan(N, H, W, 0)
+    frames = np.clip(frames, 1, 255).astype(np.uint8)  # every pixel imaged
+    shifted = np.roll(frames[10], 2, axis=1)  # content moves 2 px to the right
+    frames[11] = shifted
+    frames[12] = np.random.default_rng(5).uniform(1, 255, (H, W)).astype(np.uint8)
+    flow = np.zeros((N - 1, 2, H, W), np.float32)
+    flow[10, 0] = 2.0  # frame 10 -> 11: dx = +2 px (frame_10(x) = frame_11(x + 2))
+    rel = relative_features(frames, flow, history=15)
+    elev, plain = rel["elevational_decorrelation"], rel["decorrelation"]
+    assert elev[0] == NEUTRAL["elevational_decorrelation"]
+    # compensated: the in-plane shift hardly counts (both as sqrt(1 - NCC))
+    assert plain[11] > 0.1 and elev[11] < 0.25 * np.sqrt(plain[11])
+    assert elev[12] > 0.8 and rel["elevational_ratio"][12] > 3  # decorrelated speckle: sqrt(1 - ~0)
+
+
 def _table(rng, n: int, share: float) -> pd.DataFrame:
     """Relative diagnostics of n frames: event-free ones near neutral, poor-contact ones (code 2)
     with one half darkened."""
@@ -68,6 +87,8 @@ def _table(rng, n: int, share: float) -> pd.DataFrame:
             "speed_ratio": rng.lognormal(0, 0.3, n),
             "dx_jump": rng.normal(0, 0.1, n),
             "decorrelation_ratio": rng.lognormal(0, 0.3, n),
+            "elevational_decorrelation": rng.lognormal(np.log(0.25), 0.2, n),
+            "elevational_ratio": rng.lognormal(0, 0.2, n),
         }
     )
 
@@ -208,7 +229,7 @@ def test_saved_classifier_scores_as_the_fitted_one(tmp_path, classes, knots):
     model = fit_classifier(table, seed=0, spline_knots=knots)
     save_classifier(tmp_path / "c.json", as_classifier(model, history=12, fit={"frames": 400}))
     clf = load_classifier(tmp_path / "c.json")
-    assert clf.n_knots == knots and clf.coef.shape[1] == 9 * (knots + 2 if knots else 1)
+    assert clf.n_knots == knots and clf.coef.shape[1] == len(INPUTS) * (knots + 2 if knots else 1)
     held_out = _table(rng, 200, 0.3)
     np.testing.assert_allclose(failure_probability(clf, held_out), failure_probability(model, held_out), rtol=1e-12)
     np.testing.assert_allclose(clf.predict_proba(design_matrix(held_out)).sum(1), 1.0)
@@ -224,7 +245,7 @@ def test_a_bad_classifier_file_is_one_data_error(tmp_path):
     obj = json.loads(path.read_text())
     obj["coef"] = [row[:-1] for row in obj["coef"]]  # one input short
     path.write_text(json.dumps(obj))
-    with pytest.raises(DataError, match="do not fit 9 inputs"):
+    with pytest.raises(DataError, match=f"do not fit {len(INPUTS)} inputs"):
         load_classifier(path)
     path.write_text(json.dumps({**obj, "format": "pickle"}))
     with pytest.raises(DataError, match="not an acquisition classifier file"):

@@ -547,6 +547,7 @@ properties:
           blur_sharpness_ratio: {type: number, exclusiveMinimum: 0, default: 0.5}
           slip_dx_mm: {type: number, exclusiveMinimum: 0, default: 1.2}
           fast_speed_ratio: {type: number, exclusiveMinimum: 1, default: 2.0}
+          fast_elevational_decorrelation: {type: number, exclusiveMinimum: 0, maximum: 1.5, default: 0.3, description: "gated frames without another cause: motion-compensated sqrt(1 - NCC) at or above which the probe sweeps too fast across the image plane"}
       saliency:
         type: object
         additionalProperties: false

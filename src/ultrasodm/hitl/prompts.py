@@ -16,15 +16,24 @@ Rules, first match wins (thresholds in config ``hitl.prompts``; features: ``ultr
    (a sudden sideways jump of the image content; the side is the one the probe slipped towards)
 4. temporal instability:   speed_ratio >= fast_speed_ratio              -> "Slow down probe"
    (fast motion without a lateral jump)
-5. otherwise (caution or critical uncertainty without a cause)          -> "Reacquire at same location"
+5. gated only, fast elevational motion:
+                           elevational_decorrelation >= fast_elevational_decorrelation
+                                                                        -> "Slow down probe"
+   (the speckle decorrelates after the in-plane motion is compensated: a rapid sweep across the
+   image plane, which the in-plane flow speed of rule 4 does not see)
+6. otherwise (caution or critical uncertainty without a cause)          -> "Reacquire at same location"
 
 Rule 2 comes before 3 because rapid in-plane motion also moves content sideways, but only rapid
-motion blurs; 3 comes before 4 because a slip is a (one-frame) jump in speed too.
+motion blurs; 3 comes before 4 because a slip is a (one-frame) jump in speed too. Rule 5 names the
+cause of a frame the gate has flagged and no rule before it explains; it is not one of the
+ungated rules, because an ordinary Per sweep decorrelates nearly as much (training frames: 10 %
+of event-free frames >= 0.32, the median of rapid-motion frames 0.39).
 
 Default thresholds (config ``hitl.prompts``, config/README.md) were chosen by a grid search on the
 train and validation splits of the default synthetic data (maximising the share of event frames
 given their expected prompt minus the share of event-free frames given any, ungated); the test
-split is never used for it.
+split is never used for it. Rule 5's threshold was chosen on validation alone (gated prompt
+accuracy over 0.30 / 0.35 / 0.40 / 0.45: 0.633 / 0.619 / 0.619 / 0.597; config/README.md).
 """
 
 from __future__ import annotations
@@ -54,6 +63,7 @@ DEFAULT_RULES = {
     "blur_sharpness_ratio": 0.5,
     "slip_dx_mm": 1.2,
     "fast_speed_ratio": 2.0,
+    "fast_elevational_decorrelation": 0.3,
 }
 
 
@@ -73,6 +83,8 @@ def choose_prompt(rel: Mapping[str, float], level: int, rules: Mapping[str, floa
     if rel["speed_ratio"] >= rules["fast_speed_ratio"]:
         return SLOW_DOWN
     if gated:
+        if rel["elevational_decorrelation"] >= rules["fast_elevational_decorrelation"]:
+            return SLOW_DOWN
         return REACQUIRE
     return None  # ungated evaluation of the diagnostic rules alone: no cause, no prompt
 

@@ -46,8 +46,9 @@ from ultrasodm.uncertainty.diagnostics import relative_features
 
 # The classifier's inputs from the relative diagnostics: logs of the ratio features (a darkening and a
 # brightening of the same size weigh the same), signed and absolute side asymmetry and lateral jump
-# (the side tells slip left from right and contact loss on either side), and the absolute brightness
-# change (a gain change goes either way).
+# (the side tells slip left from right and contact loss on either side), the absolute brightness
+# change (a gain change goes either way), and the motion-compensated decorrelation, its level and
+# against the baseline (the elevational speed: a rapid Per sweep, which the in-plane flow misses).
 INPUTS = (
     "side_asymmetry",
     "abs_side_asymmetry",
@@ -58,6 +59,8 @@ INPUTS = (
     "log_sharpness_ratio",
     "log_speed_ratio",
     "log_decorrelation_ratio",
+    "log_elevational_decorrelation",
+    "log_elevational_ratio",
 )
 _LOG_FLOOR = 1e-3
 SPLINE_DEGREE = 3
@@ -138,6 +141,8 @@ def design_matrix(rel: Mapping[str, np.ndarray]) -> np.ndarray:
         "log_sharpness_ratio": log("sharpness_ratio"),
         "log_speed_ratio": log("speed_ratio"),
         "log_decorrelation_ratio": log("decorrelation_ratio"),
+        "log_elevational_decorrelation": log("elevational_decorrelation"),
+        "log_elevational_ratio": log("elevational_ratio"),
     }
     x = np.column_stack([cols[k] for k in INPUTS])
     if not np.isfinite(x).all():

@@ -15,6 +15,11 @@ that the rules do not depend on the resolution the model runs at:
 - decorrelation: 1 - normalised cross-correlation of frame t with frame t-1 (0 for frame 0): speckle
                 decorrelates with elevational (out-of-plane) motion, which the in-plane flow does not
                 see, so fast sweeps across the image plane show here
+- elevational_decorrelation: the same after the flow has compensated the in-plane motion (frame t
+                warped back onto frame t-1), as sqrt(1 - NCC) per depth band and image half, averaged
+                (``ultrasodm.priors.flow.compensated_decorrelation``; 0 for frame 0): what is left is
+                the elevational motion alone. A rapid Per sweep shows here and not in the flow speed
+                (training frames, median: 0.39 in rapid motion, 0.25 otherwise)
 
 Relative features (``relative_features``) compare each frame with a causal baseline, the median of
 the previous ``history`` frames, so the same numbers come out offline and in the streaming API
@@ -26,7 +31,11 @@ the previous ``history`` frames, so the same numbers come out offline and in the
 - speed_ratio      = flow_speed / max(baseline, speed_floor)
 - dx_jump          = flow_dx - baseline (mm/frame)
 - decorrelation_ratio = decorrelation / max(baseline, decorrelation_floor)
-Frames without history (frame 0) get the neutral values 1, 0, 1, 1, 0, 1.
+- elevational_decorrelation: the frame's own value, passed on: speckle decorrelates with
+                     elevational displacement at a rate set by the transducer's beam, not by the scan,
+                     so its level means something without a baseline
+- elevational_ratio = elevational_decorrelation / max(baseline, decorrelation_floor)
+Frames without history (frame 0) get the neutral values 1, 0, 1, 1, 0, 1, 0, 1.
 
 """
 
@@ -38,7 +47,18 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-RAW_FEATURES = ("brightness", "log_left", "log_right", "sharpness", "flow_speed", "flow_dx", "decorrelation")
+from ultrasodm.priors.flow import compensated_decorrelation
+
+RAW_FEATURES = (
+    "brightness",
+    "log_left",
+    "log_right",
+    "sharpness",
+    "flow_speed",
+    "flow_dx",
+    "decorrelation",
+    "elevational_decorrelation",
+)
 RELATIVE_FEATURES = (
     "brightness_ratio",
     "side_asymmetry",
@@ -46,6 +66,8 @@ RELATIVE_FEATURES = (
     "speed_ratio",
     "dx_jump",
     "decorrelation_ratio",
+    "elevational_decorrelation",
+    "elevational_ratio",
 )
 NEUTRAL = {
     "brightness_ratio": 1.0,
@@ -54,6 +76,8 @@ NEUTRAL = {
     "speed_ratio": 1.0,
     "dx_jump": 0.0,
     "decorrelation_ratio": 1.0,
+    "elevational_decorrelation": 0.0,
+    "elevational_ratio": 1.0,
 }
 
 _EPS = 1e-6
@@ -92,9 +116,14 @@ def frame_features(
         "flow_speed": 0.0,
         "flow_dx": 0.0,
         "decorrelation": decorrelation(prev, img) if prev is not None else 0.0,
+        "elevational_decorrelation": 0.0,
     }
     if flow is not None:
         flow = np.asarray(flow, dtype=np.float32)
+        if prev is not None:
+            feats["elevational_decorrelation"] = float(
+                compensated_decorrelation(np.asarray(prev, dtype=np.float32), img, flow).mean()
+            )
         imaged = img > _IMAGED_LEVEL
         if imaged.sum() < 16:  # an all-dark frame: use every pixel rather than none
             imaged = np.ones_like(imaged)
@@ -133,6 +162,10 @@ class CausalBaseline:
                     rel["dx_jump"] = feats["flow_dx"] - dx
                     dec = float(np.median([p["decorrelation"] for p in flow_past]))
                     rel["decorrelation_ratio"] = feats["decorrelation"] / max(dec, _DECORRELATION_FLOOR)
+                    elev = float(np.median([p["elevational_decorrelation"] for p in flow_past]))
+                    rel["elevational_ratio"] = feats["elevational_decorrelation"] / max(elev, _DECORRELATION_FLOOR)
+            if has_flow:
+                rel["elevational_decorrelation"] = feats["elevational_decorrelation"]
         self._past.append({**feats, "_has_flow": has_flow})
         return rel
 
