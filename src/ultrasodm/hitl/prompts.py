@@ -27,7 +27,7 @@ Rule 2 comes before 3 because rapid in-plane motion also moves content sideways,
 motion blurs; 3 comes before 4 because a slip is a (one-frame) jump in speed too. Rule 5 names the
 cause of a frame the gate has flagged and no rule before it explains; it is not one of the
 ungated rules, because an ordinary Per sweep decorrelates nearly as much (training frames: 10 %
-of event-free frames >= 0.32, the median of rapid-motion frames 0.39).
+of event-free frames >= 0.32; rapid-motion frames, median 0.39 on Per and 0.31 on Par sweeps).
 
 Default thresholds (config ``hitl.prompts``, config/README.md) were chosen by a grid search on the
 train and validation splits of the default synthetic data (maximising the share of event frames

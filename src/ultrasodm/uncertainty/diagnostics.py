@@ -19,7 +19,7 @@ that the rules do not depend on the resolution the model runs at:
                 warped back onto frame t-1), as sqrt(1 - NCC) per depth band and image half, averaged
                 (``ultrasodm.priors.flow.compensated_decorrelation``; 0 for frame 0): what is left is
                 the elevational motion alone. A rapid Per sweep shows here and not in the flow speed
-                (training frames, median: 0.39 in rapid motion, 0.25 otherwise)
+                (Per sweeps' training frames, median: 0.39 in rapid motion, 0.25 otherwise)
 
 Relative features (``relative_features``) compare each frame with a causal baseline, the median of
 the previous ``history`` frames, so the same numbers come out offline and in the streaming API
