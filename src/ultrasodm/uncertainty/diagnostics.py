@@ -59,6 +59,7 @@ RAW_FEATURES = (
     "decorrelation",
     "elevational_decorrelation",
 )
+_IMAGE_FEATURES = ("brightness", "log_left", "log_right", "sharpness")  # RAW_FEATURES that need no flow
 RELATIVE_FEATURES = (
     "brightness_ratio",
     "side_asymmetry",
@@ -149,11 +150,14 @@ class CausalBaseline:
         """Relative features of this frame against the previous frames, then add it to the history."""
         rel = dict(NEUTRAL)
         if self._past:
-            base = {k: float(np.median([p[k] for p in self._past])) for k in RAW_FEATURES}
+            # the image features' baseline over every past frame; the flow features' below over
+            # the frames that had flow
+            base = {k: float(np.median([p[k] for p in self._past])) for k in _IMAGE_FEATURES}
             rel["brightness_ratio"] = feats["brightness"] / max(base["brightness"], _EPS)
             rel["side_asymmetry"] = (feats["log_left"] - base["log_left"]) - (feats["log_right"] - base["log_right"])
             rel["sharpness_ratio"] = feats["sharpness"] / max(base["sharpness"], _EPS)
             if has_flow:
+                rel["elevational_decorrelation"] = feats["elevational_decorrelation"]  # needs no baseline
                 flow_past = [p for p in self._past if p["_has_flow"]]
                 if flow_past:
                     speed = float(np.median([p["flow_speed"] for p in flow_past]))
@@ -164,8 +168,6 @@ class CausalBaseline:
                     rel["decorrelation_ratio"] = feats["decorrelation"] / max(dec, _DECORRELATION_FLOOR)
                     elev = float(np.median([p["elevational_decorrelation"] for p in flow_past]))
                     rel["elevational_ratio"] = feats["elevational_decorrelation"] / max(elev, _DECORRELATION_FLOOR)
-            if has_flow:
-                rel["elevational_decorrelation"] = feats["elevational_decorrelation"]
         self._past.append({**feats, "_has_flow": has_flow})
         return rel
 
