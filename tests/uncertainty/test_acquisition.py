@@ -14,6 +14,7 @@ from ultrasodm.core.errors import DataError
 from ultrasodm.data.preprocess import open_cache
 from ultrasodm.hitl.compare import compare_estimators_job
 from ultrasodm.uncertainty.acquisition import (
+    FRAME_INPUTS,
     INPUTS,
     as_classifier,
     design_matrix,
@@ -102,6 +103,46 @@ def test_classifier_fitted_on_training_frames_finds_unseen_failures():
     assert auroc_of(p, held_out["event"] > 0) > 0.95
     scores = scan_scores(model, held_out)
     assert scores["k"][0] == 0.0 and np.allclose(scores["k"][1:], p)
+
+
+def test_each_frame_reads_the_frame_before_it_in_its_own_scan():
+    """The previous-frame inputs are the row before's own inputs within a scan; a scan's first
+    frame (frame 1) takes its own, so a table of many scans gives what each scan gives alone."""
+    rng = np.random.default_rng(3)
+    table = pd.concat([_table(rng, 6, 0.5).assign(key="a"), _table(rng, 5, 0.5).assign(key="b")], ignore_index=True)
+    x = design_matrix(table)
+    n = len(FRAME_INPUTS)
+    assert x.shape == (11, len(INPUTS)) == (11, 2 * n)
+    own, previous = x[:, :n], x[:, n:]
+    np.testing.assert_array_equal(previous[1:6], own[0:5])
+    np.testing.assert_array_equal(previous[7:], own[6:10])
+    np.testing.assert_array_equal(previous[[0, 6]], own[[0, 6]])  # each scan's frame 1
+    alone = [design_matrix({c: g[c].to_numpy() for c in g.columns if c != "key"}) for _, g in table.groupby("key")]
+    np.testing.assert_array_equal(x, np.vstack(alone))
+
+
+def test_the_frame_before_finds_an_event_whose_own_frame_looks_normal():
+    """Two-frame events that show only on their first frame (as a burst whose causal baseline
+    catches up): the second frames are found through their previous-frame inputs."""
+
+    def scans(rng, n_scans):
+        parts = []
+        for i in range(n_scans):
+            t = _table(rng, 30, 0.0).assign(key=str(i))
+            for start in (5, 15, 24):
+                t.loc[start : start + 1, "event"] = 2
+                t.loc[start, "brightness_ratio"] = 0.75
+                t.loc[start, "side_asymmetry"] = -0.5
+            parts.append(t)
+        return pd.concat(parts, ignore_index=True)
+
+    rng = np.random.default_rng(5)
+    model = fit_classifier(scans(rng, 20), seed=0)
+    held_out = scans(rng, 10)
+    p = failure_probability(model, held_out)
+    second = held_out["frame"].isin([7, 17, 26]).to_numpy()  # the event frames that look normal
+    quiet = (held_out["event"] == 0).to_numpy() & ~held_out["frame"].isin([8, 18, 27]).to_numpy()
+    assert auroc_of(np.r_[p[second], p[quiet]], np.r_[np.ones(second.sum()), np.zeros(quiet.sum())]) > 0.95
 
 
 def test_spline_basis_is_scikit_learns_and_constant_outside_the_range():

@@ -133,6 +133,7 @@ class HITLStream:
         self.predictor.reset()
         self.baseline = CausalBaseline(self.history)
         self._prev: np.ndarray | None = None
+        self._prev_rel: Mapping[str, float] | None = None  # frame t-1's diagnostics (t >= 2)
         self._t = -1
 
     def push(self, frame: np.ndarray, flow: np.ndarray | None = None, embedding=None, group=None) -> HITLFrame:
@@ -149,6 +150,7 @@ class HITLStream:
             return HITLFrame(0, np.eye(4), np.zeros(6), 0.0, LEVEL_NAMES[SAFE], None, rel, 0.0, self.estimator)
         sigma2 = None if res.immediate.sigma2 is None else float(res.immediate.sigma2)
         score = sigma2 if self.classifier is None else self._failure_probability(rel)
+        self._prev_rel = rel
         level = gate_level(score, self.thresholds)
         return HITLFrame(
             t,
@@ -163,4 +165,8 @@ class HITLStream:
         )
 
     def _failure_probability(self, rel: Mapping[str, float]) -> float:
-        return float(failure_probability(self.classifier, {k: np.array([v]) for k, v in rel.items()})[0])
+        """The classifier's score of this frame, which reads the frame before it too: the two frames
+        as one scan of two rows (frame 1, the first with flow, as a scan of one), as offline."""
+        frames = [rel] if self._prev_rel is None else [self._prev_rel, rel]
+        p = failure_probability(self.classifier, {k: np.array([f[k] for f in frames]) for k in rel})
+        return float(p[-1])

@@ -4,10 +4,11 @@ diagnostics, the event-aware score beside the model's own (MC dropout, ensemble,
 The model estimators measure how unsure the network is of a pose; none of them looks at whether the
 frame itself was acquired badly (lost contact, a slip, a fast sweep), and on the synthetic data the
 pose error separates the injected event frames barely better than chance. This estimator scores
-exactly that: per frame, the probability of an acquisition failure, ``1 - P(no event | x_t)``, from
-a multinomial logistic regression (scikit-learn, standardised inputs, balanced class weights) on the
-causal relative diagnostics x_t of ``ultrasodm.uncertainty.diagnostics`` (each frame against the median of
-the frames before it: no look-ahead, the same numbers offline and streaming).
+exactly that: per frame, the probability of an acquisition failure, ``1 - P(no event | x_t, x_{t-1})``,
+from a multinomial logistic regression (scikit-learn, standardised inputs, balanced class weights) on
+the causal relative diagnostics x_t of ``ultrasodm.uncertainty.diagnostics`` (each frame against the
+median of the frames before it: no look-ahead, the same numbers offline and streaming), this frame's
+and the one before it (``INPUTS``).
 
 With ``spline_knots`` > 0 each standardised input first goes through a cubic B-spline basis
 (``spline_basis``: uniform knots over the input's training range, constant beyond it), so the
@@ -44,12 +45,13 @@ from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import write_json
 from ultrasodm.uncertainty.diagnostics import relative_features
 
-# The classifier's inputs from the relative diagnostics: logs of the ratio features (a darkening and a
-# brightening of the same size weigh the same), signed and absolute side asymmetry and lateral jump
-# (the side tells slip left from right and contact loss on either side), the absolute brightness
-# change (a gain change goes either way), and the motion-compensated decorrelation, its level and
-# against the baseline (the elevational speed: a rapid Per sweep, which the in-plane flow misses).
-INPUTS = (
+# The classifier's inputs from the relative diagnostics of a frame: logs of the ratio features (a
+# darkening and a brightening of the same size weigh the same), signed and absolute side asymmetry and
+# lateral jump (the side tells slip left from right and contact loss on either side), the absolute
+# brightness change (a gain change goes either way), and the motion-compensated decorrelation, its
+# level and against the baseline (the elevational speed: a rapid Per sweep, which the in-plane flow
+# misses).
+FRAME_INPUTS = (
     "side_asymmetry",
     "abs_side_asymmetry",
     "dx_jump",
@@ -62,6 +64,13 @@ INPUTS = (
     "log_elevational_decorrelation",
     "log_elevational_ratio",
 )
+# ... and the same of the frame before (causal: no look-ahead). An event lasts several frames
+# (events.DURATIONS: 2-30), so the previous frame's diagnostics are evidence about this one, and
+# they keep a burst flagged while the causal baseline, which takes in the burst's own frames, makes
+# its ratios shrink (9975828 data, scratch, 5 % false alarms on val: flagged frames of the events
+# with a prompt val 0.755 -> 0.784, test 0.706 -> 0.824; rapid motion on test 0.63 -> 0.86).
+PREVIOUS_PREFIX = "previous_"
+INPUTS = FRAME_INPUTS + tuple(PREVIOUS_PREFIX + name for name in FRAME_INPUTS)
 _LOG_FLOOR = 1e-3
 SPLINE_DEGREE = 3
 
@@ -123,8 +132,9 @@ class SplineFeatures:
         return self
 
 
-def design_matrix(rel: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Relative diagnostics (a dict or DataFrame of ``diagnostics.RELATIVE_FEATURES``) -> (n, len(INPUTS))."""
+def frame_design(rel: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Relative diagnostics (a dict or DataFrame of ``diagnostics.RELATIVE_FEATURES``) -> the
+    frames' own inputs (n, len(FRAME_INPUTS))."""
 
     def log(name):
         return np.log(np.clip(np.asarray(rel[name], dtype=np.float64), _LOG_FLOOR, None))
@@ -144,10 +154,35 @@ def design_matrix(rel: Mapping[str, np.ndarray]) -> np.ndarray:
         "log_elevational_decorrelation": log("elevational_decorrelation"),
         "log_elevational_ratio": log("elevational_ratio"),
     }
-    x = np.column_stack([cols[k] for k in INPUTS])
+    x = np.column_stack([cols[k] for k in FRAME_INPUTS])
     if not np.isfinite(x).all():
         raise ValueError("diagnostic features are not finite")
     return x
+
+
+def previous_rows(x: np.ndarray, scan_ids: np.ndarray | None = None) -> np.ndarray:
+    """Row i -> row i - 1 of the same scan (rows of a scan consecutive, in frame order); the first
+    row of a scan (frame 1: frame 0 has no flow) takes its own."""
+    out = np.empty_like(x)
+    if len(x) == 0:
+        return out
+    out[1:] = x[:-1]
+    first = np.zeros(len(x), dtype=bool)
+    first[0] = True
+    if scan_ids is not None:
+        ids = np.asarray(scan_ids)
+        first[1:] = ids[1:] != ids[:-1]
+    out[first] = x[first]
+    return out
+
+
+def design_matrix(rel: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Relative diagnostics of consecutive frames from frame 1 (a dict, or a DataFrame of one or
+    many scans, told apart by its ``key`` column) -> (n, len(INPUTS)): each frame's inputs, then
+    its previous frame's (``previous_rows``)."""
+    x = frame_design(rel)
+    scan_ids = rel["key"] if isinstance(rel, pd.DataFrame) and "key" in rel.columns else None
+    return np.hstack([x, previous_rows(x, None if scan_ids is None else scan_ids.to_numpy())])
 
 
 def diagnostic_table(cache_path, flow_path, history: int = 30) -> pd.DataFrame:
