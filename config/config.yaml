@@ -138,6 +138,8 @@ variants:                          # every variant is trained and evaluated for 
     colour: "#e377c2"
     components: {encoder: resnet, tokens: pool, temporal: attention}
     loss: {ranking: 0.1}
+    lr: 1.0e-3                     # its own rate: training.lr was chosen for the flow variants; 191fd7c data,
+                                   # seeds 0/1, val GPE: 4e-3 0.10/0.12, 2e-3 0.16/0.21, 1e-3 0.15/0.30
   ultrasom:
     description: "UltrasOM (Sun et al. 2025): optical-flow stream, video patch embedding, bidirectional Mamba"
     label: UltrasOM

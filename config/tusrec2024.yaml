@@ -113,7 +113,8 @@ training:                          # paper scale on one GPU: EfficientNet-B1, D 
     sampling: {tokens: 32, k: 8, tau_grad: 1.0}      # 240 x 320 at stride 32: 8 x 10 = 80 tokens per pair
   predict: {stride: 1, batch_size: 64}
 
-variants: {}                       # the same rows as config/config.yaml (merged); add paper-scale ablations here
+variants:                          # the same rows as config/config.yaml (merged); add paper-scale ablations here
+  dc2net: {lr: null}               # its synthetic-data rate (config.yaml) does not carry over: the shared training.lr
 
 report:                            # the paper's figure: baseline / optical flow / UltrasODM on 3 test scans
   ablation_metrics: [DE, FD, HD]

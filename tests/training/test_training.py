@@ -226,3 +226,16 @@ def test_heteroscedastic_variant_trains_its_nll_term(tmp_path, splits):
     assert all("train_nll" in row and math.isfinite(row["train_nll"]) for row in stats["history"])
     model, record = load_model(tmp_path / "model.pt")
     assert record["spec"]["heteroscedastic"] and model.heteroscedastic
+
+
+def test_a_variant_learning_rate_replaces_the_shared_one(tmp_path, splits):
+    """A variant's ``lr`` is the peak of the same schedule (the logged rates scale by it); a
+    variant without one keeps the shared rate and its spec has no ``lr``."""
+    base = {"components": {"encoder": "cnn", "tokens": "pool"}}
+    cfg = tiny_config(variants={"shared": base, "own": dict(base, lr=0.25)}, epochs=2, steps_per_epoch=2)
+    shared = _train(cfg, splits, tmp_path / "s", variant="shared")
+    own = _train(cfg, splits, tmp_path / "o", variant="own")
+    ratio = [o["lr"] / s["lr"] for o, s in zip(own["history"], shared["history"])]
+    np.testing.assert_allclose(ratio, 0.25 / cfg["training"]["lr"])
+    assert "lr" not in load_model(tmp_path / "s/model.pt")[1]["spec"]
+    assert load_model(tmp_path / "o/model.pt")[1]["spec"]["lr"] == 0.25

@@ -412,6 +412,7 @@ properties:
         architecture:
           type: object
           description: overrides of training.architecture (same keys, nested; unknown keys stop the run when the DAG is built)
+        lr: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "this variant's AdamW peak learning rate instead of training.lr (null: the shared rate); the schedule is the shared one"}
         uncertainty_weighting: {type: boolean, default: false, description: "weight each pair's loss by 1/(1 + sigma^2/s0) from MC-dropout passes (uncertainty.weighting)"}
         heteroscedastic: {type: boolean, default: false, description: "opt-in: the regressor also predicts a log-variance per DoF (aleatoric sigma^2), trained with a Gaussian NLL of weight uncertainty.heteroscedastic.nll_weight; the paper's variants leave it off"}
 

@@ -61,7 +61,8 @@ def _merge(base: dict, override: Mapping, where: str) -> dict:
 
 def variant_spec(cfg: Mapping[str, Any], name: str) -> dict:
     """The resolved specification of variant ``name``: model kind, components, loss weights and
-    architecture sizes (shared ``training`` settings with the variant's overrides applied)."""
+    architecture sizes (shared ``training`` settings with the variant's overrides applied), and
+    ``lr`` where the variant has a learning rate of its own."""
     variants = cfg.get("variants") or {}
     if name not in variants:
         raise ConfigError(f"variants.{name}: no such variant (configured: {', '.join(variants) or 'none'})")
@@ -78,6 +79,8 @@ def variant_spec(cfg: Mapping[str, Any], name: str) -> dict:
             training["architecture"], entry.get("architecture") or {}, f"variants.{name}.architecture"
         ),
     }
+    if entry.get("lr") is not None:  # only set when given, as heteroscedastic: other specs stay as they were
+        spec["lr"] = float(entry["lr"])
     if entry.get("heteroscedastic", False):
         if spec["model"] != "network":
             raise ConfigError(f"variants.{name}.heteroscedastic: needs model: network")

@@ -1,6 +1,6 @@
 """The resumable training loop of every network variant.
 
-- AdamW (lr, weight decay from ``training``), a per-step warm-up + cosine schedule (or the authors'
+- AdamW (lr, weight decay from ``training``; a variant's own ``lr`` wins), a per-step warm-up + cosine schedule (or the authors'
   plateau schedule, stepped per epoch on the validation loss), global gradient clipping.
 - Curriculum: the window grows linearly from ``curriculum.start`` to ``curriculum.end`` frames
   over the epochs (the paper's 3 -> 7).
@@ -117,9 +117,10 @@ def _to_device(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict:
 
 
 # --------------------------------------------------------------------------- the loop
-def _make_optimizer(model: torch.nn.Module, tc: Mapping[str, Any], total_steps: int):
-    """AdamW and its schedule: per-step warm-up + cosine (or constant), or per-epoch plateau."""
-    optimizer = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc["weight_decay"])
+def _make_optimizer(model: torch.nn.Module, tc: Mapping[str, Any], total_steps: int, lr: float):
+    """AdamW at peak rate ``lr`` and its schedule: per-step warm-up + cosine (or constant), or
+    per-epoch plateau."""
+    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=tc["weight_decay"])
     if tc["schedule"] == "plateau":
         return optimizer, torch.optim.lr_scheduler.ReduceLROnPlateau(
             optimizer, factor=tc["plateau_factor"], patience=tc["plateau_patience"]
@@ -293,7 +294,7 @@ def train_variant(
     val_data = load_split(val_files.for_spec(spec), in_memory=tc["in_memory"])
     S, orig_size = np.asarray(train_data.attrs["S_orig"]), train_data.attrs["orig_size"]
     epochs, steps_per_epoch = tc["epochs"], tc["steps_per_epoch"]
-    optimizer, scheduler = _make_optimizer(model, tc, epochs * steps_per_epoch)
+    optimizer, scheduler = _make_optimizer(model, tc, epochs * steps_per_epoch, spec.get("lr", tc["lr"]))
     cuda = device.type == "cuda"
     if cuda and tc["gradient_checkpointing"]:
         model.gradient_checkpointing = True
