@@ -141,7 +141,7 @@ def test_the_frame_before_finds_an_event_whose_own_frame_looks_normal():
     held_out = scans(rng, 10)
     p = failure_probability(model, held_out)
     second = held_out["frame"].isin([7, 17, 26]).to_numpy()  # the event frames that look normal
-    quiet = (held_out["event"] == 0).to_numpy() & ~held_out["frame"].isin([8, 18, 27]).to_numpy()
+    quiet = (held_out["event"] == 0).to_numpy()
     assert auroc_of(np.r_[p[second], p[quiet]], np.r_[np.ones(second.sum()), np.zeros(quiet.sum())]) > 0.95
 
 

@@ -1,7 +1,8 @@
 """The resumable training loop of every network variant.
 
-- AdamW (lr, weight decay from ``training``; a variant's own ``lr`` wins), a per-step warm-up + cosine schedule (or the authors'
-  plateau schedule, stepped per epoch on the validation loss), global gradient clipping.
+- AdamW (lr, weight decay from ``training``; a variant's own ``lr`` wins), a per-step warm-up +
+  cosine schedule (or the authors' plateau schedule, stepped per epoch on the validation loss),
+  global gradient clipping.
 - Curriculum: the window grows linearly from ``curriculum.start`` to ``curriculum.end`` frames
   over the epochs (the paper's 3 -> 7).
 - Fixed step counts: ``epochs x steps_per_epoch`` optimiser steps of ``batch_size`` windows, or,

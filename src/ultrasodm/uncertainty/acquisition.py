@@ -67,8 +67,10 @@ FRAME_INPUTS = (
 # ... and the same of the frame before (causal: no look-ahead). An event lasts several frames
 # (events.DURATIONS: 2-30), so the previous frame's diagnostics are evidence about this one, and
 # they keep a burst flagged while the causal baseline, which takes in the burst's own frames, makes
-# its ratios shrink (9975828 data, scratch, 5 % false alarms on val: flagged frames of the events
-# with a prompt val 0.755 -> 0.784, test 0.706 -> 0.824; rapid motion on test 0.63 -> 0.86).
+# its ratios shrink. Scratch on the 191fd7c run's data, 5 % false alarms on val: flagged frames of
+# the events with a prompt val 0.755 -> 0.784, test 0.706 -> 0.824; 6-fold subject-grouped
+# cross-validation on train: gated prompt accuracy 0.608 -> 0.645. The 7c7727d run, test: gated
+# prompts 0.58 -> 0.68, rapid motion flagged 0.61 -> 0.86 (README).
 PREVIOUS_PREFIX = "previous_"
 INPUTS = FRAME_INPUTS + tuple(PREVIOUS_PREFIX + name for name in FRAME_INPUTS)
 _LOG_FLOOR = 1e-3
