@@ -112,7 +112,7 @@ def test_each_frame_reads_the_frame_before_it_in_its_own_scan():
     table = pd.concat([_table(rng, 6, 0.5).assign(key="a"), _table(rng, 5, 0.5).assign(key="b")], ignore_index=True)
     x = design_matrix(table)
     n = len(FRAME_INPUTS)
-    assert x.shape == (11, len(INPUTS)) == (11, 2 * n)
+    assert x.shape == (11, len(INPUTS))
     own, previous = x[:, :n], x[:, n:]
     np.testing.assert_array_equal(previous[1:6], own[0:5])
     np.testing.assert_array_equal(previous[7:], own[6:10])

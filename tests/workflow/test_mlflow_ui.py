@@ -227,6 +227,7 @@ def test_mlflow_server_shows_one_model_run_per_variant_and_seed(filled_store):
         assert tags["rule"] == "train_model"
         assert params["variant_spec.model"] == "constant_motion"
         assert "n_parameters" in params and "wall_s" in metrics
+        assert float(params["lr"]) == cfg["training"]["lr"]  # no rate of its own: the shared one
 
         # Comparing by variant, as in the UI's search box: the filter returns exactly that variant's runs.
         picked = search_runs(

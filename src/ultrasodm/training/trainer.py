@@ -227,6 +227,7 @@ def train_variant(
     wall_start = time.perf_counter()
     tc = cfg["training"]
     spec = variant_spec(cfg, variant)
+    lr = spec.get("lr", tc["lr"])  # the variant's own peak rate, else the shared one
     device = resolve_device(cfg.get("device", "cpu"))
     if not tc["in_memory"] and tc["num_workers"] > 0:
         raise ConfigError(
@@ -258,7 +259,8 @@ def train_variant(
         "config_hash": run_hash,
     }
     if tracker is not None:
-        tracker.log_params({"variant_spec": spec, "n_parameters": n_params["total"]})
+        # the rate it trained at, beside config.training.lr, which a variant's own rate overrides
+        tracker.log_params({"variant_spec": spec, "n_parameters": n_params["total"], "lr": lr})
     # the model resolution goes with the weights: `ultrasodm predict` then needs no --image-size
     image_size = [int(v) for v in train_data.attrs["image_size"]]
     save = lambda epochs_done: _save_model(  # noqa: E731
@@ -295,7 +297,7 @@ def train_variant(
     val_data = load_split(val_files.for_spec(spec), in_memory=tc["in_memory"])
     S, orig_size = np.asarray(train_data.attrs["S_orig"]), train_data.attrs["orig_size"]
     epochs, steps_per_epoch = tc["epochs"], tc["steps_per_epoch"]
-    optimizer, scheduler = _make_optimizer(model, tc, epochs * steps_per_epoch, spec.get("lr", tc["lr"]))
+    optimizer, scheduler = _make_optimizer(model, tc, epochs * steps_per_epoch, lr)
     cuda = device.type == "cuda"
     if cuda and tc["gradient_checkpointing"]:
         model.gradient_checkpointing = True
