@@ -90,6 +90,7 @@ def test_prompt_and_reacquisition_figures_name_the_gate(tmp_path, monkeypatch):
         [{"mode": m, "event": "none", "prompt": "(no prompt)", "count": 3} for m in ("gated", "ungated")]
     ).to_csv(conf, index=False)
     acc = {"accuracy": 0.5, "accuracy_when_prompted": 0.5, "false_prompt_rate": 0.0, "per_event": {}}
+    acc["by_event_frame"] = []
     summ = tmp_path / "summ.json"
     summ.write_text(
         pd.Series({"variant": "v", "seed": 0, "estimator": "acquisition", "gated": acc, "ungated": acc}).to_json()

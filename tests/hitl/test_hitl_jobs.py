@@ -113,10 +113,13 @@ def test_calibration_and_prompt_jobs_end_to_end(tmp_path):
     s = jobs.evaluate_prompts_job(CFG, "v", 0, test_pred, test_cache, test_flow, out["th.json"], conf, summ, pf)
     # ungated, every poor-contact frame at the wedge onset and inside it gets the contact prompt
     assert s["ungated"]["per_event"]["poor_contact"]["share_expected_prompt"] >= 0.8
+    # two 6-frame contact losses, the only events with a prompt: frames 1-5 of each, then one each
+    assert [b["frames"] for b in s["gated"]["by_event_frame"]] == [10, 2, 0]
     counts = pd.read_csv(conf)
     assert counts.groupby("mode")["count"].sum().tolist() == [2 * (N - 1)] * 2
     gated = pd.read_csv(pf)
     assert (gated.loc[gated["level"] == "safe", "prompt_gated"] == "(no prompt)").all()
+    assert (gated.loc[gated["event"] == 0, "event_frame"] == 0).all() and gated["event_frame"].max() > 1
 
     table_out = tmp_path / "unc.csv"
     jobs.summarize_uncertainty_job({"a": out["rep.json"]}, table_out, tmp_path / "rel.png", tmp_path / "rel.pdf")

@@ -14,8 +14,11 @@ from ultrasodm.hitl.prompts import (
     RESCAN_LEFT,
     RESCAN_RIGHT,
     SLOW_DOWN,
+    accuracy_by_position,
+    band_label,
     choose_prompt,
     confusion_matrix,
+    event_positions,
     prompt_accuracy,
     scan_prompts,
 )
@@ -102,3 +105,24 @@ def test_confusion_matrix_and_accuracy():
     assert acc["accuracy_when_prompted"] == pytest.approx(3 / 4)
     assert acc["false_prompt_rate"] == pytest.approx(0.5)
     assert acc["per_event"]["gain"]["share_expected_prompt"] is None
+
+
+def test_event_positions_count_within_each_event_of_each_scan():
+    events = np.array([0, 2, 2, 2, 0, 1, 1, 1, 2, 2])
+    scans = np.array(["a"] * 7 + ["b"] * 3)  # the rapid-motion run goes on across the scan boundary
+    assert event_positions(events, scans).tolist() == [0, 1, 2, 3, 0, 1, 2, 1, 1, 2]
+
+
+def test_accuracy_by_position_splits_the_expected_prompt_share_by_frame_of_the_event():
+    # one 12-frame contact loss: its first 5 frames get the prompt, frames 6-10 half of them, the
+    # last two none; a gain event (no expected prompt) and event-free frames do not count
+    events = np.array([0] + [2] * 12 + [0, 3, 3])
+    prompts = (
+        [CONTACT] + [CONTACT] * 5 + [CONTACT, None, CONTACT, REACQUIRE, None, None, None] + [None, REACQUIRE, None]
+    )
+    bands = accuracy_by_position(events, prompts, event_positions(events, np.zeros(len(events))))
+    assert [band_label(b) for b in bands] == ["1-5", "6-10", "11+"]
+    assert [b["frames"] for b in bands] == [5, 5, 2]
+    assert [b["share_expected_prompt"] for b in bands] == pytest.approx([1.0, 0.4, 0.0])
+    empty = accuracy_by_position(np.zeros(3, int), [None] * 3, np.zeros(3, int))
+    assert all(b["frames"] == 0 and b["share_expected_prompt"] is None for b in empty)

@@ -22,6 +22,10 @@ def _reacq(seed, fd):
     return pd.DataFrame(rows)
 
 
+def _band(first, last, share):
+    return {"first": first, "last": last, "frames": 10, "share_expected_prompt": share}
+
+
 def test_reacquisition_cut_counts_only_the_affected_scans():
     t = _reacq(0, {"a": (10.0, 6.0, 8.0, 3), "b": (5.0, 5.0, 5.0, 0)})  # b: no critical frame
     cut = reacquisition_cut(t)
@@ -50,12 +54,14 @@ def test_targets_table_says_met_or_missed_and_by_how_much():
             "shares": {"safe": 0.8},
         }
     ]
-    prompts = [
+    prompts = [  # two seeds, alike but for the share by frame of the event
         {
             "variant": "v",
-            "gated": {"accuracy": 0.9, "accuracy_when_prompted": 0.95, "false_prompt_rate": 0.08},
+            "gated": {"accuracy": 0.9, "accuracy_when_prompted": 0.95, "false_prompt_rate": 0.08}
+            | {"by_event_frame": [_band(1, 5, early), _band(6, None, late)]},
             "ungated": {"accuracy": 0.3, "false_prompt_rate": 0.2},
         }
+        for early, late in ((1.0, 0.5), (0.9, 0.3))
     ]
     table = uncertainty_targets(TARGETS, [comp], reports, prompts, [_reacq(0, {"a": (10.0, 6.0, 8.0, 3)})]).set_index(
         "target"
@@ -65,6 +71,7 @@ def test_targets_table_says_met_or_missed_and_by_how_much():
     assert paper["status"] == "missed" and paper["shortfall"] == pytest.approx(0.3)
     assert table.loc["gate_sensitivity", "shortfall"] == pytest.approx(0.1)
     assert table.loc["prompt_accuracy", "status"] == "met"
+    assert table.loc["prompt_accuracy", "note"].endswith("; by frame of the event 1-5 0.95, 6+ 0.4")
     fp = table.loc["false_prompt_rate"]
     assert fp["direction"] == "<=" and fp["status"] == "missed" and fp["shortfall"] == pytest.approx(0.03)
     assert (

@@ -357,7 +357,14 @@ def evaluate_prompts_job(
     diagnostic rules on every frame, to separate the rules from the gate)."""
     from ultrasodm.core.errors import DataError
     from ultrasodm.hitl.frames import frame_table
-    from ultrasodm.hitl.prompts import NO_PROMPT, confusion_matrix, prompt_accuracy, scan_prompts
+    from ultrasodm.hitl.prompts import (
+        NO_PROMPT,
+        accuracy_by_position,
+        confusion_matrix,
+        event_positions,
+        prompt_accuracy,
+        scan_prompts,
+    )
     from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, load_thresholds
 
     set_threads(threads)
@@ -370,11 +377,15 @@ def evaluate_prompts_job(
     rules = {k: v for k, v in pcfg.items() if k != "history"}
     long_rows, summary = [], {"variant": variant, "seed": int(seed), "n_frames": len(table), "rules": rules}
     summary["estimator"] = th.details.get("estimator", "mc_dropout")  # whose sigma^2 gates the prompts
+    table["event_frame"] = event_positions(table["event"].to_numpy(), table["key"].to_numpy())
     for mode, gated in (("gated", True), ("ungated", False)):
         prompts = scan_prompts(table, levels, rules, gated=gated)
         table[f"prompt_{mode}"] = [NO_PROMPT if p is None else p for p in prompts]
         mat, rows, cols = confusion_matrix(table["event"].to_numpy(), prompts)
         summary[mode] = prompt_accuracy(mat)
+        summary[mode]["by_event_frame"] = accuracy_by_position(
+            table["event"].to_numpy(), prompts, table["event_frame"].to_numpy()
+        )
         long_rows += [
             {"mode": mode, "event": r, "prompt": c, "count": int(mat[i, j])}
             for i, r in enumerate(rows)
@@ -410,7 +421,7 @@ def plot_prompts_job(
     """Rule ``plot_prompt_confusion``: confusion matrices summed over seeds (gated / ungated) and a
     table of the accuracies per seed with their mean and SD."""
     from ultrasodm.hitl.figures import confusion_figure, save_figure
-    from ultrasodm.hitl.prompts import EVENT_NAMES, NO_PROMPT, PROMPTS
+    from ultrasodm.hitl.prompts import EVENT_NAMES, NO_PROMPT, PROMPTS, band_label
 
     counts = pd.concat([pd.read_csv(p) for p in confusions.values()], ignore_index=True)
     cols = [NO_PROMPT, *PROMPTS]
@@ -447,6 +458,13 @@ def plot_prompts_job(
                     f"{ev}_expected_share": v["share_expected_prompt"]
                     for ev, v in s[mode]["per_event"].items()
                     if v["expected_prompt"]
+                }
+            )
+            # the expected prompt's share by the frame's place in its event
+            row.update(
+                {
+                    f"event_frames_{band_label(b)}_expected_share": b["share_expected_prompt"]
+                    for b in s[mode]["by_event_frame"]
                 }
             )
             rows.append(row)

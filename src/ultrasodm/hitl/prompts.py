@@ -161,3 +161,58 @@ def prompt_accuracy(mat: np.ndarray) -> dict:
     out["accuracy_when_prompted"] = n_correct / n_prompted if n_prompted else None
     out["false_prompt_rate"] = (none_total - int(mat[0, 0])) / none_total if none_total else None
     return out
+
+
+# Frames of an event counted from its first (1-based): (first, last) of each band, None = no end.
+# The bands follow the events' lengths (ultrasodm.simulate.events.DURATIONS: slips 2 frames, rapid
+# motion 5-15, contact loss 8-20): a share that falls from the first band to the last says that the
+# causal baseline of the diagnostics (the median of the last ``history`` frames) has taken in the
+# event's own frames, so that its later frames no longer stand out.
+POSITION_BANDS = ((1, 5), (6, 10), (11, None))
+
+
+def event_positions(events: np.ndarray, scan_ids: np.ndarray) -> np.ndarray:
+    """Place of each frame in its event, from 1 (0 for event-free frames): an event is a run of
+    consecutive frames of one scan with the same code (the simulator keeps at least 3 quiet frames
+    between two events, so no two runs touch)."""
+    events, scan_ids = np.asarray(events), np.asarray(scan_ids)
+    if len(events) != len(scan_ids):
+        raise ValueError(f"{len(events)} events for {len(scan_ids)} scan ids")
+    pos = np.zeros(len(events), dtype=np.int64)
+    for t in range(len(events)):
+        if events[t] <= 0:
+            continue
+        same_run = t > 0 and events[t - 1] == events[t] and scan_ids[t - 1] == scan_ids[t]
+        pos[t] = pos[t - 1] + 1 if same_run else 1
+    return pos
+
+
+def accuracy_by_position(
+    events: np.ndarray, prompts: list[str | None], positions: np.ndarray, bands=POSITION_BANDS
+) -> list[dict]:
+    """Among the frames of events that have an expected prompt, the share given it, per band of
+    ``positions`` (``event_positions``): [{"first", "last", "frames", "share_expected_prompt"}]."""
+    events, positions = np.asarray(events), np.asarray(positions)
+    if not len(events) == len(prompts) == len(positions):
+        raise ValueError(f"{len(events)} events, {len(prompts)} prompts and {len(positions)} positions")
+    expected = [EXPECTED_PROMPT[EVENT_NAMES[int(e)]] if e >= 0 else None for e in events]
+    correct = np.array([x is not None and p == x for p, x in zip(prompts, expected)])
+    has_prompt = np.array([x is not None for x in expected])
+    out = []
+    for first, last in bands:
+        sel = has_prompt & (positions >= first) & (positions <= (np.inf if last is None else last))
+        n = int(sel.sum())
+        out.append(
+            {
+                "first": first,
+                "last": last,
+                "frames": n,
+                "share_expected_prompt": float(correct[sel].mean()) if n else None,
+            }
+        )
+    return out
+
+
+def band_label(band: Mapping) -> str:
+    """'1-5', '6-10', '11+'."""
+    return f"{band['first']}+" if band["last"] is None else f"{band['first']}-{band['last']}"

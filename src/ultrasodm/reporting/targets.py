@@ -8,7 +8,9 @@ One row per (HITL variant, target), on the TEST split, means over the training s
   quantile) that the gate calibrated on validation flags (caution or critical), at least;
 - ``prompt_accuracy`` / ``false_prompt_rate``: gated prompts against the injected events (the share
   of event frames given the expected prompt, at least; the share of event-free frames prompted, at
-  most);
+  most); the note splits the share by the frame's place in its event (frames 1-5, 6-10, 11 on): a
+  share that falls from the first frames to the later ones says the diagnostics' causal baseline
+  has taken in the event;
 - ``reacquisition_cut``: on the affected scans (those with >= 1 critical frame), 1 - mean FD after
   reacquiring the critical frames / mean FD after re-rendering as many random frames, at least; the
   note gives the oracle that re-renders every injected event frame: re-rendering only removes the
@@ -65,6 +67,20 @@ def reacquisition_cut(table: pd.DataFrame) -> dict:
     return {**out, "cut": 1.0 - fd["reacquired"] / fd["random_control"], **{f"FD_{c}": v for c, v in fd.items()}}
 
 
+def _by_event_frame(prompts: Sequence[Mapping]) -> str:
+    """'1-5 0.95, 6-10 0.71, 11+ 0.32': the gated expected-prompt share per band of frames of an
+    event (``ultrasodm.hitl.prompts.accuracy_by_position``), mean over seeds."""
+    from ultrasodm.hitl.prompts import band_label
+
+    bands = [p["gated"]["by_event_frame"] for p in prompts]
+    if not bands:
+        return ""
+    return ", ".join(
+        f"{band_label(b)} {_fmt(_mean(seed[i]['share_expected_prompt'] for seed in bands))}"
+        for i, b in enumerate(bands[0])
+    )
+
+
 def uncertainty_targets(
     targets: Mapping[str, float],
     comparisons: Sequence[Mapping],
@@ -109,6 +125,7 @@ def uncertainty_targets(
         if prompts is not None:
             ps = [p for p in prompts if p["variant"] == v]
             ungated = _fmt(_mean(p["ungated"]["accuracy"] for p in ps))
+            by_frame = _by_event_frame(ps)
             rows.append(
                 _row(
                     v,
@@ -118,7 +135,8 @@ def uncertainty_targets(
                     targets["prompt_accuracy"],
                     True,
                     f"ungated (the diagnostic rules on every frame) {ungated}; "
-                    f"when prompted {_fmt(_mean(p['gated']['accuracy_when_prompted'] for p in ps))}",
+                    f"when prompted {_fmt(_mean(p['gated']['accuracy_when_prompted'] for p in ps))}"
+                    + (f"; by frame of the event {by_frame}" if by_frame else ""),
                 )
             )
             rows.append(
