@@ -114,7 +114,7 @@ def test_event_positions_count_within_each_event_of_each_scan():
 
 
 def test_accuracy_by_position_splits_the_expected_prompt_share_by_frame_of_the_event():
-    # one 12-frame contact loss: its first 5 frames get the prompt, frames 6-10 half of them, the
+    # one 12-frame contact loss: its first 5 frames get the prompt, two of frames 6-10, the
     # last two none; a gain event (no expected prompt) and event-free frames do not count
     events = np.array([0] + [2] * 12 + [0, 3, 3])
     prompts = (
