@@ -128,7 +128,7 @@ def test_stream_gates_with_the_acquisition_classifier_as_offline(tmp_path):
                 "candidates": ["mc_dropout", "acquisition"],
                 "select": "auroc_flag",
                 "worst_quantile": 0.9,
-                "acquisition": {"C": 1.0, "seed": 0},
+                "acquisition": {"C": 1.0, "seed": 0, "hold_probability": 0.5, "hold_folds": 6},
             },
         },
     }

@@ -16,10 +16,13 @@ from ultrasodm.hitl.compare import compare_estimators_job
 from ultrasodm.uncertainty.acquisition import (
     FRAME_INPUTS,
     INPUTS,
+    AcquisitionCascade,
+    as_cascade,
     as_classifier,
     design_matrix,
     diagnostic_table,
     failure_probability,
+    fit_cascade,
     fit_classifier,
     frame_scores,
     load_classifier,
@@ -195,7 +198,7 @@ CFG = {
             "candidates": ["mc_dropout", "ensemble", "acquisition"],
             "select": "auroc_flag",
             "worst_quantile": 0.9,
-            "acquisition": {"C": 1.0, "seed": 0},
+            "acquisition": {"C": 1.0, "seed": 0, "hold_probability": 0.5, "hold_folds": 6},
         },
     },
 }
@@ -305,3 +308,95 @@ def test_scores_are_causal():
     cut = failure_probability(model, relative_features(u8[:25], flow[:24], history=15))
     assert np.array_equal(whole[:25], cut)
     assert whole[20:25].min() > whole[5:20].max()  # and the wedge frames score above the quiet ones
+
+
+# ---------------------------------------------------------------- the cascade and its held baseline
+def _long_contact_scans(rng, subjects, n=90, start=30, length=30, history=15) -> pd.DataFrame:
+    """A ``diagnostic_table`` of one scan per subject, built from raw diagnostics: a steady sweep,
+    and one long contact loss (the left half and the frame darker) over frames start.. start+length-1.
+    The running baseline (the median of ``history`` frames) takes in the loss after about
+    history / 2 frames."""
+    from ultrasodm.uncertainty.diagnostics import RAW_FEATURES, CausalBaseline
+
+    tables = []
+    for s in subjects:
+        event = np.zeros(n, dtype=np.int64)
+        event[start : start + length] = 2
+        dark = event > 0
+        raw = {
+            "brightness": 60 * np.where(dark, 0.75, 1.0) * rng.lognormal(0, 0.03, n),
+            "log_left": 4.0 - np.where(dark, 0.5, 0.0) + rng.normal(0, 0.03, n),
+            "log_right": 4.0 + rng.normal(0, 0.03, n),
+            "sharpness": 30 * rng.lognormal(0, 0.1, n),
+            "flow_speed": 0.4 * rng.lognormal(0, 0.2, n),
+            "flow_dx": rng.normal(0, 0.05, n),
+            "decorrelation": 0.01 * rng.lognormal(0, 0.3, n),
+            "elevational_decorrelation": 0.25 * rng.lognormal(0, 0.2, n),
+        }
+        baseline = CausalBaseline(history)
+        rows = [
+            {**{k: raw[k][t] for k in RAW_FEATURES}, **baseline.update({k: raw[k][t] for k in RAW_FEATURES}, t > 0)}
+            for t in range(n)
+        ]
+        table = pd.DataFrame(rows[1:]).assign(key=f"sub{s:03d}__scan", frame=np.arange(1, n), event=event[1:])
+        tables.append(table)
+    return pd.concat(tables, ignore_index=True)
+
+
+def test_the_cascade_keeps_a_long_event_flagged_that_the_running_baseline_takes_in(tmp_path):
+    rng = np.random.default_rng(0)
+    train, test = _long_contact_scans(rng, range(6)), _long_contact_scans(rng, range(6, 9))
+    single = fit_classifier(train, seed=0)
+    stage1, stage2, fit = fit_cascade(train, seed=0, hold_probability=0.5, n_folds=3, history=15)
+    assert fit["folds"] == 3 and fit["folds_out_of_fold"] == 3  # every subject scored out of fold
+    cascade = as_cascade(stage1, stage2, history=15, hold_probability=0.5, fit=fit)
+    late = (test["event"] > 0) & (test.groupby("key")["event"].cumsum() > 2 * 15)  # the loss's last frames
+    quiet = test["event"] == 0
+    for model, at_least in ((single, None), (cascade, 0.6)):
+        p = failure_probability(model, test)
+        tau = np.quantile(p[quiet], 0.95)  # 5 % false alarms
+        flagged_late = float((p[late] >= tau).mean())
+        if at_least is None:
+            single_late = flagged_late
+        else:
+            assert flagged_late >= at_least and flagged_late > single_late + 0.3
+    assert single_late < 0.3  # the running baseline has taken the loss in
+    # the saved cascade scores as the fitted one
+    save_classifier(tmp_path / "c.json", cascade)
+    loaded = load_classifier(tmp_path / "c.json")
+    assert isinstance(loaded, AcquisitionCascade) and loaded.history == 15 and loaded.hold_probability == 0.5
+    np.testing.assert_allclose(failure_probability(loaded, test), failure_probability(cascade, test), rtol=1e-12)
+
+
+def test_the_held_baseline_leaves_out_the_frames_it_is_told_to():
+    """held_relative_features: each frame against the included frames before it only."""
+    from ultrasodm.uncertainty.diagnostics import RAW_FEATURES, held_relative_features
+
+    n = 8
+    raw = {k: np.ones(n) for k in RAW_FEATURES}
+    raw["brightness"] = np.array([10, 10, 10, 5, 5, 5, 10, 10], dtype=float)  # frames 3-5 dark
+    include = raw["brightness"] > 7
+    held = held_relative_features(raw, include, history=3)
+    running = held_relative_features(raw, np.ones(n, bool), history=3)
+    assert held["brightness_ratio"][0] == NEUTRAL["brightness_ratio"]
+    np.testing.assert_allclose(held["brightness_ratio"][3:6], 0.5)  # the baseline stays bright
+    assert running["brightness_ratio"][5] == pytest.approx(1.0)  # the running one has taken the dark in
+    assert held["brightness_ratio"][6] == pytest.approx(1.0) and running["brightness_ratio"][6] == pytest.approx(2.0)
+
+
+def test_a_bad_cascade_file_is_one_data_error(tmp_path):
+    rng = np.random.default_rng(1)
+    train = _long_contact_scans(rng, range(3), n=50, start=20, length=10)
+    stage1, stage2, fit = fit_cascade(train, seed=0, n_folds=3, history=15)
+    path = tmp_path / "c.json"
+    save_classifier(path, as_cascade(stage1, stage2, 15, 0.5, fit))
+    obj = json.loads(path.read_text())
+    path.write_text(json.dumps({**obj, "hold_probability": 1.5}))
+    with pytest.raises(DataError, match=r"c.json: hold_probability 1.5 is not in \(0, 1\)"):
+        load_classifier(path)
+    path.write_text(json.dumps({**obj, "stage2": obj["stage1"]}))  # the second stage's inputs are not the cascade's
+    with pytest.raises(DataError, match="c.json: classifier inputs .* are not this version's"):
+        load_classifier(path)
+    path.write_text(json.dumps({k: v for k, v in obj.items() if k != "stage2"}))
+    with pytest.raises(DataError, match="c.json: not a valid acquisition classifier"):
+        load_classifier(path)

@@ -519,6 +519,8 @@ properties:
               C: {type: number, exclusiveMinimum: 0, default: 1.0, description: "inverse L2 regularisation strength of the logistic regression"}
               seed: {type: integer, default: 0, description: "random_state of the fit"}
               spline_knots: {type: integer, minimum: 0, not: {const: 1}, default: 4, description: "knots of the cubic B-spline basis each standardised diagnostic goes through (0: linear in the diagnostics; >= 2 otherwise)"}
+              hold_probability: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.5, description: "the cascade's held baseline leaves out the frames its first stage gives P(event) >= this (ultrasodm.uncertainty.acquisition.AcquisitionCascade)"}
+              hold_folds: {type: integer, minimum: 2, default: 6, description: "subject folds of the first stage's out-of-fold scores, on which the second stage learns the held baseline with its mistakes"}
           worst_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.9, description: "frames above this quantile of a split's per-frame errors are the positives of auroc_worst (0.9: the worst decile)"}
       targets:
         type: object

@@ -155,15 +155,23 @@ def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str,
     """The acquisition classifier fitted on the train split, its scores ``{split: {key: (N,)}}`` of
     validation and test, under ``fit`` what it was fitted on and under ``classifier`` its numbers
     (``acquisition.AcquisitionClassifier``: what scored validation and test, and what is saved)."""
-    from ultrasodm.uncertainty.acquisition import as_classifier, diagnostic_table, fit_classifier
+    from ultrasodm.uncertainty.acquisition import as_cascade, diagnostic_table, fit_cascade
     from ultrasodm.uncertainty.acquisition import scan_scores as acquisition_scan_scores
 
     acfg = cfg["uncertainty"]["estimators"]["acquisition"]
     history = int(cfg["hitl"]["prompts"]["history"])
     train = diagnostic_table(train_cache, flows["train"], history)
     knots = int(acfg.get("spline_knots", 0))
-    model = fit_classifier(
-        train, seed=int(acfg["seed"]), C=float(acfg["C"]), source=str(train_cache), spline_knots=knots
+    hold = float(acfg["hold_probability"])
+    stage1, stage2, cascade_fit = fit_cascade(
+        train,
+        seed=int(acfg["seed"]),
+        C=float(acfg["C"]),
+        source=str(train_cache),
+        spline_knots=knots,
+        hold_probability=hold,
+        n_folds=int(acfg["hold_folds"]),
+        history=history,
     )
     counts = train["event"].value_counts().sort_index()
     fit = {
@@ -174,9 +182,11 @@ def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str,
         "spline_knots": knots,
         "seed": int(acfg["seed"]),
         "history": history,
+        "hold_probability": hold,
+        **cascade_fit,
     }
     # the saved numbers score validation and test, so the file reproduces the gate files exactly
-    clf = as_classifier(model, history, fit)
+    clf = as_cascade(stage1, stage2, history, hold, fit)
     out: dict[str, Any] = {
         split: acquisition_scan_scores(clf, diagnostic_table(caches[split], flows[split], history)) for split in SPLITS
     }

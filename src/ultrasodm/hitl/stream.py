@@ -35,7 +35,7 @@ from torch import nn
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.hitl.prompts import DEFAULT_RULES, choose_prompt
-from ultrasodm.uncertainty.acquisition import failure_probability, load_classifier
+from ultrasodm.uncertainty.acquisition import AcquisitionCascade, failure_probability, load_classifier
 from ultrasodm.uncertainty.diagnostics import CausalBaseline, frame_features
 from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds, gate_level, load_thresholds
 
@@ -132,8 +132,12 @@ class HITLStream:
         """Start a new scan."""
         self.predictor.reset()
         self.baseline = CausalBaseline(self.history)
+        # the cascade's held baseline (acquisition.AcquisitionCascade): from frame 1, the first frame
+        # its first stage scores, as offline (acquisition.held_features over frames 1..N-1)
+        self.held_baseline = CausalBaseline(self.history)
         self._prev: np.ndarray | None = None
         self._prev_rel: Mapping[str, float] | None = None  # frame t-1's diagnostics (t >= 2)
+        self._prev_held: Mapping[str, float] | None = None  # ... against the held baseline
         self._t = -1
 
     def push(self, frame: np.ndarray, flow: np.ndarray | None = None, embedding=None, group=None) -> HITLFrame:
@@ -149,7 +153,7 @@ class HITLStream:
         if res is None:  # frame 0: the reference, nothing to estimate
             return HITLFrame(0, np.eye(4), np.zeros(6), 0.0, LEVEL_NAMES[SAFE], None, rel, 0.0, self.estimator)
         sigma2 = None if res.immediate.sigma2 is None else float(res.immediate.sigma2)
-        score = sigma2 if self.classifier is None else self._failure_probability(rel)
+        score = sigma2 if self.classifier is None else self._failure_probability(rel, feats)
         self._prev_rel = rel
         level = gate_level(score, self.thresholds)
         return HITLFrame(
@@ -164,9 +168,20 @@ class HITLStream:
             self.estimator,
         )
 
-    def _failure_probability(self, rel: Mapping[str, float]) -> float:
+    def _failure_probability(self, rel: Mapping[str, float], feats: Mapping[str, float]) -> float:
         """The classifier's score of this frame, which reads the frame before it too: the two frames
-        as one scan of two rows (frame 1, the first with flow, as a scan of one), as offline."""
-        frames = [rel] if self._prev_rel is None else [self._prev_rel, rel]
-        p = failure_probability(self.classifier, {k: np.array([f[k] for f in frames]) for k in rel})
-        return float(p[-1])
+        as one scan of two rows (frame 1, the first with flow, as a scan of one), as offline. A
+        cascade's first stage decides whether the held baseline takes this frame in (after it has
+        been compared with it, as offline)."""
+
+        def rows(prev, now):
+            frames = [now] if prev is None else [prev, now]
+            return {k: np.array([f[k] for f in frames]) for k in now}
+
+        if not isinstance(self.classifier, AcquisitionCascade):
+            return float(failure_probability(self.classifier, rows(self._prev_rel, rel))[-1])
+        first = float(failure_probability(self.classifier.stage1, rows(self._prev_rel, rel))[-1])
+        held = self.held_baseline.update(dict(feats), has_flow=True, include=first < self.classifier.hold_probability)
+        score = self.classifier.score_with_held(rows(self._prev_rel, rel), rows(self._prev_held, held))
+        self._prev_held = held
+        return float(score[-1])

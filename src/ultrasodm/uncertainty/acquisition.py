@@ -10,6 +10,18 @@ the causal relative diagnostics x_t of ``ultrasodm.uncertainty.diagnostics`` (ea
 median of the frames before it: no look-ahead, the same numbers offline and streaming), this frame's
 and the one before it (``INPUTS``).
 
+The estimator is a cascade of two such regressions (``AcquisitionCascade``, ``fit_cascade``). The
+causal baseline takes in a long event's own frames, so the later frames of a long contact loss or
+rapid sweep stop standing out. Stage 1, the regression above, decides which frames a second, held
+baseline leaves out (P(event) >= ``hold_probability``); stage 2 reads each frame's diagnostics
+against both baselines (``CASCADE_INPUTS``). Stage 2 is trained on the held baseline that stage 1's
+out-of-fold scores make (folds of whole subjects), so it learns from stage 1's real mistakes; stage 1
+never reads the held baseline, so a frame flagged by mistake cannot keep the next ones flagged. On
+the 7c7727d run's data (scratch, nested 6-fold subject-grouped cross-validation on train, gated
+prompt accuracy at 5 % false alarms): 0.645 -> 0.677, no fold worse; test false prompts at the
+validation threshold 8.5 % -> 2.0 %. Freezing the baseline on the classifier's own flags instead ran
+away (config/README.md, ``hitl.prompts.history``).
+
 With ``spline_knots`` > 0 each standardised input first goes through a cubic B-spline basis
 (``spline_basis``: uniform knots over the input's training range, constant beyond it), so the
 regression is additive but not linear in each diagnostic: a 3x speed and a 1.3x speed are not
@@ -43,7 +55,7 @@ import pandas as pd
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import write_json
-from ultrasodm.uncertainty.diagnostics import relative_features
+from ultrasodm.uncertainty.diagnostics import RAW_FEATURES, RELATIVE_FEATURES, held_relative_features, relative_features
 
 # The classifier's inputs from the relative diagnostics of a frame: logs of the ratio features (a
 # darkening and a brightening of the same size weigh the same), signed and absolute side asymmetry and
@@ -73,6 +85,15 @@ FRAME_INPUTS = (
 # prompts 0.58 -> 0.68, rapid motion flagged 0.61 -> 0.86 (README).
 PREVIOUS_PREFIX = "previous_"
 INPUTS = FRAME_INPUTS + tuple(PREVIOUS_PREFIX + name for name in FRAME_INPUTS)
+# The cascade's second stage (``AcquisitionCascade``) reads the same inputs against a second, held
+# baseline too: one that leaves out the frames the first stage (the classifier of ``INPUTS``) finds
+# suspect. The running baseline takes in a long event's own frames, so the ratios of its later frames
+# shrink (the 7c7727d run, test: the expected prompt on frames 1-5 of an event 78 %, from the 11th
+# 39 %); the held one keeps the frames before the event. The first stage never reads the held
+# baseline, so a frame it flags by mistake cannot make the next ones look suspect to it.
+HELD_PREFIX = "held_"
+_PAIR = FRAME_INPUTS + tuple(HELD_PREFIX + name for name in FRAME_INPUTS)
+CASCADE_INPUTS = _PAIR + tuple(PREVIOUS_PREFIX + name for name in _PAIR)
 _LOG_FLOOR = 1e-3
 SPLINE_DEGREE = 3
 
@@ -187,6 +208,33 @@ def design_matrix(rel: Mapping[str, np.ndarray]) -> np.ndarray:
     return np.hstack([x, previous_rows(x, None if scan_ids is None else scan_ids.to_numpy())])
 
 
+def _scan_ids(rel) -> np.ndarray | None:
+    return rel["key"].to_numpy() if isinstance(rel, pd.DataFrame) and "key" in rel.columns else None
+
+
+def held_features(rel: Mapping[str, np.ndarray], include: np.ndarray, history: int) -> dict[str, np.ndarray]:
+    """The relative diagnostics against the held baseline (``diagnostics.held_relative_features``)
+    of the frames of ``rel`` (from frame 1: its raw diagnostics; one scan, or many told apart by
+    ``key``), the baseline of each scan taking in the frames with ``include`` true."""
+    include = np.asarray(include, dtype=bool)
+    ids = _scan_ids(rel)
+    n = len(include)
+    starts = [0] if ids is None else [0, *np.flatnonzero(ids[1:] != ids[:-1]) + 1]
+    out = {k: np.zeros(n) for k in RELATIVE_FEATURES}
+    for a, b in zip(starts, [*starts[1:], n]):
+        held = held_relative_features({k: np.asarray(rel[k])[a:b] for k in RAW_FEATURES}, include[a:b], history)
+        for k in RELATIVE_FEATURES:
+            out[k][a:b] = held[k]
+    return out
+
+
+def cascade_design(rel: Mapping[str, np.ndarray], held: Mapping[str, np.ndarray]) -> np.ndarray:
+    """(n, len(CASCADE_INPUTS)): each frame's inputs against the running and the held baseline,
+    then its previous frame's."""
+    x = np.hstack([frame_design(rel), frame_design(held)])
+    return np.hstack([x, previous_rows(x, _scan_ids(rel))])
+
+
 def diagnostic_table(cache_path, flow_path, history: int = 30) -> pd.DataFrame:
     """key, frame (t >= 1), event and the relative diagnostics of every frame of a split."""
     from ultrasodm.data.preprocess import open_cache
@@ -218,27 +266,82 @@ def fit_classifier(
     """Multinomial logistic regression of the event code on ``design_matrix(table)`` (a fitted
     scikit-learn pipeline: scaler, [spline basis with ``spline_knots`` > 0,] regression).
     ``source`` names the data in the error raised when it has no events."""
+    y = table["event"].to_numpy(dtype=np.int64)
+    if (y < 0).any() or not (y == 0).any() or not (y > 0).any():
+        raise DataError(f"{source}: the acquisition estimator needs event-free frames and frames with events")
+    return _fit_logistic(design_matrix(table), y, seed, C, spline_knots)
+
+
+def _fit_logistic(x: np.ndarray, y: np.ndarray, seed: int, C: float, spline_knots: int):
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
 
-    y = table["event"].to_numpy(dtype=np.int64)
-    if (y < 0).any() or not (y == 0).any() or not (y > 0).any():
-        raise DataError(f"{source}: the acquisition estimator needs event-free frames and frames with events")
     steps = [StandardScaler()] + ([SplineFeatures(int(spline_knots))] if spline_knots else [])
     model = make_pipeline(
         *steps,
         LogisticRegression(C=float(C), class_weight="balanced", max_iter=5000, random_state=int(seed)),
     )
-    model.fit(design_matrix(table), y)
-    return model
+    return model.fit(x, y)
+
+
+def _no_event_complement(model, x: np.ndarray) -> np.ndarray:
+    proba = model.predict_proba(x)
+    return 1.0 - proba[:, list(model.classes_).index(0)]
 
 
 def failure_probability(model, rel: Mapping[str, np.ndarray]) -> np.ndarray:
-    """1 - P(no event) of every frame (the estimator's score)."""
-    proba = model.predict_proba(design_matrix(rel))
-    classes = list(model.classes_)
-    return 1.0 - proba[:, classes.index(0)]
+    """1 - P(no event) of every frame (the estimator's score); ``model`` a classifier of ``INPUTS``
+    or an :class:`AcquisitionCascade`."""
+    if isinstance(model, AcquisitionCascade):
+        return model.failure_probability(rel)
+    return _no_event_complement(model, design_matrix(rel))
+
+
+def subject_folds(keys: np.ndarray, n_folds: int) -> list[np.ndarray]:
+    """Row masks of ``n_folds`` folds of whole subjects (the part of a scan key before ``__``),
+    dealt round-robin over the sorted subjects; fewer folds when there are fewer subjects."""
+    subjects = np.array([str(k).partition("__")[0] for k in keys])
+    names = sorted(set(subjects))
+    k = min(int(n_folds), len(names))
+    return [np.isin(subjects, names[i::k]) for i in range(k)]
+
+
+def fit_cascade(
+    table: pd.DataFrame,
+    seed: int = 0,
+    C: float = 1.0,
+    source: str = "training frames",
+    spline_knots: int = 0,
+    hold_probability: float = 0.5,
+    n_folds: int = 6,
+    history: int = 30,
+):
+    """The two stages of the cascade, fitted on ``table`` (a ``diagnostic_table``): (stage 1, stage 2,
+    what the fit saw).
+
+    Stage 1 is ``fit_classifier``. Stage 2 learns from the held baseline as it will be at run time,
+    mistakes included: the frames it leaves out are those that stage 1, fitted without the frame's
+    subject (``subject_folds``), gives P(event) >= ``hold_probability``. A fold whose other subjects
+    hold no events (tiny data) is scored by the stage 1 of every subject instead."""
+    stage1 = fit_classifier(table, seed, C, source, spline_knots)
+    x = design_matrix(table)
+    out_of_fold = _no_event_complement(stage1, x)
+    folds = subject_folds(table["key"].to_numpy(), n_folds)
+    y = table["event"].to_numpy()
+    n_own = 0
+    for held_out in folds if len(folds) > 1 else []:
+        rest = ~held_out
+        if not ((y[rest] == 0).any() and (y[rest] > 0).any()):
+            continue
+        fold_model = fit_classifier(table[rest], seed, C, source, spline_knots)
+        out_of_fold[held_out] = _no_event_complement(fold_model, x[held_out])
+        n_own += 1
+    include = out_of_fold < float(hold_probability)
+    held = held_features(table, include, history)
+    stage2 = _fit_logistic(cascade_design(table, held), y, seed, C, spline_knots)
+    fit = {"folds": len(folds), "folds_out_of_fold": n_own, "held_out_share": float(1.0 - include.mean())}
+    return stage1, stage2, fit
 
 
 def scan_scores(model, table: pd.DataFrame) -> dict[str, np.ndarray]:
@@ -264,6 +367,7 @@ def frame_scores(model, frames: np.ndarray, flow: np.ndarray, pixel_mm, history:
 
 # --------------------------------------------------------------------------- the saved classifier
 FORMAT = "ultrasodm.acquisition-classifier/2"  # /2: the optional spline basis ("basis")
+CASCADE_FORMAT = "ultrasodm.acquisition-classifier/3"  # /3: the two stages of AcquisitionCascade
 _FORMAT_LINEAR = "ultrasodm.acquisition-classifier/1"  # files before it: linear, still read
 
 
@@ -305,12 +409,15 @@ class AcquisitionClassifier:
         return e / e.sum(axis=1, keepdims=True)
 
 
-def as_classifier(model, history: int, fit: Mapping[str, Any] | None = None) -> AcquisitionClassifier:
-    """The numbers of a ``fit_classifier`` pipeline (scaler, logistic regression)."""
+def as_classifier(
+    model, history: int, fit: Mapping[str, Any] | None = None, inputs: tuple[str, ...] = INPUTS
+) -> AcquisitionClassifier:
+    """The numbers of a ``fit_classifier`` pipeline (scaler, [spline basis,] logistic regression)
+    whose design has the columns ``inputs``."""
     scaler, logreg = model[0], model[-1]
     basis = model[1] if len(model) == 3 else None
     return AcquisitionClassifier(
-        inputs=INPUTS,
+        inputs=tuple(inputs),
         classes_=np.asarray(logreg.classes_, dtype=np.int64),
         mean=np.asarray(scaler.mean_, dtype=np.float64),
         scale=np.asarray(scaler.scale_, dtype=np.float64),
@@ -324,64 +431,141 @@ def as_classifier(model, history: int, fit: Mapping[str, Any] | None = None) -> 
     )
 
 
-def save_classifier(path, clf: AcquisitionClassifier) -> None:
-    """Write ``clf`` as JSON (atomically: ``core.utils.write_json``)."""
+@dataclass(frozen=True)
+class AcquisitionCascade:
+    """The acquisition estimator: stage 1 (a classifier of ``INPUTS``) decides which frames the held
+    baseline leaves out (P(event) >= ``hold_probability``); stage 2 (a classifier of
+    ``CASCADE_INPUTS``) scores each frame from both baselines. Scores relative diagnostics with their
+    raw columns (``diagnostic_table``, ``diagnostics.relative_features``)."""
+
+    stage1: AcquisitionClassifier
+    stage2: AcquisitionClassifier
+    hold_probability: float = 0.5
+    fit: Mapping[str, Any] | None = None
+
+    @property
+    def history(self) -> int:
+        return self.stage1.history
+
+    def failure_probability(self, rel: Mapping[str, np.ndarray]) -> np.ndarray:
+        first = _no_event_complement(self.stage1, design_matrix(rel))
+        held = held_features(rel, first < self.hold_probability, self.history)
+        return self.score_with_held(rel, held)
+
+    def score_with_held(self, rel: Mapping[str, np.ndarray], held: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Stage 2 of frames whose held diagnostics are known (the stream keeps its own)."""
+        return _no_event_complement(self.stage2, cascade_design(rel, held))
+
+
+def as_cascade(stage1, stage2, history: int, hold_probability: float, fit=None) -> AcquisitionCascade:
+    """The numbers of the two pipelines of ``fit_cascade``."""
+    return AcquisitionCascade(
+        as_classifier(stage1, history, fit),
+        as_classifier(stage2, history, fit, CASCADE_INPUTS),
+        float(hold_probability),
+        dict(fit or {}),
+    )
+
+
+def _stage_json(clf: AcquisitionClassifier) -> dict:
+    return {
+        "inputs": list(clf.inputs),
+        "classes": [int(c) for c in clf.classes_],
+        "scaler": {"mean": clf.mean.tolist(), "scale": clf.scale.tolist()},
+        "coef": clf.coef.tolist(),
+        "intercept": clf.intercept.tolist(),
+        "basis": None
+        if not clf.n_knots
+        else {
+            "kind": "bspline",
+            "degree": SPLINE_DEGREE,
+            "n_knots": int(clf.n_knots),
+            "lo": clf.lo.tolist(),
+            "hi": clf.hi.tolist(),
+        },
+    }
+
+
+def save_classifier(path, clf) -> None:
+    """Write ``clf`` (a classifier, or an :class:`AcquisitionCascade`) as JSON (atomically:
+    ``core.utils.write_json``)."""
+    if isinstance(clf, AcquisitionCascade):
+        write_json(
+            path,
+            {
+                "format": CASCADE_FORMAT,
+                "estimator": "acquisition",
+                "history": int(clf.history),
+                "hold_probability": float(clf.hold_probability),
+                "fit": dict(clf.fit or {}),
+                "stage1": _stage_json(clf.stage1),
+                "stage2": _stage_json(clf.stage2),
+            },
+        )
+        return
     write_json(
         path,
         {
             "format": FORMAT,
             "estimator": "acquisition",
-            "inputs": list(clf.inputs),
-            "classes": [int(c) for c in clf.classes_],
-            "scaler": {"mean": clf.mean.tolist(), "scale": clf.scale.tolist()},
-            "coef": clf.coef.tolist(),
-            "intercept": clf.intercept.tolist(),
+            **_stage_json(clf),
             "history": int(clf.history),
             "fit": dict(clf.fit or {}),
-            "basis": None
-            if not clf.n_knots
-            else {
-                "kind": "bspline",
-                "degree": SPLINE_DEGREE,
-                "n_knots": int(clf.n_knots),
-                "lo": clf.lo.tolist(),
-                "hi": clf.hi.tolist(),
-            },
         },
     )
 
 
-def load_classifier(path) -> AcquisitionClassifier:
+def load_classifier(path) -> AcquisitionClassifier | AcquisitionCascade:
     """Read a file of ``save_classifier``; a missing, malformed or mismatched file raises DataError."""
     path = Path(path)
     try:
         obj = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise DataError(f"{path}: cannot read the acquisition classifier ({exc})") from None
-    if not isinstance(obj, dict) or obj.get("format") not in (FORMAT, _FORMAT_LINEAR):
-        raise DataError(f"{path}: not an acquisition classifier file (format {FORMAT} expected)")
-    if tuple(obj.get("inputs", ())) != INPUTS:
-        raise DataError(f"{path}: classifier inputs {obj.get('inputs')} are not this version's {list(INPUTS)}")
+    if not isinstance(obj, dict) or obj.get("format") not in (CASCADE_FORMAT, FORMAT, _FORMAT_LINEAR):
+        raise DataError(f"{path}: not an acquisition classifier file (format {CASCADE_FORMAT} expected)")
+    if obj["format"] != CASCADE_FORMAT:
+        return _stage_from_json(obj, path, INPUTS, obj.get("history"), obj.get("fit"))
+    try:
+        hold = float(obj["hold_probability"])
+        stages = obj["stage1"], obj["stage2"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{path}: not a valid acquisition classifier ({exc!r} missing or malformed)") from None
+    if not 0.0 < hold < 1.0:
+        raise DataError(f"{path}: hold_probability {hold} is not in (0, 1)")
+    return AcquisitionCascade(
+        _stage_from_json(stages[0], path, INPUTS, obj.get("history"), obj.get("fit")),
+        _stage_from_json(stages[1], path, CASCADE_INPUTS, obj.get("history"), obj.get("fit")),
+        hold,
+        obj.get("fit") or {},
+    )
+
+
+def _stage_from_json(obj, path, inputs: tuple[str, ...], history, fit) -> AcquisitionClassifier:
+    """One classifier of a classifier file, checked against the ``inputs`` this version gives it."""
+    if not isinstance(obj, dict) or tuple(obj.get("inputs", ())) != inputs:
+        got = obj.get("inputs") if isinstance(obj, dict) else obj
+        raise DataError(f"{path}: classifier inputs {got} are not this version's {list(inputs)}")
     try:
         basis = obj.get("basis")
         if basis is not None and (basis.get("kind") != "bspline" or int(basis.get("degree", -1)) != SPLINE_DEGREE):
             raise ValueError(f"basis {basis.get('kind')} of degree {basis.get('degree')} is not a cubic bspline")
         clf = AcquisitionClassifier(
-            inputs=INPUTS,
+            inputs=inputs,
             classes_=np.asarray(obj["classes"], dtype=np.int64),
             mean=np.asarray(obj["scaler"]["mean"], dtype=np.float64),
             scale=np.asarray(obj["scaler"]["scale"], dtype=np.float64),
             coef=np.atleast_2d(np.asarray(obj["coef"], dtype=np.float64)),
             intercept=np.atleast_1d(np.asarray(obj["intercept"], dtype=np.float64)),
-            history=int(obj["history"]),
-            fit=obj.get("fit") or {},
+            history=int(history),
+            fit=fit or {},
             n_knots=int(basis["n_knots"]) if basis else 0,
             lo=np.asarray(basis["lo"], dtype=np.float64) if basis else None,
             hi=np.asarray(basis["hi"], dtype=np.float64) if basis else None,
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"{path}: not a valid acquisition classifier ({exc})") from None
-    n, k = len(INPUTS), len(clf.classes_)
+    n, k = len(inputs), len(clf.classes_)
     rows = 1 if k == 2 else k
     if (
         clf.mean.shape != (n,)

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Mapping
 
 import cv2
 import numpy as np
@@ -146,8 +147,9 @@ class CausalBaseline:
             raise ValueError(f"history must be >= 1, got {self.history}")
         self._past: deque = deque(maxlen=self.history)
 
-    def update(self, feats: dict[str, float], has_flow: bool = True) -> dict[str, float]:
-        """Relative features of this frame against the previous frames, then add it to the history."""
+    def update(self, feats: dict[str, float], has_flow: bool = True, include: bool = True) -> dict[str, float]:
+        """Relative features of this frame against the previous frames, then add it to the history
+        (``include=False``: leave it out, so that the baseline does not take in a suspect frame)."""
         rel = dict(NEUTRAL)
         if self._past:
             # the image features' baseline over every past frame; the flow features' below over
@@ -168,8 +170,28 @@ class CausalBaseline:
                     rel["decorrelation_ratio"] = feats["decorrelation"] / max(dec, _DECORRELATION_FLOOR)
                     elev = float(np.median([p["elevational_decorrelation"] for p in flow_past]))
                     rel["elevational_ratio"] = feats["elevational_decorrelation"] / max(elev, _DECORRELATION_FLOOR)
-        self._past.append({**feats, "_has_flow": has_flow})
+        if include:
+            self._past.append({**feats, "_has_flow": has_flow})
         return rel
+
+
+def held_relative_features(
+    raw: Mapping[str, np.ndarray], include: np.ndarray, history: int = 30, speed_floor: float = 0.05
+) -> dict[str, np.ndarray]:
+    """The relative features of consecutive frames with flow (frame 1 on) against a baseline that
+    takes in only the frames with ``include`` true: ``raw`` {RAW_FEATURES name: (n,)} -> {name: (n,)}.
+    Each frame is compared with the included frames before it, so the same numbers come out when a
+    stream decides ``include`` frame by frame. The first frame has no history (NEUTRAL)."""
+    include = np.asarray(include, dtype=bool)
+    n = len(include)
+    baseline = CausalBaseline(history, speed_floor)
+    out = {k: np.zeros(n) for k in RELATIVE_FEATURES}
+    cols = {k: np.asarray(raw[k], dtype=np.float64) for k in RAW_FEATURES}
+    for t in range(n):
+        rel = baseline.update({k: float(v[t]) for k, v in cols.items()}, has_flow=True, include=bool(include[t]))
+        for k in RELATIVE_FEATURES:
+            out[k][t] = rel[k]
+    return out
 
 
 def relative_features(
