@@ -18,7 +18,9 @@ the thresholds file: the one chosen on validation, ``ultrasodm.hitl.compare``), 
   the mean over the windows covering the pair; the two agree when a window holds one pair);
 - ``acquisition``: the saved classifier's failure probability (``ultrasodm.uncertainty.acquisition``) of
   the frame's relative diagnostics, the same causal numbers as the offline scores frame by frame;
-  its baseline history is the classifier's. The network then gives the pose only (``k`` may be 0).
+  its baseline history is the classifier's. A cascade (``AcquisitionCascade``) also keeps its held
+  baseline here, which takes a frame in after the first stage has scored it. The network then
+  gives the pose only (``k`` may be 0).
 
 The estimators that need every seed's network (ensemble, combined) or the variance head are not
 streamed here: such thresholds are refused. ``load_gate`` reads a thresholds file with the

@@ -37,10 +37,12 @@ thresholds are calibrated on validation as for every estimator, and the test spl
 The inputs are ratios and logs of ratios to the causal baseline (and the flow in mm), so they do not
 depend on the image or flow resolution. Every estimator's frame 0 scores 0 (the reference frame).
 
-The fitted classifier is saved as plain JSON (``save_classifier``: the input names, the scaler's
-means and scales, the coefficients and intercepts, the diagnostics' history; no pickle) next to the
-gate's thresholds, and ``load_classifier`` gives back an :class:`AcquisitionClassifier` that scores
-frames with numpy alone: the streaming safety loop (``ultrasodm.hitl.stream``) gates on it."""
+The fitted cascade is saved as plain JSON (``save_classifier``: per stage the input names, the
+scaler's means and scales, the coefficients and intercepts; the diagnostics' history and
+``hold_probability``; no pickle) next to the gate's thresholds, and ``load_classifier`` gives back an
+:class:`AcquisitionCascade` (of two :class:`AcquisitionClassifier`; a single-stage file of an
+earlier version, one classifier) that scores frames with numpy alone: the streaming safety loop
+(``ultrasodm.hitl.stream``) gates on it."""
 
 from __future__ import annotations
 
@@ -323,7 +325,9 @@ def fit_cascade(
     Stage 1 is ``fit_classifier``. Stage 2 learns from the held baseline as it will be at run time,
     mistakes included: the frames it leaves out are those that stage 1, fitted without the frame's
     subject (``subject_folds``), gives P(event) >= ``hold_probability``. A fold whose other subjects
-    hold no events (tiny data) is scored by the stage 1 of every subject instead."""
+    hold no events (tiny data) is scored by the stage 1 of every subject instead. What the fit saw:
+    ``folds``, ``folds_out_of_fold`` (those scored out of fold) and ``held_out_share`` (the share of
+    the training frames the held baseline left out)."""
     stage1 = fit_classifier(table, seed, C, source, spline_knots)
     x = design_matrix(table)
     out_of_fold = _no_event_complement(stage1, x)
