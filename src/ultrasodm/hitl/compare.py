@@ -152,9 +152,9 @@ def summary_rows(metrics: Mapping[str, Mapping[str, list]], chosen: str) -> list
 
 
 def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str, str], caches) -> dict:
-    """The acquisition classifier fitted on the train split, its scores ``{split: {key: (N,)}}`` of
+    """The acquisition cascade fitted on the train split, its scores ``{split: {key: (N,)}}`` of
     validation and test, under ``fit`` what it was fitted on and under ``classifier`` its numbers
-    (``acquisition.AcquisitionClassifier``: what scored validation and test, and what is saved)."""
+    (``acquisition.AcquisitionCascade``: what scored validation and test, and what is saved)."""
     from ultrasodm.uncertainty.acquisition import as_cascade, diagnostic_table, fit_cascade
     from ultrasodm.uncertainty.acquisition import scan_scores as acquisition_scan_scores
 
