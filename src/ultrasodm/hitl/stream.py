@@ -180,10 +180,11 @@ class HITLStream:
             frames = [now] if prev is None else [prev, now]
             return {k: np.array([f[k] for f in frames]) for k in now}
 
+        two = rows(self._prev_rel, rel)
         if not isinstance(self.classifier, AcquisitionCascade):
-            return float(failure_probability(self.classifier, rows(self._prev_rel, rel))[-1])
-        first = float(failure_probability(self.classifier.stage1, rows(self._prev_rel, rel))[-1])
+            return float(failure_probability(self.classifier, two)[-1])
+        first = float(failure_probability(self.classifier.stage1, two)[-1])
         held = self.held_baseline.update(dict(feats), has_flow=True, include=first < self.classifier.hold_probability)
-        score = self.classifier.score_with_held(rows(self._prev_rel, rel), rows(self._prev_held, held))
+        score = self.classifier.score_with_held(two, rows(self._prev_held, held))
         self._prev_held = held
         return float(score[-1])

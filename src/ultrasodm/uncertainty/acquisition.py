@@ -192,13 +192,20 @@ def previous_rows(x: np.ndarray, scan_ids: np.ndarray | None = None) -> np.ndarr
     if len(x) == 0:
         return out
     out[1:] = x[:-1]
-    first = np.zeros(len(x), dtype=bool)
-    first[0] = True
-    if scan_ids is not None:
-        ids = np.asarray(scan_ids)
-        first[1:] = ids[1:] != ids[:-1]
+    first = _first_rows(len(x), scan_ids)
     out[first] = x[first]
     return out
+
+
+def _first_rows(n: int, scan_ids: np.ndarray | None) -> np.ndarray:
+    """(n,) bool: the first row of each scan (rows of a scan consecutive; no ids: one scan)."""
+    first = np.zeros(n, dtype=bool)
+    if n:
+        first[0] = True
+    if scan_ids is not None and n:
+        ids = np.asarray(scan_ids)
+        first[1:] = ids[1:] != ids[:-1]
+    return first
 
 
 def design_matrix(rel: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -206,8 +213,7 @@ def design_matrix(rel: Mapping[str, np.ndarray]) -> np.ndarray:
     many scans, told apart by its ``key`` column) -> (n, len(INPUTS)): each frame's inputs, then
     its previous frame's (``previous_rows``)."""
     x = frame_design(rel)
-    scan_ids = rel["key"] if isinstance(rel, pd.DataFrame) and "key" in rel.columns else None
-    return np.hstack([x, previous_rows(x, None if scan_ids is None else scan_ids.to_numpy())])
+    return np.hstack([x, previous_rows(x, _scan_ids(rel))])
 
 
 def _scan_ids(rel) -> np.ndarray | None:
@@ -219,9 +225,8 @@ def held_features(rel: Mapping[str, np.ndarray], include: np.ndarray, history: i
     of the frames of ``rel`` (from frame 1: its raw diagnostics; one scan, or many told apart by
     ``key``), the baseline of each scan taking in the frames with ``include`` true."""
     include = np.asarray(include, dtype=bool)
-    ids = _scan_ids(rel)
     n = len(include)
-    starts = [0] if ids is None else [0, *np.flatnonzero(ids[1:] != ids[:-1]) + 1]
+    starts = list(np.flatnonzero(_first_rows(n, _scan_ids(rel))))
     out = {k: np.zeros(n) for k in RELATIVE_FEATURES}
     for a, b in zip(starts, [*starts[1:], n]):
         held = held_relative_features({k: np.asarray(rel[k])[a:b] for k in RAW_FEATURES}, include[a:b], history)
@@ -269,9 +274,14 @@ def fit_classifier(
     scikit-learn pipeline: scaler, [spline basis with ``spline_knots`` > 0,] regression).
     ``source`` names the data in the error raised when it has no events."""
     y = table["event"].to_numpy(dtype=np.int64)
-    if (y < 0).any() or not (y == 0).any() or not (y > 0).any():
+    if not _has_both_classes(y):
         raise DataError(f"{source}: the acquisition estimator needs event-free frames and frames with events")
     return _fit_logistic(design_matrix(table), y, seed, C, spline_knots)
+
+
+def _has_both_classes(y: np.ndarray) -> bool:
+    """Event codes a classifier can be fitted on: all known (>= 0), some event-free, some events."""
+    return not (y < 0).any() and (y == 0).any() and (y > 0).any()
 
 
 def _fit_logistic(x: np.ndarray, y: np.ndarray, seed: int, C: float, spline_knots: int):
@@ -332,13 +342,14 @@ def fit_cascade(
     x = design_matrix(table)
     out_of_fold = _no_event_complement(stage1, x)
     folds = subject_folds(table["key"].to_numpy(), n_folds)
-    y = table["event"].to_numpy()
+    y = table["event"].to_numpy(dtype=np.int64)
     n_own = 0
     for held_out in folds if len(folds) > 1 else []:
         rest = ~held_out
-        if not ((y[rest] == 0).any() and (y[rest] > 0).any()):
+        if not _has_both_classes(y[rest]):
             continue
-        fold_model = fit_classifier(table[rest], seed, C, source, spline_knots)
+        # whole subjects left out, so the rows of a scan stay together: x's rows are the fold's design
+        fold_model = _fit_logistic(x[rest], y[rest], seed, C, spline_knots)
         out_of_fold[held_out] = _no_event_complement(fold_model, x[held_out])
         n_own += 1
     include = out_of_fold < float(hold_probability)
