@@ -237,7 +237,8 @@ uncertainty:
     reacquisition_cut: 0.25        # 1 - FD(reacquired) / FD(random, as many frames), affected scans
 
 hitl:
-  prompts:                         # prompt rules (ultrasodm.hitl.prompts)
+  prompts:                         # operator prompts (ultrasodm.hitl.prompts)
+    generator: learned             # learned: the acquisition file's cause stage names the cause | rules: the rules below
     history: 30                    # frames in the causal baseline of the diagnostics
     contact_asymmetry: 0.2         # |log change of left half - log change of right half|
     contact_brightness_ratio: 0.95 # ... and the frame darker than its baseline

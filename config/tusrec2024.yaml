@@ -143,6 +143,7 @@ uncertainty:                       # the HITL layer on the paper-scale UltrasODM
 
 hitl:
   prompts:                         # rules are in mm and relative to recent frames: resolution free
+    generator: rules               # real scans carry no event codes to learn the causes from
     history: 30                    # 1.5 s at 20 frames/s
     contact_asymmetry: 0.2
     contact_brightness_ratio: 0.95

@@ -96,11 +96,7 @@ rule summarize_uncertainty:
 
 rule evaluate_prompts:
     input:
-        test_pred="results/uncertainty/{variant}/seed{seed}/gate_test.h5",
-        test_cache="results/cache/test.h5",
-        test_flow="results/flow/test.h5",
-        thresholds="results/uncertainty/{variant}/seed{seed}/thresholds.json",
-        tracking=TRACKING_MARKER,
+        unpack(HITL.prompt_inputs),
     output:
         confusion="results/hitl/prompts/{variant}/seed{seed}/confusion.csv",
         summary="results/hitl/prompts/{variant}/seed{seed}/summary.json",

@@ -32,6 +32,7 @@ CFG = {
     },
     "hitl": {
         "prompts": {
+            "generator": "rules",
             "history": 10,
             "contact_asymmetry": 0.2,
             "contact_brightness_ratio": 0.95,
@@ -190,3 +191,52 @@ def test_predict_job_runs_both_splits_as_the_step_alone(tmp_path, capsys):
             for key in b["scans"]:
                 np.testing.assert_allclose(a[f"scans/{key}/sigma2"][()], b[f"scans/{key}/sigma2"][()], rtol=1e-12)
                 assert np.ptp(b[f"scans/{key}/sigma2"][1:]) > 0  # K dropout passes that differ
+
+
+def test_learned_prompts_name_the_cause_stages_causes_beside_the_rules(tmp_path):
+    """generator 'learned': the gated prompts are the cause stage's most probable causes of the
+    flagged frames, the rules stay as the 'gated_rules' row (the rules generator's gated prompts),
+    and the figure and table show all three modes; without a cause stage the rules prompt, and say so."""
+    from testkit.hitl import cause_scans
+    from ultrasodm.core.errors import DataError
+    from ultrasodm.hitl.prompts import NO_PROMPT, PROMPT_OF_CAUSE, cause_prompts
+    from ultrasodm.uncertainty.acquisition import as_cascade, fit_cascade, load_classifier, save_classifier
+    from ultrasodm.uncertainty.gate import gate_levels
+
+    val_cache, val_pred, _ = _split(tmp_path, "val", 1)
+    test_cache, test_pred, test_flow = _split(tmp_path, "test", 2)
+    th, rep, fr = (tmp_path / k for k in ("th.json", "rep.json", "frames.csv"))
+    jobs.calibrate_uncertainty_job(CFG, "v", 0, val_pred, val_cache, test_pred, test_cache, th, rep, fr)
+    train = cause_scans(np.random.default_rng(0), range(4), history=10)
+    stage1, stage2, cause, fit = fit_cascade(train, n_folds=2, history=10, cause_codes=tuple(PROMPT_OF_CAUSE))
+    save_classifier(tmp_path / "acq.json", as_cascade(stage1, stage2, 10, 0.5, fit, cause))
+    learned = {**CFG, "hitl": {"prompts": {**CFG["hitl"]["prompts"], "generator": "learned"}}}
+
+    def run(cfg, name, classifier=None):
+        paths = [tmp_path / f"{name}_{k}" for k in ("conf.csv", "summ.json", "frames.csv")]
+        s = jobs.evaluate_prompts_job(cfg, "v", 0, test_pred, test_cache, test_flow, th, *paths, classifier=classifier)
+        return s, paths
+
+    s, (conf, summ, pf) = run(learned, "learned", tmp_path / "acq.json")
+    rules, _ = run(CFG, "rules")
+    assert s["generator"] == "learned" and s["modes"] == ["gated", "gated_rules", "ungated"]
+    assert s["gated_rules"] == rules["gated"] and s["ungated"] == rules["ungated"]
+    table = frame_table(test_pred, test_cache, test_flow, history=10)
+    clf = load_classifier(tmp_path / "acq.json")
+    levels = gate_levels(table["sigma2"].to_numpy(), load_thresholds(th).tau1, load_thresholds(th).tau2)
+    expected = cause_prompts(clf.cause_probabilities(table, clf.held_diagnostics(table)), clf.cause.classes_, levels)
+    frames = pd.read_csv(pf)
+    assert frames["prompt_gated"].tolist() == [NO_PROMPT if p is None else p for p in expected]
+    assert frames["prompt_gated"].nunique() >= 2 and "prompt_gated_rules" in frames
+    acc = jobs.plot_prompts_job({0: conf}, {0: summ}, tmp_path / "acc.csv", tmp_path / "c.png", tmp_path / "c.pdf")
+    rows = acc[acc["seed"].astype(str) == "0"].set_index("mode")
+    assert list(rows.index) == ["gated", "gated_rules", "ungated"]
+    assert rows["generator"].tolist() == ["learned", "rules", "rules"]
+    assert rows.loc["gated_rules", "accuracy"] == rules["gated"]["accuracy"]
+
+    with pytest.raises(DataError, match="'learned' needs the acquisition classifier file"):
+        run(learned, "missing")
+    save_classifier(tmp_path / "two.json", as_cascade(stage1, stage2, 10, 0.5, fit))  # no cause stage
+    fallback, _ = run(learned, "fallback", tmp_path / "two.json")
+    assert fallback["generator"] == "rules" and "no cause stage" in fallback["generator_note"]
+    assert fallback["modes"] == ["gated", "ungated"] and fallback["gated"] == rules["gated"]

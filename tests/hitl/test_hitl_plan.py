@@ -51,3 +51,22 @@ def test_real_data_draw_the_calibration_levels_and_no_variant_means_no_inputs():
     none_cfg = dict(cfg, variants={n: {**e, "stages": []} for n, e in cfg["variants"].items()})
     none = HitlPlan(none_cfg, ["0"], "root", "m")
     assert none.example_run is None and none.saliency_inputs() == {} and none.safety_loop_inputs() == {}
+
+
+def test_learned_prompts_read_the_acquisition_file_and_need_its_estimator():
+    import pytest
+
+    from ultrasodm.core.errors import ConfigError
+
+    cfg = load_config()
+    v = _first_hitl_variant(cfg)
+    assert cfg["hitl"]["prompts"]["generator"] == "learned"
+    inp = HitlPlan(cfg, ["0"], "root", "m").prompt_inputs(SimpleNamespace(variant=v, seed="0"))
+    assert inp["classifier"] == f"results/uncertainty/{v}/acquisition.json"
+    assert inp["test_pred"] == f"results/uncertainty/{v}/seed0/gate_test.h5" and inp["tracking"] == "m"
+    rules = load_config({"hitl": {"prompts": {"generator": "rules"}}})
+    assert "classifier" not in HitlPlan(rules, ["0"], "root", "m").prompt_inputs(SimpleNamespace(variant=v, seed="0"))
+    no_acquisition = load_config({"uncertainty": {"estimators": {"candidates": ["mc_dropout", "ensemble"]}}})
+    with pytest.raises(ConfigError, match="hitl.prompts.generator: 'learned' needs the acquisition estimator"):
+        HitlPlan(no_acquisition, ["0"], "root", "m")
+    HitlPlan(load_config({"data": {"source": "tusrec"}}), ["0"], "root", "m")  # no prompts on real data: no error

@@ -10,16 +10,19 @@ from ultrasodm.hitl.prompts import (
     CONTACT,
     DEFAULT_RULES,
     NO_PROMPT,
+    PROMPT_OF_CAUSE,
     REACQUIRE,
     RESCAN_LEFT,
     RESCAN_RIGHT,
     SLOW_DOWN,
     accuracy_by_position,
     band_label,
+    cause_prompts,
     choose_prompt,
     confusion_matrix,
     event_positions,
     prompt_accuracy,
+    rules_of,
     scan_prompts,
 )
 from ultrasodm.priors.flow import flow_estimator, scan_flow
@@ -126,3 +129,20 @@ def test_accuracy_by_position_splits_the_expected_prompt_share_by_frame_of_the_e
     assert [b["share_expected_prompt"] for b in bands] == pytest.approx([1.0, 0.4, 0.0])
     empty = accuracy_by_position(np.zeros(3, int), [None] * 3, np.zeros(3, int))
     assert all(b["frames"] == 0 and b["share_expected_prompt"] is None for b in empty)
+
+
+def test_learned_prompts_name_the_most_probable_cause_of_flagged_frames():
+    assert PROMPT_OF_CAUSE == {1: SLOW_DOWN, 2: CONTACT, 4: RESCAN_LEFT, 5: RESCAN_RIGHT}  # gain has none
+    proba = np.array([[0.1, 0.7, 0.2], [0.6, 0.3, 0.1], [0.2, 0.3, 0.5], [0.2, 0.3, 0.5]])
+    levels = np.array([CAUTION, CRITICAL, CAUTION, SAFE])
+    assert cause_prompts(proba, [2, 1, 5], levels) == [SLOW_DOWN, CONTACT, RESCAN_RIGHT, None]
+    assert cause_prompts(np.ones((2, 1)), [4], np.array([CAUTION, CAUTION])) == [RESCAN_LEFT] * 2  # one cause
+    with pytest.raises(ValueError, match=r"cause codes \[3\] have no prompt"):
+        cause_prompts(proba, [2, 1, 3], levels)
+    with pytest.raises(ValueError, match="cause probabilities for 3 frames of 3 causes"):
+        cause_prompts(proba, [2, 1, 5], levels[:3])
+
+
+def test_rules_of_the_config_are_the_rule_thresholds_alone():
+    cfg = {"generator": "learned", "history": 30, **{k: 2 * v for k, v in DEFAULT_RULES.items()}}
+    assert rules_of(cfg) == {k: 2 * v for k, v in DEFAULT_RULES.items()}

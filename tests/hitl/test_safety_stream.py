@@ -120,7 +120,7 @@ def test_stream_gates_with_the_acquisition_classifier_as_offline(tmp_path):
             preds[split] = p
     cfg = {
         "data": {"name": "tiny"},
-        "hitl": {"prompts": {"history": 15}},
+        "hitl": {"prompts": {"history": 15, "generator": "learned"}},
         "uncertainty": {
             "k": 4,
             "calibration": CAL,
@@ -208,3 +208,62 @@ def test_stream_gates_with_mc_dropout_as_offline_when_it_is_chosen(tmp_path):
     np.testing.assert_allclose([streamed[k][1] for k in offline], [offline[k][1] for k in offline], rtol=1e-4)
     assert [streamed[k][0] for k in offline] == [offline[k][0] for k in offline]
     assert len({v[0] for v in offline.values()}) == 3
+
+
+def test_stream_prompts_name_the_cause_stages_cause_as_offline(tmp_path):
+    """A cascade with a cause stage of three causes (fitted on constructed diagnostics): streamed
+    frame by frame, with its own gate or with the MC-dropout one, every test frame gets the prompt
+    the offline path names (``prompts.cause_prompts`` over the whole scan's diagnostics)."""
+    from testkit.hitl import cause_scans
+    from ultrasodm.hitl.prompts import PROMPT_OF_CAUSE, cause_prompts
+    from ultrasodm.priors.flow import flow_estimator, scan_flow
+    from ultrasodm.uncertainty.acquisition import as_cascade, diagnostic_table, fit_cascade
+
+    train = cause_scans(np.random.default_rng(0), range(4))
+    stage1, stage2, cause, fit = fit_cascade(train, n_folds=2, history=15, cause_codes=tuple(PROMPT_OF_CAUSE))
+    cascade = as_cascade(stage1, stage2, 15, 0.5, fit, cause)
+    cache, flow, _ = event_split(tmp_path, "test", 2, ["0"])
+    with open_cache(cache) as c, h5py.File(flow, "w") as fl:  # the pipeline's flow, not a resting probe's
+        for key in c.keys:
+            fl[f"scans/{key}/flow"] = scan_flow(c.read(key, ("frames",))["frames"], flow_estimator("dis"))
+    table = diagnostic_table(cache, flow, 15)
+    scores = cascade.failure_probability(table)
+    proba = cascade.cause_probabilities(table, cascade.held_diagnostics(table))
+    assert len(set(proba.argmax(1))) >= 2  # the frames' causes are not all one
+    with open_cache(cache) as c:
+        pixel_mm = (c.S_model[0, 0], c.S_model[1, 1])
+    emb = np.random.default_rng(0).normal(size=(40, 8)).astype(np.float32)
+    gates = {
+        "acquisition": Thresholds(*map(float, np.quantile(scores, [0.5, 0.8])), details={"estimator": "acquisition"}),
+        "mc_dropout": Thresholds(0.0, 0.0),  # every frame flagged: the prompt of every frame's cause
+    }
+    for estimator, th in gates.items():
+        stream = HITLStream(ultrasodm_model(), th, window=4, k=2, pixel_mm=pixel_mm, classifier=cascade)
+        assert stream.prompts == "learned"
+        streamed = []
+        with open_cache(cache) as c, h5py.File(flow) as fl:
+            for key in c.keys:
+                frames, fw = c.read(key, ("frames",))["frames"], fl[f"scans/{key}/flow"][()].astype(np.float32)
+                stream.reset()
+                out = [
+                    stream.push(frames[t], flow=fw[t - 1] if t else None, embedding=emb[t], group=0)
+                    for t in range(len(frames))
+                ]
+                streamed += [o.prompt for o in out[1:]]
+        levels = gate_levels(scores, th.tau1, th.tau2) if estimator == "acquisition" else np.full(len(table), 2)
+        assert streamed == cause_prompts(proba, cascade.cause.classes_, levels), estimator
+    # the rules on request; learned prompts without a cause stage are refused
+    assert (
+        HITLStream(
+            ultrasodm_model(),
+            gates["mc_dropout"],
+            window=4,
+            k=2,
+            pixel_mm=pixel_mm,
+            classifier=cascade,
+            prompts="rules",
+        ).prompts
+        == "rules"
+    )
+    with pytest.raises(ValueError, match="need an acquisition cascade with its cause stage"):
+        HITLStream(ultrasodm_model(), gates["mc_dropout"], window=4, k=2, pixel_mm=pixel_mm, prompts="learned")

@@ -122,3 +122,38 @@ def event_split(tmp_path, name: str, seed: int, seeds, n=40, h=48, w=64):
                 for field, v in p.items():
                     f[f"scans/{key}/{field}"] = v
     return cache, flow, paths
+
+
+def cause_scans(rng, subjects, n=80, history=15):
+    """A ``diagnostic_table`` (``ultrasodm.uncertainty.acquisition``) of one scan per subject, built
+    from raw diagnostics of a steady sweep with three events of known cause: a poor-contact loss
+    (code 2: the left half and the frame darker), a rapid sweep (code 1: the flow three times as
+    fast, the frames blurred and decorrelated) and a slip to the left (code 4: two frames of content
+    jumping right, docs/design.md). Each frame against the median of the ``history`` before it."""
+    import numpy as np
+    import pandas as pd
+
+    from ultrasodm.uncertainty.diagnostics import RAW_FEATURES, CausalBaseline
+
+    tables = []
+    for s in subjects:
+        event = np.zeros(n, dtype=np.int64)
+        event[20:30], event[42:50], event[62:64] = 2, 1, 4
+        dark, fast, slip = event == 2, event == 1, event == 4
+        raw = {
+            "brightness": 60 * np.where(dark, 0.75, 1.0) * rng.lognormal(0, 0.03, n),
+            "log_left": 4.0 - np.where(dark, 0.5, 0.0) + rng.normal(0, 0.03, n),
+            "log_right": 4.0 + rng.normal(0, 0.03, n),
+            "sharpness": 30 * np.where(fast, 0.4, 1.0) * rng.lognormal(0, 0.1, n),
+            "flow_speed": 0.4 * np.where(fast, 3.0, 1.0) * rng.lognormal(0, 0.2, n) + np.where(slip, 2.0, 0.0),
+            "flow_dx": rng.normal(0, 0.05, n) + np.where(slip, 2.0, 0.0),
+            "decorrelation": 0.01 * np.where(fast, 4.0, 1.0) * rng.lognormal(0, 0.3, n),
+            "elevational_decorrelation": 0.25 * np.where(fast, 1.6, 1.0) * rng.lognormal(0, 0.2, n),
+        }
+        baseline = CausalBaseline(history)
+        rows = [
+            {**{k: raw[k][t] for k in RAW_FEATURES}, **baseline.update({k: raw[k][t] for k in RAW_FEATURES}, t > 0)}
+            for t in range(n)
+        ]
+        tables.append(pd.DataFrame(rows[1:]).assign(key=f"sub{s:03d}__scan", frame=np.arange(1, n), event=event[1:]))
+    return pd.concat(tables, ignore_index=True)

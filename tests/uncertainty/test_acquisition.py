@@ -190,7 +190,7 @@ def test_classifier_needs_frames_with_and_without_events():
 SEEDS = ["0", "1"]
 CFG = {
     "data": {"name": "tiny"},
-    "hitl": {"prompts": {"history": 15}},
+    "hitl": {"prompts": {"history": 15, "generator": "learned"}},
     "uncertainty": {
         "k": 4,
         "calibration": {"n_bins": 5},
@@ -347,7 +347,7 @@ def test_the_cascade_keeps_a_long_event_flagged_that_the_running_baseline_takes_
     rng = np.random.default_rng(0)
     train, test = _long_contact_scans(rng, range(6)), _long_contact_scans(rng, range(6, 9))
     single = fit_classifier(train, seed=0)
-    stage1, stage2, fit = fit_cascade(train, seed=0, hold_probability=0.5, n_folds=3, history=15)
+    stage1, stage2, _, fit = fit_cascade(train, seed=0, hold_probability=0.5, n_folds=3, history=15)
     assert fit["folds"] == 3 and fit["folds_out_of_fold"] == 3  # every subject scored out of fold
     cascade = as_cascade(stage1, stage2, history=15, hold_probability=0.5, fit=fit)
     late = (test["event"] > 0) & (test.groupby("key")["event"].cumsum() > 2 * 15)  # the loss's last frames
@@ -387,7 +387,7 @@ def test_the_held_baseline_leaves_out_the_frames_it_is_told_to():
 def test_a_bad_cascade_file_is_one_data_error(tmp_path):
     rng = np.random.default_rng(1)
     train = _long_contact_scans(rng, range(3), n=50, start=20, length=10)
-    stage1, stage2, fit = fit_cascade(train, seed=0, n_folds=3, history=15)
+    stage1, stage2, _, fit = fit_cascade(train, seed=0, n_folds=3, history=15)
     path = tmp_path / "c.json"
     save_classifier(path, as_cascade(stage1, stage2, 15, 0.5, fit))
     obj = json.loads(path.read_text())
@@ -399,4 +399,77 @@ def test_a_bad_cascade_file_is_one_data_error(tmp_path):
         load_classifier(path)
     path.write_text(json.dumps({k: v for k, v in obj.items() if k != "stage2"}))
     with pytest.raises(DataError, match="c.json: not a valid acquisition classifier"):
+        load_classifier(path)
+
+
+# ---------------------------------------------------------------- the cause stage (the learned prompts)
+CAUSES = (1, 2, 4, 5)  # the event codes with a prompt (ultrasodm.hitl.prompts.PROMPT_OF_CAUSE)
+
+
+def test_the_cause_stage_names_the_cause_of_unseen_subjects_frames(tmp_path):
+    """Fitted on the event frames of the training subjects alone, the cause stage tells contact
+    loss, rapid motion and a slip apart on the event frames of other subjects; the saved file
+    (format /4) gives the same probabilities."""
+    from testkit.hitl import cause_scans
+
+    rng = np.random.default_rng(0)
+    train, test = cause_scans(rng, range(6)), cause_scans(rng, range(6, 9))
+    stage1, stage2, cause, fit = fit_cascade(train, seed=0, n_folds=3, history=15, cause_codes=CAUSES)
+    assert list(cause.classes_) == [1, 2, 4]  # the causes the frames hold (no slip to the right)
+    assert fit["cause_frames"] == {"1": 6 * 8, "2": 6 * 10, "4": 6 * 2, "5": 0}
+    cascade = as_cascade(stage1, stage2, 15, 0.5, fit, cause)
+    p = cascade.cause_probabilities(test, cascade.held_diagnostics(test))
+    assert p.shape == (len(test), 3)
+    np.testing.assert_allclose(p.sum(1), 1.0)
+    events = test["event"].to_numpy()
+    named = np.array([1, 2, 4])[p.argmax(1)]
+    for code in (1, 2, 4):
+        assert (named[events == code] == code).mean() >= 0.8, code
+    save_classifier(tmp_path / "c.json", cascade)
+    loaded = load_classifier(tmp_path / "c.json")
+    assert json.loads((tmp_path / "c.json").read_text())["format"].endswith("/4")
+    np.testing.assert_allclose(loaded.cause_probabilities(test, loaded.held_diagnostics(test)), p, rtol=1e-12)
+
+
+def test_a_cause_stage_of_one_cause_names_it_and_of_none_is_absent(tmp_path):
+    rng = np.random.default_rng(1)
+    train = _long_contact_scans(rng, range(3), n=50, start=20, length=10)  # contact loss only
+    stage1, stage2, cause, fit = fit_cascade(train, seed=0, n_folds=3, history=15, cause_codes=CAUSES)
+    cascade = as_cascade(stage1, stage2, 15, 0.5, fit, cause)
+    save_classifier(tmp_path / "c.json", cascade)
+    loaded = load_classifier(tmp_path / "c.json")
+    assert list(loaded.cause.classes_) == [2]
+    np.testing.assert_array_equal(loaded.cause_probabilities(train, loaded.held_diagnostics(train)), 1.0)
+    # no frame of a cause with a prompt (only code 3, a gain change): no cause stage
+    gain = train.assign(event=np.where(train["event"] > 0, 3, 0))
+    *_, none, fit = fit_cascade(gain, seed=0, n_folds=3, history=15, cause_codes=CAUSES)
+    assert none is None and fit["cause_frames"]["2"] == 0
+    without = as_cascade(stage1, stage2, 15, 0.5, fit)
+    save_classifier(tmp_path / "n.json", without)
+    assert load_classifier(tmp_path / "n.json").cause is None
+    with pytest.raises(ValueError, match="no cause stage"):
+        without.cause_probabilities(train, without.held_diagnostics(train))
+
+
+def test_a_two_stage_file_still_loads_and_a_bad_cause_stage_is_one_data_error(tmp_path):
+    from testkit.hitl import cause_scans
+
+    train = cause_scans(np.random.default_rng(2), range(3), n=70)
+    stage1, stage2, cause, fit = fit_cascade(train, seed=0, n_folds=3, history=15, cause_codes=CAUSES)
+    path = tmp_path / "c.json"
+    save_classifier(path, as_cascade(stage1, stage2, 15, 0.5, fit, cause))
+    obj = json.loads(path.read_text())
+    two_stage = {k: v for k, v in obj.items() if k != "cause"} | {"format": "ultrasodm.acquisition-classifier/3"}
+    path.write_text(json.dumps(two_stage))
+    old = load_classifier(path)
+    assert isinstance(old, AcquisitionCascade) and old.cause is None
+    np.testing.assert_allclose(
+        failure_probability(old, train), failure_probability(as_cascade(stage1, stage2, 15, 0.5, fit), train)
+    )
+    path.write_text(json.dumps({k: v for k, v in obj.items() if k != "cause"}))  # /4 names its cause stage
+    with pytest.raises(DataError, match="c.json: not a valid acquisition classifier"):
+        load_classifier(path)
+    with_none_class = {**obj["cause"], "classes": [0, 2, 4]}  # a cause stage names causes, not 'no event'
+    path.write_text(json.dumps({**obj, "cause": with_none_class}))
+    with pytest.raises(DataError, match=r"c.json: acquisition classifier arrays do not fit .* classes \[0, 2, 4\]"):
         load_classifier(path)

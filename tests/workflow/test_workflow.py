@@ -146,6 +146,7 @@ def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):
     import numpy as np
 
     from ultrasodm.data.preprocess import open_cache
+    from ultrasodm.hitl.prompts import NO_PROMPT, rules_of
     from ultrasodm.hitl.stream import HITLStream, load_gate
     from ultrasodm.models.registry import load_model
     from ultrasodm.uncertainty.acquisition import load_classifier
@@ -157,10 +158,14 @@ def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):
     clf = load_classifier(unc / "acquisition.json")
     with h5py.File(unc / "seed0" / "gate_test.h5") as f:
         offline = {k: f[f"scans/{k}/score_acquisition"][()] for k in f["scans"]}
+    prompts = None
     if chosen == "acquisition":  # the run's own gate: thresholds and classifier as the stream loads them
         th, clf = load_gate(unc / "seed0" / "thresholds.json", unc / "acquisition.json")
         frames = pd.read_csv(unc / "seed0" / "test_frames.csv", dtype={"key": str})
         levels = {(k, int(t)): lv for k, t, lv in zip(frames["key"], frames["frame"], frames["level"])}
+        # ... and the prompts evaluate_prompts gave (the learned ones, or the rules without a cause stage)
+        pf = pd.read_csv(res / "hitl" / "prompts" / "ultrasodm" / "seed0" / "test_frames.csv", dtype={"key": str})
+        prompts = {(k, int(t)): p for k, t, p in zip(pf["key"], pf["frame"], pf["prompt_gated"])}
     else:  # another estimator gates this run: an acquisition gate of its own, set on its test scores
         s = np.concatenate([v[1:] for v in offline.values()])
         th = Thresholds(*map(float, np.quantile(s, [0.7, 0.9])), details={"estimator": "acquisition"})
@@ -172,7 +177,15 @@ def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):
     window = cfg["training"]["predict"].get("window") or cfg["training"]["curriculum"]["end"]
     with open_cache(res / "cache" / "test.h5") as cache:
         pixel_mm = (cache.S_model[0, 0], cache.S_model[1, 1])
-        stream = HITLStream(model, th, window=int(window), k=0, pixel_mm=pixel_mm, classifier=clf)
+        stream = HITLStream(
+            model,
+            th,
+            window=int(window),
+            k=0,
+            pixel_mm=pixel_mm,
+            classifier=clf,
+            rules=rules_of(cfg["hitl"]["prompts"]),
+        )
         with (
             h5py.File(res / "flow" / "test.h5") as fl,
             h5py.File(res / "embeddings" / "test.h5") as em,
@@ -189,3 +202,6 @@ def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):
                 ]
                 np.testing.assert_allclose([o.score for o in out], offline[key], rtol=1e-9, atol=1e-12)
                 assert [o.level for o in out[1:]] == [levels[(key, t)] for t in range(1, len(frames))]
+                if prompts is not None:
+                    got = [NO_PROMPT if o.prompt is None else o.prompt for o in out[1:]]
+                    assert got == [prompts[(key, t)] for t in range(1, len(frames))]

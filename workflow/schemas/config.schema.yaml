@@ -544,6 +544,7 @@ properties:
         additionalProperties: false
         default: {}
         properties:
+          generator: {type: string, enum: [learned, rules], default: learned, description: "learned: the prompt of the most probable cause by the acquisition estimator's cause stage (needs the acquisition estimator); rules: the diagnostic rules"}
           history: {type: integer, minimum: 1, default: 30}
           contact_asymmetry: {type: number, exclusiveMinimum: 0, default: 0.2}
           contact_brightness_ratio: {type: number, exclusiveMinimum: 0, default: 0.95}

@@ -18,4 +18,5 @@ with rule_job(snakemake) as smk:
         out.summary,
         out.frames,
         threads=smk.threads,
+        classifier=inp.get("classifier"),  # the acquisition file: the learned prompts' cause stage
     )

@@ -152,9 +152,11 @@ def summary_rows(metrics: Mapping[str, Mapping[str, list]], chosen: str) -> list
 
 
 def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str, str], caches) -> dict:
-    """The acquisition cascade fitted on the train split, its scores ``{split: {key: (N,)}}`` of
-    validation and test, under ``fit`` what it was fitted on and under ``classifier`` its numbers
-    (``acquisition.AcquisitionCascade``: what scored validation and test, and what is saved)."""
+    """The acquisition cascade, with the cause stage the prompts name, fitted on the train split:
+    its scores ``{split: {key: (N,)}}`` of validation and test, under ``fit`` what it was fitted on
+    and under ``classifier`` its numbers (``acquisition.AcquisitionCascade``: what scored
+    validation and test, and what is saved)."""
+    from ultrasodm.hitl.prompts import PROMPT_OF_CAUSE
     from ultrasodm.uncertainty.acquisition import as_cascade, diagnostic_table, fit_cascade
     from ultrasodm.uncertainty.acquisition import scan_scores as acquisition_scan_scores
 
@@ -163,7 +165,7 @@ def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str,
     train = diagnostic_table(train_cache, flows["train"], history)
     knots = int(acfg.get("spline_knots", 0))
     hold = float(acfg["hold_probability"])
-    stage1, stage2, cascade_fit = fit_cascade(
+    stage1, stage2, cause, cascade_fit = fit_cascade(
         train,
         seed=int(acfg["seed"]),
         C=float(acfg["C"]),
@@ -172,6 +174,7 @@ def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str,
         hold_probability=hold,
         n_folds=int(acfg["hold_folds"]),
         history=history,
+        cause_codes=tuple(PROMPT_OF_CAUSE),  # the causes the operator prompts name
     )
     counts = train["event"].value_counts().sort_index()
     fit = {
@@ -186,7 +189,7 @@ def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str,
         **cascade_fit,
     }
     # the saved numbers score validation and test, so the file reproduces the gate files exactly
-    clf = as_cascade(stage1, stage2, history, hold, fit)
+    clf = as_cascade(stage1, stage2, history, hold, fit, cause)
     out: dict[str, Any] = {
         split: acquisition_scan_scores(clf, diagnostic_table(caches[split], flows[split], history)) for split in SPLITS
     }

@@ -351,10 +351,14 @@ def evaluate_prompts_job(
     summary_out,
     frames_out,
     threads: int = 1,
+    classifier=None,
 ) -> dict:
     """Rule ``evaluate_prompts``: prompts of every test frame (``ultrasodm.hitl.prompts``) against
-    the injected events, gated (prompts only at caution / critical, as the paper) and ungated (the
-    diagnostic rules on every frame, to separate the rules from the gate)."""
+    the injected events. Modes: ``gated``, the generator's prompts at caution / critical (as the
+    paper; config ``hitl.prompts.generator``: ``learned`` names the cause stage's most probable
+    cause and needs the acquisition file ``classifier``, ``rules`` the diagnostic rules); with the
+    learned generator ``gated_rules``, the rules under the same gate (a row beside it); and
+    ``ungated``, the diagnostic rules on every frame, to separate the rules from the gate."""
     from ultrasodm.core.errors import DataError
     from ultrasodm.hitl.frames import frame_table
     from ultrasodm.hitl.prompts import (
@@ -363,23 +367,38 @@ def evaluate_prompts_job(
         confusion_matrix,
         event_positions,
         prompt_accuracy,
+        rules_of,
         scan_prompts,
     )
     from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, load_thresholds
 
     set_threads(threads)
     pcfg = cfg["hitl"]["prompts"]
+    generator = pcfg["generator"]
     th = load_thresholds(thresholds_path)
     table = frame_table(test_pred, test_cache, test_flow, history=pcfg["history"])
     if (table["event"] < 0).all():
         raise DataError(f"{test_cache}: no simulator events: prompt accuracy needs the synthetic data")
     levels = gate_levels(table["sigma2"].to_numpy(), th.tau1, th.tau2)
-    rules = {k: v for k, v in pcfg.items() if k != "history"}
-    long_rows, summary = [], {"variant": variant, "seed": int(seed), "n_frames": len(table), "rules": rules}
+    rules = rules_of(pcfg)
+    summary = {"variant": variant, "seed": int(seed), "n_frames": len(table), "rules": rules, "generator": generator}
     summary["estimator"] = th.details.get("estimator", "mc_dropout")  # whose sigma^2 gates the prompts
     table["event_frame"] = event_positions(table["event"].to_numpy(), table["key"].to_numpy())
-    for mode, gated in (("gated", True), ("ungated", False)):
-        prompts = scan_prompts(table, levels, rules, gated=gated)
+    modes = {}
+    learned = _learned_prompts(classifier, table, levels, pcfg["history"]) if generator == "learned" else None
+    if learned is not None:
+        modes["gated"] = learned
+        modes["gated_rules"] = scan_prompts(table, levels, rules, gated=True)
+    else:
+        if generator == "learned":  # tiny data: the train split had no frame of a cause to learn
+            summary["generator"] = "rules"
+            summary["generator_note"] = f"{classifier}: no cause stage (no cause in the train split): the rules prompt"
+            print(summary["generator_note"], file=sys.stderr)
+        modes["gated"] = scan_prompts(table, levels, rules, gated=True)
+    modes["ungated"] = scan_prompts(table, levels, rules, gated=False)
+    summary["modes"] = list(modes)
+    long_rows = []
+    for mode, prompts in modes.items():
         table[f"prompt_{mode}"] = [NO_PROMPT if p is None else p for p in prompts]
         mat, rows, cols = confusion_matrix(table["event"].to_numpy(), prompts)
         summary[mode] = prompt_accuracy(mat)
@@ -397,10 +416,11 @@ def evaluate_prompts_job(
     _write_csv(table, frames_out)
     write_json(summary_out, summary)
     with _track(cfg, "evaluate_prompts", variant, int(seed)) as tracker:
+        tracker.log_params({"prompt_generator": generator})
         tracker.log_metrics(
             {
                 f"prompt_{mode}_{k}": summary[mode][k]
-                for mode in ("gated", "ungated")
+                for mode in modes
                 for k in ("accuracy", "accuracy_when_prompted", "false_prompt_rate")
                 if summary[mode][k] is not None
             }
@@ -408,18 +428,48 @@ def evaluate_prompts_job(
         tracker.log_artifact(confusion_out)
         tracker.log_artifact(summary_out)
     print(
-        f"prompts {variant} seed{seed}: accuracy gated {summary['gated']['accuracy']}, "
+        f"prompts {variant} seed{seed} ({generator}): accuracy gated {summary['gated']['accuracy']}, "
         f"ungated {summary['ungated']['accuracy']}",
         file=sys.stderr,
     )
     return summary
 
 
+def _learned_prompts(classifier, table: pd.DataFrame, levels: np.ndarray, history: int) -> list | None:
+    """The learned generator's gated prompts of a ``frame_table``: the cause stage of the acquisition
+    file ``classifier`` over the frames' diagnostics against both baselines (None when the cascade
+    has no cause stage: its train split held no frame of a cause)."""
+    from ultrasodm.core.errors import DataError
+    from ultrasodm.hitl.prompts import cause_prompts
+    from ultrasodm.uncertainty.acquisition import AcquisitionCascade, load_classifier
+
+    if classifier is None:
+        raise DataError("hitl.prompts.generator 'learned' needs the acquisition classifier file")
+    clf = load_classifier(classifier)
+    if not isinstance(clf, AcquisitionCascade):
+        raise DataError(f"{classifier}: a single-stage classifier file, which has no cause stage for the prompts")
+    if clf.cause is None:
+        return None
+    if clf.history != int(history):
+        raise DataError(f"{classifier}: fitted on a diagnostics history of {clf.history}, not {history}")
+    proba = clf.cause_probabilities(table, clf.held_diagnostics(table))
+    return cause_prompts(proba, clf.cause.classes_, levels)
+
+
+# Panel titles of the prompt figure per mode of ``evaluate_prompts_job``, with the gate's name.
+_MODE_TITLES = {
+    "gated": "gated: prompts at caution / critical (the paper), {generator}, gate score of {gates}",
+    "gated_rules": "the diagnostic rules under the same gate",
+    "ungated": "ungated: the diagnostic rules on every frame",
+}
+_GENERATOR_NAMES = {"learned": "the learned causes", "rules": "the diagnostic rules"}
+
+
 def plot_prompts_job(
     confusions: Mapping[str, str], summaries: Mapping[str, str], table_out, png_out, pdf_out
 ) -> pd.DataFrame:
-    """Rule ``plot_prompt_confusion``: confusion matrices summed over seeds (gated / ungated) and a
-    table of the accuracies per seed with their mean and SD."""
+    """Rule ``plot_prompt_confusion``: confusion matrices summed over seeds (one panel per mode of
+    ``evaluate_prompts_job``) and a table of the accuracies per seed with their mean and SD."""
     from ultrasodm.hitl.figures import confusion_figure, save_figure
     from ultrasodm.hitl.prompts import EVENT_NAMES, NO_PROMPT, PROMPTS, band_label
 
@@ -427,8 +477,10 @@ def plot_prompts_job(
     cols = [NO_PROMPT, *PROMPTS]
     loaded = [json.loads(Path(p).read_text()) for p in summaries.values()]
     gates = ", ".join(sorted({f"{s['variant']}: {_gate_name(s.get('estimator', 'mc_dropout'))}" for s in loaded}))
+    generators = ", ".join(sorted({_GENERATOR_NAMES[s.get("generator", "rules")] for s in loaded}))
+    modes = [m for m in _MODE_TITLES if any(m in s.get("modes", ("gated", "ungated")) for s in loaded)]
     panels = []
-    for mode in ("gated", "ungated"):
+    for mode in modes:
         pivot = (
             counts[counts["mode"] == mode]
             .groupby(["event", "prompt"])["count"]
@@ -436,21 +488,18 @@ def plot_prompts_job(
             .unstack(fill_value=0)
             .reindex(index=list(EVENT_NAMES), columns=cols, fill_value=0)
         )
-        title = (
-            f"gated: prompts at caution / critical (the paper), gate score of {gates}"
-            if mode == "gated"
-            else "ungated: the diagnostic rules on every frame"
-        )
+        title = _MODE_TITLES[mode].format(generator=generators, gates=gates)
         panels.append((f"{title}; test frames of all seeds", pivot.to_numpy()))
     save_figure(confusion_figure(panels, list(EVENT_NAMES), cols), png_out, pdf_out)
     rows = []
     for s in loaded:
-        for mode in ("gated", "ungated"):
+        for mode in (m for m in modes if m in s):
             row = {
                 "variant": s["variant"],
                 "seed": s["seed"],
-                "estimator": s.get("estimator", "mc_dropout") if mode == "gated" else "none",
+                "estimator": s.get("estimator", "mc_dropout") if mode != "ungated" else "none",
                 "mode": mode,
+                "generator": s.get("generator", "rules") if mode == "gated" else "rules",
                 **{k: s[mode][k] for k in ("accuracy", "accuracy_when_prompted", "false_prompt_rate")},
             }
             row.update(
@@ -469,7 +518,7 @@ def plot_prompts_job(
             )
             rows.append(row)
     table = pd.DataFrame(rows)
-    stats = table.drop(columns=["seed"]).groupby(["variant", "estimator", "mode"])
+    stats = table.drop(columns=["seed"]).groupby(["variant", "estimator", "mode", "generator"])
     mean, sd = stats.mean(numeric_only=True).reset_index(), stats.std(numeric_only=True).reset_index()
     mean["seed"], sd["seed"] = "mean", "sd"
     table = pd.concat([table, mean, sd], ignore_index=True)

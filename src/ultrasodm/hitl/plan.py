@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Sequence
 
+from ultrasodm.core.errors import ConfigError
 from ultrasodm.models.variants import needs_priors, variant_inputs, variant_spec, variants_with_stage
 from ultrasodm.uncertainty.plan import ACQUISITION_CLASSIFIER, acquisition_enabled
 
@@ -40,6 +41,13 @@ class HitlPlan:
         self.synthetic = is_synthetic(cfg)
         # the acquisition estimator needs the simulator's event codes of the train split
         self.acquisition = acquisition_enabled(cfg)
+        # the learned prompts name the cause stage of the acquisition estimator's file
+        self.learned_prompts = cfg["hitl"]["prompts"]["generator"] == "learned"
+        if self.synthetic and self.variants and self.learned_prompts and not self.acquisition:
+            raise ConfigError(
+                "hitl.prompts.generator: 'learned' needs the acquisition estimator among "
+                "uncertainty.estimators.candidates (or set it to 'rules')"
+            )
 
     # ---- the example run drawn in the saliency and safety-loop figures
     @property
@@ -125,6 +133,21 @@ class HitlPlan:
             **self.saliency_inputs(),
             "thresholds": f"{UNCERTAINTY_DIR.format(variant=variant, seed=seed)}/thresholds.json",
         }
+
+    def prompt_inputs(self, wildcards) -> dict:
+        """Rule ``evaluate_prompts``: the gate's test file and thresholds, the test cache and flow
+        and, for the learned prompts, the acquisition file (its cause stage)."""
+        v, s = wildcards.variant, wildcards.seed
+        files = {
+            "test_pred": f"{UNCERTAINTY_DIR.format(variant=v, seed=s)}/gate_test.h5",
+            "test_cache": "results/cache/test.h5",
+            "test_flow": "results/flow/test.h5",
+            "thresholds": f"{UNCERTAINTY_DIR.format(variant=v, seed=s)}/thresholds.json",
+            "tracking": self.tracking_marker,
+        }
+        if self.learned_prompts:
+            files["classifier"] = ACQUISITION_CLASSIFIER.format(variant=v)
+        return files
 
     def reacquire_inputs(self, wildcards) -> dict:
         v, s = wildcards.variant, wildcards.seed

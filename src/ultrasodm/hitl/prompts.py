@@ -1,8 +1,20 @@
 """The paper's operator prompts, chosen from the gate level and the frame's diagnostics.
 
-A prompt is issued when sigma_t^2 >= tau1 (caution or critical), as in the paper; ``gated=False``
-applies rules 1-4 to every frame, without the gate and without the fallback 5 (used to measure the
-diagnostic rules apart from the gate).
+A prompt is issued when sigma_t^2 >= tau1 (caution or critical), as in the paper. The paper's
+"multimodal prompt generator" is not specified; two are built here (config
+``hitl.prompts.generator``):
+
+- ``learned`` (the default): the prompt of the most probable cause of the frame's acquisition
+  failure, from the cause stage of the acquisition cascade (``ultrasodm.uncertainty.acquisition``:
+  a regression of the simulator's event code on the frame's diagnostics against the running and
+  the held baseline, fitted on the train split's event frames; ``cause_prompts``). On the 7c7727d
+  run's data (scratch, at 5 % false alarms): gated expected prompts, 6-fold subject-grouped
+  cross-validation on train 0.711 -> 0.725, validation 0.669 -> 0.727, test 0.691 -> 0.765.
+- ``rules``: the hand-set diagnostic rules below (``choose_prompt``), kept as a row of the report
+  and used for the ungated evaluation.
+
+``gated=False`` applies rules 1-4 to every frame, without the gate and without the fallback 5 (used
+to measure the diagnostic rules apart from the gate).
 Rules, first match wins (thresholds in config ``hitl.prompts``; features: ``ultrasodm.uncertainty.diagnostics``):
 
 1. poor acoustic coupling: |side_asymmetry| >= contact_asymmetry and
@@ -112,6 +124,31 @@ EXPECTED_PROMPT = {
     "slip_left": RESCAN_LEFT,
     "slip_right": RESCAN_RIGHT,
 }
+
+# ---------------------------------------------------------------- the learned prompt generator
+GENERATORS = ("learned", "rules")
+# the event codes the cause stage tells apart: those with a prompt of their own
+PROMPT_OF_CAUSE = {code: EXPECTED_PROMPT[name] for code, name in enumerate(EVENT_NAMES) if EXPECTED_PROMPT[name]}
+
+
+def cause_prompts(probabilities: np.ndarray, classes, levels: np.ndarray) -> list[str | None]:
+    """Gated prompts from a cause stage: (N, C) probabilities of the event codes ``classes`` (C,)
+    and the gate levels (N,) -> the prompt of each frame's most probable cause at caution or
+    critical, None when safe."""
+    probabilities, levels = np.atleast_2d(np.asarray(probabilities, dtype=np.float64)), np.asarray(levels)
+    classes = [int(c) for c in classes]
+    unknown = [c for c in classes if c not in PROMPT_OF_CAUSE]
+    if unknown:
+        raise ValueError(f"cause codes {unknown} have no prompt (known: {sorted(PROMPT_OF_CAUSE)})")
+    if probabilities.shape != (len(levels), len(classes)):
+        raise ValueError(f"{probabilities.shape} cause probabilities for {len(levels)} frames of {len(classes)} causes")
+    best = probabilities.argmax(axis=1)
+    return [None if int(lv) == SAFE else PROMPT_OF_CAUSE[classes[b]] for b, lv in zip(best, levels)]
+
+
+def rules_of(prompts_cfg: Mapping) -> dict[str, float]:
+    """The rule thresholds of config ``hitl.prompts`` (its other keys left out)."""
+    return {k: float(prompts_cfg[k]) for k in DEFAULT_RULES}
 
 
 def confusion_matrix(events: np.ndarray, prompts: list[str | None]) -> tuple[np.ndarray, list[str], list[str]]:

@@ -25,6 +25,11 @@ the thresholds file: the one chosen on validation, ``ultrasodm.hitl.compare``), 
 The estimators that need every seed's network (ensemble, combined) or the variance head are not
 streamed here: such thresholds are refused. ``load_gate`` reads a thresholds file with the
 classifier it needs.
+
+The prompt of a caution or critical frame comes from the cascade's cause stage when the stream has
+a cascade with one (``prompts="learned"``, whichever estimator gates: the learned generator of
+``ultrasodm.hitl.prompts``), else from the diagnostic rules (``prompts="rules"``), as the offline
+``evaluate_prompts``.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ import numpy as np
 from torch import nn
 
 from ultrasodm.core.errors import DataError
-from ultrasodm.hitl.prompts import DEFAULT_RULES, choose_prompt
+from ultrasodm.hitl.prompts import DEFAULT_RULES, GENERATORS, cause_prompts, choose_prompt
 from ultrasodm.uncertainty.acquisition import AcquisitionCascade, failure_probability, load_classifier
 from ultrasodm.uncertainty.diagnostics import CausalBaseline, frame_features
 from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds, gate_level, load_thresholds
@@ -60,18 +65,19 @@ class HITLFrame:
 
 
 def load_gate(thresholds_path, classifier_path=None):
-    """(thresholds, classifier or None) of a calibrated gate: the acquisition estimator's
-    thresholds need its classifier file (``results/uncertainty/{variant}/acquisition.json``)."""
+    """(thresholds, classifier or None) of a calibrated gate and its acquisition file
+    (``results/uncertainty/{variant}/acquisition.json``): the acquisition estimator's thresholds need
+    it; with any estimator its cause stage names the learned prompts."""
     th = load_thresholds(thresholds_path)
     estimator = th.details.get("estimator", "mc_dropout")
     if estimator not in STREAMED_ESTIMATORS:
         raise DataError(
             f"{thresholds_path}: estimator {estimator!r} is not streamed (only {', '.join(STREAMED_ESTIMATORS)})"
         )
-    if estimator != "acquisition":
-        return th, None
     if classifier_path is None:
-        raise DataError(f"{thresholds_path}: the acquisition estimator's gate needs its classifier file")
+        if estimator == "acquisition":
+            raise DataError(f"{thresholds_path}: the acquisition estimator's gate needs its classifier file")
+        return th, None
     return th, load_classifier(classifier_path)
 
 
@@ -92,10 +98,13 @@ class HITLStream:
         history: int | None = None,
         flow_cfg: Mapping | None = None,
         classifier=None,
+        prompts: str | None = None,
     ):
         """``pixel_mm``: (x, y) spacing in mm of a model-resolution pixel (the cache's S_model diagonal);
         ``classifier``: the acquisition estimator's (``acquisition.load_classifier``), needed when
-        the thresholds are that estimator's; ``history`` defaults to the classifier's, else 30."""
+        the thresholds are that estimator's; ``history`` defaults to the classifier's, else 30;
+        ``prompts``: the generator (``prompts.GENERATORS``; None: ``learned`` when ``classifier``
+        is a cascade with a cause stage, else ``rules``)."""
         from ultrasodm.predict.streaming import StreamingPredictor
         from ultrasodm.priors.flow import flow_estimator
 
@@ -104,13 +113,21 @@ class HITLStream:
             raise ValueError(f"estimator {self.estimator!r} is not streamed (only {', '.join(STREAMED_ESTIMATORS)})")
         if self.estimator == "mc_dropout" and k < 2:
             raise ValueError(f"the MC-dropout gate needs a variance: k >= 2 MC-dropout passes, got {k}")
-        if self.estimator == "acquisition":
-            if classifier is None:
-                raise ValueError("the acquisition estimator's thresholds need its classifier")
+        if self.estimator == "acquisition" and classifier is None:
+            raise ValueError("the acquisition estimator's thresholds need its classifier")
+        if classifier is not None:
             if history is not None and int(history) != classifier.history:
                 raise ValueError(f"history {history} differs from the classifier's {classifier.history}")
             history = classifier.history
         self.classifier = classifier if self.estimator == "acquisition" else None
+        has_cause = isinstance(classifier, AcquisitionCascade) and classifier.cause is not None
+        self.prompts = ("learned" if has_cause else "rules") if prompts is None else str(prompts)
+        if self.prompts not in GENERATORS:
+            raise ValueError(f"prompts {self.prompts!r}: expected one of {', '.join(GENERATORS)}")
+        if self.prompts == "learned" and not has_cause:
+            raise ValueError("the learned prompts need an acquisition cascade with its cause stage")
+        # the cascade whose held baseline the stream keeps: the gate's, or the learned prompts'
+        self.cascade = classifier if isinstance(classifier, AcquisitionCascade) else None
         # the predictor gates only its own MC-dropout sigma^2; other scores are gated here
         self.predictor = StreamingPredictor(
             model,
@@ -155,36 +172,39 @@ class HITLStream:
         if res is None:  # frame 0: the reference, nothing to estimate
             return HITLFrame(0, np.eye(4), np.zeros(6), 0.0, LEVEL_NAMES[SAFE], None, rel, 0.0, self.estimator)
         sigma2 = None if res.immediate.sigma2 is None else float(res.immediate.sigma2)
-        score = sigma2 if self.classifier is None else self._failure_probability(rel, feats)
-        self._prev_rel = rel
+        two, held = self._two_rows(rel, feats)
+        if self.classifier is None:
+            score = sigma2
+        elif self.cascade is None:  # a single-stage classifier file
+            score = float(failure_probability(self.classifier, two)[-1])
+        else:
+            score = float(self.cascade.score_with_held(two, held)[-1])
         level = gate_level(score, self.thresholds)
+        if self.prompts == "learned":
+            proba = self.cascade.cause_probabilities(two, held)[-1:]
+            prompt = cause_prompts(proba, self.cascade.cause.classes_, np.array([level]))[0]
+        else:
+            prompt = choose_prompt(rel, level, self.rules)
         return HITLFrame(
-            t,
-            res.pose,
-            res.immediate.params,
-            sigma2,
-            LEVEL_NAMES[level],
-            choose_prompt(rel, level, self.rules),
-            rel,
-            score,
-            self.estimator,
+            t, res.pose, res.immediate.params, sigma2, LEVEL_NAMES[level], prompt, rel, score, self.estimator
         )
 
-    def _failure_probability(self, rel: Mapping[str, float], feats: Mapping[str, float]) -> float:
-        """The classifier's score of this frame, which reads the frame before it too: the two frames
-        as one scan of two rows (frame 1, the first with flow, as a scan of one), as offline. A
-        cascade's first stage decides whether the held baseline takes this frame in (after it has
-        been compared with it, as offline)."""
+    def _two_rows(self, rel: Mapping[str, float], feats: Mapping[str, float]):
+        """This frame's diagnostics and the previous frame's as one scan of two rows (frame 1, the
+        first with flow, as a scan of one), as the classifiers read them offline; with a cascade
+        the same against its held baseline (else None). The cascade's first stage decides whether
+        the held baseline takes this frame in, after it has been compared with it, as offline."""
 
         def rows(prev, now):
             frames = [now] if prev is None else [prev, now]
             return {k: np.array([f[k] for f in frames]) for k in now}
 
         two = rows(self._prev_rel, rel)
-        if not isinstance(self.classifier, AcquisitionCascade):
-            return float(failure_probability(self.classifier, two)[-1])
-        first = float(failure_probability(self.classifier.stage1, two)[-1])
-        held = self.held_baseline.update(dict(feats), has_flow=True, include=first < self.classifier.hold_probability)
-        score = self.classifier.score_with_held(two, rows(self._prev_held, held))
+        self._prev_rel = rel
+        if self.cascade is None:
+            return two, None
+        first = float(failure_probability(self.cascade.stage1, two)[-1])
+        held = self.held_baseline.update(dict(feats), has_flow=True, include=first < self.cascade.hold_probability)
+        two_held = rows(self._prev_held, held)
         self._prev_held = held
-        return float(score[-1])
+        return two, two_held

@@ -126,6 +126,13 @@ def uncertainty_targets(
             ps = [p for p in prompts if p["variant"] == v]
             ungated = _fmt(_mean(p["ungated"]["accuracy"] for p in ps))
             by_frame = _by_event_frame(ps)
+            generators = ", ".join(sorted({p.get("generator", "rules") for p in ps}))
+            rules = [p["gated_rules"] for p in ps if "gated_rules" in p]  # the rules beside learned prompts
+            beside = (
+                f"; the diagnostic rules under the same gate {_fmt(_mean(r['accuracy'] for r in rules))}"
+                if rules
+                else ""
+            )
             rows.append(
                 _row(
                     v,
@@ -134,7 +141,7 @@ def uncertainty_targets(
                     _mean(p["gated"]["accuracy"] for p in ps),
                     targets["prompt_accuracy"],
                     True,
-                    f"ungated (the diagnostic rules on every frame) {ungated}; "
+                    f"prompts: {generators}{beside}; ungated (the diagnostic rules on every frame) {ungated}; "
                     f"when prompted {_fmt(_mean(p['gated']['accuracy_when_prompted'] for p in ps))}"
                     + (f"; by frame of the event {by_frame}" if by_frame else ""),
                 )

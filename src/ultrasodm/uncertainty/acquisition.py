@@ -20,7 +20,9 @@ never reads the held baseline, so a frame flagged by mistake cannot keep the nex
 the 7c7727d run's data (scratch, nested 6-fold subject-grouped cross-validation on train, gated
 prompt accuracy at 5 % false alarms): 0.645 -> 0.677, no fold worse; test false prompts at the
 validation threshold 8.5 % -> 2.0 %. Freezing the baseline on the classifier's own flags instead ran
-away (config/README.md, ``hitl.prompts.history``).
+away (config/README.md, ``hitl.prompts.history``). A third regression, the cause stage, reads the
+same inputs as stage 2 and names the cause of a frame that has one (``fit_cause``): the operator
+prompts of ``ultrasodm.hitl.prompts`` come from it.
 
 With ``spline_knots`` > 0 each standardised input first goes through a cubic B-spline basis
 (``spline_basis``: uniform knots over the input's training range, constant beyond it), so the
@@ -40,14 +42,14 @@ depend on the image or flow resolution. Every estimator's frame 0 scores 0 (the 
 The fitted cascade is saved as plain JSON (``save_classifier``: per stage the input names, the
 scaler's means and scales, the coefficients and intercepts; the diagnostics' history and
 ``hold_probability``; no pickle) next to the gate's thresholds, and ``load_classifier`` gives back an
-:class:`AcquisitionCascade` (of two :class:`AcquisitionClassifier`; a single-stage file of an
-earlier version, one classifier) that scores frames with numpy alone: the streaming safety loop
-(``ultrasodm.hitl.stream``) gates on it."""
+:class:`AcquisitionCascade` (of :class:`AcquisitionClassifier` stages; a two-stage file of an
+earlier version without the cause stage, a single-stage one as one classifier) that scores frames
+with numpy alone: the streaming safety loop (``ultrasodm.hitl.stream``) gates and prompts on it."""
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -284,7 +286,7 @@ def _has_both_classes(y: np.ndarray) -> bool:
     return not (y < 0).any() and (y == 0).any() and (y > 0).any()
 
 
-def _fit_logistic(x: np.ndarray, y: np.ndarray, seed: int, C: float, spline_knots: int):
+def _fit_logistic(x: np.ndarray, y: np.ndarray, seed: int, C: float, spline_knots: int, class_weight="balanced"):
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
@@ -292,7 +294,7 @@ def _fit_logistic(x: np.ndarray, y: np.ndarray, seed: int, C: float, spline_knot
     steps = [StandardScaler()] + ([SplineFeatures(int(spline_knots))] if spline_knots else [])
     model = make_pipeline(
         *steps,
-        LogisticRegression(C=float(C), class_weight="balanced", max_iter=5000, random_state=int(seed)),
+        LogisticRegression(C=float(C), class_weight=class_weight, max_iter=5000, random_state=int(seed)),
     )
     return model.fit(x, y)
 
@@ -328,16 +330,22 @@ def fit_cascade(
     hold_probability: float = 0.5,
     n_folds: int = 6,
     history: int = 30,
+    cause_codes: tuple[int, ...] = (),
 ):
-    """The two stages of the cascade, fitted on ``table`` (a ``diagnostic_table``): (stage 1, stage 2,
-    what the fit saw).
+    """The stages of the cascade, fitted on ``table`` (a ``diagnostic_table``): (stage 1, stage 2,
+    the cause stage, what the fit saw).
 
     Stage 1 is ``fit_classifier``. Stage 2 learns from the held baseline as it will be at run time,
     mistakes included: the frames it leaves out are those that stage 1, fitted without the frame's
     subject (``subject_folds``), gives P(event) >= ``hold_probability``. A fold whose other subjects
-    hold no events (tiny data) is scored by the stage 1 of every subject instead. What the fit saw:
-    ``folds``, ``folds_out_of_fold`` (those scored out of fold) and ``held_out_share`` (the share of
-    the training frames the held baseline left out)."""
+    hold no events (tiny data) is scored by the stage 1 of every subject instead.
+
+    The cause stage (None without ``cause_codes``, or without frames of them) names the cause of a frame that has one: a
+    regression of the event code on the same inputs as stage 2 (so the same held baseline, mistakes
+    included), fitted on the frames whose code is one of ``cause_codes`` alone and without class
+    weights, so that it weighs the causes as they come (``fit_cause``). What the fit saw: ``folds``,
+    ``folds_out_of_fold`` (those scored out of fold), ``held_out_share`` (the share of the training
+    frames the held baseline left out) and ``cause_frames`` (the frames of each cause)."""
     stage1 = fit_classifier(table, seed, C, source, spline_knots)
     x = design_matrix(table)
     out_of_fold = _no_event_complement(stage1, x)
@@ -354,9 +362,37 @@ def fit_cascade(
         n_own += 1
     include = out_of_fold < float(hold_probability)
     held = held_features(table, include, history)
-    stage2 = _fit_logistic(cascade_design(table, held), y, seed, C, spline_knots)
+    x2 = cascade_design(table, held)
+    stage2 = _fit_logistic(x2, y, seed, C, spline_knots)
     fit = {"folds": len(folds), "folds_out_of_fold": n_own, "held_out_share": float(1.0 - include.mean())}
-    return stage1, stage2, fit
+    cause = None
+    if cause_codes:
+        cause = fit_cause(x2, y, cause_codes, seed, C, spline_knots)
+        fit["cause_frames"] = {str(int(c)): int((y == c).sum()) for c in cause_codes}
+    return stage1, stage2, cause, fit
+
+
+def fit_cause(x: np.ndarray, y: np.ndarray, cause_codes: tuple[int, ...], seed: int, C: float, spline_knots: int):
+    """The cause stage of ``fit_cascade`` on its stage-2 design ``x`` and event codes ``y``: a
+    fitted pipeline; when the frames hold one cause alone, an :class:`AcquisitionClassifier` of
+    that one class (it names it always); None when they hold none (tiny data: no cause to learn).
+
+    Without class weights: stage 2 weighs the classes alike, to find the rare ones among the many
+    event-free frames, but a cause named for a flagged frame is right as often as the causes it
+    tells apart come. On the 7c7727d run's data (scratch, 6-fold subject-grouped cross-validation
+    on train, gated at 5 % false alarms): expected prompts 0.711 (the rules) -> 0.725 unweighted,
+    0.669 with balanced weights, which name many a rapid sweep a slip (config/README.md,
+    ``hitl.prompts.generator``)."""
+    rows = np.isin(y, np.asarray(cause_codes, dtype=np.int64))
+    present = sorted({int(c) for c in y[rows]})
+    if not present:
+        return None
+    if len(present) == 1:
+        n = x.shape[1]
+        return AcquisitionClassifier(
+            CASCADE_INPUTS, np.array(present), np.zeros(n), np.ones(n), np.zeros((1, n)), np.zeros(1)
+        )
+    return _fit_logistic(x[rows], y[rows], seed, C, spline_knots, class_weight=None)
 
 
 def scan_scores(model, table: pd.DataFrame) -> dict[str, np.ndarray]:
@@ -382,7 +418,8 @@ def frame_scores(model, frames: np.ndarray, flow: np.ndarray, pixel_mm, history:
 
 # --------------------------------------------------------------------------- the saved classifier
 FORMAT = "ultrasodm.acquisition-classifier/2"  # /2: the optional spline basis ("basis")
-CASCADE_FORMAT = "ultrasodm.acquisition-classifier/3"  # /3: the two stages of AcquisitionCascade
+CASCADE_FORMAT = "ultrasodm.acquisition-classifier/4"  # /4: AcquisitionCascade with its cause stage
+_FORMAT_TWO_STAGES = "ultrasodm.acquisition-classifier/3"  # /3: the cascade before the cause stage, still read
 _FORMAT_LINEAR = "ultrasodm.acquisition-classifier/1"  # files before it: linear, still read
 
 
@@ -392,7 +429,8 @@ class AcquisitionClassifier:
     basis when ``n_knots`` > 0 (range ``lo`` / ``hi`` per input), then a logistic (one row of
     ``coef``: two classes, scikit-learn's binary form) or softmax regression. It has
     the ``classes_`` / ``predict_proba`` of the scikit-learn pipeline, so ``failure_probability``
-    and ``scan_scores`` take either."""
+    and ``scan_scores`` take either. A classifier of one class (the cascade's cause stage on
+    frames of one cause) gives it probability 1."""
 
     inputs: tuple[str, ...]
     classes_: np.ndarray  # (n_classes,) event codes
@@ -412,6 +450,8 @@ class AcquisitionClassifier:
         return len(self.inputs) * (self.n_knots + SPLINE_DEGREE - 1 if self.n_knots else 1)
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
+        if len(self.classes_) == 1:  # a cause stage fitted on frames of one cause: that one, always
+            return np.ones((len(x), 1))
         z = (np.asarray(x, dtype=np.float64) - self.mean) / self.scale
         if self.n_knots:
             z = spline_basis(z, self.lo, self.hi, self.n_knots)
@@ -457,28 +497,45 @@ class AcquisitionCascade:
     stage2: AcquisitionClassifier
     hold_probability: float = 0.5
     fit: Mapping[str, Any] | None = None
+    cause: AcquisitionClassifier | None = None  # names the cause of a flagged frame (``fit_cause``)
 
     @property
     def history(self) -> int:
         return self.stage1.history
 
-    def failure_probability(self, rel: Mapping[str, np.ndarray]) -> np.ndarray:
+    def held_diagnostics(self, rel: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The frames' diagnostics against the held baseline, which leaves out the frames stage 1
+        finds suspect."""
         first = _no_event_complement(self.stage1, design_matrix(rel))
-        held = held_features(rel, first < self.hold_probability, self.history)
-        return self.score_with_held(rel, held)
+        return held_features(rel, first < self.hold_probability, self.history)
+
+    def failure_probability(self, rel: Mapping[str, np.ndarray]) -> np.ndarray:
+        return self.score_with_held(rel, self.held_diagnostics(rel))
 
     def score_with_held(self, rel: Mapping[str, np.ndarray], held: Mapping[str, np.ndarray]) -> np.ndarray:
         """Stage 2 of frames whose held diagnostics are known (the stream keeps its own)."""
         return _no_event_complement(self.stage2, cascade_design(rel, held))
 
+    def cause_probabilities(self, rel: Mapping[str, np.ndarray], held: Mapping[str, np.ndarray]) -> np.ndarray:
+        """(n, len(cause.classes_)): P(cause | the frame has one) of every frame, from its
+        diagnostics against both baselines (``held``: ``held_diagnostics``, or the stream's)."""
+        if self.cause is None:
+            raise ValueError("this acquisition cascade has no cause stage")
+        return self.cause.predict_proba(cascade_design(rel, held))
 
-def as_cascade(stage1, stage2, history: int, hold_probability: float, fit=None) -> AcquisitionCascade:
-    """The numbers of the two pipelines of ``fit_cascade``."""
+
+def as_cascade(stage1, stage2, history: int, hold_probability: float, fit=None, cause=None) -> AcquisitionCascade:
+    """The numbers of the pipelines of ``fit_cascade`` (``cause``: its cause stage, or None)."""
+    if isinstance(cause, AcquisitionClassifier):  # one cause: no pipeline
+        cause = replace(cause, history=int(history), fit=dict(fit or {}))
+    elif cause is not None:
+        cause = as_classifier(cause, history, fit, CASCADE_INPUTS)
     return AcquisitionCascade(
         as_classifier(stage1, history, fit),
         as_classifier(stage2, history, fit, CASCADE_INPUTS),
         float(hold_probability),
         dict(fit or {}),
+        cause,
     )
 
 
@@ -515,6 +572,7 @@ def save_classifier(path, clf) -> None:
                 "fit": dict(clf.fit or {}),
                 "stage1": _stage_json(clf.stage1),
                 "stage2": _stage_json(clf.stage2),
+                "cause": None if clf.cause is None else _stage_json(clf.cause),
             },
         )
         return
@@ -537,27 +595,32 @@ def load_classifier(path) -> AcquisitionClassifier | AcquisitionCascade:
         obj = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise DataError(f"{path}: cannot read the acquisition classifier ({exc})") from None
-    if not isinstance(obj, dict) or obj.get("format") not in (CASCADE_FORMAT, FORMAT, _FORMAT_LINEAR):
+    known = (CASCADE_FORMAT, _FORMAT_TWO_STAGES, FORMAT, _FORMAT_LINEAR)
+    if not isinstance(obj, dict) or obj.get("format") not in known:
         raise DataError(f"{path}: not an acquisition classifier file (format {CASCADE_FORMAT} expected)")
-    if obj["format"] != CASCADE_FORMAT:
+    if obj["format"] in (FORMAT, _FORMAT_LINEAR):
         return _stage_from_json(obj, path, INPUTS, obj.get("history"), obj.get("fit"))
     try:
         hold = float(obj["hold_probability"])
         stages = obj["stage1"], obj["stage2"]
+        cause = obj["cause"] if obj["format"] == CASCADE_FORMAT else None  # /4 names it, null or not
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"{path}: not a valid acquisition classifier ({exc!r} missing or malformed)") from None
     if not 0.0 < hold < 1.0:
         raise DataError(f"{path}: hold_probability {hold} is not in (0, 1)")
+    history, fit = obj.get("history"), obj.get("fit")
     return AcquisitionCascade(
-        _stage_from_json(stages[0], path, INPUTS, obj.get("history"), obj.get("fit")),
-        _stage_from_json(stages[1], path, CASCADE_INPUTS, obj.get("history"), obj.get("fit")),
+        _stage_from_json(stages[0], path, INPUTS, history, fit),
+        _stage_from_json(stages[1], path, CASCADE_INPUTS, history, fit),
         hold,
-        obj.get("fit") or {},
+        fit or {},
+        None if cause is None else _stage_from_json(cause, path, CASCADE_INPUTS, history, fit, causes=True),
     )
 
 
-def _stage_from_json(obj, path, inputs: tuple[str, ...], history, fit) -> AcquisitionClassifier:
-    """One classifier of a classifier file, checked against the ``inputs`` this version gives it."""
+def _stage_from_json(obj, path, inputs: tuple[str, ...], history, fit, causes: bool = False) -> AcquisitionClassifier:
+    """One classifier of a classifier file, checked against the ``inputs`` this version gives it
+    (``causes``: the cause stage, whose classes are event codes without the event-free 0)."""
     if not isinstance(obj, dict) or tuple(obj.get("inputs", ())) != inputs:
         got = obj.get("inputs") if isinstance(obj, dict) else obj
         raise DataError(f"{path}: classifier inputs {got} are not this version's {list(inputs)}")
@@ -581,16 +644,19 @@ def _stage_from_json(obj, path, inputs: tuple[str, ...], history, fit) -> Acquis
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"{path}: not a valid acquisition classifier ({exc})") from None
     n, k = len(inputs), len(clf.classes_)
-    rows = 1 if k == 2 else k
+    rows = 1 if k <= 2 else k
+    classes_ok = (0 not in clf.classes_ and k >= 1) if causes else (0 in clf.classes_ and k >= 2)
     if (
         clf.mean.shape != (n,)
         or clf.scale.shape != (n,)
         or clf.coef.shape != (rows, clf.n_features)
         or (clf.n_knots and (clf.n_knots < 2 or clf.lo.shape != (n,) or clf.hi.shape != (n,)))
         or clf.intercept.shape != (rows,)
-        or 0 not in clf.classes_
+        or not classes_ok
         or not all(np.isfinite(a).all() for a in (clf.mean, clf.scale, clf.coef, clf.intercept))
         or (clf.scale <= 0).any()
     ):
-        raise DataError(f"{path}: acquisition classifier arrays do not fit {n} inputs and classes {list(clf.classes_)}")
+        raise DataError(
+            f"{path}: acquisition classifier arrays do not fit {n} inputs and classes {[int(c) for c in clf.classes_]}"
+        )
     return clf
