@@ -96,7 +96,8 @@ def test_prompt_and_reacquisition_figures_name_the_gate(tmp_path, monkeypatch):
         pd.Series({"variant": "v", "seed": 0, "estimator": "acquisition", "gated": acc, "ungated": acc}).to_json()
     )
     jobs.plot_prompts_job({0: conf}, {0: summ}, tmp_path / "acc.csv", None, None)
-    assert "gate score of v: acquisition-failure classifier (acquisition-failure probability" in drawn[-1]
+    titles = " ".join(drawn[-1].split())  # the panel titles are wrapped
+    assert "gate score of v: acquisition-failure classifier (acquisition-failure probability" in titles
     assert "sigma^2" not in drawn[-1]
     table = tmp_path / "per_scan.csv"
     rows = [

@@ -58,7 +58,15 @@ def tiny_config(variants: dict | None = None, **training) -> dict:
 
 # Overrides applied on top of config/config.yaml (nested dicts are merged key by key).
 TINY_OVERRIDES: dict = {
-    "simulate": {"n_subjects": 5, "scans_per_subject": 1, "n_frames": 24, "image_size": [48, 64]},
+    # events dense enough that the training subjects hold rapid motion, contact losses and slips, so
+    # that the acquisition cascade fits its cause stage and the learned prompts run end to end
+    "simulate": {
+        "n_subjects": 5,
+        "scans_per_subject": 1,
+        "n_frames": 24,
+        "image_size": [48, 64],
+        "events": {"rapid_motion": 3, "poor_contact": 3, "slip": 3},
+    },
     "split": {"n_folds": 5, "train_folds": [0, 1, 2], "val_folds": [3], "test_folds": [4]},  # a subject per fold
     "data": {"min_frames": 16},
     "preprocess": {"image_size": [32, 40]},

@@ -141,15 +141,16 @@ def test_tiny_run_runtime_table_covers_every_rule(tiny_run):
 def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):
     """The classifier that calibrate_uncertainty saved, loaded by the streaming safety loop with the
     trained model and pushed the test frames one by one (the pipeline's flow, embeddings, groups),
-    scores every frame as the gate files do and gives it the offline level."""
+    scores every frame as the gate files do, gives it the offline level and names the prompt of its
+    cause stage as offline (the tiny run's training subjects hold three causes)."""
     import h5py
     import numpy as np
 
     from ultrasodm.data.preprocess import open_cache
-    from ultrasodm.hitl.prompts import NO_PROMPT, rules_of
+    from ultrasodm.hitl.prompts import NO_PROMPT, cause_prompts, rules_of
     from ultrasodm.hitl.stream import HITLStream, load_gate
     from ultrasodm.models.registry import load_model
-    from ultrasodm.uncertainty.acquisition import load_classifier
+    from ultrasodm.uncertainty.acquisition import diagnostic_table, load_classifier
     from ultrasodm.uncertainty.gate import LEVEL_NAMES, Thresholds, gate_levels
 
     res = tiny_run / "results"
@@ -172,6 +173,16 @@ def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):
         levels = {
             (k, t): LEVEL_NAMES[c] for k, v in offline.items() for t, c in enumerate(gate_levels(v, th.tau1, th.tau2))
         }
+        if clf.cause is not None:  # ... and the cause stage's prompts at those levels, offline
+            table = diagnostic_table(res / "cache" / "test.h5", res / "flow" / "test.h5", clf.history)
+            named = cause_prompts(
+                clf.cause_probabilities(table, clf.held_diagnostics(table)),
+                clf.cause.classes_,
+                np.array([LEVEL_NAMES.index(levels[(k, int(t))]) for k, t in zip(table["key"], table["frame"])]),
+            )
+            prompts = {
+                (k, int(t)): NO_PROMPT if p is None else p for k, t, p in zip(table["key"], table["frame"], named)
+            }
     cfg = yaml.safe_load((tiny_run / "config" / "config.yaml").read_text())
     model, _ = load_model(res / "models" / "ultrasodm" / "seed0" / "model.pt")
     window = cfg["training"]["predict"].get("window") or cfg["training"]["curriculum"]["end"]

@@ -5,6 +5,7 @@ examples, drift before / after reacquisition. Each function takes plain data and
 from __future__ import annotations
 
 import os
+import textwrap
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -148,7 +149,7 @@ def confusion_figure(panels: Sequence[tuple[str, np.ndarray]], rows: Sequence[st
         ax.set_yticks(range(len(rows)), rows, fontsize=8)
         ax.set_xlabel("prompt issued")
         ax.set_ylabel("injected event")
-        ax.set_title(title, fontsize=9)
+        ax.set_title(textwrap.fill(title, 64), fontsize=9)  # long titles side by side would overlap
         fig.colorbar(im, ax=ax, fraction=0.04, label="share of the event's frames")
     fig.tight_layout()
     return fig

@@ -416,7 +416,7 @@ def evaluate_prompts_job(
     _write_csv(table, frames_out)
     write_json(summary_out, summary)
     with _track(cfg, "evaluate_prompts", variant, int(seed)) as tracker:
-        tracker.log_params({"prompt_generator": generator})
+        tracker.log_params({"prompt_generator": summary["generator"]})
         tracker.log_metrics(
             {
                 f"prompt_{mode}_{k}": summary[mode][k]
@@ -428,7 +428,7 @@ def evaluate_prompts_job(
         tracker.log_artifact(confusion_out)
         tracker.log_artifact(summary_out)
     print(
-        f"prompts {variant} seed{seed} ({generator}): accuracy gated {summary['gated']['accuracy']}, "
+        f"prompts {variant} seed{seed} ({summary['generator']}): accuracy gated {summary['gated']['accuracy']}, "
         f"ungated {summary['ungated']['accuracy']}",
         file=sys.stderr,
     )
