@@ -54,14 +54,16 @@ def test_targets_table_says_met_or_missed_and_by_how_much():
             "shares": {"safe": 0.8},
         }
     ]
-    prompts = [  # two seeds, alike but for the share by frame of the event
+    prompts = [  # two seeds, alike but for the share by frame of the event and the rules' row
         {
             "variant": "v",
+            "generator": "learned",
             "gated": {"accuracy": 0.9, "accuracy_when_prompted": 0.95, "false_prompt_rate": 0.08}
             | {"by_event_frame": [_band(1, 5, early), _band(6, None, late)]},
+            "gated_rules": {"accuracy": rules},
             "ungated": {"accuracy": 0.3, "false_prompt_rate": 0.2},
         }
-        for early, late in ((1.0, 0.5), (0.9, 0.3))
+        for early, late, rules in ((1.0, 0.5, 0.6), (0.9, 0.3, 0.5))
     ]
     table = uncertainty_targets(TARGETS, [comp], reports, prompts, [_reacq(0, {"a": (10.0, 6.0, 8.0, 3)})]).set_index(
         "target"
@@ -71,7 +73,9 @@ def test_targets_table_says_met_or_missed_and_by_how_much():
     assert paper["status"] == "missed" and paper["shortfall"] == pytest.approx(0.3)
     assert table.loc["gate_sensitivity", "shortfall"] == pytest.approx(0.1)
     assert table.loc["prompt_accuracy", "status"] == "met"
-    assert table.loc["prompt_accuracy", "note"].endswith("; by frame of the event 1-5 0.95, 6+ 0.4")
+    note = table.loc["prompt_accuracy", "note"]
+    assert note.startswith("prompts: learned; the diagnostic rules under the same gate 0.55; ungated")
+    assert note.endswith("; by frame of the event 1-5 0.95, 6+ 0.4")
     fp = table.loc["false_prompt_rate"]
     assert fp["direction"] == "<=" and fp["status"] == "missed" and fp["shortfall"] == pytest.approx(0.03)
     assert (

@@ -340,12 +340,13 @@ def fit_cascade(
     subject (``subject_folds``), gives P(event) >= ``hold_probability``. A fold whose other subjects
     hold no events (tiny data) is scored by the stage 1 of every subject instead.
 
-    The cause stage (None without ``cause_codes``, or without frames of them) names the cause of a frame that has one: a
-    regression of the event code on the same inputs as stage 2 (so the same held baseline, mistakes
-    included), fitted on the frames whose code is one of ``cause_codes`` alone and without class
-    weights, so that it weighs the causes as they come (``fit_cause``). What the fit saw: ``folds``,
-    ``folds_out_of_fold`` (those scored out of fold), ``held_out_share`` (the share of the training
-    frames the held baseline left out) and ``cause_frames`` (the frames of each cause)."""
+    The cause stage (None without ``cause_codes``, or without frames of them) names the cause of a
+    frame that has one: a regression of the event code on the same inputs as stage 2 (so the same
+    held baseline, mistakes included), fitted on the frames whose code is one of ``cause_codes``
+    alone and without class weights, so that it weighs the causes as they come (``fit_cause``).
+    What the fit saw: ``folds``, ``folds_out_of_fold`` (those scored out of fold),
+    ``held_out_share`` (the share of the training frames the held baseline left out) and
+    ``cause_frames`` (the frames of each cause)."""
     stage1 = fit_classifier(table, seed, C, source, spline_knots)
     x = design_matrix(table)
     out_of_fold = _no_event_complement(stage1, x)
