@@ -124,12 +124,10 @@ def event_split(tmp_path, name: str, seed: int, seeds, n=40, h=48, w=64):
     return cache, flow, paths
 
 
-def cause_scans(rng, subjects, n=80, history=15):
+def diagnostic_scans(subjects, n, history, raw_of):
     """A ``diagnostic_table`` (``ultrasodm.uncertainty.acquisition``) of one scan per subject, built
-    from raw diagnostics of a steady sweep with three events of known cause: a poor-contact loss
-    (code 2: the left half and the frame darker), a rapid sweep (code 1: the flow three times as
-    fast, the frames blurred and decorrelated) and a slip to the left (code 4: two frames of content
-    jumping right, docs/design.md). Each frame against the median of the ``history`` before it."""
+    from raw diagnostics: ``raw_of(n)`` -> (event codes (n,), {RAW_FEATURES name: (n,)}); each frame
+    against the median of the ``history`` before it (``diagnostics.CausalBaseline``)."""
     import numpy as np
     import pandas as pd
 
@@ -137,10 +135,28 @@ def cause_scans(rng, subjects, n=80, history=15):
 
     tables = []
     for s in subjects:
+        event, raw = raw_of(n)
+        baseline = CausalBaseline(history)
+        rows = [
+            {**{k: raw[k][t] for k in RAW_FEATURES}, **baseline.update({k: raw[k][t] for k in RAW_FEATURES}, t > 0)}
+            for t in range(n)
+        ]
+        tables.append(pd.DataFrame(rows[1:]).assign(key=f"sub{s:03d}__scan", frame=np.arange(1, n), event=event[1:]))
+    return pd.concat(tables, ignore_index=True)
+
+
+def cause_scans(rng, subjects, n=80, history=15):
+    """``diagnostic_scans`` of a steady sweep with three events of known cause: a poor-contact loss
+    (code 2: the left half and the frame darker), a rapid sweep (code 1: the flow three times as
+    fast, the frames blurred and decorrelated) and a slip to the left (code 4: two frames of content
+    jumping right, docs/design.md)."""
+    import numpy as np
+
+    def raw_of(n):
         event = np.zeros(n, dtype=np.int64)
         event[20:30], event[42:50], event[62:64] = 2, 1, 4
         dark, fast, slip = event == 2, event == 1, event == 4
-        raw = {
+        return event, {
             "brightness": 60 * np.where(dark, 0.75, 1.0) * rng.lognormal(0, 0.03, n),
             "log_left": 4.0 - np.where(dark, 0.5, 0.0) + rng.normal(0, 0.03, n),
             "log_right": 4.0 + rng.normal(0, 0.03, n),
@@ -150,10 +166,5 @@ def cause_scans(rng, subjects, n=80, history=15):
             "decorrelation": 0.01 * np.where(fast, 4.0, 1.0) * rng.lognormal(0, 0.3, n),
             "elevational_decorrelation": 0.25 * np.where(fast, 1.6, 1.0) * rng.lognormal(0, 0.2, n),
         }
-        baseline = CausalBaseline(history)
-        rows = [
-            {**{k: raw[k][t] for k in RAW_FEATURES}, **baseline.update({k: raw[k][t] for k in RAW_FEATURES}, t > 0)}
-            for t in range(n)
-        ]
-        tables.append(pd.DataFrame(rows[1:]).assign(key=f"sub{s:03d}__scan", frame=np.arange(1, n), event=event[1:]))
-    return pd.concat(tables, ignore_index=True)
+
+    return diagnostic_scans(subjects, n, history, raw_of)

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from testkit.hitl import event_split, left_wedge, speckle_scan
+from testkit.hitl import diagnostic_scans, event_split, left_wedge, speckle_scan
 from ultrasodm.core.errors import DataError
 from ultrasodm.data.preprocess import open_cache
 from ultrasodm.hitl.compare import compare_estimators_job
@@ -312,18 +312,15 @@ def test_scores_are_causal():
 
 # ---------------------------------------------------------------- the cascade and its held baseline
 def _long_contact_scans(rng, subjects, n=90, start=30, length=30, history=15) -> pd.DataFrame:
-    """A ``diagnostic_table`` of one scan per subject, built from raw diagnostics: a steady sweep,
-    and one long contact loss (the left half and the frame darker) over frames start.. start+length-1.
-    The running baseline (the median of ``history`` frames) takes in the loss after about
-    history / 2 frames."""
-    from ultrasodm.uncertainty.diagnostics import RAW_FEATURES, CausalBaseline
+    """``diagnostic_scans`` of a steady sweep and one long contact loss (the left half and the frame
+    darker) over frames start.. start+length-1. The running baseline (the median of ``history``
+    frames) takes in the loss after about history / 2 frames."""
 
-    tables = []
-    for s in subjects:
+    def raw_of(n):
         event = np.zeros(n, dtype=np.int64)
         event[start : start + length] = 2
         dark = event > 0
-        raw = {
+        return event, {
             "brightness": 60 * np.where(dark, 0.75, 1.0) * rng.lognormal(0, 0.03, n),
             "log_left": 4.0 - np.where(dark, 0.5, 0.0) + rng.normal(0, 0.03, n),
             "log_right": 4.0 + rng.normal(0, 0.03, n),
@@ -333,14 +330,8 @@ def _long_contact_scans(rng, subjects, n=90, start=30, length=30, history=15) ->
             "decorrelation": 0.01 * rng.lognormal(0, 0.3, n),
             "elevational_decorrelation": 0.25 * rng.lognormal(0, 0.2, n),
         }
-        baseline = CausalBaseline(history)
-        rows = [
-            {**{k: raw[k][t] for k in RAW_FEATURES}, **baseline.update({k: raw[k][t] for k in RAW_FEATURES}, t > 0)}
-            for t in range(n)
-        ]
-        table = pd.DataFrame(rows[1:]).assign(key=f"sub{s:03d}__scan", frame=np.arange(1, n), event=event[1:])
-        tables.append(table)
-    return pd.concat(tables, ignore_index=True)
+
+    return diagnostic_scans(subjects, n, history, raw_of)
 
 
 def test_the_cascade_keeps_a_long_event_flagged_that_the_running_baseline_takes_in(tmp_path):

@@ -384,17 +384,13 @@ def evaluate_prompts_job(
     summary = {"variant": variant, "seed": int(seed), "n_frames": len(table), "rules": rules, "generator": generator}
     summary["estimator"] = th.details.get("estimator", "mc_dropout")  # whose sigma^2 gates the prompts
     table["event_frame"] = event_positions(table["event"].to_numpy(), table["key"].to_numpy())
-    modes = {}
     learned = _learned_prompts(classifier, table, levels, pcfg["history"]) if generator == "learned" else None
-    if learned is not None:
-        modes["gated"] = learned
-        modes["gated_rules"] = scan_prompts(table, levels, rules, gated=True)
-    else:
-        if generator == "learned":  # tiny data: the train split had no frame of a cause to learn
-            summary["generator"] = "rules"
-            summary["generator_note"] = f"{classifier}: no cause stage (no cause in the train split): the rules prompt"
-            print(summary["generator_note"], file=sys.stderr)
-        modes["gated"] = scan_prompts(table, levels, rules, gated=True)
+    if generator == "learned" and learned is None:  # tiny data: the train split had no frame of a cause
+        summary["generator"] = "rules"
+        summary["generator_note"] = f"{classifier}: no cause stage (no cause in the train split): the rules prompt"
+        print(summary["generator_note"], file=sys.stderr)
+    gated_rules = scan_prompts(table, levels, rules, gated=True)
+    modes = {"gated": gated_rules} if learned is None else {"gated": learned, "gated_rules": gated_rules}
     modes["ungated"] = scan_prompts(table, levels, rules, gated=False)
     summary["modes"] = list(modes)
     long_rows = []

@@ -126,8 +126,10 @@ class HITLStream:
             raise ValueError(f"prompts {self.prompts!r}: expected one of {', '.join(GENERATORS)}")
         if self.prompts == "learned" and not has_cause:
             raise ValueError("the learned prompts need an acquisition cascade with its cause stage")
-        # the cascade whose held baseline the stream keeps: the gate's, or the learned prompts'
-        self.cascade = classifier if isinstance(classifier, AcquisitionCascade) else None
+        # the cascade whose held baseline the stream keeps: the gate's, or the learned prompts' (None
+        # when neither reads it, so that a rules-prompted MC-dropout stream runs no regression)
+        uses_cascade = self.estimator == "acquisition" or self.prompts == "learned"
+        self.cascade = classifier if isinstance(classifier, AcquisitionCascade) and uses_cascade else None
         # the predictor gates only its own MC-dropout sigma^2; other scores are gated here
         self.predictor = StreamingPredictor(
             model,
