@@ -23,7 +23,9 @@ include: "rules/models.smk"
 include: "rules/hitl.smk"
 include: "rules/performance.smk"
 include: "rules/apply.smk"
+include: "rules/summary.smk"
 include: "rules/report.smk"
+include: "rules/ablation.smk"
 
 
 rule all:

@@ -15,7 +15,9 @@ data:
 
 simulate:
   seed: 2024
-  n_subjects: 16                   # 12 train (networks gain val GPE 0.48 -> 0.71 from 6 to 12; flat to 20), 2 val, 2 test
+  n_subjects: 14                   # 12 train, 2 val (split below)
+  test_subjects: 16                # held out: rendered from test_seed, scored once (split.test_subjects: held_out)
+  test_seed: 90125
   scans_per_subject: 4
   protocol_design: paired           # a subject: one arm, both planes, each in both directions (unconfounded direction)
   n_frames: 120
@@ -41,12 +43,13 @@ simulate:
   psf_fwhm_mm: [0.4, 0.8, 1.5]     # axial, lateral, elevational (speckle decorrelation)
   dynamic_range_db: 55
 
-split:                             # folds of 2 subjects: val and test as large as before, twice the training subjects
-  n_folds: 8                       # (tusrec2024.yaml: the baselines' 5 folds)
+split:                             # 7 folds of 2 subjects: 12 train, 2 val; the test split is the held-out subjects
+  n_folds: 7                       # (tusrec2024.yaml: the baselines' 5 folds, fold 4 the test split)
   seed: 4
   train_folds: [0, 1, 2, 3, 4, 5]
   val_folds: [6]
-  test_folds: [7]
+  test_folds: []
+  test_subjects: held_out
 
 preprocess:
   image_size: [64, 80]             # H, W at model resolution
@@ -94,7 +97,7 @@ tracking:
   artifact_root: results/mlflow/artifacts
   experiment: ultrasodm-synthetic
 
-seeds: [0, 1, 2]
+seeds: [0, 1, 2, 3, 4]              # training seeds of every variant without its own list (the buildup rows)
 
 training:                          # shared by every variant; sized for ~40 s per training run on 1 CPU thread
   epochs: 5
@@ -109,28 +112,36 @@ training:                          # shared by every variant; sized for ~40 s pe
   loss: {point: 1.0, velocity: 1.0, corr: 1.0, mse: 1.0}
   architecture:
     dim: 32
-    flow_context: 31               # flow variants also get the mean flow of the last 31 pairs (1.5 s: the Per direction; 0: per-pair flow, the paper)
+    flow_context: 0                # per-pair flow (the paper); the flow_history row adds the mean flow of the last 31 pairs
     efficientnet: {width_mult: 0.25, depth_mult: 0.25, out_stride: 16}   # B1 = 1.0 / 1.1 (GPU config)
     mamba: {n_layers: 1, d_state: 8, expand: 2}
     sampling: {tokens: 8, k: 4, tau_grad: 1.0}
   predict: {stride: 3}             # every pair in 2 windows of 7; stride 2 (3 windows) gave the same test metrics to 0.1 %
 
-variants:                          # every variant is trained and evaluated for every seed; rows in this order
+variants:                          # every variant is trained and evaluated for each of its seeds; rows in this order
   # label: its name in tables, figures and MLflow; role: comparison | buildup | full | ablation | extra
   # (bar colour, MLflow tag); colour: its line colour; stages: extra stages it gets (uncertainty: the
   # HITL layer; streaming: the streaming benchmark). config/README.md, section variants.
+  # The ablation: every row with a `parent` adds one factor to it, named in `changes` (the spec keys
+  # in which the two differ; checked when the workflow starts), and reports/tables/ablation_effects
+  # pairs its test scans with its parent's, seed by seed. The paper's chain (its Ablation Study):
+  # Baseline -> + Optical flow -> + Mamba -> UltrasODM (+HITL), here split into one factor per row.
+  # The comparison methods and the FPS / NPS ablations train 3 seeds (Table 1 as the paper: 3 runs);
+  # the buildup rows 5, for the effects' confidence intervals.
   linear:
     description: "Linear: constant motion, the training set's mean local transform (no network)"
     label: Linear
     role: comparison
     colour: "#7f7f7f"
     model: constant_motion
+    seeds: [0, 1, 2]
   cnn_of:
     description: "CNN-OF: a small CNN on a frame pair plus its optical flow"
     label: CNN-OF
     role: comparison
     colour: "#8c564b"
     components: {encoder: cnn, flow: input, tokens: pool}
+    seeds: [0, 1, 2]
   dc2net:
     description: "DC2-Net (Guo et al. 2022): ResNet, self-attention context, margin-ranking contrastive loss"
     label: DC2-Net
@@ -138,14 +149,15 @@ variants:                          # every variant is trained and evaluated for 
     colour: "#e377c2"
     components: {encoder: resnet, tokens: pool, temporal: attention}
     loss: {ranking: 0.1}
-    lr: 1.0e-3                     # its own rate: training.lr was chosen for the flow variants; 191fd7c data,
-                                   # seeds 0/1, val GPE: 4e-3 0.10/0.12, 2e-3 0.16/0.21, 1e-3 0.15/0.30
+    lr: 1.0e-3                     # its own rate (chosen on validation GPE; docs/experiments.md)
+    seeds: [0, 1, 2]
   ultrasom:
     description: "UltrasOM (Sun et al. 2025): optical-flow stream, video patch embedding, bidirectional Mamba"
     label: UltrasOM
     role: comparison
     colour: "#bcbd22"
     components: {encoder: efficientnet, flow: blend, tokens: patch, temporal: bi_mamba}
+    seeds: [0, 1, 2]
   baseline:
     description: "EfficientNet baseline on frame pairs"
     label: Baseline (EfficientNet)
@@ -153,42 +165,95 @@ variants:                          # every variant is trained and evaluated for 
     colour: "#1f77b4"
     components: {encoder: efficientnet, tokens: pool}
   flow:
-    description: "EfficientNet + optical-flow stream with attention blend"
+    description: "+ optical flow: each pair's flow through a flow encoder, attention-blended with the image features"
     label: + Optical flow
     role: buildup
     colour: "#17becf"
     components: {encoder: efficientnet, flow: blend, tokens: pool}
+    parent: baseline
+    changes: [components.flow]
+  flow_history:                    # the project's flow prior, not the paper's: a branch off the chain
+    description: "+ flow context: each pair's flow also carries the causal mean flow of the last 31 pairs (1.5 s)"
+    label: + Flow context
+    role: ablation
+    colour: "#aec7e8"
+    components: {encoder: efficientnet, flow: blend, tokens: pool}
+    architecture: {flow_context: 31}
+    parent: flow
+    changes: [architecture.flow_context]
   flow_mamba:
-    description: "Optical flow + Mamba: patch tokens, Inner Mamba (causal over time)"
+    description: "+ Inner Mamba: a causal Mamba over the window's pairs, on the same pooled tokens as its parent"
     label: + Optical flow + Mamba
     role: buildup
     colour: "#9467bd"
-    components: {encoder: efficientnet, flow: blend, tokens: patch, temporal: inner_mamba}
+    components: {encoder: efficientnet, flow: blend, tokens: pool, temporal: inner_mamba}
+    parent: flow
+    changes: [components.temporal]
+  flow_mamba_long:                 # the drift claim: the same network, its Mamba state over the whole scan
+    description: "Long context: the Inner-Mamba row trained on 32-frame windows and predicting each scan in one causal pass"
+    label: + Mamba, whole-scan context
+    role: ablation
+    colour: "#c5b0d5"
+    components: {encoder: efficientnet, flow: blend, tokens: pool, temporal: inner_mamba}
+    architecture: {time_positions: scan}   # a pair's time index is its place in the scan, in training and prediction
+    training:                      # 2 windows of 31 pairs a step: about the pairs of 8 windows of 6
+      curriculum: {start: 32, end: 32}
+      batch_size: 2
+      predict: {window: scan}
+    parent: flow_mamba             # one factor, the temporal context, in the four keys it takes
+    changes: [training.curriculum, training.batch_size, training.predict, architecture.time_positions]
+  dual_stream:                     # the streams sample patch tokens: both in one row
+    description: "+ Dual Mamba: patch tokens, FPS + NPS streams, Dual Mamba, gate and cross-attention"
+    label: + Dual Mamba (FPS + NPS)
+    role: buildup
+    colour: "#8c6d31"
+    components: {encoder: efficientnet, flow: blend, tokens: patch, temporal: inner_mamba, streams: [fps, nps]}
+    parent: flow_mamba
+    changes: [components.tokens, components.streams]
   ultrasodm:
-    description: "UltrasODM: contrastive priors, FPS + NPS dual stream, Inner + Dual Mamba, cross-attention"
+    description: "UltrasODM: + contrastive priors (frame embeddings and DBSCAN motion-group changes added to the tokens)"
     label: UltrasODM
     role: full
     colour: "#d62728"
     stages: [uncertainty, streaming]
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
+    parent: dual_stream
+    changes: [components.priors]
+  ultrasodm_uw:                    # the paper's "UltrasODM (+HITL)" row: uncertain frames weigh less
+    description: "UltrasODM + uncertainty weighting: each pair's loss weighted by 1 / (1 + sigma^2 / s0) from MC dropout"
+    label: UltrasODM (+HITL weighting)
+    role: buildup
+    colour: "#ff9896"
+    components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
+    uncertainty_weighting: true
+    parent: ultrasodm
+    changes: [uncertainty_weighting]
   ultrasodm_fps_only:
     description: "UltrasODM ablation: global (FPS) stream only"
     label: UltrasODM, FPS only
     role: ablation
     colour: "#ff7f0e"
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps]}
+    parent: ultrasodm
+    changes: [components.streams]
+    seeds: [0, 1, 2]
   ultrasodm_nps_only:
     description: "UltrasODM ablation: local (NPS) stream only"
     label: UltrasODM, NPS only
     role: ablation
     colour: "#2ca02c"
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [nps]}
-  ultrasodm_uw:                    # beyond the paper's tables: shown after them
-    description: "UltrasODM with uncertainty-weighted training (the paper's HITL analysis; pair: ultrasodm)"
-    label: UltrasODM + uncertainty weighting
-    role: extra
-    components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
-    uncertainty_weighting: true
+    parent: ultrasodm
+    changes: [components.streams]
+    seeds: [0, 1, 2]
+
+ablation:                          # reports/tables/ablation_effects (every row with a parent, against it)
+  metrics: [DE, FD, FDR, HD, GPE_score]
+  contrasts: [[ultrasodm_uw, baseline], [ultrasodm, baseline]]   # the paper's relative improvements (its +HITL row)
+  bootstrap: 10000                 # subject-cluster resamples
+  confidence: 0.95
+  seed: 0
+  max_ci_width: {DE: 1.0, GPE_score: 0.06}   # what the 16 held-out test subjects are sized for
 
 evaluation:
   drift_points: reference          # reference: centre, (1,1), (W,1) averaged; centre: centre only
@@ -196,6 +261,7 @@ evaluation:
   chunk_frames: 2                  # frames per DDF chunk in the TUS-REC metrics (memory bound)
 
 uncertainty:
+  seeds: [0, 1, 2]                 # the HITL layer's training seeds (of ultrasodm's five)
   k: 10                            # MC-dropout passes per frame (the paper's K)
   seed: 0                          # seed of the dropout masks
   passes_per_call: null            # MC passes batched into one forward call (null: all K)

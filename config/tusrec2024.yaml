@@ -4,6 +4,7 @@
 # config/README.md. Each stage keeps its keys in its own section below.
 
 device: auto                       # CUDA when the job lands on a GPU node, else CPU
+seeds: [0, 1, 2]                   # the paper's three runs for every row (config.yaml: five for the buildup rows)
 
 data:
   source: tusrec
@@ -32,6 +33,7 @@ split:                             # the baselines' five folds: 30 train / 10 va
   train_folds: [0, 1, 2]
   val_folds: [3]
   test_folds: [4]
+  test_subjects: folds             # real data: the test split is a fold (config.yaml: simulated held-out subjects)
 
 preprocess:
   # Half the 480 x 640 acquisition size in both directions: keeps the aspect ratio (the public

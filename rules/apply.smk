@@ -5,7 +5,7 @@
 # one path. Input functions and outputs: ultrasodm.submission.plan (tested there).
 from ultrasodm.submission.plan import ApplyPlan
 
-APPLY = ApplyPlan(config, SEEDS, DATA_ROOT, TRACKING_MARKER)
+APPLY = ApplyPlan(config, HITL_SEEDS, DATA_ROOT, TRACKING_MARKER)
 
 
 # One job per variant runs the stage's four steps in sequence (select_best_model,
@@ -24,7 +24,7 @@ rule apply_best_model:
         ENV
     threads: 1
     params:
-        seeds=APPLY.seeds,
+        seeds=APPLY.seeds,  # of the variant: its training seeds, or the HITL seeds where it is gated
         split=APPLY.split,
         # what the result depends on besides the inputs (the rest is read from the config)
         apply=config["apply"],

@@ -8,8 +8,16 @@ validate(config, schema="../workflow/schemas/config.schema.yaml")
 ENV = "../envs/ultrasodm.yaml"
 DATA_ROOT = config["data"]["root"]
 SPLITS = ["train", "val", "test"]
+from ultrasodm.models.variants import all_seeds, check_ablation_chain, hitl_seeds, variant_runs
+
 VARIANTS = list(config.get("variants", {}))
-SEEDS = [str(s) for s in config["seeds"]]
+SEEDS = [str(s) for s in config["seeds"]]  # the top-level seeds (a variant may train with its own list)
+# every trained (variant, seed): a variant's own `seeds` or the top-level ones
+RUNS = [(v, str(s)) for v, s in variant_runs(config)]
+# a buildup row differs from its parent in exactly the factors it declares (else a ConfigError here)
+ABLATION_PARENTS = check_ablation_chain(config)
+# the seeds of the HITL layer (uncertainty.seeds, null: the top-level seeds), seeds of every HITL variant
+HITL_SEEDS = [str(s) for s in hitl_seeds(config)]
 
 
 def _alternatives(values):
@@ -19,7 +27,7 @@ def _alternatives(values):
 wildcard_constraints:
     split=_alternatives(SPLITS),
     variant=_alternatives(VARIANTS),
-    seed=_alternatives(SEEDS),
+    seed=_alternatives([str(s) for s in all_seeds(config)]),
 
 
 # Each rules/<stage>.smk registers what `rule all` builds, so adding a stage touches one file.

@@ -23,8 +23,13 @@ rule validate_dataset:
         "../workflow/scripts/validate_dataset.py"
 
 
+# split.test_subjects: held_out reads the simulator's held-out subjects from the dataset root
+_HELD_OUT_ROOT = {"root": DATA_ROOT} if config["split"]["test_subjects"] == "held_out" else {}
+
+
 rule split_subjects:
     input:
+        **_HELD_OUT_ROOT,
         report="results/validation/report.json",
     output:
         split="results/splits/split.json",

@@ -8,7 +8,7 @@
 # Input functions: ultrasodm.hitl.plan (tested there); rules/report.smk uses HITL too.
 from ultrasodm.hitl.plan import HitlPlan
 
-HITL = HitlPlan(config, SEEDS, DATA_ROOT, TRACKING_MARKER)
+HITL = HitlPlan(config, HITL_SEEDS, DATA_ROOT, TRACKING_MARKER)
 HITL_VARIANTS = HITL.variants
 
 

@@ -36,32 +36,38 @@ rule train_model:
 # window and scores each (steps predict_scans and evaluate_predictions per seed and split, named
 # in its log): one start-up of Python, torch, MLflow and matplotlib instead of one per seed. Its
 # outputs are the per-(variant, seed) files of docs/design.md.
-rule evaluate_model:
-    input:
-        unpack(MODELS.evaluate_inputs),
-    output:
-        **MODELS.evaluate_outputs(),
-    log:
-        "logs/metrics/{variant}/evaluate.log",
-    benchmark:
-        "benchmarks/metrics/{variant}/evaluate.tsv"
-    conda:
-        ENV
-    threads: 1
-    params:
-        seeds=MODELS.seeds,
-        splits=list(MODELS.splits),
-        predict=config["training"]["predict"],
-        window=MODELS.window,
-        device=config["device"],
-    script:
-        "../workflow/scripts/evaluate_model.py"
+for _name, _seeds, _variants in MODELS.seed_groups():
+
+    rule:
+        name:
+            _name
+        input:
+            unpack(MODELS.evaluate_inputs),
+        output:
+            **MODELS.evaluate_outputs(_seeds),
+        log:
+            "logs/metrics/{variant}/evaluate.log",
+        benchmark:
+            "benchmarks/metrics/{variant}/evaluate.tsv"
+        wildcard_constraints:
+            variant=_alternatives(_variants),
+        conda:
+            ENV
+        threads: 1
+        params:
+            seeds=_seeds,
+            splits=list(MODELS.splits),
+            predict=config["training"]["predict"],
+            window=MODELS.window,
+            device=config["device"],
+        script:
+            "../workflow/scripts/evaluate_model.py"
 
 
 rule collect_train_stats:
     input:
-        stats=expand("results/models/{variant}/seed{seed}/train_stats.json", variant=VARIANTS, seed=SEEDS),
-        benchmarks=expand("benchmarks/models/{variant}/seed{seed}/train.tsv", variant=VARIANTS, seed=SEEDS),
+        stats=[f"results/models/{v}/seed{s}/train_stats.json" for v, s in RUNS],
+        benchmarks=[f"benchmarks/models/{v}/seed{s}/train.tsv" for v, s in RUNS],
     output:
         table="results/models/train_stats.csv",
     log:
@@ -76,12 +82,7 @@ rule collect_train_stats:
 
 
 register_final(
-    *expand(
-        "results/metrics/{variant}/seed{seed}/test_{name}",
-        variant=VARIANTS,
-        seed=SEEDS,
-        name=["per_scan.csv", "summary.json"],
-    ),
-    *expand("results/predictions/{variant}/seed{seed}/val.h5", variant=VARIANTS, seed=SEEDS),
+    *[f"results/metrics/{v}/seed{s}/test_{name}" for v, s in RUNS for name in ("per_scan.csv", "summary.json")],
+    *[f"results/predictions/{v}/seed{s}/val.h5" for v, s in RUNS],
     "results/models/train_stats.csv",
 )

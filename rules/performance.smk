@@ -26,7 +26,7 @@ RUNTIME_OUTPUTS = {
     "pdf": "reports/figures/runtime.pdf",
     "json": "benchmarks/performance/runtime.json",
 }
-BENCH = BenchPlan(config, SEEDS, final_targets, RUNTIME_OUTPUTS.values(), workflow)
+BENCH = BenchPlan(config, HITL_SEEDS, final_targets, RUNTIME_OUTPUTS.values(), workflow)
 
 
 rule benchmark_machine_speed:
@@ -131,7 +131,7 @@ rule collect_benchmarks:
     threads: 1
     params:
         patterns=BENCH.benchmark_patterns,
-        constraints={"variant": VARIANTS, "seed": SEEDS, "split": SPLITS},
+        constraints={"variant": VARIANTS, "seed": [str(s) for s in all_seeds(config)], "split": SPLITS},
         budget_s=30 * 60,
         # the rules whose jobs are the learning the budget is for (their share is reported): the
         # pose networks and the contrastive frame encoder (= ultrasodm.bench.runtime.TRAINING_RULES)

@@ -9,8 +9,9 @@ from ultrasodm.training.plan import predict_window
 REPORT_CFG = config["report"]
 # label, role and colour of every variant (its config entry), in row order
 REPORT_VARIANTS = variant_display(config)
-# (variant, seed) of every run, in the order expand() writes the per-run inputs below.
-REPORT_RUNS = [[v, s] for v in VARIANTS for s in SEEDS]
+# (variant, seed) of every run (a variant's own seeds or the top-level ones), in the order of the
+# per-run inputs below.
+REPORT_RUNS = [[v, s] for v, s in RUNS]
 
 _REPORT_TRAJ = REPORT_CFG["trajectory"]
 TRAJECTORY_VARIANTS = [v for v in _REPORT_TRAJ["variants"] if v in VARIANTS]
@@ -38,7 +39,7 @@ REPORT_METRIC_TABLE_OUTPUTS = {
 
 rule make_tables:
     input:
-        per_scan=expand("results/metrics/{variant}/seed{seed}/test_per_scan.csv", variant=VARIANTS, seed=SEEDS),
+        per_scan=[f"results/metrics/{v}/seed{s}/test_per_scan.csv" for v, s in RUNS],
     output:
         **REPORT_METRIC_TABLE_OUTPUTS,
     log:
@@ -57,7 +58,7 @@ rule make_tables:
 
 rule plot_ablation:
     input:
-        per_scan=expand("results/metrics/{variant}/seed{seed}/test_per_scan.csv", variant=VARIANTS, seed=SEEDS),
+        per_scan=[f"results/metrics/{v}/seed{s}/test_per_scan.csv" for v, s in RUNS],
     output:
         png=report(
             "reports/figures/ablation.png",
@@ -83,7 +84,7 @@ rule plot_ablation:
 
 rule plot_training_curves:
     input:
-        stats=expand("results/models/{variant}/seed{seed}/train_stats.json", variant=VARIANTS, seed=SEEDS),
+        stats=[f"results/models/{v}/seed{s}/train_stats.json" for v, s in RUNS],
     output:
         png=report(
             "reports/figures/training_curves.png",
@@ -192,7 +193,7 @@ rule make_hitl_table:
         ENV
     threads: 1
     params:
-        runs=[[v, s] for v in HITL.variants for s in SEEDS],
+        runs=[[v, s] for v in HITL.variants for s in HITL_SEEDS],
         display=REPORT_VARIANTS,
         targets=config["uncertainty"]["targets"],
     script:

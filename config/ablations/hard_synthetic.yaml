@@ -8,7 +8,8 @@
 #
 #   snakemake --cores 2 --configfile config/ablations/hard_synthetic.yaml
 simulate:
-  n_subjects: 10                   # that version's 10 subjects in 5 folds (the default now has 16 in 8)
+  n_subjects: 10                   # that version's 10 subjects in 5 folds, the test split a fold
+  test_subjects: 0
   tremor_deg: 1.5
   tremor_mm: 0.3
   tremor_hz: [1.0, 4.0]
@@ -26,3 +27,4 @@ split:
   train_folds: [0, 1, 2]
   val_folds: [3]
   test_folds: [4]
+  test_subjects: folds

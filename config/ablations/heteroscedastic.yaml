@@ -8,7 +8,7 @@
 #
 #   snakemake --cores 2 --configfile config/ablations/heteroscedastic.yaml
 #
-# Cost on the default synthetic data: +3 trainings and the HITL jobs of one more variant
+# Cost on the default synthetic data: +3 trainings (seeds 0-2) and the HITL jobs of one more variant
 # (predict_uncertainty x 3, calibrate_uncertainty, prompts and reacquisition x 3, the estimator
 # benchmark), which is why it is not in the default run.
 variants:
@@ -19,3 +19,6 @@ variants:
     stages: [uncertainty]
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
     heteroscedastic: true
+    parent: ultrasodm              # one factor: the variance head and its loss term
+    changes: [heteroscedastic, loss.nll]
+    seeds: [0, 1, 2]               # the HITL layer's seeds

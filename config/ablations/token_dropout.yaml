@@ -17,3 +17,6 @@ variants:
     stages: [uncertainty, streaming]
     components: {encoder: efficientnet, flow: blend, tokens: patch, priors: true, temporal: inner_mamba, streams: [fps, nps]}
     architecture: {token_dropout: 0.3}
+    parent: ultrasodm              # one factor: where the dropout samples
+    changes: [architecture.token_dropout]
+    seeds: [0, 1, 2]               # the HITL layer's seeds

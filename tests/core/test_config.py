@@ -36,7 +36,7 @@ def test_bad_configs_say_file_key_and_problem(tmp_path):
 def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
     from ultrasodm.bench.plan import streaming_variants
     from ultrasodm.hitl.plan import hitl_variants
-    from ultrasodm.models.variants import variant_spec
+    from ultrasodm.models.variants import check_ablation_chain, variant_spec
 
     overlays = sorted((REPO / "config" / "ablations").glob("*.yaml"))
     assert overlays
@@ -46,20 +46,24 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
         cfg = load_config(path)
         added = set(cfg["variants"]) - base
         # an ablation adds variants, or (a data regime such as hard_synthetic) changes the simulator, or
-        # (a regime of every variant such as per_pair_flow) the shared training settings
+        # (a regime of every variant) the shared training settings
         changes = cfg["simulate"] != default["simulate"] or cfg["training"] != default["training"]
         assert added or changes, f"{path.name} adds no variant and keeps the data and the training"
         for name in added:
             variant_spec(cfg, name)  # resolves: components and architecture keys are known
+        check_ablation_chain(cfg)  # an added row with a parent differs from it in what it declares
     hard_cfg = load_config(REPO / "config" / "ablations" / "hard_synthetic.yaml")
     hard = hard_cfg["simulate"]
     assert hard["tremor_hz"] == [1.0, 4.0] and hard["lean_deg"] == [0.0, 0.0] and not hard["consistent_pennation"]
-    # the earlier regime keeps its 10 subjects in 5 folds, while the default trains on 12 of 16
-    assert hard["n_subjects"] == 10 and hard_cfg["split"]["n_folds"] == 5 and hard_cfg["split"]["test_folds"] == [4]
-    assert default["simulate"]["n_subjects"] == 16 and len(default["split"]["train_folds"]) == 6
-    per_pair = load_config(REPO / "config" / "ablations" / "per_pair_flow.yaml")
-    assert variant_spec(per_pair, "ultrasodm")["architecture"]["flow_context"] == 0
-    assert variant_spec(default, "ultrasodm")["architecture"]["flow_context"] == 31
+    # the earlier regime keeps its 10 subjects in 5 folds (a fold the test split), while the default
+    # trains on 12 of 14 and tests on 16 held-out subjects of their own seed
+    assert hard["n_subjects"] == 10 and hard["test_subjects"] == 0 and hard_cfg["split"]["test_folds"] == [4]
+    assert hard_cfg["split"]["test_subjects"] == "folds"
+    assert default["simulate"]["n_subjects"] == 14 and len(default["split"]["train_folds"]) == 6
+    assert default["simulate"]["test_subjects"] >= 8 and default["split"]["test_subjects"] == "held_out"
+    # the paper's per-pair flow everywhere but the flow_context row, its own factor
+    assert variant_spec(default, "ultrasodm")["architecture"]["flow_context"] == 0
+    assert variant_spec(default, "flow_history")["architecture"]["flow_context"] == 31
     td = load_config(REPO / "config" / "ablations" / "token_dropout.yaml")
     assert variant_spec(td, "ultrasodm_td")["architecture"]["token_dropout"] == 0.3
     assert "ultrasodm_td" in hitl_variants(td) and "ultrasodm_td" in streaming_variants(td)

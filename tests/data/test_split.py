@@ -58,3 +58,30 @@ def test_run_split_uses_every_subject_of_the_report(tmp_path):
     out = run_split(report, tmp_path / "split.json", {"n_folds": 5, "seed": 4})
     assert json.loads((tmp_path / "split.json").read_text()) == out
     assert sorted(out["train"] + out["val"] + out["test"]) == report["subjects"]
+
+
+def test_held_out_subjects_are_exactly_the_test_split_and_the_folds_never_see_them():
+    subjects = [f"{i:03d}" for i in range(22)]
+    held_out = subjects[14:]
+    out = split_subjects(
+        subjects, n_folds=7, train_folds=range(6), val_folds=[6], test_folds=[], test_subjects=held_out
+    )
+    assert out["test"] == held_out and (len(out["train"]), len(out["val"])) == (12, 2)
+    assert not set(held_out) & {s for f in out["folds"] for s in f}
+    # the folds are those of the other subjects alone: adding held-out subjects never reshuffles them
+    assert out["folds"] == make_folds(subjects[:14], 7, 4)
+    with pytest.raises(ConfigError, match="split.test_folds"):
+        split_subjects(subjects, n_folds=7, train_folds=range(6), val_folds=[6], test_folds=[0], test_subjects=held_out)
+    with pytest.raises(ConfigError, match="split.test_subjects"):
+        split_subjects(
+            subjects[:14], n_folds=7, train_folds=range(6), val_folds=[6], test_folds=[], test_subjects=held_out
+        )
+
+
+def test_run_split_reads_the_held_out_subjects_only_when_asked(tmp_path):
+    report = {"subjects": [f"{i:03d}" for i in range(6)], "scans": []}
+    cfg = {"n_folds": 4, "train_folds": [0, 1, 2], "val_folds": [3], "test_folds": [], "test_subjects": "held_out"}
+    out = run_split(report, tmp_path / "split.json", cfg, held_out_subjects=["004", "005"])
+    assert out["test"] == ["004", "005"]
+    with pytest.raises(ConfigError, match="simulate.test_subjects"):
+        run_split(report, tmp_path / "split.json", cfg, held_out_subjects=[])

@@ -23,11 +23,12 @@ PAPER_VARIANTS = {
 }
 
 
-def tiny_batch(B=2, T=4, h=32, w=40, E=3, seed=0):
+def tiny_batch(B=2, T=4, h=32, w=40, E=3, seed=0, flow_channels=2):
     g = torch.Generator().manual_seed(seed)
     return {
         "frames": torch.rand(B, T, h, w, generator=g),
-        "flow": torch.randn(B, T - 1, 4, h, w, generator=g),  # a pair's flow and its context (flow_context > 0)
+        # a pair's flow (2 channels) [and its context: 4 with flow_context > 0]
+        "flow": torch.randn(B, T - 1, flow_channels, h, w, generator=g),
         "embedding": torch.randn(B, T, E, generator=g),
         "group": torch.tensor([[0, 0, 1, 1], [-1, 0, 0, 2]])[:B, :T],
     }
@@ -46,7 +47,7 @@ def test_default_config_has_every_paper_row(cfg):
 def test_variant_builds_and_trains_one_step(cfg, variant):
     torch.manual_seed(0)
     model = build_model(variant, cfg, embedding_dim=3)
-    batch = tiny_batch()
+    batch = tiny_batch(flow_channels=getattr(model, "flow_channels", 2))
     out = model(batch)
     assert out["params"].shape == (2, 3, 6) and torch.isfinite(out["params"]).all()
     if isinstance(model, ConstantMotion):

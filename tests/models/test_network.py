@@ -17,6 +17,11 @@ from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 
 REFERENCE = json.loads((Path(__file__).parent / "data" / "network_reference.json").read_text())["models"]
 E = 5
+# The reference's rows as they were configured then: "flow_mamba" had patch tokens (the ablation has
+# since split the tokens off into the dual_stream row, so the row of that name now pools)
+REFERENCE_COMPONENTS = {
+    "flow_mamba": {"encoder": "efficientnet", "flow": "blend", "tokens": "patch", "temporal": "inner_mamba"},
+}
 
 
 def _reference(cfg, variant: str, token_dropout: float) -> dict:
@@ -25,6 +30,9 @@ def _reference(cfg, variant: str, token_dropout: float) -> dict:
     flow of that network: flow_context 0)."""
     arch = {**cfg["training"]["architecture"], "dropout": 0.3, "token_dropout": token_dropout, "flow_context": 0}
     cfg = {**cfg, "training": {**cfg["training"], "architecture": arch}}
+    if variant in REFERENCE_COMPONENTS:
+        entry = {**cfg["variants"][variant], "components": REFERENCE_COMPONENTS[variant]}
+        cfg = {**cfg, "variants": {**cfg["variants"], variant: entry}}
     torch.manual_seed(0)
     model = build_model(variant, cfg, embedding_dim=E)
     torch.nn.init.normal_(model.regressor.net[-1].weight, std=0.5)

@@ -105,7 +105,7 @@ def test_deterministic_stream_equals_window_predictor(cfg, variant, engine):
 
 
 @pytest.mark.parametrize("engine", ENGINES)
-@pytest.mark.parametrize("variant", ["flow_mamba", "cnn_of"])  # the flow stream (blend) and flow as input
+@pytest.mark.parametrize("variant", ["dual_stream", "cnn_of"])  # the flow stream (blend) and flow as input
 def test_stream_with_flow_context_equals_window_predictor(cfg, variant, engine):
     """The flow context reaches back before the window (4 pairs, windows of 3 frames): the streaming
     predictor's running context must be the loader's, frame by frame."""

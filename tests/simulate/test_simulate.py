@@ -340,3 +340,28 @@ def test_load_phantom_errors_name_the_file(tmp_path, exact_root):
     a = load_phantom(exact_root, 1)
     b = load_phantom({**TINY, "tracker_noise_mm": 0.0}, "001")
     np.testing.assert_array_equal(a.world_from_q, b.world_from_q)
+
+
+def test_held_out_subjects_come_from_their_own_seed(tmp_path):
+    """The held-out test subjects are rendered after the others from simulate.test_seed: the other
+    subjects' files are byte-identical to a dataset without them, the held-out ones differ from the
+    subjects the main seed would have made at their index, and their phantoms rebuild (re-rendering)."""
+    cfg = {**TINY, "scans_per_subject": 1, "n_frames": 16, "image_size": [40, 48], "tracker_noise_mm": 0.0}
+    simulate_dataset(tmp_path / "plain", {**cfg, "n_subjects": 3}, verbose=False)
+    simulate_dataset(tmp_path / "held", {**cfg, "n_subjects": 2, "test_subjects": 1, "test_seed": 77}, verbose=False)
+    plain, held = _files(tmp_path / "plain"), _files(tmp_path / "held")
+    assert plain.keys() == held.keys()
+    for k in plain:
+        if "/000/" in k or "/001/" in k or k.endswith(("landmark_000.h5", "landmark_001.h5")):
+            assert plain[k] == held[k], k  # the same subjects as without a held-out set
+    scan = "frames_transfs/002/" + protocols_for_subject(2, 1)[0].name + ".h5"
+    assert plain[scan] != held[scan]  # another seed at index 2
+    params = json.loads((tmp_path / "held" / "sim_params.json").read_text())
+    assert params["held_out_subjects"] == ["002"]
+    assert params["subjects"]["002"]["seed"] == 77 and params["subjects"]["001"]["seed"] == cfg.get("seed", 2024)
+    S, C = io.read_calib(io.calib_path(tmp_path / "held"))
+    ref = next(r for r in io.list_scans(tmp_path / "held") if r.subject == "002")
+    data = io.load_scan(ref)
+    again = render(load_phantom(tmp_path / "held", "002"), data.tforms @ C, data.frames.shape[1:], S)
+    quiet = data.events == 0
+    assert np.mean(np.abs(again[quiet].astype(int) - data.frames[quiet].astype(int)) <= 2) > 0.999

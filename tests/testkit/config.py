@@ -61,19 +61,20 @@ TINY_OVERRIDES: dict = {
     # events dense enough that the training subjects hold rapid motion, contact losses and slips, so
     # that the acquisition cascade fits its cause stage and the learned prompts run end to end
     "simulate": {
-        "n_subjects": 5,
+        "n_subjects": 4,
+        "test_subjects": 1,  # the held-out test subject, its own seed (split.test_subjects: held_out)
         "scans_per_subject": 1,
         "n_frames": 24,
         "image_size": [48, 64],
         "events": {"rapid_motion": 3, "poor_contact": 3, "slip": 3},
     },
-    "split": {"n_folds": 5, "train_folds": [0, 1, 2], "val_folds": [3], "test_folds": [4]},  # a subject per fold
+    "split": {"n_folds": 4, "train_folds": [0, 1, 2], "val_folds": [3]},  # a subject per fold
     "data": {"min_frames": 16},
     "preprocess": {"image_size": [32, 40]},
     "seeds": [0],
     "contrastive": {"steps": 6, "batch_size": 8, "eval_every": 3, "eval_triplets": 32},
     "training": {"epochs": 2, "steps_per_epoch": 2, "batch_size": 2},
-    "uncertainty": {"k": 3},
+    "uncertainty": {"k": 3, "seeds": [0]},
     "tracking": {"experiment": "ultrasodm-tiny"},
     "performance": {
         "scaling_lengths": [16, 32, 64],
@@ -97,9 +98,10 @@ def tiny_workflow_config(extra: dict | None = None) -> dict:
     return deep_merge(cfg, extra or {})
 
 
-# The tiny run trains the Linear row, the optical-flow model and the full model (which the HITL and
-# streaming stages need); every other variant is built and trained a step in the unit tests.
-TINY_VARIANTS = ["linear", "flow", "ultrasodm"]
+# The tiny run trains the Linear row (its own three seeds: a second evaluate rule), the baseline and
+# the optical-flow model (a buildup step: the ablation effects) and the full model (which the HITL
+# and streaming stages need); every other variant is built and trained a step in the unit tests.
+TINY_VARIANTS = ["linear", "baseline", "flow", "ultrasodm"]
 
 
 # (section, key, value): shrink benchmark sizes etc. when the stage declares the key.

@@ -3,7 +3,8 @@
 from types import SimpleNamespace
 
 from testkit.config import load_config
-from ultrasodm.training.plan import ModelsPlan, evaluate_key
+from ultrasodm.models.variants import variant_seeds
+from ultrasodm.training.plan import ModelsPlan, evaluate_key, predict_window
 
 
 def wc(**kw):
@@ -26,7 +27,7 @@ def test_train_and_evaluate_inputs_follow_the_variants_needs():
     for split in ("val", "test"):
         assert {f"{split}_{k}" for k in ("cache", "flow", "embedding", "group")} <= set(full)
     assert set(plan.evaluate_inputs(wc(variant="cnn_of"))) == {
-        *(f"model_seed{s}" for s in cfg["seeds"]),
+        *(f"model_seed{s}" for s in variant_seeds(cfg, "cnn_of")),  # its own three seeds
         "tracking",
         "val_cache",
         "val_flow",
@@ -38,8 +39,7 @@ def test_train_and_evaluate_inputs_follow_the_variants_needs():
 def test_evaluate_outputs_keep_the_per_seed_and_split_paths():
     """One evaluate_model job per variant writes every seed's files at the per-(variant, seed)
     paths that the downstream rules (hitl, apply, report) ask for."""
-    cfg = load_config({"seeds": [3, 5]})
-    out = ModelsPlan(cfg, "m").evaluate_outputs()
+    out = ModelsPlan.evaluate_outputs([3, 5])
     assert out["seed3_val_predictions"] == "results/predictions/{variant}/seed3/val.h5"
     assert out["seed5_test_table"] == "results/metrics/{variant}/seed5/test_per_scan.csv"
     assert out["seed5_test_summary"] == "results/metrics/{variant}/seed5/test_summary.json"
@@ -59,4 +59,21 @@ def test_params_are_what_a_model_depends_on():
     assert plan.weighting(wc(variant=plain[0])) is None
     entry = plan.variant_entry(wc(variant=plain[0]))
     assert "label" not in entry and entry["model"] == cfg["variants"][plain[0]]["model"]  # no display keys
-    assert plan.window == cfg["training"]["curriculum"]["end"]  # predict.window is null by default
+    assert plan.window(wc(variant="flow")) == cfg["training"]["curriculum"]["end"]  # predict.window null by default
+    assert plan.window(wc(variant="flow_mamba_long")) == "scan"  # its own whole-scan window
+    assert predict_window(cfg) == cfg["training"]["curriculum"]["end"]
+    assert "seeds" not in entry and "parent" not in plan.variant_entry(wc(variant="flow"))  # never retrain
+
+
+def test_one_evaluate_rule_per_seed_list():
+    """A rule's outputs cannot depend on its wildcards: the variants with the top-level seeds are
+    evaluate_model, those with their own list another rule; every variant is in exactly one."""
+    cfg = load_config()
+    groups = ModelsPlan(cfg, "m").seed_groups()
+    names = [n for n, _, _ in groups]
+    assert "evaluate_model" in names and len(set(names)) == len(names)
+    for name, seeds, variants in groups:
+        assert all(variant_seeds(cfg, v) == seeds for v in variants)
+        assert name == "evaluate_model" or name == "evaluate_model_seeds_" + "_".join(map(str, seeds))
+    assert sorted(v for _, _, vs in groups for v in vs) == sorted(cfg["variants"])
+    assert dict((n, s) for n, s, _ in groups)["evaluate_model"] == cfg["seeds"] == [0, 1, 2, 3, 4]

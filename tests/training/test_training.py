@@ -86,9 +86,12 @@ def test_split_files_keep_what_the_variant_reads_and_refuse_what_it_lacks(splits
     from ultrasodm.models.variants import variant_spec
 
     cfg = tiny_config()
-    # the flow variants also read the flow context their architecture names (31 pairs by default)
-    assert splits[0].for_spec(variant_spec(cfg, "flow")) == SplitFiles(splits[0].cache, splits[0].flow, flow_context=31)
-    assert splits[0].for_spec(variant_spec(cfg, "ultrasodm")) == replace(splits[0], flow_context=31)
+    # the flow variants also read the flow context their architecture names (the flow_history row: 31 pairs)
+    assert splits[0].for_spec(variant_spec(cfg, "flow")) == SplitFiles(splits[0].cache, splits[0].flow)
+    assert splits[0].for_spec(variant_spec(cfg, "flow_history")) == SplitFiles(
+        splits[0].cache, splits[0].flow, flow_context=31
+    )
+    assert splits[0].for_spec(variant_spec(cfg, "ultrasodm")) == replace(splits[0], flow_context=0)
     assert splits[0].for_spec(variant_spec(cfg, "baseline")) == SplitFiles(splits[0].cache)
     with pytest.raises(ConfigError, match="variant flow uses optical flow but no flow file"):
         SplitFiles(splits[0].cache).for_spec(variant_spec(cfg, "flow"))

@@ -14,6 +14,7 @@ from testkit.config import REPO, load_config
 from testkit.config import tiny_workflow_config as tiny_config
 from testkit.workflow import job_counts, prepare_workdir, snakemake
 from ultrasodm.hitl.plan import hitl_variants
+from ultrasodm.models.variants import hitl_seeds, variant_runs, variant_seeds
 
 
 def default_workdir(tmp_path):
@@ -56,14 +57,16 @@ def test_default_dag_pays_start_up_once_per_variant(default_plan):
     """Training is one job per (variant, seed); prediction and scoring of every seed and split one
     job per variant, and so is the whole apply stage: start-up (~5-10 s of imports per job) is not
     multiplied by seeds, splits and steps."""
-    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    cfg = load_config()
     counts = job_counts(default_plan)
-    runs = len(cfg["variants"]) * len(cfg["seeds"])
-    assert counts["train_model"] == runs
-    assert counts["evaluate_model"] == counts["apply_best_model"] == len(cfg["variants"])
-    # MC prediction per (variant, seed); the estimator comparison and calibration once per variant
-    hitl = hitl_variants(load_config())
-    assert counts["predict_uncertainty"] == len(hitl) * len(cfg["seeds"])
+    runs = len(variant_runs(cfg))  # each variant with its own seeds, or the top-level ones
+    assert counts["train_model"] == runs > len(cfg["variants"]) * 3
+    # one evaluate rule per seed list (evaluate_model, evaluate_model_seeds_0_1_2), a job per variant
+    evaluate = sum(n for rule, n in counts.items() if rule.startswith("evaluate_model"))
+    assert evaluate == counts["apply_best_model"] == len(cfg["variants"])
+    # MC prediction per (variant, HITL seed); the estimator comparison and calibration once per variant
+    hitl = hitl_variants(cfg)
+    assert counts["predict_uncertainty"] == len(hitl) * len(hitl_seeds(cfg))
     assert counts["calibrate_uncertainty"] == counts["benchmark_estimators"] == len(hitl)
     assert sum(counts.values()) <= runs * 2 + len(cfg["variants"]) + 50, counts
 
@@ -78,12 +81,12 @@ def test_benchmarks_ask_for_every_core(default_plan):
 
 
 def test_default_dag_trains_every_variant_for_every_seed(tmp_path):
-    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    cfg = load_config()
     proc = snakemake(default_workdir(tmp_path), "-n", "--summary", timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    for variant in cfg["variants"]:
-        for seed in cfg["seeds"]:
-            assert f"results/metrics/{variant}/seed{seed}/test_summary.json" in proc.stdout
+    for variant, seed in variant_runs(cfg):
+        assert f"results/metrics/{variant}/seed{seed}/test_summary.json" in proc.stdout
+    assert "reports/tables/ablation_effects.csv" in proc.stdout
 
 
 @pytest.mark.parametrize(
@@ -105,8 +108,9 @@ def test_bad_config_stops_before_any_job(tmp_path, override, key):
 
 def test_tiny_run_evaluates_every_variant(tiny_run):
     cfg = yaml.safe_load((tiny_run / "config" / "config.yaml").read_text())
+    assert variant_seeds(cfg, "linear") != variant_seeds(cfg, "flow")  # two evaluate rules ran
     for variant in cfg["variants"]:
-        for seed in cfg["seeds"]:
+        for seed in variant_seeds(cfg, variant):
             run_dir = tiny_run / "results" / "metrics" / variant / f"seed{seed}"
             table = pd.read_csv(run_dir / "test_per_scan.csv")
             assert len(table) >= 1
@@ -135,7 +139,8 @@ def test_tiny_run_runtime_table_covers_every_rule(tiny_run):
     } - {"total"}
     assert {"train_model", "apply_best_model", "embed_frames"} <= planned
     timed = set(pd.read_csv(tiny_run / "reports" / "tables" / "runtime.csv")["rule"])
-    assert planned - timed == {"all", "collect_benchmarks"}
+    # the summary reads the runtime table, so it cannot be timed in it
+    assert planned - timed == {"all", "collect_benchmarks", "write_summary"}
 
 
 def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):

@@ -6,6 +6,10 @@ list into consecutive folds of ``int(n / n_folds)`` subjects, the remainder goin
 first folds. With the 50 training subjects 000..049 that gives fold 4 = subjects 1, 4, 5, 6, 9, 15,
 19, 25, 30, 46 (tested). Folds 0-2 train, 3 validation, 4 test by default. Scans and frames never
 cross folds: the split is by subject.
+
+With ``test_subjects`` given (``split.test_subjects: held_out``: the subjects the simulator rendered
+from ``simulate.test_seed``), the test split is exactly those subjects, no fold holds them, and the
+folds are cut from the other subjects: a test set that no choice made on the folds has seen.
 """
 
 from __future__ import annotations
@@ -46,9 +50,20 @@ def split_subjects(
     train_folds: Sequence[int] = (0, 1, 2),
     val_folds: Sequence[int] = (3,),
     test_folds: Sequence[int] = (4,),
+    test_subjects: Sequence[str] | None = None,
 ) -> dict:
-    """``{"train": [...], "val": [...], "test": [...], "folds": [[...], ...], "seed", "n_folds"}``."""
+    """``{"train": [...], "val": [...], "test": [...], "folds": [[...], ...], "seed", "n_folds"}``;
+    with ``test_subjects``, test is those subjects and the folds are cut from the others."""
     chosen = {"train": list(train_folds), "val": list(val_folds), "test": list(test_folds)}
+    if test_subjects is not None:
+        held_out = sorted(test_subjects)
+        missing = sorted(set(held_out) - set(subjects))
+        if not held_out or missing:
+            raise ConfigError(f"split.test_subjects: held-out subjects {missing or held_out} are not in the dataset")
+        if chosen["test"]:
+            raise ConfigError("split.test_folds: must be [] when split.test_subjects names the test subjects")
+        subjects = [s for s in subjects if s not in set(held_out)]
+        del chosen["test"]
     seen: dict[int, str] = {}
     for name, idx in chosen.items():
         if not idx:
@@ -61,6 +76,10 @@ def split_subjects(
             seen[k] = name
     folds = make_folds(subjects, n_folds, seed)
     out = {name: sorted(s for k in idx for s in folds[k]) for name, idx in chosen.items()}
+    if test_subjects is not None:
+        out["test"] = held_out
+        chosen["test"] = []
+    out = {name: out[name] for name in SPLIT_NAMES}
     out.update(
         folds=folds, seed=int(seed), n_folds=int(n_folds), fold_of_split={name: idx for name, idx in chosen.items()}
     )
@@ -74,8 +93,15 @@ def subjects_of_report(report: dict) -> list[str]:
     return sorted(subjects)
 
 
-def run_split(report: dict, out_path, split_cfg: dict) -> dict:
-    """Workflow entry point: split the report's subjects per ``config["split"]``, write JSON."""
+def run_split(report: dict, out_path, split_cfg: dict, held_out_subjects: Sequence[str] | None = None) -> dict:
+    """Workflow entry point: split the report's subjects per ``config["split"]``, write JSON.
+    ``held_out_subjects``: the simulator's held-out subjects, the test split under
+    ``split.test_subjects: held_out`` (the rule reads them from the dataset's sim_params.json)."""
+    held_out = split_cfg.get("test_subjects", "folds") == "held_out"
+    if held_out and not held_out_subjects:
+        raise ConfigError(
+            "split.test_subjects: held_out needs the simulator's held-out subjects (simulate.test_subjects > 0)"
+        )
     result = split_subjects(
         subjects_of_report(report),
         n_folds=split_cfg.get("n_folds", 5),
@@ -83,6 +109,7 @@ def run_split(report: dict, out_path, split_cfg: dict) -> dict:
         train_folds=split_cfg.get("train_folds", (0, 1, 2)),
         val_folds=split_cfg.get("val_folds", (3,)),
         test_folds=split_cfg.get("test_folds", (4,)),
+        test_subjects=list(held_out_subjects) if held_out else None,
     )
     write_json(out_path, result)
     return result

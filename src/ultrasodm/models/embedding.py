@@ -6,7 +6,9 @@
 the model width D. A Conv2d with kernel = stride = p is exactly that linear map applied to every
 non-overlapping patch, and is how it is computed. PE is a fixed sinusoidal encoding of the time
 index t and the grid position (i, j) (one third of the channels each), so windows of any length
-(the 3 -> 7 frame curriculum) share one encoding.
+(the 3 -> 7 frame curriculum) share one encoding. t counts the pairs of the window, or, given the
+windows' first pair ``start`` (``architecture.time_positions: scan``), the pairs of the scan: then a
+window and the whole scan give a pair the same position, which a row predicting whole scans needs.
 
 The motion prior (contrastive embeddings e_t = f_phi(I_t) and their DBSCAN groups, from the
 upstream stages) enters as one vector per pair, added to every token of that pair:
@@ -44,12 +46,19 @@ class PositionalEncoding3D(nn.Module):
             raise ValueError(f"model width must be >= 6 for a 3-D positional encoding, got {dim}")
         self.dims = (part, part, dim - 2 * part)
 
-    def forward(self, T: int, H: int, W: int, device=None) -> torch.Tensor:
+    def forward(self, T: int, H: int, W: int, device=None, start: torch.Tensor | None = None) -> torch.Tensor:
+        """(T, H, W, D); with ``start`` (B,) the time index of each window's first pair: (B, T, H, W, D)."""
         d_t, d_i, d_j = self.dims
-        pe_t = sinusoid(torch.arange(T), d_t)[:, None, None, :].expand(T, H, W, d_t)
         pe_i = sinusoid(torch.arange(H), d_i)[None, :, None, :].expand(T, H, W, d_i)
         pe_j = _sinusoid_any(torch.arange(W), d_j)[None, None, :, :].expand(T, H, W, d_j)
-        return torch.cat([pe_t, pe_i, pe_j], dim=-1).to(device)  # (T, H, W, D)
+        if start is None:
+            pe_t = sinusoid(torch.arange(T), d_t)[:, None, None, :].expand(T, H, W, d_t)
+            return torch.cat([pe_t, pe_i, pe_j], dim=-1).to(device)  # (T, H, W, D)
+        B = start.shape[0]
+        positions = start.detach().cpu().long()[:, None] + torch.arange(T)[None, :]  # (B, T)
+        pe_t = sinusoid(positions.reshape(-1), d_t).view(B, T, 1, 1, d_t).expand(B, T, H, W, d_t)
+        rest = torch.cat([pe_i, pe_j], dim=-1)[None].expand(B, T, H, W, d_i + d_j)
+        return torch.cat([pe_t, rest], dim=-1).to(device)  # (B, T, H, W, D)
 
 
 def _sinusoid_any(positions: torch.Tensor, dim: int) -> torch.Tensor:
@@ -69,12 +78,12 @@ class VideoPatchEmbedding(nn.Module):
         self.linear = nn.Conv2d(in_channels, dim, kernel_size=patch, stride=patch)  # Linear(Patch(f))
         self.pe = PositionalEncoding3D(dim)
 
-    def forward(self, f: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int]]:
+    def forward(self, f: torch.Tensor, start: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[int, int]]:
         B, T, C, h, w = f.shape
         x = self.linear(f.flatten(0, 1))  # (B*T', D, H, W)
         D, H, W = x.shape[1:]
         x = x.view(B, T, D, H, W).permute(0, 1, 3, 4, 2)  # (B, T', H, W, D)
-        x = x + self.pe(T, H, W, device=x.device).to(x.dtype)
+        x = x + self.pe(T, H, W, device=x.device, start=start).to(x.dtype)
         return x.reshape(B, T, H * W, D), (H, W)  # (B, T', N, D), row-major token grid
 
 
@@ -86,10 +95,10 @@ class PooledEmbedding(nn.Module):
         self.linear = nn.Linear(in_channels, dim)
         self.pe = PositionalEncoding3D(dim)
 
-    def forward(self, f: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int]]:
+    def forward(self, f: torch.Tensor, start: torch.Tensor | None = None) -> tuple[torch.Tensor, tuple[int, int]]:
         B, T = f.shape[:2]
         x = self.linear(f.mean(dim=(-2, -1)))  # (B, T', D)
-        x = x + self.pe(T, 1, 1, device=x.device)[:, 0, 0, :].to(x.dtype)
+        x = x + self.pe(T, 1, 1, device=x.device, start=start)[..., 0, 0, :].to(x.dtype)
         return x[:, :, None, :], (1, 1)  # (B, T', 1, D)
 
 

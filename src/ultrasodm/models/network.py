@@ -7,6 +7,7 @@ frame pairs (I_{t-1}, I_t), N tokens per pair on an (H, W) grid, width D.
     f_fused   = a f_learned + (1 - a) f_flow,                    a = sigmoid(W_a [f_learned, f_flow])
                                                                  flow stream: flow.py (flow=blend)
     e_{t,i,j} = Linear(Patch(f_fused)) + PE(t, i, j)             (B, T', N, D)       embedding.py
+                (t: the pair in the window, or in the scan: architecture.time_positions)
     e        += prior_t = W_e [e_{t-1}, e_t, e_t - e_{t-1}] + G(change_t)  (contrastive priors)
     e         = TokenDropout(e)                                  (MC-dropout on the tokens; 0: none)
     y_in      = Temporal(e)                                      Inner Mamba (causal in t), or
@@ -133,6 +134,9 @@ class PoseNet(nn.Module):
 
         # e = Linear(Patch(f_fused)) + PE (+ prior_t)
         self.embed = VideoPatchEmbedding(C, D, arch["patch"]) if c["tokens"] == "patch" else PooledEmbedding(C, D)
+        # PE's time index: the pair's place in its window, or in the scan (batch["start"]: the
+        # window's first pair), so that whole-scan prediction puts every pair where training saw it
+        self.scan_positions = arch.get("time_positions", "window") == "scan"
         # MC-dropout reaching the temporal model as well as the head (0: the head only)
         p_tokens = float(arch.get("token_dropout", 0.0))
         self.token_dropout = nn.Dropout(p_tokens) if p_tokens > 0 else nn.Identity()
@@ -217,7 +221,8 @@ class PoseNet(nn.Module):
         flow = batch.get("flow")  # (B, T', 2, h, w) for flow variants
         pairs = self.pair_input(frames, flow)  # (B, T', 2 or 4, h, w)
         f = self.fused_features(pairs.flatten(0, 1), None if flow is None else flow.flatten(0, 1))
-        tokens, grid = self.embed(f.view(B, Tp, *f.shape[1:]))  # (B, T', N, D)
+        start = batch["start"] if self.scan_positions else None  # (B,) the windows' first pair
+        tokens, grid = self.embed(f.view(B, Tp, *f.shape[1:]), start)  # (B, T', N, D)
         return {"tokens": self.add_prior(tokens, batch), "orders": self.orderings(frames, grid)}
 
     # ------------------------------------------------------------------ F_fused

@@ -20,6 +20,14 @@ A variant is a config entry ``variants.<name>`` (schema: workflow/schemas/config
     colour: "#d62728"         # its line colour in figures (default: a dashed Dark2 colour)
     stages: [uncertainty, streaming]   # extra stages it gets (HITL layer, streaming benchmark)
     order: 7                  # row position in tables and figures (default: its place in the config)
+    parent: dual_mamba        # buildup / ablation rows: the row it adds one factor to ...
+    changes: [components.priors]   # ... and that factor: the spec keys in which it differs from its parent
+    seeds: [0, 1, 2]          # its training seeds (default: the top-level seeds)
+    training:                 # overrides of training for this variant only (window, batch, predict window)
+      curriculum: {start: 32, end: 32}
+      batch_size: 2
+      predict: {window: scan} # scan: one window over the whole scan (a causal temporal module's state
+                              # carried from the first pair to the last)
 
 ``variant_spec`` merges the overrides into the shared settings and checks that the components fit
 together; the result is everything needed to rebuild the model (it is saved in model.pt).
@@ -38,6 +46,10 @@ EXTRA_STAGES = ("uncertainty", "streaming")
 # Keys of an entry that say how a variant is shown and which extra stages it gets: they never change
 # the trained model, so they stay out of its spec and of the training rule's params.
 DISPLAY_KEYS = ("label", "role", "colour", "order", "stages")
+# Keys that say where a variant sits in the ablation and which seeds train it: no model depends on them.
+ABLATION_KEYS = ("parent", "changes", "seeds")
+# training keys a variant may override (how it sees the scans; the optimiser stays the shared one)
+TRAINING_OVERRIDES = ("curriculum", "batch_size", "batch_frames", "window_stride", "predict")
 FLOW_MODES = ("none", "input", "blend")
 TOKENS = ("pool", "patch")
 TEMPORAL = ("none", "attention", "inner_mamba", "bi_mamba")
@@ -79,6 +91,17 @@ def variant_spec(cfg: Mapping[str, Any], name: str) -> dict:
             training["architecture"], entry.get("architecture") or {}, f"variants.{name}.architecture"
         ),
     }
+    if entry.get("training"):  # only set when given, as lr: other specs (and weights) stay as they were
+        unknown = sorted(set(entry["training"]) - set(TRAINING_OVERRIDES))
+        if unknown:
+            raise ConfigError(
+                f"variants.{name}.training.{unknown[0]}: not a per-variant key (known: {', '.join(TRAINING_OVERRIDES)})"
+            )
+        spec["training"] = _merge(
+            {k: training[k] for k in TRAINING_OVERRIDES if k in training},
+            entry["training"],
+            f"variants.{name}.training",
+        )
     if entry.get("lr") is not None:  # only set when given, as heteroscedastic: other specs stay as they were
         spec["lr"] = float(entry["lr"])
     if entry.get("heteroscedastic", False):
@@ -106,6 +129,115 @@ def _check_components(c: dict, where: str) -> None:
         raise ConfigError(f"{where}.streams: FPS/NPS sample patch tokens; set tokens: patch")
     c["streams"] = streams
     c["priors"] = bool(c.get("priors", False))
+
+
+def variant_training(cfg: Mapping[str, Any], name: str) -> dict:
+    """The ``training`` section as variant ``name`` trains and predicts with: the shared one with the
+    variant's own ``training`` overrides (curriculum, batch, predict window) applied."""
+    merged = copy.deepcopy(dict(cfg["training"]))
+    merged.update(copy.deepcopy(variant_spec(cfg, name).get("training") or {}))
+    return merged
+
+
+def variant_seeds(cfg: Mapping[str, Any], name: str) -> list[int]:
+    """The training seeds of variant ``name``: its own ``seeds``, else the top-level ``seeds``."""
+    entry = (cfg.get("variants") or {}).get(name) or {}
+    return [int(s) for s in (entry.get("seeds") if entry.get("seeds") is not None else cfg["seeds"])]
+
+
+def variant_runs(cfg: Mapping[str, Any], variants: list[str] | None = None) -> list[tuple[str, int]]:
+    """Every trained (variant, seed), variants in row order (or those given), seeds in config order."""
+    return [(v, s) for v in (variant_order(cfg) if variants is None else variants) for s in variant_seeds(cfg, v)]
+
+
+def hitl_seeds(cfg: Mapping[str, Any]) -> list[int]:
+    """The seeds of the HITL layer (``uncertainty.seeds``, null: the top-level seeds): each must be a
+    training seed of every variant that gets the uncertainty stage (ConfigError otherwise)."""
+    chosen = (cfg.get("uncertainty") or {}).get("seeds")
+    seeds = [int(s) for s in (cfg["seeds"] if chosen is None else chosen)]
+    for name in variants_with_stage(cfg, "uncertainty"):
+        missing = sorted(set(seeds) - set(variant_seeds(cfg, name)))
+        if missing:
+            raise ConfigError(f"uncertainty.seeds: {missing} are not training seeds of variant {name}")
+    return seeds
+
+
+def all_seeds(cfg: Mapping[str, Any]) -> list[int]:
+    """Every seed some variant trains with (the seed wildcard's values), in first-seen order."""
+    return list(dict.fromkeys([int(s) for s in cfg["seeds"]] + [s for _, s in variant_runs(cfg)]))
+
+
+def _leaves(tree: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested mapping flattened to {"a.b.c": leaf}; lists and scalars are leaves."""
+    if not isinstance(tree, Mapping):
+        return {prefix: tree}
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        out.update(_leaves(value, f"{prefix}.{key}" if prefix else str(key)))
+    return out
+
+
+# spec keys that name or describe a variant: never a factor of the ablation
+_NOT_FACTORS = ("name", "description")
+
+
+def spec_differences(cfg: Mapping[str, Any], name: str, other: str) -> list[str]:
+    """The resolved-spec keys (dotted leaves, e.g. ``components.temporal``) in which variants ``name``
+    and ``other`` differ, sorted; a key set in one spec only counts as a difference."""
+    a, b = (_factor_leaves(cfg, n) for n in (name, other))
+    return sorted(k for k in set(a) | set(b) if a.get(k, _MISSING) != b.get(k, _MISSING))
+
+
+_MISSING = object()
+
+
+def _factor_leaves(cfg: Mapping[str, Any], name: str) -> dict[str, Any]:
+    """The resolved spec's leaves, with the training keys a variant may override as it trains with
+    them (so that a row with its own window compares with one on the shared settings)."""
+    spec = variant_spec(cfg, name)
+    training = variant_training(cfg, name)
+    spec["training"] = {k: training[k] for k in TRAINING_OVERRIDES if k in training}
+    return {k: v for k, v in _leaves(spec).items() if k.split(".")[0] not in _NOT_FACTORS}
+
+
+def check_ablation_chain(cfg: Mapping[str, Any]) -> dict[str, str]:
+    """Check that every variant with a ``parent`` differs from it in exactly the factors its
+    ``changes`` declare (a declared ``training.curriculum`` covers ``training.curriculum.end``), and
+    that every parent is a configured variant trained with every seed of its child (the effects pair
+    scans seed by seed). Returns ``{variant: parent}`` of the rows whose parent is configured (a config
+    may run a subset of the rows); a ConfigError names the first offending entry."""
+    entries = cfg.get("variants") or {}
+    parents = {}
+    for name in variant_order(cfg):
+        entry = entries[name] or {}
+        parent = entry.get("parent")
+        if parent is None:
+            if entry.get("changes"):
+                raise ConfigError(f"variants.{name}.changes: declared without a parent")
+            continue
+        where = f"variants.{name}"
+        if parent == name:
+            raise ConfigError(f"{where}.parent: a row cannot be its own parent")
+        if parent not in entries:  # a config running a subset of the rows: no effect to estimate
+            continue
+        declared = [str(c) for c in entry.get("changes") or []]
+        if not declared:
+            raise ConfigError(f"{where}.changes: a row with a parent must declare the factor it changes")
+        differing = spec_differences(cfg, name, parent)
+        covered = lambda key, d: key == d or key.startswith(d + ".")  # noqa: E731
+        undeclared = [k for k in differing if not any(covered(k, d) for d in declared)]
+        unchanged = [d for d in declared if not any(covered(k, d) for k in differing)]
+        if undeclared or unchanged:
+            raise ConfigError(
+                f"{where}.changes: {declared} against parent {parent}, but the specs differ in {differing or 'nothing'}"
+                + (f" (undeclared: {undeclared})" if undeclared else "")
+                + (f" (declared, unchanged: {unchanged})" if unchanged else "")
+            )
+        missing = sorted(set(variant_seeds(cfg, name)) - set(variant_seeds(cfg, parent)))
+        if missing:
+            raise ConfigError(f"{where}.seeds: seeds {missing} are not seeds of its parent {parent}")
+        parents[name] = parent
+    return parents
 
 
 def is_heteroscedastic(spec: Mapping[str, Any]) -> bool:
@@ -140,7 +272,7 @@ def training_entry(cfg: Mapping[str, Any], name: str) -> dict:
     entry = (cfg.get("variants") or {}).get(name)
     if entry is None:
         raise ConfigError(f"variants.{name}: no such variant")
-    return {k: copy.deepcopy(v) for k, v in entry.items() if k not in DISPLAY_KEYS}
+    return {k: copy.deepcopy(v) for k, v in entry.items() if k not in DISPLAY_KEYS + ABLATION_KEYS}
 
 
 def variant_order(cfg: Mapping[str, Any]) -> list[str]:

@@ -1,7 +1,9 @@
 """Sliding-window prediction over whole scans, chained into a global trajectory.
 
 A scan of N frames is cut into windows of T frames starting every ``stride`` frames (the last
-window is moved to end on the last frame, so every pair is covered). Each window predicts the
+window is moved to end on the last frame, so every pair is covered); window ``"scan"``
+(``ultrasodm.core.windows.WHOLE_SCAN``) is one window over the whole scan, for the long-context
+rows whose causal temporal module carries its state from the first pair to the last. Each window predicts the
 local transforms of its T-1 pairs; a pair covered by several windows gets the mean of their
 6-DoF predictions (the angles are small, far from the +-pi wrap, so averaging the parameter
 vectors is the same as averaging the rotations to first order). The N-1 local transforms are then
@@ -24,6 +26,7 @@ import torch
 
 from ultrasodm.core.geometry import chain_local, params_to_matrix
 from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
+from ultrasodm.core.windows import parse_window, window_length
 from ultrasodm.models.registry import load_model
 from ultrasodm.training.data import Scan, SplitFiles, load_split, scan_window
 
@@ -42,10 +45,10 @@ def window_starts(n_frames: int, window: int, stride: int) -> list[int]:
 
 
 def iter_window_batches(
-    scan: Scan, has: Mapping[str, bool], window: int, stride: int, batch_size: int
+    scan: Scan, has: Mapping[str, bool], window: int | str, stride: int, batch_size: int
 ) -> Iterator[tuple[list[int], dict[str, torch.Tensor]]]:
     """(starts, batch) over the sliding windows of one scan; batch tensors are [b, T, ...]."""
-    T = min(window, scan.n_frames)
+    T = window_length(window, scan.n_frames)
     starts = window_starts(scan.n_frames, T, stride)
     for i in range(0, len(starts), batch_size):
         chunk = starts[i : i + batch_size]
@@ -71,7 +74,7 @@ def predict_scan_params(
     predict: Callable[[dict], torch.Tensor],
     scan: Scan,
     has: Mapping[str, bool],
-    window: int,
+    window: int | str,
     stride: int,
     batch_size: int,
     device: torch.device | str = "cpu",
@@ -95,7 +98,7 @@ def predict_scans(
     files: SplitFiles,
     out_path: str | Path,
     *,
-    window: int | None = None,
+    window: int | str | None = None,
     stride: int = 1,
     batch_size: int = 16,
     device: str = "cpu",
@@ -112,7 +115,7 @@ def predict_scans(
     spec = record["spec"]
     files = files.for_spec(spec)
     data = load_split(files)
-    T = int(window) if window else int(record.get("window", 7))
+    T = parse_window(window or record.get("window", 7))  # frames, or the whole scan
     predict = lambda batch: model(batch)["params"]  # noqa: E731
     n_frames = 0
     with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as f:

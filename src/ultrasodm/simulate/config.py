@@ -45,6 +45,11 @@ def scaled_S(image_size: tuple[int, int]) -> np.ndarray:
 class SimConfig:
     seed: int = 2024
     n_subjects: int = 10
+    # Held-out test subjects, rendered after the n_subjects others from a seed of their own, so that
+    # no choice made on the other subjects (or on an earlier dataset) has seen them: split
+    # test_subjects: held_out makes exactly these the test split.
+    test_subjects: int = 0
+    test_seed: int = 90125
     scans_per_subject: int = 4
     # paired: each subject one arm, both planes in both directions; half_fraction: the earlier
     # design, where within a subject the arm decides each plane's direction (trajectory.PROTOCOL_DESIGNS)
@@ -141,6 +146,18 @@ class SimConfig:
             if not 0 <= a <= b:
                 raise ValueError(f"simulate.{name}: need 0 <= min <= max, got {[a, b]}")
         return out
+
+    @property
+    def total_subjects(self) -> int:
+        return self.n_subjects + self.test_subjects
+
+    def is_held_out(self, subject_index: int) -> bool:
+        """Whether subject ``subject_index`` is one of the held-out test subjects."""
+        return int(subject_index) >= self.n_subjects
+
+    def seed_of(self, subject_index: int) -> int:
+        """The seed every random choice of subject ``subject_index`` derives from."""
+        return self.test_seed if self.is_held_out(subject_index) else self.seed
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -95,18 +95,29 @@ def scan_sweep(phantom: Phantom, protocol: Protocol, cfg: SimConfig, subject_ind
     ``simulate_dataset`` used for it, without rendering: the poses before tracker noise."""
     size = tuple(cfg.image_size)
     face = fan_geometry(size, scaled_S(size)).face_centre
-    return simulate_sweep(phantom, protocol, cfg.n_frames, cfg, _scan_rng(cfg.seed, subject_index, protocol), face)
+    rng = _scan_rng(cfg.seed_of(subject_index), subject_index, protocol)
+    return simulate_sweep(phantom, protocol, cfg.n_frames, cfg, rng, face)
+
+
+def _make_subject_phantom(cfg: SimConfig, k: int) -> Phantom:
+    return make_phantom(
+        cfg.seed_of(k),
+        k,
+        cfg.psf_fwhm_mm,
+        cfg.dynamic_range_db,
+        cfg.bone_rise,
+        cfg.tendon_echo,
+        cfg.consistent_pennation,
+    )
 
 
 def _simulate_subject(root: str, cfg: SimConfig, k: int) -> tuple[str, list[str], int]:
     """Render and write one subject's scans and landmark file -> (subject, scan names, event frames)."""
     sub = subject_name(k)
-    phantom = make_phantom(
-        cfg.seed, k, cfg.psf_fwhm_mm, cfg.dynamic_range_db, cfg.bone_rise, cfg.tendon_echo, cfg.consistent_pennation
-    )
+    phantom = _make_subject_phantom(cfg, k)
     landmarks, scans, n_events = {}, [], 0
     for protocol in protocols_for_subject(k, cfg.scans_per_subject, cfg.protocol_design):
-        scan = simulate_scan(phantom, protocol, cfg, _scan_rng(cfg.seed, k, protocol))
+        scan = simulate_scan(phantom, protocol, cfg, _scan_rng(cfg.seed_of(k), k, protocol))
         io.write_scan(
             Path(root) / "frames_transfs" / sub / f"{protocol.name}.h5",
             scan.frames,
@@ -142,21 +153,24 @@ def simulate_dataset(
     def done(result):
         nonlocal n_events
         sub, scans, events = result
-        subjects[sub] = {"subject_index": int(sub), "scans": scans}
+        k = int(sub)
+        subjects[sub] = {"subject_index": k, "scans": scans, "seed": cfg.seed_of(k), "held_out": cfg.is_held_out(k)}
         n_events += events
         if verbose:
             print(f"simulate: subject {sub}: {', '.join(scans)} ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
 
     if workers <= 1:
-        for k in range(cfg.n_subjects):
+        for k in range(cfg.total_subjects):
             done(_simulate_subject(str(root), cfg, k))
     else:
         # Python threads, each running single-threaded torch operations (torch releases the GIL
         # inside an operation): no process start-up, no fork of a process that holds torch.
         set_threads(1)
-        build_speckle_volumes(cfg.seed, cfg.psf_fwhm_mm, fan_geometry(cfg.image_size, scaled_S(cfg.image_size)).S)
+        S = fan_geometry(cfg.image_size, scaled_S(cfg.image_size)).S
+        for seed in sorted({cfg.seed_of(k) for k in range(cfg.total_subjects)}):
+            build_speckle_volumes(seed, cfg.psf_fwhm_mm, S)
         with ThreadPoolExecutor(max_workers=int(workers)) as pool:
-            for result in pool.map(lambda k: _simulate_subject(str(root), cfg, k), range(cfg.n_subjects)):
+            for result in pool.map(lambda k: _simulate_subject(str(root), cfg, k), range(cfg.total_subjects)):
                 done(result)
     write_json(
         root / SIM_PARAMS_FILE,
@@ -165,10 +179,11 @@ def simulate_dataset(
             "version": SIM_VERSION,
             "config": cfg.to_dict(),
             "subjects": dict(sorted(subjects.items())),
+            "held_out_subjects": sorted(s for s, v in subjects.items() if v["held_out"]),
         },
     )
     n_bytes = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
-    n_scans = cfg.n_subjects * cfg.scans_per_subject
+    n_scans = cfg.total_subjects * cfg.scans_per_subject
     summary = {
         "scans": n_scans,
         "frames": n_scans * cfg.n_frames,
@@ -217,12 +232,4 @@ def load_phantom(root_or_cfg, subject) -> Phantom:
                 f"{Path(root_or_cfg) / SIM_PARAMS_FILE}: no subject {subject_name(int(subject))} "
                 f"(subjects: {', '.join(sorted(params['subjects']))})"
             )
-    return make_phantom(
-        cfg.seed,
-        int(subject),
-        cfg.psf_fwhm_mm,
-        cfg.dynamic_range_db,
-        cfg.bone_rise,
-        cfg.tendon_echo,
-        cfg.consistent_pennation,
-    )
+    return _make_subject_phantom(cfg, int(subject))

@@ -54,6 +54,7 @@ from torch import nn
 
 from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
+from ultrasodm.core.windows import parse_window, window_length
 from ultrasodm.data import io
 from ultrasodm.models.variants import variants_with_stage
 from ultrasodm.submission.layout import PREDICTIONS_FILE, SUMMARY_FILE
@@ -113,7 +114,7 @@ class ApplySettings:
     checkpoint records; ``flow`` / ``grouping`` are the config sections the pipeline used."""
 
     image_size: Sequence[int] | None = None
-    window: int | None = None
+    window: int | str | None = None  # frames, or "scan" (one window over the whole scan)
     stride: int = 1
     batch_size: int = 16
     mc_samples: int = 0
@@ -143,10 +144,10 @@ def settings_from_config(cfg: Mapping[str, Any], *, mc: bool = False, **override
         "flow": dict(cfg.get("flow") or {}),
         "grouping": dict(cfg.get("grouping") or {}),
     }
-    # the predict_scans rule's window: training.predict.window, else the curriculum's last length
-    window = predict.get("window") or ((cfg.get("training") or {}).get("curriculum") or {}).get("end")
-    if window:
-        kw["window"] = int(window)
+    # training.predict.window when the config sets one; else the checkpoint's own (the window its
+    # variant predicts with: the curriculum's last length, or a long-context row's whole scan)
+    if predict.get("window"):
+        kw["window"] = parse_window(predict["window"])
     for name in ("stride", "batch_size"):
         if predict.get(name):
             kw[name] = int(predict[name])
@@ -176,7 +177,7 @@ class ScanPredictor:
 
     def __init__(self, checkpoint: str | os.PathLike, settings: ApplySettings, device: str = "cpu"):
         from ultrasodm.models.variants import needs_flow, needs_priors
-        from ultrasodm.training.data import flow_context_pairs
+        from ultrasodm.training.data import flow_context_pairs, scan_positions
 
         self.device = resolve_device(device)
         self.checkpoint = Path(checkpoint)
@@ -191,9 +192,10 @@ class ScanPredictor:
                 "give the model resolution (--image-size H W or preprocess.image_size)"
             )
         self.image_size = (int(size[0]), int(size[1]))
-        self.window = int(settings.window or self.record.get("window") or DEFAULT_WINDOW)
+        self.window = parse_window(settings.window or self.record.get("window") or DEFAULT_WINDOW)
         self.has = {"flow": needs_flow(spec), "embedding": needs_priors(spec), "group": needs_priors(spec)}
         self.has["flow_context"] = flow_context_pairs(spec)
+        self.has["scan_positions"] = scan_positions(spec)
         if settings.mc_samples < 0:
             raise ConfigError(f"mc_samples must be >= 0, got {settings.mc_samples}")
         self.flow_fn = self._flow_estimator(settings.flow) if self.has["flow"] else None
@@ -337,7 +339,7 @@ class ScanPredictor:
     def n_windows(self, n_frames: int) -> int:
         from ultrasodm.predict.window import window_starts
 
-        return len(window_starts(n_frames, min(self.window, n_frames), self.settings.stride))
+        return len(window_starts(n_frames, window_length(self.window, n_frames), self.settings.stride))
 
 
 # --------------------------------------------------------------------------- a dataset root

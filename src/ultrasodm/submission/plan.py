@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Sequence
 
-from ultrasodm.models.variants import needs_priors, variant_spec, variants_with_stage
+from ultrasodm.models.variants import needs_priors, variant_seeds, variant_spec, variants_with_stage
 from ultrasodm.submission.layout import EXPORT_DIR, PREDICTIONS_FILE, SUMMARY_FILE
 from ultrasodm.uncertainty.plan import ACQUISITION_CLASSIFIER, acquisition_enabled
 
@@ -20,11 +20,11 @@ APPLY_DIR = "results/apply/{{variant}}/{split}"
 class ApplyPlan:
     """Inputs, outputs and params of ``apply_best_model`` and ``tabulate_apply_scores``."""
 
-    def __init__(self, cfg: Mapping[str, Any], seeds: Sequence[str], data_root: str, tracking_marker: Any):
+    def __init__(self, cfg: Mapping[str, Any], hitl_seeds: Sequence[str], data_root: str, tracking_marker: Any):
         self.cfg = cfg
         self.apply = cfg["apply"]
         self.split = self.apply["split"]
-        self.seeds = [str(s) for s in seeds]
+        self.hitl_seeds = [str(s) for s in hitl_seeds]
         self.data_root = data_root
         self.tracking_marker = tracking_marker
         self.dir = APPLY_DIR.format(split=self.split)  # keeps {variant}
@@ -33,15 +33,27 @@ class ApplyPlan:
         """MC-dropout sigma^2 and gate levels: apply.uncertainty on and the variant's stages name uncertainty."""
         return bool(self.apply["uncertainty"]) and variant in variants_with_stage(self.cfg, "uncertainty")
 
+    def variant_seeds(self, variant: str) -> list[str]:
+        """The seeds the best one is picked from: the HITL seeds for a gated variant (their gate
+        thresholds exist), else the variant's training seeds."""
+        if self.uses_uncertainty(variant):
+            return list(self.hitl_seeds)
+        return [str(s) for s in variant_seeds(self.cfg, variant)]
+
+    def seeds(self, wildcards) -> list[str]:
+        """``variant_seeds`` of the job's variant (a params function)."""
+        return self.variant_seeds(wildcards.variant)
+
     def inputs(self, wildcards) -> dict:
         """Validation summaries and models of every seed (the job picks one), the split and
         validation report, the raw data root, the encoder for variants with priors, and, when the
         variant gets the uncertainty layer, every seed's gate thresholds (the chosen estimator's and
         MC dropout's) and the acquisition classifier when the pipeline fits one."""
         v = wildcards.variant
+        seeds = self.variant_seeds(v)
         files: dict[str, Any] = {
-            "summaries": [f"results/metrics/{v}/seed{s}/val_summary.json" for s in self.seeds],
-            "models": [f"results/models/{v}/seed{s}/model.pt" for s in self.seeds],
+            "summaries": [f"results/metrics/{v}/seed{s}/val_summary.json" for s in seeds],
+            "models": [f"results/models/{v}/seed{s}/model.pt" for s in seeds],
             "split": "results/splits/split.json",
             "report": "results/validation/report.json",
             "root": self.data_root,
@@ -52,10 +64,8 @@ class ApplyPlan:
         if self.uses_uncertainty(v):
             # the gate's chosen estimator where it applies here (MC dropout, the acquisition
             # classifier), else MC dropout's thresholds (submission.apply.gate_calibration)
-            files["calibrations"] = [f"results/uncertainty/{v}/seed{s}/thresholds.json" for s in self.seeds]
-            files["mc_calibrations"] = [
-                f"results/uncertainty/{v}/seed{s}/thresholds_mc_dropout.json" for s in self.seeds
-            ]
+            files["calibrations"] = [f"results/uncertainty/{v}/seed{s}/thresholds.json" for s in seeds]
+            files["mc_calibrations"] = [f"results/uncertainty/{v}/seed{s}/thresholds_mc_dropout.json" for s in seeds]
             if acquisition_enabled(self.cfg):
                 files["acquisition"] = ACQUISITION_CLASSIFIER.format(variant=v)
         return files

@@ -40,6 +40,7 @@ class SplitFiles:
     embedding: str | None = None
     group: str | None = None
     flow_context: int = 0  # pairs of causal flow context appended to each pair's flow (0: none)
+    scan_positions: bool = False  # windows carry their first pair ("start"): architecture.time_positions scan
 
     @classmethod
     def from_inputs(cls, inputs, split: str) -> "SplitFiles":
@@ -62,6 +63,7 @@ class SplitFiles:
             self.embedding if priors else None,
             self.group if priors else None,
             flow_context_pairs(spec),
+            scan_positions(spec),
         )
 
 
@@ -69,6 +71,12 @@ def flow_context_pairs(spec) -> int:
     """The flow context (pairs) a variant's model reads: ``architecture.flow_context`` for variants
     with optical flow, else 0."""
     return int(spec.get("architecture", {}).get("flow_context", 0) or 0) if needs_flow(spec) else 0
+
+
+def scan_positions(spec) -> bool:
+    """Whether a variant's network times each pair by its place in the scan (its windows then carry
+    their first pair, ``start``): ``architecture.time_positions: scan``."""
+    return spec.get("architecture", {}).get("time_positions", "window") == "scan"
 
 
 @dataclass
@@ -165,6 +173,7 @@ def load_split(files: SplitFiles, in_memory: bool = True) -> SplitData:
             h.close()
     has = {k: k in opened for k in optional}
     has["flow_context"] = int(files.flow_context) if has["flow"] else 0
+    has["scan_positions"] = bool(files.scan_positions)
     return SplitData(scans, attrs, has, embedding_dim)
 
 
@@ -183,6 +192,8 @@ def scan_window(scan: Scan, start: int, T: int, has: dict) -> dict[str, torch.Te
         item["embedding"] = torch.from_numpy(scan.read("embedding", start, stop).astype(np.float32))
     if has.get("group"):
         item["group"] = torch.from_numpy(scan.read("group", start, stop).astype(np.int64))
+    if has.get("scan_positions"):  # the window's first pair, for a network timing pairs in the scan
+        item["start"] = torch.tensor(start, dtype=torch.int64)
     return item
 
 

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from ultrasodm.models.variants import training_entry, variant_inputs
+from ultrasodm.core.windows import parse_window
+from ultrasodm.models.variants import training_entry, variant_inputs, variant_order, variant_seeds, variant_training
 
 MODEL = "results/models/{variant}/seed{seed}/model.pt"
 TRAIN_STATS = "results/models/{variant}/seed{seed}/train_stats.json"
@@ -21,10 +22,11 @@ SUMMARY = "results/metrics/{variant}/seed{seed}/{split}_summary.json"
 EVAL_SPLITS = ("val", "test")
 
 
-def predict_window(cfg: Mapping[str, Any]) -> int:
-    """The sliding window of prediction: training.predict.window, else the curriculum's last length."""
-    training = cfg["training"]
-    return int(training["predict"].get("window") or training["curriculum"]["end"])
+def predict_window(cfg: Mapping[str, Any], variant: str | None = None) -> int | str:
+    """The sliding window of prediction: training.predict.window, else the curriculum's last length;
+    of ``variant``: its own training overrides applied ("scan": one window over the whole scan)."""
+    training = cfg["training"] if variant is None else variant_training(cfg, variant)
+    return parse_window(training["predict"].get("window") or training["curriculum"]["end"])
 
 
 def evaluate_key(seed: int | str, split: str, what: str) -> str:
@@ -42,7 +44,6 @@ class ModelsPlan:
     def __init__(self, cfg: Mapping[str, Any], tracking_marker: Any):
         self.cfg = cfg
         self.tracking_marker = tracking_marker
-        self.seeds = [int(s) for s in cfg["seeds"]]
 
     def train_inputs(self, wildcards) -> dict:
         """The train and validation files the variant reads, and the MLflow marker."""
@@ -57,7 +58,9 @@ class ModelsPlan:
         """Every seed's model (``model_seed{seed}``) and, for every split of EVAL_SPLITS, the files
         the variant reads (the same for every seed)."""
         v = wildcards.variant
-        files: dict[str, Any] = {evaluate_key(s, "", "model"): MODEL.format(variant=v, seed=s) for s in self.seeds}
+        files: dict[str, Any] = {
+            evaluate_key(s, "", "model"): MODEL.format(variant=v, seed=s) for s in variant_seeds(self.cfg, v)
+        }
         for split in EVAL_SPLITS:
             files.update(variant_inputs(self.cfg, wildcards.variant, split))
         files["tracking"] = self.tracking_marker
@@ -79,16 +82,34 @@ class ModelsPlan:
         """What a trained model depends on in ``training`` (not how it is later predicted)."""
         return {k: v for k, v in self.cfg["training"].items() if k != "predict"}
 
-    @property
-    def window(self) -> int:
-        return predict_window(self.cfg)
+    def window(self, wildcards) -> int | str:
+        """The variant's prediction window (frames, or "scan")."""
+        return predict_window(self.cfg, wildcards.variant)
 
-    def evaluate_outputs(self) -> dict[str, str]:
-        """Named outputs of ``evaluate_model`` (wildcard ``{variant}``): for every seed and split,
-        ``seed{seed}_{split}_predictions``, ``..._table``, ``..._summary`` at the per-(variant, seed)
-        paths of docs/design.md, so downstream rules ask for the same files as before."""
+    def seed_groups(self) -> list[tuple[str, list[int], list[str]]]:
+        """``(rule name, seeds, variants)`` of the ``evaluate_model`` rules: one rule per distinct seed
+        list, because a rule's outputs cannot depend on its wildcards. The variants trained with the
+        top-level seeds are ``evaluate_model``; another list is ``evaluate_model_seeds_0_1_2``."""
+        groups: dict[tuple[int, ...], list[str]] = {}
+        for name in variant_order(self.cfg):
+            groups.setdefault(tuple(variant_seeds(self.cfg, name)), []).append(name)
+        top = tuple(int(s) for s in self.cfg["seeds"])
+        return [
+            (
+                "evaluate_model" if seeds == top else "evaluate_model_seeds_" + "_".join(map(str, seeds)),
+                list(seeds),
+                names,
+            )
+            for seeds, names in groups.items()
+        ]
+
+    @staticmethod
+    def evaluate_outputs(seeds: list[int]) -> dict[str, str]:
+        """Named outputs of an ``evaluate_model`` rule (wildcard ``{variant}``): for every seed and
+        split, ``seed{seed}_{split}_predictions``, ``..._table``, ``..._summary`` at the
+        per-(variant, seed) paths of docs/design.md, so downstream rules ask for the same files as before."""
         out = {}
-        for seed in self.seeds:
+        for seed in seeds:
             for split in EVAL_SPLITS:
                 for what, pattern in (("predictions", PREDICTIONS), ("table", PER_SCAN), ("summary", SUMMARY)):
                     path = pattern.replace("{seed}", str(seed)).replace("{split}", split)

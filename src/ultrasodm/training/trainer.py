@@ -39,8 +39,9 @@ from tqdm import tqdm
 
 from ultrasodm.core.errors import ConfigError
 from ultrasodm.core.utils import atomic_path, config_hash, resolve_device, seed_everything, write_json
+from ultrasodm.core.windows import parse_window
 from ultrasodm.models.registry import build_from_spec, count_parameters, model_record
-from ultrasodm.models.variants import variant_spec
+from ultrasodm.models.variants import variant_spec, variant_training
 from ultrasodm.training.data import SplitData, SplitFiles, WindowDataset, epoch_order, evenly_spaced, load_split
 from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
 
@@ -225,7 +226,7 @@ def train_variant(
     (also written to ``stats_out``), with the per-epoch ``history``.
     """
     wall_start = time.perf_counter()
-    tc = cfg["training"]
+    tc = variant_training(cfg, variant)  # the shared settings with the variant's own window and batch
     spec = variant_spec(cfg, variant)
     lr = spec.get("lr", tc["lr"])  # the variant's own peak rate, else the shared one
     device = resolve_device(cfg.get("device", "cpu"))
@@ -272,7 +273,7 @@ def train_variant(
         scale,
         run_hash,
         epochs_done=epochs_done,
-        window=cur["end"],
+        window=tc["predict"].get("window") or cur["end"],  # the window it predicts with ("scan": whole scans)
         image_size=image_size,
     )
 
@@ -431,7 +432,7 @@ def _save_model(path, model, spec, E, mean, scale, run_hash, epochs_done, window
         target_scale=[float(x) for x in scale],
         config_hash=run_hash,
         epochs=epochs_done,
-        window=int(window),
+        window=parse_window(window),
         image_size=list(image_size),
     )
     with atomic_path(path) as tmp:

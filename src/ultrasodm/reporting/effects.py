@@ -1,0 +1,151 @@
+"""The ablation's effects table and forest plot (rule ``ablation_effects``): every row with a
+``parent`` against it, and the configured contrasts, on the per-scan test metrics of every seed.
+
+    reports/tables/ablation_effects.csv / .md     one row per (pair, metric): delta, its CI, p
+    reports/tables/ablation_power.csv             CI widths against the widths the test set is sized for
+    reports/figures/ablation_effects.png / .pdf   forest plot: delta and CI per step, one panel a metric
+
+The statistics are ``ultrasodm.metrics.effects``'.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from ultrasodm.core.utils import atomic_path
+from ultrasodm.metrics import read_per_scan_table
+from ultrasodm.metrics.effects import effects_table, higher_is_better, power_check
+from ultrasodm.reporting.collect import RunPaths
+from ultrasodm.reporting.variants import Display, variant_label
+
+PathLike = str | os.PathLike
+
+
+def per_variant_tables(per_scan: RunPaths) -> dict[str, pd.DataFrame]:
+    """``{variant: one table of every seed's test scans}`` with a ``seed`` column."""
+    frames: dict[str, list[pd.DataFrame]] = {}
+    for (variant, seed), path in per_scan.items():
+        table = read_per_scan_table(path).assign(seed=int(seed))
+        table["subject"] = table["subject"].astype(str)
+        frames.setdefault(str(variant), []).append(table)
+    return {v: pd.concat(f, ignore_index=True) for v, f in frames.items()}
+
+
+def ablation_pairs(
+    parents: Mapping[str, str], changes: Mapping[str, Sequence[str]], contrasts: Sequence[Sequence[str]]
+) -> list[tuple[str, str, str, str]]:
+    """``(variant, parent, kind, factor)``: each row with a parent (kind ``step``, factor: its declared
+    changes), then each contrast ``[variant, reference]`` (kind ``contrast``)."""
+    pairs = [(v, p, "step", ", ".join(changes.get(v) or [])) for v, p in parents.items()]
+    pairs += [(str(v), str(r), "contrast", "all factors between them") for v, r in contrasts]
+    return pairs
+
+
+def _fmt(x: float, digits: int) -> str:
+    return "" if not np.isfinite(x) else f"{x:+.{digits}f}"
+
+
+def _digits(metric: str) -> int:
+    return 3 if higher_is_better(metric) or metric == "FDR" else 2
+
+
+def effects_markdown(effects: pd.DataFrame, display: Display | None = None, confidence: float = 0.95) -> str:
+    """One Markdown table: each pair and metric with delta [CI], relative change, p, the verdict."""
+    pct = int(round(100 * confidence))
+    lines = [
+        f"| row | against | factor | metric | delta [{pct} % CI] | relative [{pct} % CI] | p (Wilcoxon) | better |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in effects.itertuples():
+        d = _digits(r.metric)
+        lines.append(
+            f"| {variant_label(r.variant, display)} | {variant_label(r.parent, display)} | {r.factor} | {r.metric} | "
+            f"{_fmt(r.delta, d)} [{_fmt(r.ci_low, d)}, {_fmt(r.ci_high, d)}] | "
+            f"{100 * r.relative:+.1f} % [{100 * r.rel_ci_low:+.1f}, {100 * r.rel_ci_high:+.1f}] | "
+            f"{r.p_value:.3g} | {r.better} |"
+        )
+    if len(effects):
+        first = effects.iloc[0]
+        lines += [
+            "",
+            f"Paired per test scan, seeds averaged, then a subject-cluster bootstrap over "
+            f"{int(first.n_subjects)} subjects ({int(first.n_scans)} scans); n seeds per row: "
+            + ", ".join(
+                f"{variant_label(v, display)} {int(n)}"
+                for v, n in effects.groupby("variant")["n_seeds"].first().items()
+            )
+            + '. "not decided": the CI covers 0. Errors: lower is better; scores: higher is better.',
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def forest_figure(
+    effects: pd.DataFrame, metrics: Sequence[str], display: Display | None = None, confidence: float = 0.95
+):
+    """One panel per metric: each pair's delta (dot) and CI (bar), zero dashed; decided effects filled."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pairs = list(dict.fromkeys(zip(effects["variant"], effects["parent"], effects["kind"])))
+    fig, axes = plt.subplots(
+        1, len(metrics), figsize=(3.2 * len(metrics) + 2.5, 0.42 * len(pairs) + 1.4), sharey=True, squeeze=False
+    )
+    labels = [
+        f"{variant_label(v, display)} vs {variant_label(p, display)}" + (" (contrast)" if k == "contrast" else "")
+        for v, p, k in pairs
+    ]
+    y = np.arange(len(pairs))[::-1]
+    for ax, metric in zip(axes[0], metrics):
+        sub = effects[effects["metric"] == metric].set_index(["variant", "parent", "kind"])
+        for yi, pair in zip(y, pairs):
+            if pair not in sub.index:
+                continue
+            r = sub.loc[pair]
+            colour = "#2ca02c" if r["better"] == "yes" else "#d62728" if r["better"] == "no" else "#7f7f7f"
+            ax.plot([r["ci_low"], r["ci_high"]], [yi, yi], color=colour, lw=2)
+            ax.plot([r["delta"]], [yi], "o", color=colour, mfc=colour if r["decided"] else "white")
+        ax.axvline(0, color="k", ls="--", lw=0.8)
+        better = "higher" if higher_is_better(metric) else "lower"
+        ax.set_title(f"{metric} (row - parent; {better} is better)", fontsize=9)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0][0].set_yticks(y, labels, fontsize=8)
+    fig.suptitle(
+        f"Ablation effects, {int(round(100 * confidence))} % subject-bootstrap CI "
+        "(green: better, red: worse, grey: not decided)",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    return fig
+
+
+def ablation_effects(
+    per_scan: RunPaths,
+    parents: Mapping[str, str],
+    changes: Mapping[str, Sequence[str]],
+    settings: Mapping[str, Any],
+    outputs: Mapping[str, PathLike],
+    display: Display | None = None,
+) -> pd.DataFrame:
+    """Rule ``ablation_effects``: the effects of every step and contrast; writes ``outputs`` (csv,
+    md, power, png, pdf). ``settings``: the config's ``ablation`` section."""
+    from ultrasodm.reporting.figures import save_figure
+
+    tables = per_variant_tables(per_scan)
+    pairs = ablation_pairs(parents, changes, settings.get("contrasts") or [])
+    metrics = list(settings["metrics"])
+    confidence = float(settings["confidence"])
+    effects = effects_table(tables, pairs, metrics, int(settings["bootstrap"]), confidence, int(settings["seed"]))
+    with atomic_path(outputs["csv"]) as tmp:
+        effects.to_csv(tmp, index=False)
+    with atomic_path(outputs["md"]) as tmp, open(tmp, "w") as f:
+        f.write(effects_markdown(effects, display, confidence))
+    with atomic_path(outputs["power"]) as tmp:
+        power_check(effects, settings.get("max_ci_width") or {}).to_csv(tmp, index=False)
+    save_figure(forest_figure(effects, metrics, display, confidence), [outputs["png"], outputs["pdf"]])
+    return effects
