@@ -116,7 +116,7 @@ training:                          # shared by every variant; sized for ~40 s pe
     efficientnet: {width_mult: 0.25, depth_mult: 0.25, out_stride: 16}   # B1 = 1.0 / 1.1 (GPU config)
     mamba: {n_layers: 1, d_state: 8, expand: 2}
     sampling: {tokens: 8, k: 4, tau_grad: 1.0}
-  predict: {stride: 3}             # every pair in 2 windows of 7; stride 2 (3 windows) gave the same test metrics to 0.1 %
+  predict: {stride: 6}             # each pair in one window of 7 (stride 3, two windows: val DE within 0.03 mm, twice the time)
 
 variants:                          # every variant is trained and evaluated for each of its seeds; rows in this order
   # label: its name in tables, figures and MLflow; role: comparison | buildup | full | ablation | extra
@@ -258,7 +258,7 @@ ablation:                          # reports/tables/ablation_effects (every row 
 evaluation:
   drift_points: reference          # reference: centre, (1,1), (W,1) averaged; centre: centre only
   rate_denominator: path           # path: ground-truth path length; straight: distance from frame 0
-  chunk_frames: 2                  # frames per DDF chunk in the TUS-REC metrics (memory bound)
+  chunk_frames: 8                  # frames per DDF chunk in the TUS-REC metrics (memory bound; same numbers, 2.4x faster than 2)
 
 uncertainty:
   seeds: [0, 1, 2]                 # the HITL layer's training seeds (of ultrasodm's five)
@@ -317,9 +317,11 @@ hitl:
     ig_steps: 16                   # integrated-gradients steps
   reacquisition:
     random_control: true           # also re-render as many randomly chosen frames (a control)
+    max_scans: 16                  # test scans re-rendered (evenly spread; 64 would cost ~7 min a seed)
 
 apply:                             # best seed per variant -> raw held-out scans -> TUS-REC DDF export -> scores
   split: test                      # the held-out split applied to (its subjects from split.json)
+  variants: [baseline, ultrasodm]  # the submission path end to end; the tables score every row already
   select_metric: final_score       # validation-split metric choosing the seed (*_score: highest; errors: lowest)
   uncertainty: true                # MC-dropout sigma^2 (+ gate levels) for variants with stages: [uncertainty]
   compression: lzf                 # HDF5 filter of a kept export's GP/LP: none | lzf | gzip (with byte shuffle)

@@ -6,6 +6,8 @@
 from ultrasodm.submission.plan import ApplyPlan
 
 APPLY = ApplyPlan(config, HITL_SEEDS, DATA_ROOT, TRACKING_MARKER)
+# the variants applied (apply.variants, null: all), in row order
+APPLY_VARIANTS = [v for v in VARIANTS if config["apply"]["variants"] is None or v in config["apply"]["variants"]]
 
 
 # One job per variant runs the stage's four steps in sequence (select_best_model,
@@ -35,7 +37,7 @@ rule apply_best_model:
 
 rule tabulate_apply_scores:
     input:
-        summaries=APPLY.scores(VARIANTS),
+        summaries=APPLY.scores(APPLY_VARIANTS),
     output:
         table=report(
             f"reports/tables/tusrec_{APPLY.split}_scores.csv",
@@ -50,9 +52,9 @@ rule tabulate_apply_scores:
         ENV
     threads: 1
     params:
-        variants=VARIANTS,
+        variants=APPLY_VARIANTS,
     script:
         "../workflow/scripts/tabulate_apply_scores.py"
 
 
-register_final(*APPLY.final_outputs(VARIANTS), f"reports/tables/tusrec_{APPLY.split}_scores.csv")
+register_final(*APPLY.final_outputs(APPLY_VARIANTS), f"reports/tables/tusrec_{APPLY.split}_scores.csv")

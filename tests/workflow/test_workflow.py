@@ -63,7 +63,8 @@ def test_default_dag_pays_start_up_once_per_variant(default_plan):
     assert counts["train_model"] == runs > len(cfg["variants"]) * 3
     # one evaluate rule per seed list (evaluate_model, evaluate_model_seeds_0_1_2), a job per variant
     evaluate = sum(n for rule, n in counts.items() if rule.startswith("evaluate_model"))
-    assert evaluate == counts["apply_best_model"] == len(cfg["variants"])
+    assert evaluate == len(cfg["variants"])
+    assert counts["apply_best_model"] == len(cfg["apply"]["variants"])  # the configured ones
     # MC prediction per (variant, HITL seed); the estimator comparison and calibration once per variant
     hitl = hitl_variants(cfg)
     assert counts["predict_uncertainty"] == len(hitl) * len(hitl_seeds(cfg))

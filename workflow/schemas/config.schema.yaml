@@ -671,6 +671,7 @@ properties:
         default: {}
         properties:
           random_control: {type: boolean, default: true, description: "also re-render as many randomly chosen frames as the gate flagged: the control the reacquisition cut is measured against"}
+          max_scans: {type: [integer, "null"], minimum: 1, default: null, description: "test scans re-rendered, evenly spread over the sorted keys (null: all); each costs a few seconds of re-rendering and MC passes per condition"}
 
   apply:
     description: "apply each variant's best seed (highest validation mean of select_metric for names ending in score, else lowest; ties: the first seed) to the raw scans of the held-out split through `ultrasodm predict`'s code, export the TUS-REC DDFs (GP, GL, LP, LL) and score them from the arrays (rules apply_best_model, tabulate_apply_scores; results/apply/, reports/tables/tusrec_{split}_scores.csv)"
@@ -679,6 +680,11 @@ properties:
     default: {}
     properties:
       split: {type: string, enum: [train, val, test], default: test, description: split whose raw scans are predicted}
+      variants:
+        type: [array, "null"]
+        items: {type: string}
+        default: null
+        description: "the variants applied (null: every variant); the default applies the baseline and the full model, since the tables score every row from the same predictions already"
       select_metric: {type: string, default: final_score, description: "validation metric that picks the seed (names ending in 'score': highest wins; others: lowest)"}
       uncertainty: {type: boolean, default: true, description: "MC-dropout sigma^2 (uncertainty.k passes, uncertainty.seed) and gate levels for the variants whose stages name uncertainty: the chosen estimator's levels (thresholds.json) when one model gives its score here (MC dropout, the acquisition classifier), else MC dropout's (thresholds_mc_dropout.json)"}
       compression: {type: string, enum: [none, lzf, gzip], default: lzf, description: HDF5 filter of the exported pixel DDFs GP and LP of a kept export (keep_exports; a deleted one is written unfiltered)}

@@ -674,6 +674,11 @@ def reacquire_job(
     with open_cache(test_cache) as cache:
         keys, S_orig, orig_size = list(cache.keys), cache.S_orig, cache.orig_size
         gts = {k: cache.read(k, ("global",))["global"] for k in keys}
+    # a bounded, evenly spread subset of the test scans (hitl.reacquisition.max_scans): each scan
+    # costs a re-render and MC passes per condition, and the large held-out test set has 64
+    max_scans = (cfg["hitl"]["reacquisition"] or {}).get("max_scans")
+    if max_scans and max_scans < len(keys):
+        keys = [keys[i] for i in np.unique(np.linspace(0, len(keys) - 1, int(max_scans)).round().astype(int))]
     rows = []
     for ref in select_refs(root, keys=keys):
         scan = io.load_scan(ref)
