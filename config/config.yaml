@@ -250,6 +250,7 @@ variants:                          # every variant is trained and evaluated for 
 ablation:                          # reports/tables/ablation_effects (every row with a parent, against it)
   metrics: [DE, FD, FDR, HD, GPE_score]
   contrasts: [[ultrasodm_uw, baseline], [ultrasodm, baseline]]   # the paper's relative improvements (its +HITL row)
+  drift_variants: [flow_mamba, flow_mamba_long, flow_history]   # reports/figures/drift_curves
   bootstrap: 10000                 # subject-cluster resamples
   confidence: 0.95
   seed: 0

@@ -56,3 +56,46 @@ rule ablation_effects:
 
 if ABLATION_PARENTS or ABLATION_CONTRASTS:
     register_final(*rules.ablation_effects.output)
+
+
+# The drift claim: how drift grows along the test scans for the rows of ablation.drift_variants
+# (the long-context row against the same network with 7-frame windows).
+DRIFT_VARIANTS = [v for v in ABLATION_CFG["drift_variants"] if v in VARIANTS]
+DRIFT_RUNS = [[v, s] for v, s in RUNS if v in DRIFT_VARIANTS]
+
+
+rule plot_drift_curves:
+    input:
+        predictions=[f"results/predictions/{v}/seed{s}/test.h5" for v, s in DRIFT_RUNS],
+        cache="results/cache/test.h5",
+    output:
+        csv=report(
+            "reports/tables/drift_curves.csv",
+            caption="../workflow/report/drift_curves.rst",
+            category="Accuracy",
+            subcategory="Ablation effects",
+        ),
+        png=report(
+            "reports/figures/drift_curves.png",
+            caption="../workflow/report/drift_curves.rst",
+            category="Accuracy",
+            subcategory="Ablation effects",
+        ),
+        pdf="reports/figures/drift_curves.pdf",
+    log:
+        "logs/reports/figures/drift_curves.log",
+    benchmark:
+        "benchmarks/reports/figures/drift_curves.tsv"
+    conda:
+        ENV
+    threads: 1
+    params:
+        runs=DRIFT_RUNS,
+        display=REPORT_VARIANTS,
+        drift_points=config["evaluation"]["drift_points"],
+    script:
+        "../workflow/scripts/plot_drift_curves.py"
+
+
+if DRIFT_RUNS:
+    register_final(*rules.plot_drift_curves.output)

@@ -497,6 +497,11 @@ properties:
         items: {type: array, items: {type: string}, minItems: 2, maxItems: 2}
         default: []
         description: "more [variant, reference] pairs, e.g. the full model against the baseline (the paper's relative improvements)"
+      drift_variants:
+        type: array
+        items: {type: string}
+        default: []
+        description: "rows whose drift along the test scans reports/figures/drift_curves draws (the long-context row and its parent)"
       bootstrap: {type: integer, minimum: 100, default: 10000, description: subject-cluster bootstrap resamples}
       confidence: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95, description: level of the intervals}
       seed: {type: integer, minimum: 0, default: 0, description: seed of the bootstrap resamples}

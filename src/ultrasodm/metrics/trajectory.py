@@ -102,6 +102,16 @@ def angle_deg(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(np.linalg.norm(np.cross(u, v), axis=-1), np.sum(u * v, axis=-1)))
 
 
+def drift_curve(T_gt, T_pred, S, image_size: Sequence[int], drift_points: str = "reference") -> np.ndarray:
+    """d_i, the drift of frame i averaged over the reference points (N,): the curve whose last value
+    is FD; 0 at frame 0. How drift accumulates along a scan (the long-context rows' question)."""
+    T_gt, T_pred = as_pair(T_gt, T_pred)
+    S, image_size = as_scale(S), as_image_size(image_size)
+    g = frame_points_mm(T_gt, S, image_size, drift_points)
+    q = frame_points_mm(T_pred, S, image_size, drift_points)
+    return np.linalg.norm(g - q, axis=1).mean(axis=1)
+
+
 def trajectory_metrics(
     T_gt,
     T_pred,

@@ -149,3 +149,85 @@ def ablation_effects(
         power_check(effects, settings.get("max_ci_width") or {}).to_csv(tmp, index=False)
     save_figure(forest_figure(effects, metrics, display, confidence), [outputs["png"], outputs["pdf"]])
     return effects
+
+
+def drift_curves(predictions: RunPaths, cache_path: PathLike, drift_points: str = "reference") -> pd.DataFrame:
+    """Drift along the scan per variant: for every frame index, the mean (and the quartiles) over
+    the test scans and seeds of d_i (``metrics.trajectory.drift_curve``); scans shorter than a
+    frame index do not count there. Long format: variant, frame, mean_mm, q25_mm, q75_mm, n_curves."""
+    from ultrasodm.data.preprocess import open_cache
+    from ultrasodm.metrics.evaluation import read_predictions
+    from ultrasodm.metrics.trajectory import drift_curve
+
+    curves: dict[str, list[np.ndarray]] = {}
+    with open_cache(cache_path) as cache:
+        truth = {k: cache.read(k, ("global",))["global"] for k in cache.keys}
+        S, size = cache.S_orig, cache.orig_size
+    for (variant, _seed), path in predictions.items():
+        predicted = read_predictions(path)
+        for key, T_gt in truth.items():
+            curves.setdefault(str(variant), []).append(drift_curve(T_gt, predicted[key], S, size, drift_points))
+    rows = []
+    for variant, found in curves.items():
+        longest = max(len(c) for c in found)
+        padded = np.full((len(found), longest), np.nan)
+        for i, c in enumerate(found):
+            padded[i, : len(c)] = c
+        q25, mean, q75 = (
+            np.nanpercentile(padded, 25, axis=0),
+            np.nanmean(padded, axis=0),
+            np.nanpercentile(padded, 75, axis=0),
+        )
+        count = np.isfinite(padded).sum(axis=0)
+        rows += [
+            {
+                "variant": variant,
+                "frame": t,
+                "mean_mm": mean[t],
+                "q25_mm": q25[t],
+                "q75_mm": q75[t],
+                "n_curves": int(count[t]),
+            }
+            for t in range(longest)
+        ]
+    return pd.DataFrame(rows)
+
+
+def drift_figure(curves: pd.DataFrame, display: Display | None = None):
+    """Mean drift against the frame index per variant, the quartiles over scans and seeds shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.0))
+    for variant, sub in curves.groupby("variant", sort=False):
+        colour = ((display or {}).get(variant) or {}).get("colour")
+        (line,) = ax.plot(sub["frame"], sub["mean_mm"], color=colour, label=variant_label(variant, display))
+        ax.fill_between(sub["frame"], sub["q25_mm"], sub["q75_mm"], color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("drift d_i (mm, mean of the reference points)")
+    ax.set_title("Drift along the test scans (mean; quartiles over scans and seeds)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def drift_curves_job(
+    predictions: RunPaths,
+    cache_path: PathLike,
+    outputs: Mapping[str, PathLike],
+    display: Display | None = None,
+    drift_points: str = "reference",
+) -> pd.DataFrame:
+    """Rule ``plot_drift_curves``: the curves as CSV and figure."""
+    from ultrasodm.reporting.figures import save_figure
+
+    curves = drift_curves(predictions, cache_path, drift_points)
+    order = [v for v in (display or {}) if v in set(curves["variant"])]
+    curves = curves.set_index("variant").loc[order or list(dict.fromkeys(curves["variant"]))].reset_index()
+    with atomic_path(outputs["csv"]) as tmp:
+        curves.to_csv(tmp, index=False)
+    save_figure(drift_figure(curves, display), [outputs["png"], outputs["pdf"]])
+    return curves
