@@ -251,6 +251,10 @@ ablation:                          # reports/tables/ablation_effects (every row 
   metrics: [DE, FD, FDR, HD, GPE_score]
   contrasts: [[ultrasodm_uw, baseline], [ultrasodm, baseline]]   # the paper's relative improvements (its +HITL row)
   drift_variants: [flow_mamba, flow_mamba_long, flow_history]   # reports/figures/drift_curves
+  paper:                           # its Table 2: UltrasODM (+HITL) 3.93 / 0.223 / 7.14 against 4.47 / 0.263 / 7.94
+    variant: ultrasodm_uw
+    reference: baseline
+    relative: {DE: -12.1, FDR: -15.2, HD: -10.1}
   bootstrap: 10000                 # subject-cluster resamples
   confidence: 0.95
   seed: 0

@@ -24,6 +24,7 @@ rule ablation_effects:
             subcategory="Ablation effects",
         ),
         md="reports/tables/ablation_effects.md",
+        summary="reports/tables/ablation_summary.md",
         power=report(
             "reports/tables/ablation_power.csv",
             caption="../workflow/report/ablation_effects.rst",

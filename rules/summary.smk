@@ -14,7 +14,7 @@ SUMMARY_OUTPUT = "reports/summary.md"
 SUMMARY_TABLES = {
     "table2": "reports/tables/table2.md",
     "table1": "reports/tables/table1.md",
-    "ablation": "reports/tables/ablation_effects.md",
+    "ablation": "reports/tables/ablation_summary.md",  # the steps' DE / GPE effects (the full table: ablation_effects.md)
     "targets": "reports/tables/uncertainty_targets.csv",
     "runtime": RUNTIME_OUTPUTS["md"],
     "machine_speed": MACHINE_SPEED,

@@ -18,7 +18,7 @@ def run_paths(root, name):
 def test_effects_table_and_forest_plot_of_finished_runs(tmp_path):
     root = write_fake_runs(tmp_path, VARIANTS, SEEDS, n_scans=4)
     per_scan = run_paths(root, lambda v, s: f"metrics/{v}/seed{s}/test_per_scan.csv")
-    out = {k: tmp_path / f"out.{k}" for k in ("csv", "md", "power")} | {
+    out = {k: tmp_path / f"out.{k}" for k in ("csv", "md", "power", "summary")} | {
         "png": tmp_path / "forest.png",
         "pdf": tmp_path / "forest.pdf",
     }
@@ -29,6 +29,7 @@ def test_effects_table_and_forest_plot_of_finished_runs(tmp_path):
         "confidence": 0.95,
         "seed": 0,
         "max_ci_width": {"DE": 100.0},
+        "paper": {"variant": "ultrasodm", "reference": "baseline", "relative": {"DE": -12.1}},
     }
     effects = ablation_effects(
         per_scan,
@@ -48,6 +49,9 @@ def test_effects_table_and_forest_plot_of_finished_runs(tmp_path):
     assert (de["delta"] < 0).all() and (de["ci_high"] < 0).all() and (de["n_subjects"] == 4).all()
     assert "components.flow" in out["md"].read_text() and out["png"].stat().st_size > 0
     assert pd.read_csv(out["power"])["met"].all()
+    summary = out["summary"].read_text()
+    assert "| flow vs baseline | components.flow |" in summary and "better" in summary
+    assert "| DE | -12.1 % |" in summary and "contrast" not in summary  # the paper's pair, not the steps
 
 
 def test_drift_curves_end_at_fd_and_start_at_zero(tmp_path):

@@ -502,6 +502,15 @@ properties:
         items: {type: string}
         default: []
         description: "rows whose drift along the test scans reports/figures/drift_curves draws (the long-context row and its parent)"
+      paper:
+        type: [object, "null"]
+        additionalProperties: false
+        default: null
+        description: "the paper's relative improvements of one pair (its Table 2: UltrasODM (+HITL) against the baseline), shown beside this run's in reports/tables/ablation_summary.md"
+        properties:
+          variant: {type: string, description: the paper's improved row here}
+          reference: {type: string, description: the row it improves on}
+          relative: {type: object, additionalProperties: {type: number}, description: "metric -> the paper's relative change in % (DR is FDR here)"}
       bootstrap: {type: integer, minimum: 100, default: 10000, description: subject-cluster bootstrap resamples}
       confidence: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95, description: level of the intervals}
       seed: {type: integer, minimum: 0, default: 0, description: seed of the bootstrap resamples}

@@ -2,6 +2,8 @@
 ``parent`` against it, and the configured contrasts, on the per-scan test metrics of every seed.
 
     reports/tables/ablation_effects.csv / .md     one row per (pair, metric): delta, its CI, p
+    reports/tables/ablation_summary.md            the steps' DE and GPE-score effects, and the
+                                                  paper's relative improvements beside this run's
     reports/tables/ablation_power.csv             CI widths against the widths the test set is sized for
     reports/figures/ablation_effects.png / .pdf   forest plot: delta and CI per step, one panel a metric
 
@@ -83,6 +85,49 @@ def effects_markdown(effects: pd.DataFrame, display: Display | None = None, conf
     return "\n".join(lines) + "\n"
 
 
+def _interval(row: Mapping[str, Any], digits: int) -> str:
+    """``delta [ci_low, ci_high]`` of one effect row."""
+    return f"{row['delta']:+.{digits}f} [{row['ci_low']:+.{digits}f}, {row['ci_high']:+.{digits}f}]"
+
+
+def summary_markdown(
+    effects: pd.DataFrame,
+    paper: Mapping[str, Any] | None,
+    display: Display | None = None,
+    metrics: Sequence[str] = ("DE", "GPE_score"),
+    confidence: float = 0.95,
+) -> str:
+    """The short version for the README: each step's effect on ``metrics`` (delta [CI], the
+    verdict), then the paper's relative improvements (``paper``: {variant, reference, relative:
+    {metric: %}}) beside this run's for the same pair, with their CIs."""
+    pct = int(round(100 * confidence))
+    steps = effects[effects["kind"] == "step"]
+    shown = [m for m in metrics if m in set(effects["metric"])]
+    head = "| step | factor | " + " | ".join(f"{m} [{pct} % CI]" for m in shown) + " |"
+    lines = [head, "|---|---|" + "---|" * len(shown)]
+    for (variant, parent), rows in steps.groupby(["variant", "parent"], sort=False):
+        by_metric = rows.set_index("metric")
+        cells = []
+        for m in shown:
+            r = by_metric.loc[m]
+            verdict = {"yes": "better", "no": "worse"}.get(r["better"], "not decided")
+            cells.append(f"{_interval(r, _digits(m))} {verdict}")
+        label = f"{variant_label(variant, display)} vs {variant_label(parent, display)}"
+        lines.append(f"| {label} | {rows['factor'].iloc[0]} | " + " | ".join(cells) + " |")
+    if paper and paper.get("relative"):
+        pair = effects[(effects["variant"] == paper["variant"]) & (effects["parent"] == paper["reference"])]
+        if len(pair):
+            by_metric = pair.set_index("metric")
+            names = f"{variant_label(paper['variant'], display)} against {variant_label(paper['reference'], display)}"
+            lines += ["", f"| {names} | the paper | this run [{pct} % CI] |", "|---|---|---|"]
+            for m, claim in paper["relative"].items():
+                if m in by_metric.index:
+                    r = by_metric.loc[m]
+                    ours = f"{100 * r['relative']:+.1f} % [{100 * r['rel_ci_low']:+.1f}, {100 * r['rel_ci_high']:+.1f}]"
+                    lines.append(f"| {m} | {float(claim):+.1f} % | {ours} |")
+    return "\n".join(lines) + "\n"
+
+
 def forest_figure(
     effects: pd.DataFrame, metrics: Sequence[str], display: Display | None = None, confidence: float = 0.95
 ):
@@ -145,6 +190,8 @@ def ablation_effects(
         effects.to_csv(tmp, index=False)
     with atomic_path(outputs["md"]) as tmp, open(tmp, "w") as f:
         f.write(effects_markdown(effects, display, confidence))
+    with atomic_path(outputs["summary"]) as tmp, open(tmp, "w") as f:
+        f.write(summary_markdown(effects, settings.get("paper"), display, confidence=confidence))
     with atomic_path(outputs["power"]) as tmp:
         power_check(effects, settings.get("max_ci_width") or {}).to_csv(tmp, index=False)
     save_figure(forest_figure(effects, metrics, display, confidence), [outputs["png"], outputs["pdf"]])
