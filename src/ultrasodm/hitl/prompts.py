@@ -41,11 +41,11 @@ cause of a frame the gate has flagged and no rule before it explains; it is not 
 ungated rules, because an ordinary Per sweep decorrelates nearly as much (training frames: 10 %
 of event-free frames >= 0.32; rapid-motion frames, median 0.39 on Per and 0.31 on Par sweeps).
 
-Default thresholds (config ``hitl.prompts``, config/README.md) were chosen by a grid search on the
+Default thresholds (config ``hitl.prompts``, docs/experiments.md) were chosen by a grid search on the
 train and validation splits of the default synthetic data (maximising the share of event frames
 given their expected prompt minus the share of event-free frames given any, ungated); the test
 split is never used for it. Rule 5's threshold was chosen on validation alone (gated prompt
-accuracy over 0.30 / 0.35 / 0.40 / 0.45: 0.633 / 0.619 / 0.619 / 0.597; config/README.md).
+accuracy over 0.30 / 0.35 / 0.40 / 0.45: 0.633 / 0.619 / 0.619 / 0.597; docs/experiments.md).
 """
 
 from __future__ import annotations

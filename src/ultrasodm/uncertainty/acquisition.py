@@ -20,7 +20,7 @@ never reads the held baseline, so a frame flagged by mistake cannot keep the nex
 the 7c7727d run's data (scratch, nested 6-fold subject-grouped cross-validation on train, gated
 prompt accuracy at 5 % false alarms): 0.645 -> 0.677, no fold worse; test false prompts at the
 validation threshold 8.5 % -> 2.0 %. Freezing the baseline on the classifier's own flags instead ran
-away (config/README.md, ``hitl.prompts.history``). A third regression, the cause stage, reads the
+away (docs/experiments.md, ``hitl.prompts.history``). A third regression, the cause stage, reads the
 same inputs as stage 2 and names the cause of a frame that has one (``fit_cause``): the operator
 prompts of ``ultrasodm.hitl.prompts`` come from it.
 
@@ -29,7 +29,7 @@ With ``spline_knots`` > 0 each standardised input first goes through a cubic B-s
 regression is additive but not linear in each diagnostic: a 3x speed and a 1.3x speed are not
 just more and less of one thing, and a frame can be suspect for being too dark or too bright. On
 the default data (ba88632 run) that raised the test AUROC for event frames from 0.77 to 0.84 and the
-gated prompt accuracy from 0.42 to 0.54 (config/README.md, ``spline_knots``). The basis is written here in numpy (the
+gated prompt accuracy from 0.42 to 0.54 (docs/experiments.md, ``spline_knots``). The basis is written here in numpy (the
 Cox-de Boor recursion; tested equal to scikit-learn's ``SplineTransformer`` with constant extrapolation) so
 that the saved classifier scores frames without scikit-learn, as the streaming loop needs.
 
@@ -86,7 +86,7 @@ FRAME_INPUTS = (
 # its ratios shrink. Scratch on the 191fd7c run's data, 5 % false alarms on val: flagged frames of
 # the events with a prompt val 0.755 -> 0.784, test 0.706 -> 0.824; 6-fold subject-grouped
 # cross-validation on train: gated prompt accuracy 0.608 -> 0.645. The 7c7727d run, test: gated
-# prompts 0.58 -> 0.68, rapid motion flagged 0.61 -> 0.86 (README).
+# prompts 0.58 -> 0.68, rapid motion flagged 0.61 -> 0.86 (docs/experiments.md).
 PREVIOUS_PREFIX = "previous_"
 INPUTS = FRAME_INPUTS + tuple(PREVIOUS_PREFIX + name for name in FRAME_INPUTS)
 # The cascade's second stage (``AcquisitionCascade``) reads the same inputs against a second, held
@@ -382,7 +382,7 @@ def fit_cause(x: np.ndarray, y: np.ndarray, cause_codes: tuple[int, ...], seed: 
     event-free frames, but a cause named for a flagged frame is right as often as the causes it
     tells apart come. On the 7c7727d run's data (scratch, 6-fold subject-grouped cross-validation
     on train, gated at 5 % false alarms): expected prompts 0.711 (the rules) -> 0.725 unweighted,
-    0.669 with balanced weights, which name many a rapid sweep a slip (config/README.md,
+    0.669 with balanced weights, which name many a rapid sweep a slip (docs/experiments.md,
     ``hitl.prompts.generator``)."""
     rows = np.isin(y, np.asarray(cause_codes, dtype=np.int64))
     present = sorted({int(c) for c in y[rows]})
