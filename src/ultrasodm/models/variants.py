@@ -20,7 +20,7 @@ A variant is a config entry ``variants.<name>`` (schema: workflow/schemas/config
     colour: "#d62728"         # its line colour in figures (default: a dashed Dark2 colour)
     stages: [uncertainty, streaming]   # extra stages it gets (HITL layer, streaming benchmark)
     order: 7                  # row position in tables and figures (default: its place in the config)
-    parent: dual_mamba        # buildup / ablation rows: the row it adds one factor to ...
+    parent: dual_stream       # buildup / ablation rows: the row it adds one factor to ...
     changes: [components.priors]   # ... and that factor: the spec keys in which it differs from its parent
     seeds: [0, 1, 2]          # its training seeds (default: the top-level seeds)
     training:                 # overrides of training for this variant only (window, batch, predict window)
@@ -97,11 +97,14 @@ def variant_spec(cfg: Mapping[str, Any], name: str) -> dict:
             raise ConfigError(
                 f"variants.{name}.training.{unknown[0]}: not a per-variant key (known: {', '.join(TRAINING_OVERRIDES)})"
             )
-        spec["training"] = _merge(
-            {k: training[k] for k in TRAINING_OVERRIDES if k in training},
-            entry["training"],
-            f"variants.{name}.training",
-        )
+        shared = {k: training[k] for k in TRAINING_OVERRIDES if k in training}
+        merged = _merge(shared, entry["training"], f"variants.{name}.training")  # checks the keys
+        # the keys the entry sets, no more: a shared setting it leaves alone (the prediction stride)
+        # is not part of its spec, so changing that setting changes no model
+        spec["training"] = {
+            k: {sub: merged[k][sub] for sub in v} if isinstance(v, Mapping) else merged[k]
+            for k, v in entry["training"].items()
+        }
     if entry.get("lr") is not None:  # only set when given, as heteroscedastic: other specs stay as they were
         spec["lr"] = float(entry["lr"])
     if entry.get("heteroscedastic", False):
@@ -134,9 +137,7 @@ def _check_components(c: dict, where: str) -> None:
 def variant_training(cfg: Mapping[str, Any], name: str) -> dict:
     """The ``training`` section as variant ``name`` trains and predicts with: the shared one with the
     variant's own ``training`` overrides (curriculum, batch, predict window) applied."""
-    merged = copy.deepcopy(dict(cfg["training"]))
-    merged.update(copy.deepcopy(variant_spec(cfg, name).get("training") or {}))
-    return merged
+    return _merge(dict(cfg["training"]), variant_spec(cfg, name).get("training") or {}, f"variants.{name}.training")
 
 
 def variant_seeds(cfg: Mapping[str, Any], name: str) -> list[int]:
@@ -179,6 +180,7 @@ def _leaves(tree: Any, prefix: str = "") -> dict[str, Any]:
 
 # spec keys that name or describe a variant: never a factor of the ablation
 _NOT_FACTORS = ("name", "description")
+_MISSING = object()  # a key one spec lacks
 
 
 def spec_differences(cfg: Mapping[str, Any], name: str, other: str) -> list[str]:
@@ -186,9 +188,6 @@ def spec_differences(cfg: Mapping[str, Any], name: str, other: str) -> list[str]
     and ``other`` differ, sorted; a key set in one spec only counts as a difference."""
     a, b = (_factor_leaves(cfg, n) for n in (name, other))
     return sorted(k for k in set(a) | set(b) if a.get(k, _MISSING) != b.get(k, _MISSING))
-
-
-_MISSING = object()
 
 
 def _factor_leaves(cfg: Mapping[str, Any], name: str) -> dict[str, Any]:
