@@ -91,3 +91,20 @@ def test_profile_keeps_site_settings_out():
         assert not {"slurm_partition", "slurm_account"} & set(resources)
     text = PROFILE.read_text()
     assert "# slurm_partition:" in text and "# slurm_account:" in text
+
+
+def test_profile_sets_the_threads_of_every_rule_sized_by_the_run(workdir, local_plan):
+    """A rule with `threads: workflow.cores` (the benchmarks) gets 1 thread in the submitting
+    Snakemake, which has no --cores, but every core of the node in the job's own Snakemake, whose
+    srun then asks for more CPUs than sbatch did and fails: the profile must set their threads."""
+    res = snakemake(workdir, "-n", "--cores", "7", timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    sized, rule = set(), None
+    for line in res.stdout.splitlines():
+        if m := re.match(r"^(?:local)?rule (\w+):$", line.strip()):
+            rule = m.group(1)
+        elif line.strip() == "threads: 7" and rule:
+            sized.add(rule)
+    assert sized, "no rule takes every core of the run: the check no longer sees the benchmarks"
+    profile = yaml.safe_load(PROFILE.read_text())
+    assert sized <= set(profile["set-threads"]), f"set-threads misses {sorted(sized - set(profile['set-threads']))}"

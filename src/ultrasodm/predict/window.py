@@ -3,8 +3,8 @@
 A scan of N frames is cut into windows of T frames starting every ``stride`` frames (the last
 window is moved to end on the last frame, so every pair is covered); window ``"scan"``
 (``ultrasodm.core.windows.WHOLE_SCAN``) is one window over the whole scan, for the long-context
-rows whose causal temporal module carries its state from the first pair to the last. Each window predicts the
-local transforms of its T-1 pairs; a pair covered by several windows gets the mean of their
+rows whose causal temporal module carries its state from the first pair to the last. Each window
+predicts the local transforms of its T-1 pairs; a pair covered by several windows gets the mean of their
 6-DoF predictions (the angles are small, far from the +-pi wrap, so averaging the parameter
 vectors is the same as averaging the rotations to first order). The N-1 local transforms are then
 chained: T_{0<-i} = T_{0<-1} T_{1<-2} ... T_{i-1<-i}, identity at frame 0.
