@@ -8,7 +8,7 @@ Table 1, Table 2 and TUS-REC, written by make_tables from every variant's test m
 stage, the optical-flow and contrastive priors, and the training and evaluation of the three tiny
 variants, i.e. every rule the profile gives a GPU, and most it gives resources of their own, and
 one benchmark (benchmark_metrics: its threads follow the run's cores). The HITL, apply and other
-benchmark jobs are left out: they are jobs of the same kinds again. 25 jobs, about 6 minutes on the
+benchmark jobs are left out: they are jobs of the same kinds again. 25 jobs, 7.5 minutes on the
 2-core development machine (while others worked on it), on top of the local tiny run that the
 workflow tests share (``tiny_run``).
 

@@ -33,7 +33,8 @@ def test_window_starts_cover_every_pair():
     assert window_starts(10, 4, 3) == [0, 3, 6]
     assert window_starts(11, 4, 3) == [0, 3, 6, 7]  # the last window ends on the last frame
     assert window_starts(3, 7, 1) == [0]
-    for n, T, s in [(20, 7, 1), (20, 7, 5), (8, 3, 2)]:
+    assert window_starts(20, 4, 9) == [0, 3, 6, 9, 12, 15, 16]  # a longer stride is capped at T-1 pairs
+    for n, T, s in [(20, 7, 1), (20, 7, 5), (8, 3, 2), (20, 4, 9), (121, 7, 6)]:
         covered = {p for st in window_starts(n, T, s) for p in range(st, st + T - 1)}
         assert covered == set(range(n - 1))
 

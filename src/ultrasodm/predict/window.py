@@ -33,12 +33,14 @@ from ultrasodm.training.data import Scan, SplitFiles, load_split, scan_window
 
 def window_starts(n_frames: int, window: int, stride: int) -> list[int]:
     """Starts of the windows covering frames 0..N-1; the last ends exactly on frame N-1.
-    A scan shorter than the window is one window of the whole scan (the caller shortens T)."""
+    A scan shorter than the window is one window of the whole scan (the caller shortens T). A
+    stride longer than a window's T-1 pairs would leave pairs between windows: it is capped there
+    (each pair then in exactly one window)."""
     if n_frames < 2:
         raise ValueError(f"a scan needs at least 2 frames, got {n_frames}")
     if n_frames <= window:
         return [0]
-    starts = list(range(0, n_frames - window + 1, stride))
+    starts = list(range(0, n_frames - window + 1, min(int(stride), window - 1)))
     if starts[-1] != n_frames - window:
         starts.append(n_frames - window)
     return starts
