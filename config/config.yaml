@@ -112,7 +112,7 @@ training:                          # shared by every variant; sized for ~40 s pe
   loss: {point: 1.0, velocity: 1.0, corr: 1.0, mse: 1.0}
   architecture:
     dim: 32
-    flow_context: 0                # per-pair flow (the paper); the flow_history row adds the mean flow of the last 31 pairs
+    flow_context: 0                # per-pair flow (the paper); config/ablations/flow_history.yaml adds the 31-pair context as a row
     efficientnet: {width_mult: 0.25, depth_mult: 0.25, out_stride: 16}   # B1 = 1.0 / 1.1 (GPU config)
     mamba: {n_layers: 1, d_state: 8, expand: 2}
     sampling: {tokens: 8, k: 4, tau_grad: 1.0}
@@ -172,15 +172,6 @@ variants:                          # every variant is trained and evaluated for 
     components: {encoder: efficientnet, flow: blend, tokens: pool}
     parent: baseline
     changes: [components.flow]
-  flow_history:                    # the project's flow prior, not the paper's: a branch off the chain
-    description: "+ flow context: each pair's flow also carries the causal mean flow of the last 31 pairs (1.5 s)"
-    label: + Flow context
-    role: ablation
-    colour: "#aec7e8"
-    components: {encoder: efficientnet, flow: blend, tokens: pool}
-    architecture: {flow_context: 31}
-    parent: flow
-    changes: [architecture.flow_context]
   flow_mamba:
     description: "+ Inner Mamba: a causal Mamba over the window's pairs, on the same pooled tokens as its parent"
     label: + Optical flow + Mamba
@@ -250,7 +241,7 @@ variants:                          # every variant is trained and evaluated for 
 ablation:                          # reports/tables/ablation_effects (every row with a parent, against it)
   metrics: [DE, FD, FDR, HD, GPE_score]
   contrasts: [[ultrasodm_uw, baseline], [ultrasodm, baseline]]   # the paper's relative improvements (its +HITL row)
-  drift_variants: [flow_mamba, flow_mamba_long, flow_history]   # reports/figures/drift_curves
+  drift_variants: [flow_mamba, flow_mamba_long]   # reports/figures/drift_curves: the drift claim
   paper:                           # its Table 2: UltrasODM (+HITL) 3.93 / 0.223 / 7.14 against 4.47 / 0.263 / 7.94
     variant: ultrasodm_uw
     reference: baseline

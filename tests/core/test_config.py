@@ -63,7 +63,9 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
     assert default["simulate"]["test_subjects"] >= 8 and default["split"]["test_subjects"] == "held_out"
     # the paper's per-pair flow everywhere but the flow_context row, its own factor
     assert variant_spec(default, "ultrasodm")["architecture"]["flow_context"] == 0
-    assert variant_spec(default, "flow_history")["architecture"]["flow_context"] == 31
+    history = load_config(REPO / "config" / "ablations" / "flow_history.yaml")
+    assert variant_spec(history, "flow_history")["architecture"]["flow_context"] == 31
+    assert "flow_history" not in default["variants"] and "flow_history" in history["ablation"]["drift_variants"]
     td = load_config(REPO / "config" / "ablations" / "token_dropout.yaml")
     assert variant_spec(td, "ultrasodm_td")["architecture"]["token_dropout"] == 0.3
     assert "ultrasodm_td" in hitl_variants(td) and "ultrasodm_td" in streaming_variants(td)

@@ -85,8 +85,12 @@ def test_split_files_keep_what_the_variant_reads_and_refuse_what_it_lacks(splits
     from ultrasodm.core.errors import ConfigError
     from ultrasodm.models.variants import variant_spec
 
-    cfg = tiny_config()
-    # the flow variants also read the flow context their architecture names (the flow_history row: 31 pairs)
+    history = {  # config/ablations/flow_history.yaml's row: the flow context of 31 pairs
+        "components": {"encoder": "efficientnet", "flow": "blend", "tokens": "pool"},
+        "architecture": {"flow_context": 31},
+    }
+    cfg = tiny_config({"flow_history": history})
+    # the flow variants also read the flow context their architecture names
     assert splits[0].for_spec(variant_spec(cfg, "flow")) == SplitFiles(splits[0].cache, splits[0].flow)
     assert splits[0].for_spec(variant_spec(cfg, "flow_history")) == SplitFiles(
         splits[0].cache, splits[0].flow, flow_context=31
