@@ -31,9 +31,16 @@ set-threads:
   embed_frames: 4
   train_model: 8          # data-loading workers of the GPU training job
   evaluate_model: 4       # predicts and scores the validation and test splits of one (variant, seed)
+  evaluate_model_seeds_0_1_2: 4   # the same rule for the variants with seeds [0, 1, 2] of their own (config.yaml)
   predict_uncertainty: 8  # K = 10 MC-dropout passes over the validation and test scans of one (variant, seed) (CPU)
   calibrate_uncertainty: 4  # estimator comparison over the seeds, then every seed's tau1, tau2 (one variant)
   apply_best_model: 8     # select, predict the raw held-out scans, export and score one variant
+  # Every benchmark takes all --cores of a local run (threads: workflow.cores). Under SLURM the
+  # submitting Snakemake has no --cores (sbatch would get 1 CPU) while the job's own Snakemake has
+  # all the node's cores (its srun would ask for them and fail): each one must be named here.
+  benchmark_machine_speed: 2
+  benchmark_metrics: 2
+  benchmark_estimators: 2
   benchmark_sequence_scaling: 2
   benchmark_streaming: 2  # the 2-core laptop reference: keep it at 2 to compare with it
 
@@ -70,6 +77,14 @@ set-resources:
     # slurm_partition: "<gpu partition>"
     # gpu_model: "<a100|h100|...>"
   evaluate_model:         # prediction of two splits (was 4 h each on the GPU) + scoring (2 h)
+    gpu: 1
+    mem_mb: 32000
+    runtime: 600
+    # slurm_partition: "<gpu partition>"
+  # One evaluate rule per distinct seed list (ultrasodm.training.plan.ModelsPlan.seed_groups): with
+  # variants of their own seeds (config/config.yaml's comparison rows) the rule of that list is
+  # named after it; config/tusrec2024.yaml gives every row the same seeds, hence one evaluate_model.
+  evaluate_model_seeds_0_1_2:
     gpu: 1
     mem_mb: 32000
     runtime: 600

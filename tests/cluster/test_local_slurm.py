@@ -2,13 +2,13 @@
 machine (tests/cluster/local_slurm.sh) with the repo's SLURM profile fitted to the node
 (tests/cluster/local_site.yaml), every rule one sbatch job.
 
-The whole tiny DAG (53 jobs) is too slow through sbatch for the suite: every job starts its own
+The whole tiny DAG (over 50 jobs) is too slow through sbatch for the suite: every job starts its own
 Snakemake and Python on two cores. The run builds the paper's accuracy tables instead (``TARGETS``:
 Table 1, Table 2 and TUS-REC, written by make_tables from every variant's test metrics): the data
-stage, the optical-flow and contrastive priors, and the training and evaluation of the three tiny
+stage, the optical-flow and contrastive priors, and the training and evaluation of the tiny
 variants, i.e. every rule the profile gives a GPU, and most it gives resources of their own, and
 one benchmark (benchmark_metrics: its threads follow the run's cores). The HITL, apply and other
-benchmark jobs are left out: they are jobs of the same kinds again. 25 jobs, 7.5 minutes on the
+benchmark jobs are left out: they are jobs of the same kinds again. 29 jobs, 8.5 minutes on the
 2-core development machine (while others worked on it), on top of the local tiny run that the
 workflow tests share (``tiny_run``).
 
@@ -48,6 +48,8 @@ CANCELLED_RULE = "train_model"  # long enough to be caught running; its rerun re
 CANCEL_AFTER = 5  # seconds it has run when it is cancelled
 # the profile's `retries: 1` would resubmit a failed job within the run: the fault runs show the failure
 NO_RETRY = ("--retries", "0")
+# the cluster test runs when this is 1: it doubles the suite's time and has not yet run on a CI machine
+OPT_IN = "ULTRASODM_SLURM_TESTS"
 
 
 # --- the cluster and the profile -------------------------------------------------------------------
@@ -56,6 +58,8 @@ NO_RETRY = ("--retries", "0")
 @pytest.fixture(scope="module")
 def cluster():
     """The local cluster, up for this module (left running if it ran before), SLURM_CONF set."""
+    if os.environ.get(OPT_IN) != "1":
+        pytest.skip(f"opt-in until it has run in CI (8.5 min here): {OPT_IN}=1 python3 -m pytest tests/cluster")
     if os.geteuid() != 0:
         pytest.skip("the local SLURM cluster needs root (slurmd starts the jobs)")
     missing = [tool for tool in ("sbatch", "slurmctld", "slurmd", "munged") if shutil.which(tool) is None]
@@ -243,7 +247,10 @@ def test_cancelled_job_fails_the_run_and_the_rerun_redoes_only_it(slurm_run):
     cancelled = next(j for j in slurm_run.first_jobs if j["JobId"] == slurm_run.cancelled)
     variant = re.search(r"_wildcards_([^_]+)", cancelled["Comment"]).group(1)
     rerun = sorted(j["Comment"] for j in slurm_run.rerun_jobs)
-    assert rerun == sorted([cancelled["Comment"], f"rule_evaluate_model_wildcards_{variant}", "rule_make_tables"])
+    waited = [c for c in rerun if c not in (cancelled["Comment"], "rule_make_tables")]
+    assert len(rerun) == 3 and cancelled["Comment"] in rerun and "rule_make_tables" in rerun, rerun
+    # the variant's evaluation: evaluate_model, or evaluate_model_seeds_<...> for a variant with seeds of its own
+    assert re.fullmatch(rf"rule_evaluate_model\w*_wildcards_{variant}", waited[0]), rerun
     # ... and leaves the first run's files as they were, but for the MLflow store (every tracked job
     # writes to it) and the cancelled training's folder (its checkpoint is what the rerun resumes)
     kept = {
