@@ -45,10 +45,11 @@ for _name, _seeds, _variants in MODELS.seed_groups():
             unpack(MODELS.evaluate_inputs),
         output:
             **MODELS.evaluate_outputs(_seeds),
+        # named after the rule: the runtime table tells the rules' jobs apart by their benchmark pattern
         log:
-            "logs/metrics/{variant}/evaluate.log",
+            f"logs/metrics/{{variant}}/{_name}.log",
         benchmark:
-            "benchmarks/metrics/{variant}/evaluate.tsv"
+            f"benchmarks/metrics/{{variant}}/{_name}.tsv"
         wildcard_constraints:
             variant=_alternatives(_variants),
         conda:

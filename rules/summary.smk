@@ -8,7 +8,7 @@
 # HITL variant or without an ablation-effects table still gets its page.
 # It reads the runtime table, so it is left out of collect_benchmarks' inputs (which are every
 # other final output; rules/performance.smk), has no benchmark file, and runs last.
-from ultrasodm.reporting.summary import source_commit
+from ultrasodm.reporting.summary import SummaryPlan, source_commit
 
 SUMMARY_OUTPUT = "reports/summary.md"
 SUMMARY_TABLES = {
@@ -20,16 +20,12 @@ SUMMARY_TABLES = {
     "machine_speed": MACHINE_SPEED,
 }
 BENCH.runtime_outputs.append(SUMMARY_OUTPUT)
-
-
-def summary_inputs(wildcards):
-    finals = set(final_targets())
-    return {key: path for key, path in SUMMARY_TABLES.items() if path in finals}
+SUMMARY = SummaryPlan(SUMMARY_TABLES, final_targets)
 
 
 rule write_summary:
     input:
-        unpack(summary_inputs),
+        unpack(SUMMARY.inputs),
     output:
         md=report(SUMMARY_OUTPUT, caption="../workflow/report/summary.rst", category="Summary"),
     log:

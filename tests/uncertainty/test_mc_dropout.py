@@ -76,7 +76,7 @@ def _ultrasodm_batch(B=2, T=4, E=8, seed=0):
     g = torch.Generator().manual_seed(seed)
     return {
         "frames": torch.rand(B, T, 64, 80, generator=g),
-        "flow": torch.randn(B, T - 1, 4, 64, 80, generator=g),  # a pair's flow and its context
+        "flow": torch.randn(B, T - 1, 2, 64, 80, generator=g),  # a pair's flow (no flow context)
         "embedding": torch.randn(B, T, E, generator=g),
         "group": torch.randint(-1, 3, (B, T), generator=g),
     }

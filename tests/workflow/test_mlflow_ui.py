@@ -29,6 +29,7 @@ import pytest
 import yaml
 
 from testkit import browser
+from ultrasodm.models.variants import variant_runs, variant_seeds
 
 REPO = Path(__file__).resolve().parents[2]
 SEEDS = [0, 1]
@@ -257,7 +258,7 @@ def render_ui(url: str, tmp: Path) -> str:
     return proc.stdout
 
 
-def check_comparison_view(base: str, experiment_id: str, variants, seeds, tmp: Path, metric="test_DE") -> str:
+def check_comparison_view(base: str, experiment_id: str, runs, tmp: Path, metric="test_DE") -> str:
     """Open the stored comparison view as a user's browser does; the runs table (not the GenAI
     pages) shows a group per variant, each seed's run and the test-metric column."""
     from ultrasodm.core.tracking import view_url
@@ -267,11 +268,11 @@ def check_comparison_view(base: str, experiment_id: str, variants, seeds, tmp: P
     assert "error loading shared view state" not in text.lower(), text[:2000]
     assert "Group by: variant" in text, text[:2000]
     assert metric in text, f"no {metric} column:\n{text[:2000]}"
-    for v in variants:
+    for v in dict.fromkeys(v for v, _ in runs):
         assert f"Group: {v}" in text, f"no group of {v}:\n{text[:2000]}"
-        for s in seeds:
-            assert f"{v} seed{s}" in text, f"no run {v} seed{s}:\n{text[:2000]}"
-    assert f"{len(variants) * len(seeds)} matching runs" in text
+    for v, s in runs:  # (variant, seed) of every model run: a variant may train its own seeds
+        assert f"{v} seed{s}" in text, f"no run {v} seed{s}:\n{text[:2000]}"
+    assert f"{len(runs)} matching runs" in text
     return text
 
 
@@ -280,7 +281,7 @@ def check_comparison_view(base: str, experiment_id: str, variants, seeds, tmp: P
 def test_ui_runs_table_shows_the_variants_with_a_test_metric_column(filled_store):
     tmp, cfg, summaries, marker = filled_store
     with mlflow_server(cfg["tracking"]["uri"], tmp) as base:
-        text = check_comparison_view(base, marker["experiment_id"], VARIANTS, SEEDS, tmp)
+        text = check_comparison_view(base, marker["experiment_id"], [(v, s) for v in VARIANTS for s in SEEDS], tmp)
     # the grouped row carries the mean over the seeds of the first variant's test_DE, as the UI rounds it
     mean = sum(summaries[(VARIANTS[0], s)]["metrics"]["DE"]["mean"] for s in SEEDS) / len(SEEDS)
     shown = [float(x) for x in re.findall(r"([0-9]+\.?[0-9]*) \(average\)", text)]
@@ -309,10 +310,11 @@ def test_tiny_run_store_has_one_model_run_per_variant_and_seed(tiny_run, tmp_pat
         runs = [as_dicts(r) for r in search_runs(base, cfg["tracking"]["experiment"], "tags.stage = 'models'")]
         others = search_runs(base, cfg["tracking"]["experiment"], "tags.stage != 'models'")
         if CHROMIUM is not None:
-            check_comparison_view(base, marker["experiment_id"], list(cfg["variants"]), cfg["seeds"], tmp_path)
+            check_comparison_view(base, marker["experiment_id"], variant_runs(cfg), tmp_path)
     assert {as_dicts(r)[0]["stage"] for r in others} <= {"priors", "hitl", "apply"}
+    assert len(runs) == len(variant_runs(cfg))
     for v in cfg["variants"]:
-        for s in cfg["seeds"]:
+        for s in variant_seeds(cfg, v):
             mine = [(t, m) for t, _, m in runs if (t.get("variant"), t.get("seed")) == (v, str(s))]
             assert len(mine) == 1, f"{v} seed {s}: {len(mine)} model runs"
             tags, metrics = mine[0]

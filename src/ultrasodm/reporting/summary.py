@@ -39,6 +39,20 @@ SECTIONS = (
 TARGET_COLUMNS = ("variant", "target", "estimator", "value", "direction", "threshold", "status", "shortfall")
 
 
+class SummaryPlan:
+    """The inputs of rule ``write_summary``: those of ``tables`` (``{key: path}``) that the workflow
+    makes, i.e. that are among ``final_targets()`` (read when the DAG is built, after every rule file
+    registered its products), so a config without a HITL variant still gets its page."""
+
+    def __init__(self, tables: Mapping[str, str], final_targets):
+        self.tables = dict(tables)
+        self.final_targets = final_targets
+
+    def inputs(self, wildcards) -> dict[str, str]:
+        finals = set(self.final_targets())
+        return {key: path for key, path in self.tables.items() if path in finals}
+
+
 def source_commit(root: str | Path = ".") -> str:
     """``git rev-parse --short HEAD`` of ``root``, with ``-dirty`` when tracked or untracked (not
     ignored) files differ from it; ``unknown`` outside a git checkout or without git."""
