@@ -121,7 +121,8 @@ training:                          # shared by every variant; sized for ~40 s pe
 variants:                          # every variant is trained and evaluated for each of its seeds; rows in this order
   # label: its name in tables, figures and MLflow; role: comparison | buildup | full | ablation | extra
   # (bar colour, MLflow tag); colour: its line colour; stages: extra stages it gets (uncertainty: the
-  # HITL layer; streaming: the streaming benchmark). config/README.md, section variants; the evidence behind the defaults: docs/experiments.md.
+  # HITL layer; streaming: the streaming benchmark). config/README.md, section variants; the
+  # evidence behind the defaults: docs/experiments.md.
   # The ablation: every row with a `parent` adds one factor to it, named in `changes` (the spec keys
   # in which the two differ; checked when the workflow starts), and reports/tables/ablation_effects
   # pairs its test scans with its parent's, seed by seed. The paper's chain (its Ablation Study):
