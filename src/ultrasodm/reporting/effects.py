@@ -6,6 +6,7 @@
                                                   paper's relative improvements beside this run's
     reports/tables/ablation_power.csv             CI widths against the widths the test set is sized for
     reports/figures/ablation_effects.png / .pdf   forest plot: delta and CI per step, one panel a metric
+                                                  (``reporting.figures.forest_figure``)
 
 The statistics are ``ultrasodm.metrics.effects``'.
 """
@@ -21,6 +22,8 @@ import pandas as pd
 from ultrasodm.core.utils import atomic_path
 from ultrasodm.metrics import read_per_scan_table
 from ultrasodm.metrics.effects import effects_table, higher_is_better, power_check
+from ultrasodm.metrics.evaluation import read_predictions
+from ultrasodm.metrics.trajectory import drift_curve
 from ultrasodm.reporting.collect import RunPaths
 from ultrasodm.reporting.variants import Display, variant_label
 
@@ -47,10 +50,6 @@ def ablation_pairs(
     return pairs
 
 
-def _fmt(x: float, digits: int) -> str:
-    return "" if not np.isfinite(x) else f"{x:+.{digits}f}"
-
-
 def _digits(metric: str) -> int:
     return 3 if higher_is_better(metric) or metric == "FDR" else 2
 
@@ -66,7 +65,7 @@ def effects_markdown(effects: pd.DataFrame, display: Display | None = None, conf
         d = _digits(r.metric)
         lines.append(
             f"| {variant_label(r.variant, display)} | {variant_label(r.parent, display)} | {r.factor} | {r.metric} | "
-            f"{_fmt(r.delta, d)} [{_fmt(r.ci_low, d)}, {_fmt(r.ci_high, d)}] | "
+            f"{_interval(r._asdict(), d)} | "
             f"{100 * r.relative:+.1f} % [{100 * r.rel_ci_low:+.1f}, {100 * r.rel_ci_high:+.1f}] | "
             f"{r.p_value:.3g} | {r.better} |"
         )
@@ -128,47 +127,6 @@ def summary_markdown(
     return "\n".join(lines) + "\n"
 
 
-def forest_figure(
-    effects: pd.DataFrame, metrics: Sequence[str], display: Display | None = None, confidence: float = 0.95
-):
-    """One panel per metric: each pair's delta (dot) and CI (bar), zero dashed; decided effects filled."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    pairs = list(dict.fromkeys(zip(effects["variant"], effects["parent"], effects["kind"])))
-    fig, axes = plt.subplots(
-        1, len(metrics), figsize=(3.2 * len(metrics) + 2.5, 0.42 * len(pairs) + 1.4), sharey=True, squeeze=False
-    )
-    labels = [
-        f"{variant_label(v, display)} vs {variant_label(p, display)}" + (" (contrast)" if k == "contrast" else "")
-        for v, p, k in pairs
-    ]
-    y = np.arange(len(pairs))[::-1]
-    for ax, metric in zip(axes[0], metrics):
-        sub = effects[effects["metric"] == metric].set_index(["variant", "parent", "kind"])
-        for yi, pair in zip(y, pairs):
-            if pair not in sub.index:
-                continue
-            r = sub.loc[pair]
-            colour = "#2ca02c" if r["better"] == "yes" else "#d62728" if r["better"] == "no" else "#7f7f7f"
-            ax.plot([r["ci_low"], r["ci_high"]], [yi, yi], color=colour, lw=2)
-            ax.plot([r["delta"]], [yi], "o", color=colour, mfc=colour if r["decided"] else "white")
-        ax.axvline(0, color="k", ls="--", lw=0.8)
-        better = "higher" if higher_is_better(metric) else "lower"
-        ax.set_title(f"{metric} (row - parent; {better} is better)", fontsize=9)
-        ax.grid(axis="x", alpha=0.3)
-    axes[0][0].set_yticks(y, labels, fontsize=8)
-    fig.suptitle(
-        f"Ablation effects, {int(round(100 * confidence))} % subject-bootstrap CI "
-        "(green: better, red: worse, grey: not decided)",
-        fontsize=10,
-    )
-    fig.tight_layout()
-    return fig
-
-
 def ablation_effects(
     per_scan: RunPaths,
     parents: Mapping[str, str],
@@ -179,7 +137,7 @@ def ablation_effects(
 ) -> pd.DataFrame:
     """Rule ``ablation_effects``: the effects of every step and contrast; writes ``outputs`` (csv,
     md, power, png, pdf). ``settings``: the config's ``ablation`` section."""
-    from ultrasodm.reporting.figures import save_figure
+    from ultrasodm.reporting.figures import forest_figure, save_figure  # matplotlib: the figure jobs only
 
     tables = per_variant_tables(per_scan)
     pairs = ablation_pairs(parents, changes, settings.get("contrasts") or [])
@@ -202,9 +160,7 @@ def drift_curves(predictions: RunPaths, cache_path: PathLike, drift_points: str 
     """Drift along the scan per variant: for every frame index, the mean (and the quartiles) over
     the test scans and seeds of d_i (``metrics.trajectory.drift_curve``); scans shorter than a
     frame index do not count there. Long format: variant, frame, mean_mm, q25_mm, q75_mm, n_curves."""
-    from ultrasodm.data.preprocess import open_cache
-    from ultrasodm.metrics.evaluation import read_predictions
-    from ultrasodm.metrics.trajectory import drift_curve
+    from ultrasodm.data.preprocess import open_cache  # OpenCV: only this job reads a cache
 
     curves: dict[str, list[np.ndarray]] = {}
     with open_cache(cache_path) as cache:
@@ -240,27 +196,6 @@ def drift_curves(predictions: RunPaths, cache_path: PathLike, drift_points: str 
     return pd.DataFrame(rows)
 
 
-def drift_figure(curves: pd.DataFrame, display: Display | None = None):
-    """Mean drift against the frame index per variant, the quartiles over scans and seeds shaded."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.5, 4.0))
-    for variant, sub in curves.groupby("variant", sort=False):
-        colour = ((display or {}).get(variant) or {}).get("colour")
-        (line,) = ax.plot(sub["frame"], sub["mean_mm"], color=colour, label=variant_label(variant, display))
-        ax.fill_between(sub["frame"], sub["q25_mm"], sub["q75_mm"], color=line.get_color(), alpha=0.15)
-    ax.set_xlabel("frame")
-    ax.set_ylabel("drift d_i (mm, mean of the reference points)")
-    ax.set_title("Drift along the test scans (mean; quartiles over scans and seeds)", fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
 def drift_curves_job(
     predictions: RunPaths,
     cache_path: PathLike,
@@ -269,7 +204,7 @@ def drift_curves_job(
     drift_points: str = "reference",
 ) -> pd.DataFrame:
     """Rule ``plot_drift_curves``: the curves as CSV and figure."""
-    from ultrasodm.reporting.figures import save_figure
+    from ultrasodm.reporting.figures import drift_figure, save_figure  # matplotlib: the figure jobs only
 
     curves = drift_curves(predictions, cache_path, drift_points)
     order = [v for v in (display or {}) if v in set(curves["variant"])]

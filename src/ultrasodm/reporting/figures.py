@@ -24,6 +24,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ultrasodm.core.utils import atomic_path  # noqa: E402
+from ultrasodm.metrics.effects import higher_is_better  # noqa: E402
 from ultrasodm.reporting.tables import Column, header_text  # noqa: E402
 from ultrasodm.reporting.variants import Display, ordered_variants, role_colour, variant_label  # noqa: E402
 
@@ -150,5 +151,57 @@ def training_curves_figure(
     fig.suptitle(
         f"Training curves (bold: mean over {n_seeds} seed{'s' if n_seeds > 1 else ''}; thin: each seed)", fontsize=10
     )
+    fig.tight_layout()
+    return fig
+
+
+def forest_figure(
+    effects: pd.DataFrame, metrics: Sequence[str], display: Display | None = None, confidence: float = 0.95
+):
+    """One panel per metric: each pair's delta (dot) and CI (bar), zero dashed; decided effects filled."""
+    pairs = list(dict.fromkeys(zip(effects["variant"], effects["parent"], effects["kind"])))
+    fig, axes = plt.subplots(
+        1, len(metrics), figsize=(3.2 * len(metrics) + 2.5, 0.42 * len(pairs) + 1.4), sharey=True, squeeze=False
+    )
+    labels = [
+        f"{variant_label(v, display)} vs {variant_label(p, display)}" + (" (contrast)" if k == "contrast" else "")
+        for v, p, k in pairs
+    ]
+    y = np.arange(len(pairs))[::-1]
+    for ax, metric in zip(axes[0], metrics):
+        sub = effects[effects["metric"] == metric].set_index(["variant", "parent", "kind"])
+        for yi, pair in zip(y, pairs):
+            if pair not in sub.index:
+                continue
+            r = sub.loc[pair]
+            colour = "#2ca02c" if r["better"] == "yes" else "#d62728" if r["better"] == "no" else "#7f7f7f"
+            ax.plot([r["ci_low"], r["ci_high"]], [yi, yi], color=colour, lw=2)
+            ax.plot([r["delta"]], [yi], "o", color=colour, mfc=colour if r["decided"] else "white")
+        ax.axvline(0, color="k", ls="--", lw=0.8)
+        better = "higher" if higher_is_better(metric) else "lower"
+        ax.set_title(f"{metric} (row - parent; {better} is better)", fontsize=9)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0][0].set_yticks(y, labels, fontsize=8)
+    fig.suptitle(
+        f"Ablation effects, {int(round(100 * confidence))} % subject-bootstrap CI "
+        "(green: better, red: worse, grey: not decided)",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    return fig
+
+
+def drift_figure(curves: pd.DataFrame, display: Display | None = None):
+    """Mean drift against the frame index per variant, the quartiles over scans and seeds shaded."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.0))
+    for variant, sub in curves.groupby("variant", sort=False):
+        colour = ((display or {}).get(variant) or {}).get("colour")
+        (line,) = ax.plot(sub["frame"], sub["mean_mm"], color=colour, label=variant_label(variant, display))
+        ax.fill_between(sub["frame"], sub["q25_mm"], sub["q75_mm"], color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("drift d_i (mm, mean of the reference points)")
+    ax.set_title("Drift along the test scans (mean; quartiles over scans and seeds)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
