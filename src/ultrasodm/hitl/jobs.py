@@ -652,6 +652,7 @@ def reacquire_job(
     from ultrasodm.metrics import trajectory_metrics
     from ultrasodm.simulate import load_phantom, render
     from ultrasodm.submission.apply import APPLY_GATES, ScanPredictor, model_pixel_mm, select_refs, settings_from_config
+    from ultrasodm.training.data import evenly_spaced
     from ultrasodm.uncertainty.gate import load_thresholds
 
     set_threads(threads)
@@ -678,7 +679,7 @@ def reacquire_job(
     # costs a re-render and MC passes per condition, and the large held-out test set has 64
     max_scans = (cfg["hitl"]["reacquisition"] or {}).get("max_scans")
     if max_scans and max_scans < len(keys):
-        keys = [keys[i] for i in np.unique(np.linspace(0, len(keys) - 1, int(max_scans)).round().astype(int))]
+        keys = [keys[i] for i in evenly_spaced(len(keys), int(max_scans))]
     rows = []
     for ref in select_refs(root, keys=keys):
         scan = io.load_scan(ref)
