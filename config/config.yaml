@@ -15,7 +15,7 @@ data:
 
 simulate:
   seed: 2024
-  n_subjects: 14                   # 12 train, 2 val (split below)
+  n_subjects: 18                   # 12 train, 6 val (split below; val calibrates the HITL layer)
   test_subjects: 16                # held out: rendered from test_seed, scored once (split.test_subjects: held_out)
   test_seed: 90125
   scans_per_subject: 4
@@ -43,11 +43,11 @@ simulate:
   psf_fwhm_mm: [0.4, 0.8, 1.5]     # axial, lateral, elevational (speckle decorrelation)
   dynamic_range_db: 55
 
-split:                             # 7 folds of 2 subjects: 12 train, 2 val; the test split is the held-out subjects
-  n_folds: 7                       # (tusrec2024.yaml: the baselines' 5 folds, fold 4 the test split)
+split:                             # 9 folds of 2 subjects: 12 train, 6 val; the test split is the held-out subjects
+  n_folds: 9                       # (tusrec2024.yaml: the baselines' 5 folds, fold 4 the test split)
   seed: 4
   train_folds: [0, 1, 2, 3, 4, 5]
-  val_folds: [6]
+  val_folds: [6, 7, 8]             # 24 scans: the conformal trajectory intervals need >= 9 (90 %), and more subjects than 2
   test_folds: []
   test_subjects: held_out
 
@@ -263,10 +263,10 @@ uncertainty:
   seed: 0                          # seed of the dropout masks
   passes_per_call: null            # MC passes batched into one forward call (null: all K)
   calibration:
-    rule: false_alarm              # isotonic: tied to per-frame error; quantile: sigma^2 alert budget;
+    rule: sensitivity              # isotonic: tied to per-frame error; quantile: sigma^2 alert budget;
                                    # sensitivity: flag target_sensitivity of the bad validation frames;
                                    # false_alarm: at most false_alarm_rates of the event-free frames flagged
-    false_alarm_rates: [0.05, 0.01]  # caution / critical under rule false_alarm (the prompt budget)
+    false_alarm_rates: [0.05, 0.01]  # caution / critical under rule false_alarm
     sigma2_quantiles: [0.8, 0.95]  # tau1, tau2 under rule quantile
     target_sensitivity: 0.8        # under rule sensitivity
     acceptable_error_mm: null      # null: the quantile below of validation per-frame errors
@@ -274,17 +274,29 @@ uncertainty:
     acceptable_error_quantile: 0.8
     critical_error_quantile: 0.95
     n_bins: 10                     # reliability-plot bins (equal count)
+  intervals:                       # conformal intervals of each scan's FD and DE (ultrasodm.uncertainty.conformal)
+    alpha: 0.1                     # 90 % intervals [0, q u], q from the validation scans
+    large_quantile: 0.75           # adaptivity: the scans above this error quantile should get the widest intervals
   weighting:                       # uncertainty-weighted training (variants with uncertainty_weighting: true)
     passes: 4
     s0: null                       # sigma^2 scale of w = 1/(1 + sigma^2/s0); null: batch median
   heteroscedastic:                 # variants with heteroscedastic: true (config/ablations/heteroscedastic.yaml)
     nll_weight: 1.0                # weight of the Gaussian NLL of the predicted variance (mean detached)
   estimators:                      # compared on the same frames (ultrasodm.uncertainty.estimators)
-    candidates: [mc_dropout, ensemble, heteroscedastic, combined, acquisition]   # those a variant can give
+    candidates: [mc_dropout, ensemble, heteroscedastic, combined, error_model, acquisition]   # those a variant can give
                                    # (the head and combined: only a heteroscedastic variant,
-                                   # config/ablations/heteroscedastic.yaml; acquisition: synthetic data)
-    select: auroc_flag             # VALIDATION criterion choosing the gate's estimator: auroc_worst | spearman |
-                                   # auroc_flag (worst-decile frames or acquisition events: what the gate is for)
+                                   # config/ablations/heteroscedastic.yaml; acquisition: synthetic data,
+                                   # scored beside the others and naming the prompts' causes, never gating)
+    select: auroc_worst            # VALIDATION criterion choosing the gate's (label-free) estimator: auroc_worst | spearman | auroc_flag
+    error_model:                   # the label-free learned error model (ultrasodm.uncertainty.error_model)
+      folds: 6                     # subject folds of validation's out-of-fold scores
+      context_windows: [5, 15, 45] # causal means of the features over these frames (and since the scan's start)
+      max_iter: 100                # gradient-boosted trees of log(local error); 100 x 7 leaves beat 200 x 15 (val, out-of-fold)
+      learning_rate: 0.05
+      max_leaf_nodes: 7
+      min_samples_leaf: 40
+      l2_regularization: 0.0
+      seed: 0
     acquisition:                   # the acquisition-failure classifier (ultrasodm.uncertainty.acquisition)
       C: 1.0                       # inverse L2 strength of its logistic regression (fitted on train)
       spline_knots: 4              # each diagnostic through a cubic B-spline basis (0: linear); ba88632 data: gated prompts 0.42 -> 0.54
@@ -302,6 +314,8 @@ uncertainty:
 hitl:
   prompts:                         # operator prompts (ultrasodm.hitl.prompts)
     generator: learned             # learned: the acquisition file's cause stage names the cause | rules: the rules below
+    gate: acquisition              # which frames are prompted: acquisition (the cascade's P(failure)) | gate (the error gate's levels)
+    false_alarm_rates: [0.05, 0.01]  # the acquisition prompt gate: event-free validation frames prompted (caution / critical), at most
     history: 30                    # frames in the causal baseline of the diagnostics
     contact_asymmetry: 0.2         # |log change of left half - log change of right half|
     contact_brightness_ratio: 0.95 # ... and the frame darker than its baseline

@@ -53,10 +53,13 @@ rule calibrate_uncertainty:
     threads: 1
     params:
         seeds=HITL.seeds,
-        # what the job reads from the config (a change reruns it): estimators, calibration, and the
-        # diagnostics' history of the acquisition classifier
+        # what the job reads from the config (a change reruns it): estimators, calibration, the
+        # diagnostics' history and the prompts' gate
         uncertainty=config["uncertainty"],
         history=config["hitl"]["prompts"]["history"],
+        prompt_gate={key: config["hitl"]["prompts"][key] for key in ("gate", "false_alarm_rates")},
+        # the trajectory intervals' FD and DE are the evaluation's
+        evaluation={key: config["evaluation"][key] for key in ("drift_points", "rate_denominator")},
     script:
         "../workflow/scripts/calibrate_uncertainty.py"
 

@@ -21,7 +21,7 @@ from ultrasodm.models.registry import load_model, model_record
 from ultrasodm.models.variants import variant_spec
 from ultrasodm.predict.mc import mc_predict_split
 from ultrasodm.training.data import SplitFiles
-from ultrasodm.uncertainty.gate import Thresholds, gate_levels
+from ultrasodm.uncertainty.gate import LEVEL_NAMES, Thresholds, gate_levels
 
 H, W, N = 48, 64, 20
 
@@ -82,7 +82,7 @@ def _calibrate(tmp_path, cfg, preds, caches, **acq):
     """Rule calibrate_uncertainty's job (comparison, then every seed's calibration) -> its outputs."""
     seeds = list(preds["val"])
     gates = {split: {s: tmp_path / f"gate_{split}_{s}.h5" for s in seeds} for split in ("val", "test")}
-    names = ("thresholds", "mc_thresholds", "reports", "frames")
+    names = ("thresholds", "mc_thresholds", "prompt_thresholds", "reports", "frames")
     per_seed = {k: {s: tmp_path / f"{s}_{k}.out" for s in seeds} for k in names}
     rep = jobs.uncertainty_job(cfg, "v", preds, caches, tmp_path / "est.json", gates, per_seed, **acq)
     return rep, per_seed
@@ -104,14 +104,20 @@ def _stream_levels(stream, cache_path, flow_path, extra=None):
     return out
 
 
-def _offline(frames_csv):
+def _offline(frames_csv, score="sigma2", thresholds=None):
+    """{(key, t): (level, score)} of the offline per-frame table: its gate's levels, or those of
+    ``thresholds`` on the ``score`` column."""
     table = pd.read_csv(frames_csv, dtype={"key": str})
-    return {(k, int(t)): (lv, s) for k, t, lv, s in zip(table["key"], table["frame"], table["level"], table["sigma2"])}
+    levels = table["level"]
+    if thresholds is not None:
+        levels = [LEVEL_NAMES[c] for c in gate_levels(table[score].to_numpy(), thresholds.tau1, thresholds.tau2)]
+    return {(k, int(t)): (lv, s) for k, t, lv, s in zip(table["key"], table["frame"], levels, table[score])}
 
 
 def test_stream_gates_with_the_acquisition_classifier_as_offline(tmp_path):
-    """The acquisition estimator chosen on validation: the stream, with the saved classifier and the
-    calibrated thresholds, gives every test frame the offline score and level (no MC passes needed)."""
+    """The acquisition estimator's prompt thresholds (``hitl.prompts.gate: acquisition``): the
+    stream, with the saved classifier and those thresholds, gives every test frame the offline score
+    and level (no MC passes needed)."""
     seeds = ["0", "1"]
     caches, flows, preds = {}, {}, {}
     for split, seed in (("train", 0), ("val", 1), ("test", 2)):
@@ -120,7 +126,9 @@ def test_stream_gates_with_the_acquisition_classifier_as_offline(tmp_path):
             preds[split] = p
     cfg = {
         "data": {"name": "tiny"},
-        "hitl": {"prompts": {"history": 15, "generator": "learned"}},
+        "hitl": {
+            "prompts": {"history": 15, "generator": "learned", "gate": "acquisition", "false_alarm_rates": [0.3, 0.1]}
+        },
         "uncertainty": {
             "k": 4,
             "calibration": CAL,
@@ -141,15 +149,15 @@ def test_stream_gates_with_the_acquisition_classifier_as_offline(tmp_path):
         flows=flows,
         classifier_out=tmp_path / "acquisition.json",
     )
-    assert rep["chosen"] == "acquisition"
-    th, clf = load_gate(per_seed["thresholds"]["0"], tmp_path / "acquisition.json")
+    assert rep["chosen"] == "mc_dropout"  # the classifier reads simulator labels: it never gates
+    th, clf = load_gate(per_seed["prompt_thresholds"]["0"], tmp_path / "acquisition.json")
     assert th.details["estimator"] == "acquisition" and clf.history == 15
     with open_cache(caches["test"]) as cache:
         pixel_mm = (cache.S_model[0, 0], cache.S_model[1, 1])
     stream = HITLStream(ultrasodm_model(), th, window=4, k=0, pixel_mm=pixel_mm, classifier=clf)
     emb = np.random.default_rng(0).normal(size=(40, 8)).astype(np.float32)
     streamed = _stream_levels(stream, caches["test"], flows["test"], lambda key, t: {"embedding": emb[t], "group": 0})
-    offline = _offline(per_seed["frames"]["0"])
+    offline = _offline(per_seed["frames"]["0"], score="score_acquisition", thresholds=th)
     assert streamed.keys() == offline.keys()
     assert [streamed[k][0] for k in offline] == [offline[k][0] for k in offline]
     np.testing.assert_allclose([streamed[k][1] for k in offline], [offline[k][1] for k in offline], rtol=1e-9)
@@ -157,7 +165,7 @@ def test_stream_gates_with_the_acquisition_classifier_as_offline(tmp_path):
 
     # without its classifier, the acquisition gate is refused
     with pytest.raises(DataError, match="needs its classifier"):
-        load_gate(per_seed["thresholds"]["0"])
+        load_gate(per_seed["prompt_thresholds"]["0"])
     with pytest.raises(ValueError, match="need its classifier"):
         HITLStream(ultrasodm_model(), th, window=4, k=0, pixel_mm=pixel_mm)
     with pytest.raises(ValueError, match="differs from the classifier's 15"):

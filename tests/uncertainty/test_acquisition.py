@@ -208,7 +208,7 @@ def _split(tmp_path, name: str, seed: int):
     return event_split(tmp_path, name, seed, SEEDS, N, H, W)
 
 
-def test_comparison_fits_the_classifier_on_train_and_chooses_it_for_the_events(tmp_path):
+def test_comparison_fits_the_classifier_on_train_and_scores_the_events_without_gating(tmp_path):
     caches, flows, preds = {}, {}, {}
     for split, seed in (("train", 0), ("val", 1), ("test", 2)):
         caches[split], flows[split], p = _split(tmp_path, split, seed)
@@ -230,13 +230,14 @@ def test_comparison_fits_the_classifier_on_train_and_chooses_it_for_the_events(t
     assert rep["acquisition"]["split"] == "train" and rep["acquisition"]["event_frames"]["2"] == 12
     test = {r["estimator"]: r for r in rep["summary"] if r["split"] == "test"}
     assert test["acquisition"]["auroc_event_mean"] > 0.95 and test["mc_dropout"]["auroc_event_mean"] < 0.8
-    assert rep["chosen"] == "acquisition"
+    # the classifier reads simulator labels: it is scored, never the gate's estimator
+    assert rep["chosen"] in ("mc_dropout", "ensemble")
     table = diagnostic_table(caches["test"], flows["test"], 15)
     with h5py.File(gates["test"]["0"], "r") as f:
         key = table["key"].iloc[0]
         g = f[f"scans/{key}"]
-        assert np.array_equal(g["sigma2"][()], g["score_acquisition"][()]) and "score_mc_dropout" in g
-        gate = {k: f[f"scans/{k}/sigma2"][()] for k in f["scans"]}
+        assert np.array_equal(g["sigma2"][()], g[f"score_{rep['chosen']}"][()]) and "score_mc_dropout" in g
+        gate = {k: f[f"scans/{k}/score_acquisition"][()] for k in f["scans"]}
     # the saved classifier reproduces the gate's scores (what the streaming loop loads), also on
     # frames and flow given as arrays (the reacquisition's re-rendered scans)
     clf = load_classifier(tmp_path / "acquisition.json")

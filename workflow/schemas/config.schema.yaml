@@ -593,6 +593,14 @@ properties:
           acceptable_error_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.8, description: "quantile of the validation per-frame errors used when acceptable_error_mm is null"}
           critical_error_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95, description: "quantile of the validation per-frame errors used when critical_error_mm is null"}
           n_bins: {type: integer, minimum: 2, default: 10, description: "equal-count sigma^2 bins of the reliability plot"}
+      intervals:
+        description: "trajectory-level trust (ultrasodm.uncertainty.conformal): split-conformal intervals [0, q u] of each scan's FD and DE, u the scan's sum (FD) or mean cumulative sum (DE) of the gate estimator's per-frame error scales, q from the validation scans"
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          alpha: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.1, description: "miscoverage: 0.1 gives 90 % intervals (needs >= 9 validation scans for a finite q)"}
+          large_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.75, description: "the adaptivity check's large-error scans: those above this quantile of the test scans' FD (or DE)"}
       weighting:
         description: "the loss weights of variants with uncertainty_weighting: true (w = 1/(1 + sigma^2/s0), normalised to mean 1)"
         type: object
@@ -615,14 +623,14 @@ properties:
         description: "the per-frame uncertainty estimators compared on the same frames (ultrasodm.uncertainty.estimators); the best on VALIDATION feeds the gate"
         properties:
           candidates:
-            description: "estimators compared on the same frames by calibrate_uncertainty: mc_dropout (the paper), ensemble (variance of the seeds' predictions), heteroscedastic (the head's variance), combined (aleatoric + ensemble), acquisition (P(acquisition failure) from the frame diagnostics, fitted on train); those a variant cannot give are skipped (ensemble / combined need >= 2 seeds, heteroscedastic / combined a heteroscedastic variant, acquisition the synthetic data's events), so the default run compares mc_dropout, ensemble and acquisition"
+            description: "estimators compared on the same frames by calibrate_uncertainty: mc_dropout (the paper), ensemble (variance of the seeds' predictions), heteroscedastic (the head's variance), combined (aleatoric + ensemble), error_model (the label-free learned error model: the predicted log local error from the network's outputs and the frame diagnostics, fitted on validation predictions), acquisition (P(acquisition failure) from the frame diagnostics, fitted on train's simulator events: scored beside the others and naming the prompts' causes, never the gate's estimator); those a variant cannot give are skipped (ensemble / combined need >= 2 seeds, heteroscedastic / combined a heteroscedastic variant, acquisition the synthetic data's events), so the default run compares mc_dropout, ensemble, error_model and acquisition"
             type: array
-            items: {type: string, enum: [mc_dropout, ensemble, heteroscedastic, combined, acquisition]}
+            items: {type: string, enum: [mc_dropout, ensemble, heteroscedastic, combined, error_model, acquisition]}
             uniqueItems: true
             minItems: 1
-            default: [mc_dropout, ensemble, heteroscedastic, combined, acquisition]
+            default: [mc_dropout, ensemble, heteroscedastic, combined, error_model, acquisition]
           select:
-            description: "validation criterion choosing the estimator whose score feeds the gate, prompts, reacquisition and figures (mean over seeds, highest wins; ties: the order of candidates): auroc_worst, spearman, or auroc_flag (AUROC for the frames the gate should flag: the worst decile of the error or an injected acquisition event; equal to auroc_worst on data without events)"
+            description: "validation criterion choosing, among the label-free candidates, the estimator whose score feeds the gate, reacquisition, the trajectory intervals and figures (mean over seeds, highest wins; ties: the order of candidates): auroc_worst, spearman, or auroc_flag (AUROC for the frames the gate should flag: the worst decile of the error or an injected acquisition event; equal to auroc_worst on data without events)"
             type: string
             enum: [auroc_worst, spearman, auroc_flag]
             default: auroc_worst
@@ -637,6 +645,20 @@ properties:
               spline_knots: {type: integer, minimum: 0, not: {const: 1}, default: 4, description: "knots of the cubic B-spline basis (uniform over the training range, constant beyond) each standardised diagnostic goes through, so the classifier is additive, not linear, in each; 0: linear; 4 raised the test AUROC for event frames from 0.77 to 0.84 (docs/experiments.md)"}
               hold_probability: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.5, description: "the cascade's held baseline leaves out the frames its first stage gives P(event) >= this (ultrasodm.uncertainty.acquisition.AcquisitionCascade); 0.5 chosen by subject-grouped cross-validation on train (docs/experiments.md, acquisition gate)"}
               hold_folds: {type: integer, minimum: 2, default: 6, description: "subject folds of the first stage's out-of-fold scores, on which the second stage learns the held baseline with its mistakes"}
+          error_model:
+            type: object
+            additionalProperties: false
+            default: {}
+            description: "the label-free error model (ultrasodm.uncertainty.error_model): scikit-learn HistGradientBoostingRegressor of log(local error) on the MC-dropout sigma^2, the predicted motion, the frame index and the frame diagnostics, fitted on the validation predictions of every seed; validation frames scored out-of-fold over subject folds"
+            properties:
+              folds: {type: integer, minimum: 2, default: 6, description: "subject folds of the validation split's out-of-fold scores (fewer when there are fewer subjects)"}
+              context_windows: {type: array, items: {type: integer, minimum: 1}, default: [5, 15, 45], description: "temporal context: each feature's causal mean over the last w frames for every w (and its mean since the scan's first pair) joins the frame's own features"}
+              max_iter: {type: integer, minimum: 1, default: 100, description: "boosting iterations (trees)"}
+              learning_rate: {type: number, exclusiveMinimum: 0, default: 0.05, description: "shrinkage of each tree"}
+              max_leaf_nodes: {type: integer, minimum: 2, default: 7, description: "leaves per tree"}
+              min_samples_leaf: {type: integer, minimum: 1, default: 40, description: "frames per leaf, at least"}
+              l2_regularization: {type: number, minimum: 0, default: 0.0, description: "L2 penalty of the leaf values"}
+              seed: {type: integer, default: 0, description: "random_state of the fit"}
           worst_quantile: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.9, description: "frames above this quantile of a split's per-frame errors are the positives of auroc_worst (0.9: the worst decile)"}
       targets:
         type: object
@@ -663,6 +685,14 @@ properties:
         default: {}
         properties:
           generator: {type: string, enum: [learned, rules], default: learned, description: "learned: the prompt of the most probable cause (rapid motion, poor contact, a slip left or right) by the acquisition estimator's cause stage, fitted on the train split's event frames without class weights (needs the acquisition estimator); rules: the diagnostic rules below; learned won the subject-grouped cross-validation (docs/experiments.md, prompts)"}
+          gate: {type: string, enum: [acquisition, gate], default: acquisition, description: "which frames get a prompt: acquisition (the acquisition cascade's failure probability, thresholds at most false_alarm_rates of the event-free validation frames: a prompt says what went wrong in the acquisition; needs the cascade among the candidates and the synthetic data, else the gate's levels), gate (the error gate's caution / critical frames, the paper's loop)"}
+          false_alarm_rates:
+            type: array
+            items: {type: number, minimum: 0, exclusiveMaximum: 1}
+            minItems: 2
+            maxItems: 2
+            default: [0.05, 0.01]
+            description: "gate acquisition: the shares of event-free validation frames prompted at caution or above and at critical, at most (the prompt budget)"
           history: {type: integer, minimum: 1, default: 30, description: "frames in the causal running baseline (median) of the frame diagnostics; 30 kept: 45-60 gained inside the folds' spread and 120 lost (docs/experiments.md, prompts)"}
           contact_asymmetry: {type: number, exclusiveMinimum: 0, default: 0.2, description: "rule 'Increase contact pressure': |log change of the left half's brightness - log change of the right half's| against the baseline at or above which one side lost contact"}
           contact_brightness_ratio: {type: number, exclusiveMinimum: 0, default: 0.95, description: "rule 'Increase contact pressure': ... provided the frame is at most this bright relative to its baseline"}

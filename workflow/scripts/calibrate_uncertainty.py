@@ -19,10 +19,23 @@ with rule_job(snakemake) as smk:
         {"val": inp.val_cache, "test": inp.test_cache},
         out.estimators,
         {"val": by_seed(out.val_gates), "test": by_seed(out.test_gates)},
-        {name: by_seed(out[name]) for name in ("thresholds", "mc_thresholds", "reports", "frames")},
+        {
+            name: by_seed(out[name])
+            for name in (
+                "thresholds",
+                "mc_thresholds",
+                "prompt_thresholds",
+                "intervals",
+                "scan_intervals",
+                "reports",
+                "frames",
+            )
+        },
         threads=smk.threads,
-        # the acquisition estimator's inputs, present when it is a candidate (ultrasodm.hitl.plan)
+        # the acquisition estimator's and the error model's inputs, present when they are
+        # candidates (ultrasodm.hitl.plan)
         train_cache=inp.get("train_cache"),
-        flows={split: inp[f"{split}_flow"] for split in ("train", "val", "test")} if inp.get("train_flow") else None,
+        flows={split: inp[f"{split}_flow"] for split in ("train", "val", "test") if inp.get(f"{split}_flow")} or None,
         classifier_out=out.get("acquisition"),
+        error_model_out=out.get("error_model"),
     )

@@ -28,12 +28,24 @@ from typing import Any, Mapping
 
 import h5py
 import numpy as np
+import pandas as pd
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path, set_threads, write_json
 from ultrasodm.hitl.frames import frame_table
 from ultrasodm.predict.mc import read_uncertainty_predictions
+from ultrasodm.hitl.prompts import PROMPT_OF_CAUSE
+from ultrasodm.uncertainty.acquisition import as_cascade, diagnostic_table, fit_cascade, save_classifier, subject_folds
+from ultrasodm.uncertainty.acquisition import scan_scores as acquisition_scan_scores
+from ultrasodm.uncertainty.error_model import (
+    DIAGNOSTIC_FEATURES,
+    cross_fit,
+    feature_matrix,
+    fit_error_model,
+    save_error_model,
+)
 from ultrasodm.uncertainty.estimators import (
+    LABEL_FREE,
     MODEL_ESTIMATORS,
     PAPER_ESTIMATOR,
     available_estimators,
@@ -63,11 +75,13 @@ def compare_estimators_job(
     train_cache=None,
     flows: Mapping[str, str] | None = None,
     classifier_out=None,
+    error_model_out=None,
 ) -> dict:
     """``preds[split][seed]`` MC-dropout prediction files, ``caches[split]`` cache files,
-    ``gate_outs[split][seed]`` the gate files to write; ``train_cache`` and ``flows[split]`` (train,
-    val, test) for the acquisition estimator (without them it is not a candidate), whose fitted
-    classifier goes to ``classifier_out`` (JSON). Returns the report (estimators.json)."""
+        ``gate_outs[split][seed]`` the gate files to write; ``train_cache`` and ``flows[split]`` (train,
+        val, test) for the acquisition estimator (without them it is not a candidate), whose fitted
+        classifier goes to ``classifier_out`` (JSON); the flows also give the error model its diagnostics,
+    and its fitted model goes to ``error_model_out``. Returns the report (estimators.json)."""
     set_threads(threads)
     ecfg = cfg["uncertainty"]["estimators"]
     q, n_bins = float(ecfg["worst_quantile"]), int(cfg["uncertainty"]["calibration"]["n_bins"])
@@ -77,8 +91,18 @@ def compare_estimators_job(
     runs = {split: [read_uncertainty_predictions(preds[split][s]) for s in seeds] for split in SPLITS}
     hetero = _is_heteroscedastic(runs["val"] + runs["test"])
     acquisition = train_cache is not None and flows is not None
-    names = available_estimators(ecfg["candidates"], len(seeds), hetero, acquisition)
-    acq_scores = _acquisition_scores(cfg, train_cache, flows, caches) if "acquisition" in names else {}
+    names = available_estimators(ecfg["candidates"], len(seeds), hetero, acquisition, diagnostics=flows is not None)
+    # the frame diagnostics of each split, computed once: both the error model and the cascade read them
+    diag = {}
+    if flows is not None and ({"error_model", "acquisition"} & set(names)):
+        history = int(cfg["hitl"]["prompts"]["history"])
+        diag = {split: diagnostic_table(caches[split], flows[split], history) for split in SPLITS}
+    acq_scores = _acquisition_scores(cfg, train_cache, flows, diag) if "acquisition" in names else {}
+    err_scores = (
+        _error_model_scores(ecfg["error_model"], preds, caches, diag, seeds, error_model_out)
+        if "error_model" in names
+        else {}
+    )
     if not names:
         names = [PAPER_ESTIMATOR]  # nothing else is possible: the paper's estimator is always there
     metrics: dict[str, dict[str, list]] = {split: {n: [] for n in names} for split in SPLITS}
@@ -93,6 +117,8 @@ def compare_estimators_job(
                 raise DataError(f"{preds[split][seed]}: {exc}") from None
             if acq_scores:
                 per_est["acquisition"] = _matched(acq_scores[split], runs[split][i], preds[split][seed])
+            if err_scores:
+                per_est["error_model"] = _matched(err_scores[split][seed], runs[split][i], preds[split][seed])
             per_est = {n: per_est[n] for n in names}  # the candidates' order
             scores[(split, seed)] = per_est
             err = table["error_mm"].to_numpy()
@@ -101,7 +127,10 @@ def compare_estimators_job(
             for name in names:
                 s = np.concatenate([per_est[name][k][1:] for k in keys])  # the table's frame order
                 metrics[split][name].append({"seed": int(seed), **estimator_metrics(s, err, q, n_bins, events)})
-    chosen = choose_estimator(metrics["val"], ecfg["select"])
+    # the gate's estimator: the best label-free one on validation (the cascade reads simulator
+    # labels; it is scored beside them and names the causes of the prompts)
+    gate_names = [n for n in names if n in LABEL_FREE] or [PAPER_ESTIMATOR]
+    chosen = choose_estimator({n: metrics["val"][n] for n in gate_names if n in metrics["val"]}, ecfg["select"])
     report = {
         "variant": variant,
         "seeds": [int(s) for s in seeds],
@@ -114,11 +143,13 @@ def compare_estimators_job(
         "splits": metrics,
         "summary": summary_rows(metrics, chosen),
     }
+    if err_scores:
+        report["error_model"] = err_scores["fit"]
+    elif error_model_out is not None:
+        raise DataError(f"{error_model_out}: asked for, but the error model is no candidate of {variant}")
     if acq_scores:
         report["acquisition"] = acq_scores["fit"]
         if classifier_out is not None:
-            from ultrasodm.uncertainty.acquisition import save_classifier
-
             save_classifier(classifier_out, acq_scores["classifier"])
     elif classifier_out is not None:
         raise DataError(f"{classifier_out}: asked for, but the acquisition estimator is no candidate of {variant}")
@@ -151,15 +182,62 @@ def summary_rows(metrics: Mapping[str, Mapping[str, list]], chosen: str) -> list
     return rows
 
 
-def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str, str], caches) -> dict:
+def _error_model_scores(ecfg: Mapping[str, Any], preds, caches, diag, seeds, model_out) -> dict:
+    """The label-free error model (``ultrasodm.uncertainty.error_model``) of one variant:
+    ``{split: {seed: {key: (N,) score}}}``; validation frames get their out-of-fold (subject folds)
+    scores, test frames those of the model fitted on every validation frame of every seed, which
+    ``model_out`` receives."""
+    tables = {
+        split: [
+            _with_diagnostics(frame_table(preds[split][s], caches[split]), diag[split], preds[split][s]) for s in seeds
+        ]
+        for split in SPLITS
+    }
+    val = pd.concat(tables["val"], ignore_index=True)
+    windows = ecfg["context_windows"]
+    x_val = np.concatenate([feature_matrix(t, windows) for t in tables["val"]])
+    oof = cross_fit(x_val, val["error_mm"].to_numpy(), val["key"].to_numpy(), ecfg)
+    model = fit_error_model(
+        x_val, val["error_mm"].to_numpy(), ecfg, source=f"{len(seeds)} seeds' validation predictions"
+    )
+    model.fit.update(folds=len(subject_folds(val["key"].to_numpy(), int(ecfg["folds"]))), config=dict(ecfg))
+    out: dict[str, Any] = {split: {} for split in SPLITS}
+    bounds = np.cumsum([0] + [len(t) for t in tables["val"]])
+    for i, seed in enumerate(seeds):
+        out["val"][seed] = _per_scan(tables["val"][i], oof[bounds[i] : bounds[i + 1]])
+        out["test"][seed] = _per_scan(tables["test"][i], model.score(feature_matrix(tables["test"][i], windows)))
+    if model_out is not None:
+        save_error_model(model_out, model)
+    out["fit"] = model.fit
+    return out
+
+
+def _with_diagnostics(table: pd.DataFrame, diag: pd.DataFrame, path) -> pd.DataFrame:
+    """A prediction's frame table with the split's diagnostics beside it (the same frames, in order)."""
+    if len(table) != len(diag) or not (
+        (table["key"].to_numpy() == diag["key"].to_numpy()).all()
+        and (table["frame"].to_numpy() == diag["frame"].to_numpy()).all()
+    ):
+        raise DataError(f"{path}: its frames are not those of the split's diagnostics")
+    extra = [c for c in DIAGNOSTIC_FEATURES if c not in table]
+    return pd.concat([table.reset_index(drop=True), diag[extra].reset_index(drop=True)], axis=1)
+
+
+def _per_scan(table: pd.DataFrame, score: np.ndarray) -> dict[str, np.ndarray]:
+    """``{key: (N,) score}`` from per-row scores of frames t >= 1 (frame 0, the reference: 0)."""
+    out = {}
+    for key, idx in table.groupby("key", sort=False).indices.items():
+        s = np.zeros(int(table["frame"].to_numpy()[idx].max()) + 1)
+        s[table["frame"].to_numpy()[idx]] = score[idx]
+        out[str(key)] = s
+    return out
+
+
+def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str, str], diag) -> dict:
     """The acquisition cascade, with the cause stage the prompts name, fitted on the train split:
     its scores ``{split: {key: (N,)}}`` of validation and test, under ``fit`` what it was fitted on
     and under ``classifier`` its numbers (``acquisition.AcquisitionCascade``: what scored
     validation and test, and what is saved)."""
-    from ultrasodm.hitl.prompts import PROMPT_OF_CAUSE
-    from ultrasodm.uncertainty.acquisition import as_cascade, diagnostic_table, fit_cascade
-    from ultrasodm.uncertainty.acquisition import scan_scores as acquisition_scan_scores
-
     acfg = cfg["uncertainty"]["estimators"]["acquisition"]
     history = int(cfg["hitl"]["prompts"]["history"])
     train = diagnostic_table(train_cache, flows["train"], history)
@@ -190,9 +268,7 @@ def _acquisition_scores(cfg: Mapping[str, Any], train_cache, flows: Mapping[str,
     }
     # the saved numbers score validation and test, so the file reproduces the gate files exactly
     clf = as_cascade(stage1, stage2, history, hold, fit, cause)
-    out: dict[str, Any] = {
-        split: acquisition_scan_scores(clf, diagnostic_table(caches[split], flows[split], history)) for split in SPLITS
-    }
+    out: dict[str, Any] = {split: acquisition_scan_scores(clf, diag[split]) for split in SPLITS}
     out["fit"], out["classifier"] = fit, clf
     return out
 

@@ -1,8 +1,9 @@
 """Per-frame table of a split: the evidence every HITL evaluation reads.
 
 One row per frame t >= 1 of every scan (frame 0 is the reference and has no local pose):
-key, frame, sigma2, error_mm (``calibration.local_point_error`` of the predicted mu against the
-ground truth, original-image mm), ``score_<estimator>`` of every compared estimator when the file is
+key, frame, sigma2, mc_sigma2 (the MC-dropout sigma^2, whichever score sigma2 holds), mu_0..mu_5 (the
+predicted local parameters, where the file has them), error_mm (``calibration.local_point_error`` of
+the predicted mu against the ground truth, original-image mm), ``score_<estimator>`` of every compared estimator when the file is
 a gate file (``ultrasodm.hitl.compare``; sigma2 is then the chosen estimator's score), event (simulator code, or -1 when the data carry none) and, when
 a flow file is given, the relative diagnostics of ``ultrasodm.uncertainty.diagnostics``.
 """
@@ -61,7 +62,11 @@ def frame_table(pred_path, cache_path, flow_path=None, history: int = 30) -> pd.
                     "event": np.asarray(events, dtype=np.int64)[1:],
                     # every estimator's score where the file is a gate file (ultrasodm.hitl.compare)
                     **{name: v[1:] for name, v in p.items() if name.startswith("score_")},
+                    # the MC-dropout sigma^2 whichever estimator the file's sigma2 holds (the error model reads it)
+                    "mc_sigma2": p.get("score_mc_dropout", p["sigma2"])[1:],
                 }
+                if "local_params_pred" in p:  # the predicted local motion mu_t (rad, mm)
+                    table.update({f"mu_{i}": p["local_params_pred"][:, i] for i in range(6)})
                 flow = _flow_of(flow_file, flow_path, key, n)
                 if flow is not None:
                     pixel_mm = (cache.S_model[0, 0], cache.S_model[1, 1])  # mm per model-resolution pixel

@@ -13,6 +13,16 @@ import pandas as pd
 
 from ultrasodm.core.rulekit import step
 from ultrasodm.core.utils import atomic_path, set_threads, write_json
+from ultrasodm.hitl.intervals import (
+    apply_scan_intervals,
+    calibrate_scan_intervals,
+    check_scales,
+    interval_report,
+    scan_table,
+)
+from ultrasodm.uncertainty.conformal import SCALES
+from ultrasodm.uncertainty.estimators import ACQUISITION
+from ultrasodm.uncertainty.gate import Thresholds
 
 
 def _write_csv(df: pd.DataFrame, path) -> None:
@@ -79,6 +89,9 @@ def calibrate_uncertainty_job(
     threads: int = 1,
     mc_thresholds_out=None,
     extra_metrics: Mapping[str, float] | None = None,
+    prompt_thresholds_out=None,
+    intervals_out=None,
+    scans_out=None,
 ) -> dict:
     """Step ``calibrate_uncertainty`` (rule ``calibrate_uncertainty``, once per seed after
     ``compare_estimators``): tau1, tau2 on the validation split, their evaluation on the test split
@@ -88,7 +101,10 @@ def calibrate_uncertainty_job(
     estimator's score) or MC-dropout files. With ``mc_thresholds_out``, the paper's MC-dropout
     sigma^2 (``score_mc_dropout`` of the gate files) is calibrated too: the thresholds that
     ``ultrasodm predict --mc --calibration`` (which computes MC-dropout sigma^2) needs.
-    ``extra_metrics`` (e.g. every estimator's AUROC of this seed) go into the same MLflow run."""
+    ``extra_metrics`` (e.g. every estimator's AUROC of this seed) go into the same MLflow run.
+    ``prompt_thresholds_out`` receives the prompts' gate (``prompt_gate``); ``intervals_out`` and
+    ``scans_out`` the trajectory intervals (``trajectory_intervals``), whose test coverage goes into
+    the report."""
     from ultrasodm.hitl.compare import gate_estimator
     from ultrasodm.hitl.frames import frame_table
     from ultrasodm.uncertainty.calibration import calibrate, evaluate_thresholds
@@ -102,8 +118,8 @@ def calibrate_uncertainty_job(
     val = frame_table(val_pred, val_cache)
     test = frame_table(test_pred, test_cache)
 
-    def fit(column: str, name: str):
-        th = calibrate(val[column].to_numpy(), val["error_mm"].to_numpy(), cal, events=val["event"].to_numpy())
+    def fit(column: str, name: str, rule: Mapping[str, Any] = cal):
+        th = calibrate(val[column].to_numpy(), val["error_mm"].to_numpy(), rule, events=val["event"].to_numpy())
         th.details.update(
             variant=variant,
             seed=int(seed),
@@ -115,6 +131,8 @@ def calibrate_uncertainty_job(
 
     th = fit("sigma2", estimator)
     save_thresholds(thresholds_out, th)
+    if prompt_thresholds_out is not None:
+        save_thresholds(prompt_thresholds_out, prompt_gate(cfg, val, th, fit))
     if mc_thresholds_out is not None:
         column = f"score_{PAPER_ESTIMATOR}" if f"score_{PAPER_ESTIMATOR}" in val else "sigma2"
         save_thresholds(mc_thresholds_out, fit(column, PAPER_ESTIMATOR) if estimator != PAPER_ESTIMATOR else th)
@@ -127,6 +145,10 @@ def calibrate_uncertainty_job(
         worst_quantile=q,
         auroc_worst=auroc_worst(test["sigma2"].to_numpy(), test["error_mm"].to_numpy(), q),
     )
+    if intervals_out is not None:
+        report["intervals"] = trajectory_intervals(
+            cfg, variant, seed, estimator, val_pred, val_cache, test_pred, test_cache, intervals_out, scans_out
+        )
     write_json(report_out, report)
     test["level"] = [LEVEL_NAMES[c] for c in gate_levels(test["sigma2"], th.tau1, th.tau2)]
     test["estimator"] = estimator
@@ -150,6 +172,56 @@ def calibrate_uncertainty_job(
         file=sys.stderr,
     )
     return report
+
+
+def trajectory_intervals(
+    cfg: Mapping[str, Any],
+    variant: str,
+    seed,
+    estimator: str,
+    val_pred,
+    val_cache,
+    test_pred,
+    test_cache,
+    intervals_out,
+    scans_out,
+) -> dict:
+    """Conformal intervals of each scan's FD and DE (``ultrasodm.hitl.intervals``): q per metric
+    from the validation scans -> ``intervals_out`` (what ``ultrasodm predict`` applies); the test
+    scans with their intervals -> ``scans_out`` (CSV). Returns the test coverage report."""
+    icfg, evaluation = cfg["uncertainty"]["intervals"], cfg["evaluation"]
+    val = scan_table(val_pred, val_cache, estimator, evaluation)
+    check_scales(val, val_pred)
+    calibration = calibrate_scan_intervals(val, float(icfg["alpha"]))
+    write_json(
+        intervals_out,
+        {
+            "variant": variant,
+            "seed": int(seed),
+            "estimator": estimator,
+            "split": "val",
+            "scales": SCALES,
+            "metrics": calibration,
+        },
+    )
+    test = apply_scan_intervals(scan_table(test_pred, test_cache, estimator, evaluation), calibration)
+    _write_csv(test, scans_out)
+    return interval_report(test, float(icfg["large_quantile"]))
+
+
+def prompt_gate(cfg: Mapping[str, Any], val: pd.DataFrame, gate: Thresholds, fit) -> Thresholds:
+    """The thresholds that decide which frames get an operator prompt. The gate (``gate``) says
+    how far a frame's pose can be trusted; a prompt says what went wrong in the acquisition, and
+    with ``hitl.prompts.gate: acquisition`` (synthetic data, the cascade among the candidates) it is
+    the cascade's failure probability that decides, at most ``hitl.prompts.false_alarm_rates`` of
+    the event-free validation frames (rule ``false_alarm``). Otherwise the gate's levels prompt.
+    ``fit(column, name, calibration)``: the caller's calibration on the validation frames."""
+    pcfg = cfg["hitl"]["prompts"]
+    column = f"score_{ACQUISITION}"
+    if pcfg["gate"] != ACQUISITION or column not in val:
+        return gate
+    rule = {**cfg["uncertainty"]["calibration"], "rule": "false_alarm", "false_alarm_rates": pcfg["false_alarm_rates"]}
+    return fit(column, ACQUISITION, rule)
 
 
 def predict_job(
@@ -179,6 +251,7 @@ def uncertainty_job(
     train_cache=None,
     flows: Mapping[str, Any] | None = None,
     classifier_out=None,
+    error_model_out=None,
 ) -> dict:
     """Rule ``calibrate_uncertainty`` (one variant, all its seeds; the ensemble needs every seed's
     predictions): step ``compare_estimators`` (``ultrasodm.hitl.compare``: ``preds[split][seed]``
@@ -186,7 +259,7 @@ def uncertainty_job(
     ``calibrate_uncertainty`` of every seed on its gate files. ``seed_outs[name][seed]`` for name
     in ``thresholds``, ``mc_thresholds``, ``reports``, ``frames``; ``train_cache`` and
     ``flows[split]`` feed the acquisition estimator, ``classifier_out`` receives its fitted
-    classifier (JSON). Returns the estimator comparison with the test report of each seed under
+    classifier (JSON); ``flows`` also feed the error model, ``error_model_out`` receives it. Returns the estimator comparison with the test report of each seed under
     ``calibration``."""
     from ultrasodm.hitl.compare import compare_estimators_job
 
@@ -202,6 +275,7 @@ def uncertainty_job(
             train_cache=train_cache,
             flows=flows,
             classifier_out=classifier_out,
+            error_model_out=error_model_out,
         )
     reports = {}
     for seed in preds["val"]:
@@ -220,6 +294,9 @@ def uncertainty_job(
                 threads=threads,
                 mc_thresholds_out=seed_outs["mc_thresholds"][seed],
                 extra_metrics=estimator_metrics_of_seed(comparison, int(seed)),
+                prompt_thresholds_out=seed_outs.get("prompt_thresholds", {}).get(seed),
+                intervals_out=seed_outs.get("intervals", {}).get(seed),
+                scans_out=seed_outs.get("scan_intervals", {}).get(seed),
             )
     return {**comparison, "calibration": reports}
 
@@ -379,10 +456,12 @@ def evaluate_prompts_job(
     table = frame_table(test_pred, test_cache, test_flow, history=pcfg["history"])
     if (table["event"] < 0).all():
         raise DataError(f"{test_cache}: no simulator events: prompt accuracy needs the synthetic data")
-    levels = gate_levels(table["sigma2"].to_numpy(), th.tau1, th.tau2)
-    rules = rules_of(pcfg)
-    summary = {"variant": variant, "seed": int(seed), "n_frames": len(table), "rules": rules, "generator": generator}
-    summary["estimator"] = th.details.get("estimator", "mc_dropout")  # whose sigma^2 gates the prompts
+    # the prompts' gate (hitl.jobs.prompt_gate): the acquisition cascade's score, or the gate's
+    summary = {"variant": variant, "seed": int(seed), "n_frames": len(table), "generator": generator}
+    summary["estimator"] = th.details.get("estimator", "mc_dropout")  # whose score gates the prompts
+    column = f"score_{summary['estimator']}"
+    levels = gate_levels(table[column if column in table else "sigma2"].to_numpy(), th.tau1, th.tau2)
+    rules = summary["rules"] = rules_of(pcfg)
     table["event_frame"] = event_positions(table["event"].to_numpy(), table["key"].to_numpy())
     learned = _learned_prompts(classifier, table, levels, pcfg["history"]) if generator == "learned" else None
     if generator == "learned" and learned is None:  # tiny data: the train split had no frame of a cause

@@ -9,7 +9,7 @@ from typing import Any, Mapping, Sequence
 
 from ultrasodm.core.errors import ConfigError
 from ultrasodm.models.variants import needs_priors, variant_inputs, variant_spec, variants_with_stage
-from ultrasodm.uncertainty.plan import ACQUISITION_CLASSIFIER, acquisition_enabled
+from ultrasodm.uncertainty.plan import ACQUISITION_CLASSIFIER, ERROR_MODEL, acquisition_enabled, error_model_enabled
 
 MODEL = "results/models/{variant}/seed{seed}/model.pt"
 UNCERTAINTY_DIR = "results/uncertainty/{variant}/seed{seed}"
@@ -41,6 +41,8 @@ class HitlPlan:
         self.synthetic = is_synthetic(cfg)
         # the acquisition estimator needs the simulator's event codes of the train split
         self.acquisition = acquisition_enabled(cfg)
+        # the label-free error model reads the frame diagnostics of the MC splits
+        self.error_model = error_model_enabled(cfg)
         # the learned prompts name the cause stage of the acquisition estimator's file
         self.learned_prompts = cfg["hitl"]["prompts"]["generator"] == "learned"
         if self.synthetic and self.variants and self.learned_prompts and not self.acquisition:
@@ -80,9 +82,11 @@ class HitlPlan:
         v = wildcards.variant
         files: dict[str, Any] = {f"{split}_preds": self.seed_paths(v, f"{split}.h5") for split in MC_SPLITS}
         files.update({f"{split}_cache": f"results/cache/{split}.h5" for split in MC_SPLITS})
+        if self.acquisition or self.error_model:  # the frame diagnostics of the MC splits
+            files.update({f"{split}_flow": f"results/flow/{split}.h5" for split in MC_SPLITS})
         if self.acquisition:  # its classifier: fitted on the train split's diagnostics, scores val / test
             files["train_cache"] = "results/cache/train.h5"
-            files.update({f"{split}_flow": f"results/flow/{split}.h5" for split in ("train", *MC_SPLITS)})
+            files["train_flow"] = "results/flow/train.h5"
         files["tracking"] = self.tracking_marker
         return files
 
@@ -90,14 +94,20 @@ class HitlPlan:
         """Named outputs of ``calibrate_uncertainty``, ``{variant}`` kept: the estimator comparison
         and, per seed (lists in ``self.seeds`` order), its gate files, the thresholds of the gate's
         estimator and of MC dropout, the test report and the per-frame test table; with the
-        acquisition estimator its fitted classifier (what the streaming safety loop scores with)."""
+        acquisition estimator its fitted classifier (what the streaming safety loop scores with), with
+        the error model its fitted regressor."""
         v = "{variant}"
         extra = {"acquisition": ACQUISITION_CLASSIFIER.format(variant=v)} if self.acquisition else {}
+        if self.error_model:
+            extra["error_model"] = ERROR_MODEL.format(variant=v)
         return {
             "estimators": f"results/uncertainty/{v}/estimators.json",
             **{f"{split}_gates": self.seed_paths(v, f"gate_{split}.h5") for split in MC_SPLITS},
             "thresholds": self.seed_paths(v, "thresholds.json"),
             "mc_thresholds": self.seed_paths(v, "thresholds_mc_dropout.json"),
+            "prompt_thresholds": self.seed_paths(v, "prompt_thresholds.json"),
+            "intervals": self.seed_paths(v, "intervals.json"),
+            "scan_intervals": self.seed_paths(v, "test_scan_intervals.csv"),
             "reports": self.seed_paths(v, "test_report.json"),
             "frames": self.seed_paths(v, "test_frames.csv"),
             **extra,
@@ -135,14 +145,15 @@ class HitlPlan:
         }
 
     def prompt_inputs(self, wildcards) -> dict:
-        """Rule ``evaluate_prompts``: the gate's test file and thresholds, the test cache and flow
-        and, for the learned prompts, the acquisition file (its cause stage)."""
+        """Rule ``evaluate_prompts``: the gate's test file and the prompts' thresholds
+        (``hitl.jobs.prompt_gate``), the test cache and flow and, for the learned prompts, the
+        acquisition file (its cause stage)."""
         v, s = wildcards.variant, wildcards.seed
         files = {
             "test_pred": f"{UNCERTAINTY_DIR.format(variant=v, seed=s)}/gate_test.h5",
             "test_cache": "results/cache/test.h5",
             "test_flow": "results/flow/test.h5",
-            "thresholds": f"{UNCERTAINTY_DIR.format(variant=v, seed=s)}/thresholds.json",
+            "thresholds": f"{UNCERTAINTY_DIR.format(variant=v, seed=s)}/prompt_thresholds.json",
             "tracking": self.tracking_marker,
         }
         if self.learned_prompts:

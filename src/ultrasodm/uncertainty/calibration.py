@@ -37,7 +37,8 @@ variance, such as the acquisition classifier's probability (``ultrasodm.uncertai
 Evaluation (``evaluate_thresholds``), on the test split with the validation e1, e2, tau1, tau2:
 AUROC of sigma^2 for detecting frames with error > e1 (and > e2), Spearman correlation of sigma^2
 with the error, a reliability table (equal-count bins of sigma^2: mean sigma^2, mean error, SE) and
-the share of frames that are safe / caution / critical.
+the share of frames that are safe / caution / critical, the selective risk (the mean error of the
+frames called safe over that of all frames) and the risk-coverage curve (``risk_coverage``).
 """
 
 from __future__ import annotations
@@ -282,5 +283,23 @@ def evaluate_thresholds(sigma2, error, thresholds: Thresholds, n_bins: int = 10)
             for code, name in enumerate(LEVEL_NAMES)
         },
         "shares": level_shares(levels),
+        # selective risk: the mean error of the frames the gate calls safe against that of all frames
+        "selective_risk_ratio": float(e[~flagged].mean() / e.mean()) if (~flagged).any() and e.mean() > 0 else None,
         "reliability": reliability_table(s, e, n_bins),
+        "risk_coverage": risk_coverage(s, e),
     }
+
+
+def risk_coverage(score, error, n_points: int = 20) -> list[dict]:
+    """The risk-coverage curve of a score: keeping the share c of the frames with the lowest scores
+    (c = 1/n_points .. 1), the mean error of those kept. A score that ranks the bad frames last
+    keeps the risk low down to small coverage; a random one keeps it flat at the mean error."""
+    s = np.asarray(score, dtype=np.float64).ravel()
+    e = np.asarray(error, dtype=np.float64).ravel()
+    order = np.argsort(s, kind="stable")
+    running = np.cumsum(e[order]) / np.arange(1, e.size + 1)
+    rows = []
+    for c in np.linspace(1.0 / n_points, 1.0, n_points):
+        k = max(1, int(round(c * e.size)))
+        rows.append({"coverage": float(k / e.size), "risk_mm": float(running[k - 1])})
+    return rows

@@ -13,6 +13,10 @@ paper's MC-dropout sigma^2). For the predictions of training seed s of a variant
   only for a variant with ``heteroscedastic: true``;
 - ``combined``: the deep-ensemble total variance, law of total variance over the seeds:
   aleatoric (mean over seeds of the predicted variance) + epistemic (the ensemble's variance);
+- ``error_model``: not a variance but the predicted local error (mm) of seed s's frame, from a
+  regressor fitted on the validation predictions (``ultrasodm.uncertainty.error_model``: the
+  network's MC-dropout sigma^2, its predicted motion, the frame diagnostics); validation frames
+  get out-of-fold scores over subject folds; label-free;
 - ``acquisition``: not a variance but the probability of an acquisition failure of the frame from a
   classifier of the frame diagnostics fitted on the training split (``ultrasodm.uncertainty.acquisition``,
   which computes it; only on data with simulator events); the same score for every seed's frames.
@@ -31,7 +35,8 @@ comparison is of scores only. Each estimator is scored (``estimator_metrics``) b
 - a reliability table (equal-count bins of the score: mean score, mean error, SE).
 
 ``choose_estimator`` picks, on the VALIDATION split, the estimator with the highest mean over
-seeds of the configured criterion; its scores feed the gate. This module is pure numpy.
+seeds of the configured criterion among the label-free ones (``LABEL_FREE``: every estimator but
+the acquisition classifier, which reads simulator labels); its scores feed the gate. This module is pure numpy.
 """
 
 from __future__ import annotations
@@ -45,16 +50,20 @@ from sklearn.metrics import roc_auc_score
 
 from ultrasodm.uncertainty.calibration import reliability_table
 
-ESTIMATORS = ("mc_dropout", "ensemble", "heteroscedastic", "combined", "acquisition")
+ESTIMATORS = ("mc_dropout", "ensemble", "heteroscedastic", "combined", "error_model", "acquisition")
 # The estimators computed from the network's predictions (scan_scores); the others come from elsewhere.
 MODEL_ESTIMATORS = ESTIMATORS[:4]
+# Those that read only what a real scan has (no simulator labels): the gate's candidates.
+LABEL_FREE = ESTIMATORS[:5]
 PAPER_ESTIMATOR = "mc_dropout"
+ACQUISITION = "acquisition"  # reads simulator labels: never the gate's estimator; names the prompts' causes
 CRITERIA = ("auroc_worst", "spearman", "auroc_flag")
 LABELS = {
     "mc_dropout": "MC dropout (paper)",
     "ensemble": "seed ensemble",
     "heteroscedastic": "heteroscedastic head",
     "combined": "ensemble + heteroscedastic",
+    "error_model": "learned error model",
     "acquisition": "acquisition-failure classifier",
 }
 # What each estimator's score is (figure axes, matplotlib mathtext), and its symbol in short labels:
@@ -64,6 +73,7 @@ QUANTITIES = {
     "ensemble": r"seed-ensemble variance $\sigma_t^2$",
     "heteroscedastic": r"predicted variance $\sigma_{a,t}^2$",
     "combined": r"total variance $\sigma_{a,t}^2 + \sigma_{e,t}^2$",
+    "error_model": r"predicted error $\hat e_t$ (mm)",
     "acquisition": r"acquisition-failure probability $p_t$",
 }
 SYMBOLS = {
@@ -71,6 +81,7 @@ SYMBOLS = {
     "ensemble": r"$\sigma^2$",
     "heteroscedastic": r"$\sigma_a^2$",
     "combined": r"$\sigma_a^2+\sigma_e^2$",
+    "error_model": r"$\hat e$",
     "acquisition": r"$p$",
 }
 
@@ -94,10 +105,11 @@ def seed_variance(params: np.ndarray) -> np.ndarray:
 
 
 def available_estimators(
-    candidates: Sequence[str], n_seeds: int, heteroscedastic: bool, acquisition: bool = False
+    candidates: Sequence[str], n_seeds: int, heteroscedastic: bool, acquisition: bool = False, diagnostics: bool = False
 ) -> list[str]:
     """The candidates a variant can give: ensemble / combined need >= 2 seeds, heteroscedastic /
-    combined a heteroscedastic head, acquisition data with events (``acquisition``)."""
+    combined a heteroscedastic head, acquisition data with events (``acquisition``), the error
+    model the frame diagnostics (``diagnostics``: the splits' flow)."""
     out = []
     for name in candidates:
         if name not in ESTIMATORS:
@@ -107,6 +119,8 @@ def available_estimators(
         if name in ("heteroscedastic", "combined") and not heteroscedastic:
             continue
         if name == "acquisition" and not acquisition:
+            continue
+        if name == "error_model" and not diagnostics:
             continue
         out.append(name)
     return out
