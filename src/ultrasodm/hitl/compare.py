@@ -33,8 +33,8 @@ import pandas as pd
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path, set_threads, write_json
 from ultrasodm.hitl.frames import frame_table
-from ultrasodm.predict.mc import read_uncertainty_predictions
 from ultrasodm.hitl.prompts import PROMPT_OF_CAUSE
+from ultrasodm.predict.mc import read_uncertainty_predictions
 from ultrasodm.uncertainty.acquisition import as_cascade, diagnostic_table, fit_cascade, save_classifier, subject_folds
 from ultrasodm.uncertainty.acquisition import scan_scores as acquisition_scan_scores
 from ultrasodm.uncertainty.error_model import (
