@@ -275,3 +275,55 @@ def test_stream_prompts_name_the_cause_stages_cause_as_offline(tmp_path):
     )
     with pytest.raises(ValueError, match="need an acquisition cascade with its cause stage"):
         HITLStream(ultrasodm_model(), gates["mc_dropout"], window=4, k=2, pixel_mm=pixel_mm, prompts="learned")
+
+
+def test_stream_gates_with_the_error_model_as_offline(tmp_path):
+    """The label-free error model (its saved file, the MC-dropout sigma^2 and motion of a window of
+    one pair, the frame diagnostics and their causal context): streamed frame by frame it gives
+    every test frame the offline score of the gate files and the level of thresholds on it."""
+    from ultrasodm.uncertainty.error_model import load_error_model
+
+    cfg = tiny_config()
+    cfg["uncertainty"]["calibration"] = CAL
+    cfg["uncertainty"]["estimators"]["candidates"] = ["mc_dropout", "error_model"]
+    cfg["uncertainty"]["estimators"]["error_model"].update(min_samples_leaf=5, context_windows=[2, 4])
+    torch.manual_seed(0)
+    model = build_model("ultrasodm", cfg, 3)
+    with torch.no_grad():
+        for p in model.regressor.parameters():
+            p.normal_(0, 0.5)
+    torch.save(model_record(model, variant_spec(cfg, "ultrasodm"), 3), tmp_path / "model.pt")
+    files, preds, caches = {}, {}, {}
+    for split, seed in (("val", 1), ("test", 2)):
+        files[split] = write_tiny_split(tmp_path / split, split, n_frames=12, seed=seed)
+        preds[split] = {"0": tmp_path / f"{split}.h5"}
+        caches[split] = files[split]["cache"]
+        mc_predict_split(
+            tmp_path / "model.pt", SplitFiles(**files[split]), preds[split]["0"], k=4, seed=3, window=2, batch_size=1
+        )
+    flows = {split: files[split]["flow"] for split in ("val", "test")}
+    _calibrate(tmp_path, cfg, preds, caches, flows=flows, error_model_out=tmp_path / "em.pkl")
+    with h5py.File(tmp_path / "gate_test_0.h5") as f:
+        offline = {k: f[f"scans/{k}/score_error_model"][()] for k in f["scans"]}
+    s = np.concatenate([v[1:] for v in offline.values()])
+    assert np.ptp(s) > 0
+    th = Thresholds(*map(float, np.quantile(s, [0.5, 0.8])), details={"estimator": "error_model"})
+    loaded, _ = load_model(tmp_path / "model.pt")
+    em_model = load_error_model(tmp_path / "em.pkl")
+    with pytest.raises(ValueError, match="need its error model"):
+        HITLStream(loaded, th, window=2, k=4, seed=3, pixel_mm=(1.0, 1.0))
+    stream = HITLStream(loaded, th, window=2, k=4, seed=3, pixel_mm=(1.0, 1.0), error_model=em_model)
+    f = files["test"]
+    with h5py.File(f["embedding"]) as em, h5py.File(f["group"]) as gr:
+        emb = {k: em[f"scans/{k}/embedding"][()] for k in em["scans"]}
+        grp = {k: gr[f"scans/{k}/group"][()] for k in gr["scans"]}
+    with open_cache(f["cache"]) as cache:
+        pixel_mm = (cache.S_model[0, 0], cache.S_model[1, 1])
+    stream.pixel_mm = pixel_mm  # the diagnostics in mm, as the offline table computes them
+    streamed = _stream_levels(
+        stream, f["cache"], f["flow"], lambda key, t: {"embedding": emb[key][t], "group": int(grp[key][t])}
+    )
+    keys = sorted(streamed)
+    np.testing.assert_allclose([streamed[k][1] for k in keys], [offline[k[0]][k[1]] for k in keys], rtol=1e-3)
+    levels = {k: LEVEL_NAMES[gate_levels(np.array([offline[k[0]][k[1]]]), th.tau1, th.tau2)[0]] for k in keys}
+    assert [streamed[k][0] for k in keys] == [levels[k] for k in keys]

@@ -144,51 +144,35 @@ def test_tiny_run_runtime_table_covers_every_rule(tiny_run):
     assert planned - timed == {"all", "collect_benchmarks", "write_summary"}
 
 
-def test_tiny_run_streams_the_acquisition_gate_as_offline(tiny_run):
-    """The classifier that calibrate_uncertainty saved, loaded by the streaming safety loop with the
-    trained model and pushed the test frames one by one (the pipeline's flow, embeddings, groups),
+def test_tiny_run_streams_the_acquisition_prompt_gate_as_offline(tiny_run):
+    """The classifier and prompt thresholds that calibrate_uncertainty saved, loaded by the streaming
+    safety loop with the trained model and pushed the test frames one by one (the pipeline's flow, embeddings, groups),
     scores every frame as the gate files do, gives it the offline level and names the prompt of its
     cause stage as offline (the tiny run's training subjects hold three causes)."""
     import h5py
     import numpy as np
 
     from ultrasodm.data.preprocess import open_cache
-    from ultrasodm.hitl.prompts import NO_PROMPT, cause_prompts, rules_of
+    from ultrasodm.hitl.prompts import NO_PROMPT, rules_of
     from ultrasodm.hitl.stream import HITLStream, load_gate
     from ultrasodm.models.registry import load_model
-    from ultrasodm.uncertainty.acquisition import diagnostic_table, load_classifier
-    from ultrasodm.uncertainty.gate import LEVEL_NAMES, Thresholds, gate_levels
+    from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels
 
     res = tiny_run / "results"
     unc = res / "uncertainty" / "ultrasodm"
     chosen = json.loads((unc / "estimators.json").read_text())["chosen"]
-    clf = load_classifier(unc / "acquisition.json")
     with h5py.File(unc / "seed0" / "gate_test.h5") as f:
         offline = {k: f[f"scans/{k}/score_acquisition"][()] for k in f["scans"]}
-    prompts = None
-    if chosen == "acquisition":  # the run's own gate: thresholds and classifier as the stream loads them
-        th, clf = load_gate(unc / "seed0" / "thresholds.json", unc / "acquisition.json")
-        frames = pd.read_csv(unc / "seed0" / "test_frames.csv", dtype={"key": str})
-        levels = {(k, int(t)): lv for k, t, lv in zip(frames["key"], frames["frame"], frames["level"])}
-        # ... and the prompts evaluate_prompts gave (the learned ones, or the rules without a cause stage)
-        pf = pd.read_csv(res / "hitl" / "prompts" / "ultrasodm" / "seed0" / "test_frames.csv", dtype={"key": str})
-        prompts = {(k, int(t)): p for k, t, p in zip(pf["key"], pf["frame"], pf["prompt_gated"])}
-    else:  # another estimator gates this run: an acquisition gate of its own, set on its test scores
-        s = np.concatenate([v[1:] for v in offline.values()])
-        th = Thresholds(*map(float, np.quantile(s, [0.7, 0.9])), details={"estimator": "acquisition"})
-        levels = {
-            (k, t): LEVEL_NAMES[c] for k, v in offline.items() for t, c in enumerate(gate_levels(v, th.tau1, th.tau2))
-        }
-        if clf.cause is not None:  # ... and the cause stage's prompts at those levels, offline
-            table = diagnostic_table(res / "cache" / "test.h5", res / "flow" / "test.h5", clf.history)
-            named = cause_prompts(
-                clf.cause_probabilities(table, clf.held_diagnostics(table)),
-                clf.cause.classes_,
-                np.array([LEVEL_NAMES.index(levels[(k, int(t))]) for k, t in zip(table["key"], table["frame"])]),
-            )
-            prompts = {
-                (k, int(t)): NO_PROMPT if p is None else p for k, t, p in zip(table["key"], table["frame"], named)
-            }
+    assert chosen != "acquisition"  # it reads simulator labels: it gates the prompts, not the poses
+    # the run's prompt gate (hitl.prompts.gate: acquisition): thresholds and classifier as the stream loads them
+    th, clf = load_gate(unc / "seed0" / "prompt_thresholds.json", unc / "acquisition.json")
+    assert th.details["estimator"] == "acquisition"
+    levels = {
+        (k, t): LEVEL_NAMES[c] for k, v in offline.items() for t, c in enumerate(gate_levels(v, th.tau1, th.tau2))
+    }
+    # ... and the prompts evaluate_prompts gave (the learned ones, or the rules without a cause stage)
+    pf = pd.read_csv(res / "hitl" / "prompts" / "ultrasodm" / "seed0" / "test_frames.csv", dtype={"key": str})
+    prompts = {(k, int(t)): p for k, t, p in zip(pf["key"], pf["frame"], pf["prompt_gated"])}
     cfg = yaml.safe_load((tiny_run / "config" / "config.yaml").read_text())
     model, _ = load_model(res / "models" / "ultrasodm" / "seed0" / "model.pt")
     window = cfg["training"]["predict"].get("window") or cfg["training"]["curriculum"]["end"]

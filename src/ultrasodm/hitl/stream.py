@@ -16,6 +16,11 @@ the thresholds file: the one chosen on validation, ``ultrasodm.hitl.compare``), 
 
 - ``mc_dropout``: the streamed MC-dropout sigma_t^2 of the trailing window (the offline score is
   the mean over the windows covering the pair; the two agree when a window holds one pair);
+- ``error_model``: the saved label-free error model (``ultrasodm.uncertainty.error_model``) on the
+  frame's streamed MC-dropout sigma_t^2, its local motion, its index and its diagnostics, with their
+  causal context (``CausalContext``, the same class the offline features go through): the offline
+  score frame by frame when the streamed sigma^2 and motion are the offline ones (a window of one
+  pair). It needs k >= 2 MC passes (sigma^2 is one of its inputs);
 - ``acquisition``: the saved classifier's failure probability (``ultrasodm.uncertainty.acquisition``) of
   the frame's relative diagnostics, the same causal numbers as the offline scores frame by frame;
   its baseline history is the classifier's. A cascade (``AcquisitionCascade``) also keeps its held
@@ -26,7 +31,9 @@ The estimators that need every seed's network (ensemble, combined) or the varian
 streamed here: such thresholds are refused. ``load_gate`` reads a thresholds file with the
 classifier it needs.
 
-The prompt of a caution or critical frame comes from the cascade's cause stage when the stream has
+Which frames get a prompt: those at caution or critical under ``prompt_thresholds`` when given
+(the acquisition cascade's own thresholds, ``hitl.jobs.prompt_gate``: a prompt says what went wrong
+in the acquisition, the gate how far the pose can be trusted), else under the gate's. The prompt of such a frame comes from the cascade's cause stage when the stream has
 a cascade with one (``prompts="learned"``, whichever estimator gates: the learned generator of
 ``ultrasodm.hitl.prompts``), else from the diagnostic rules (``prompts="rules"``), as the offline
 ``evaluate_prompts``.
@@ -44,9 +51,10 @@ from ultrasodm.core.errors import DataError
 from ultrasodm.hitl.prompts import DEFAULT_RULES, GENERATORS, cause_prompts, choose_prompt
 from ultrasodm.uncertainty.acquisition import AcquisitionCascade, failure_probability, load_classifier
 from ultrasodm.uncertainty.diagnostics import CausalBaseline, frame_features
+from ultrasodm.uncertainty.error_model import ErrorModel, frame_row
 from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds, gate_level, load_thresholds
 
-STREAMED_ESTIMATORS = ("mc_dropout", "acquisition")
+STREAMED_ESTIMATORS = ("mc_dropout", "acquisition", "error_model")
 
 
 @dataclass
@@ -58,7 +66,7 @@ class HITLFrame:
     local_params: np.ndarray  # (6,) mu of T_{t-1<-t} (zeros at frame 0)
     sigma2: float | None  # MC-dropout sigma^2 of the pose (0 at frame 0, the reference; None when k = 0)
     level: str  # safe | caution | critical, of ``score``
-    prompt: str | None  # operator prompt, None when safe
+    prompt: str | None  # operator prompt, None when the prompts' gate says safe
     diagnostics: dict = field(default_factory=dict)  # relative features (diagnostics.RELATIVE_FEATURES)
     score: float = 0.0  # the gate's score (the thresholds' estimator); 0 at frame 0
     estimator: str = "mc_dropout"  # whose score gates
@@ -67,7 +75,8 @@ class HITLFrame:
 def load_gate(thresholds_path, classifier_path=None):
     """(thresholds, classifier or None) of a calibrated gate and its acquisition file
     (``results/uncertainty/{variant}/acquisition.json``): the acquisition estimator's thresholds need
-    it; with any estimator its cause stage names the learned prompts."""
+    it; with any estimator its cause stage names the learned prompts. The error model's thresholds
+    need its file too (``uncertainty.error_model.load_error_model``, given to ``HITLStream``)."""
     th = load_thresholds(thresholds_path)
     estimator = th.details.get("estimator", "mc_dropout")
     if estimator not in STREAMED_ESTIMATORS:
@@ -79,6 +88,13 @@ def load_gate(thresholds_path, classifier_path=None):
             raise DataError(f"{thresholds_path}: the acquisition estimator's gate needs its classifier file")
         return th, None
     return th, load_classifier(classifier_path)
+
+
+def _estimator(th: Thresholds) -> str:
+    name = str(th.details.get("estimator", "mc_dropout"))
+    if name not in STREAMED_ESTIMATORS:
+        raise ValueError(f"estimator {name!r} is not streamed (only {', '.join(STREAMED_ESTIMATORS)})")
+    return name
 
 
 class HITLStream:
@@ -99,27 +115,35 @@ class HITLStream:
         flow_cfg: Mapping | None = None,
         classifier=None,
         prompts: str | None = None,
+        error_model: ErrorModel | None = None,
+        prompt_thresholds: Thresholds | None = None,
     ):
         """``pixel_mm``: (x, y) spacing in mm of a model-resolution pixel (the cache's S_model diagonal);
         ``classifier``: the acquisition estimator's (``acquisition.load_classifier``), needed when
         the thresholds are that estimator's; ``history`` defaults to the classifier's, else 30;
         ``prompts``: the generator (``prompts.GENERATORS``; None: ``learned`` when ``classifier``
-        is a cascade with a cause stage, else ``rules``)."""
+        is a cascade with a cause stage, else ``rules``); ``error_model``: needed when the
+        thresholds are the error model's; ``prompt_thresholds``: the prompts' own gate (None: the
+        gate's levels prompt)."""
         from ultrasodm.predict.streaming import StreamingPredictor
         from ultrasodm.priors.flow import flow_estimator
 
-        self.estimator = str(thresholds.details.get("estimator", "mc_dropout"))
-        if self.estimator not in STREAMED_ESTIMATORS:
-            raise ValueError(f"estimator {self.estimator!r} is not streamed (only {', '.join(STREAMED_ESTIMATORS)})")
-        if self.estimator == "mc_dropout" and k < 2:
-            raise ValueError(f"the MC-dropout gate needs a variance: k >= 2 MC-dropout passes, got {k}")
-        if self.estimator == "acquisition" and classifier is None:
+        self.estimator = _estimator(thresholds)
+        self.prompt_thresholds = prompt_thresholds
+        self.prompt_estimator = self.estimator if prompt_thresholds is None else _estimator(prompt_thresholds)
+        scores = {self.estimator, self.prompt_estimator}  # what the stream must compute
+        if scores & {"mc_dropout", "error_model"} and k < 2:
+            raise ValueError(f"the {self.estimator} gate needs a variance: k >= 2 MC-dropout passes, got {k}")
+        if "acquisition" in scores and classifier is None:
             raise ValueError("the acquisition estimator's thresholds need its classifier")
+        if "error_model" in scores and error_model is None:
+            raise ValueError("the error model's thresholds need its error model")
+        self.error_model = error_model if "error_model" in scores else None
         if classifier is not None:
             if history is not None and int(history) != classifier.history:
                 raise ValueError(f"history {history} differs from the classifier's {classifier.history}")
             history = classifier.history
-        self.classifier = classifier if self.estimator == "acquisition" else None
+        self.classifier = classifier if "acquisition" in scores else None
         has_cause = isinstance(classifier, AcquisitionCascade) and classifier.cause is not None
         self.prompts = ("learned" if has_cause else "rules") if prompts is None else str(prompts)
         if self.prompts not in GENERATORS:
@@ -128,7 +152,7 @@ class HITLStream:
             raise ValueError("the learned prompts need an acquisition cascade with its cause stage")
         # the cascade whose held baseline the stream keeps: the gate's, or the learned prompts' (None
         # when neither reads it, so that a rules-prompted MC-dropout stream runs no regression)
-        uses_cascade = self.estimator == "acquisition" or self.prompts == "learned"
+        uses_cascade = "acquisition" in scores or self.prompts == "learned"
         self.cascade = classifier if isinstance(classifier, AcquisitionCascade) and uses_cascade else None
         # the predictor gates only its own MC-dropout sigma^2; other scores are gated here
         self.predictor = StreamingPredictor(
@@ -156,6 +180,7 @@ class HITLStream:
         # the cascade's held baseline (acquisition.AcquisitionCascade): from frame 1, the first frame
         # its first stage scores, as offline (acquisition.held_features over frames 1..N-1)
         self.held_baseline = CausalBaseline(self.history)
+        self.error_context = self.error_model.context() if self.error_model is not None else None
         self._prev: np.ndarray | None = None
         self._prev_rel: Mapping[str, float] | None = None  # frame t-1's diagnostics (t >= 2)
         self._prev_held: Mapping[str, float] | None = None  # ... against the held baseline
@@ -175,18 +200,27 @@ class HITLStream:
             return HITLFrame(0, np.eye(4), np.zeros(6), 0.0, LEVEL_NAMES[SAFE], None, rel, 0.0, self.estimator)
         sigma2 = None if res.immediate.sigma2 is None else float(res.immediate.sigma2)
         two, held = self._two_rows(rel, feats)
-        if self.classifier is None:
-            score = sigma2
-        elif self.cascade is None:  # a single-stage classifier file
-            score = float(failure_probability(self.classifier, two)[-1])
-        else:
-            score = float(self.cascade.score_with_held(two, held)[-1])
+        scores = {"mc_dropout": sigma2}
+        if self.classifier is not None and self.cascade is None:  # a single-stage classifier file
+            scores["acquisition"] = float(failure_probability(self.classifier, two)[-1])
+        elif self.classifier is not None:
+            scores["acquisition"] = float(self.cascade.score_with_held(two, held)[-1])
+        if self.error_context is not None:
+            row = frame_row(sigma2, res.immediate.params, t, {**feats, **rel})
+            scores["error_model"] = float(self.error_model.score(self.error_context.push(row)[None, :])[0])
+        score = scores[self.estimator]
         level = gate_level(score, self.thresholds)
+        # which frames get a prompt: the prompts' own gate, or the gate's levels
+        prompt_level = (
+            level
+            if self.prompt_thresholds is None
+            else gate_level(scores[self.prompt_estimator], self.prompt_thresholds)
+        )
         if self.prompts == "learned":
             proba = self.cascade.cause_probabilities(two, held)[-1:]
-            prompt = cause_prompts(proba, self.cascade.cause.classes_, np.array([level]))[0]
+            prompt = cause_prompts(proba, self.cascade.cause.classes_, np.array([prompt_level]))[0]
         else:
-            prompt = choose_prompt(rel, level, self.rules)
+            prompt = choose_prompt(rel, prompt_level, self.rules)
         return HITLFrame(
             t, res.pose, res.immediate.params, sigma2, LEVEL_NAMES[level], prompt, rel, score, self.estimator
         )

@@ -92,19 +92,20 @@ class CausalContext:
         self.reset()
 
     def reset(self) -> None:
-        self._rows: list[np.ndarray] = []
-        self._total: np.ndarray | None = None
+        self._rows: list[np.ndarray] = []  # the last max(windows) rows
+        self._total: np.ndarray | None = None  # the sum of every row of the scan so far
+        self._count = 0
 
     def push(self, row: np.ndarray) -> np.ndarray:
         row = np.asarray(row, dtype=np.float64)
         self._rows.append(row)
-        self._total = row.copy() if self._total is None else self._total + row
-        recent = np.asarray(self._rows[-max(self.windows, default=1) :])
-        means = [recent[-w:].mean(axis=0) for w in self.windows]
-        out = np.concatenate([row, *means, self._total / len(self._rows)])
         if len(self._rows) > max(self.windows, default=1):
             self._rows.pop(0)  # only the longest window's rows are needed; the total carries the rest
-        return out
+        self._total = row.copy() if self._total is None else self._total + row
+        self._count += 1
+        recent = np.asarray(self._rows)
+        means = [recent[-w:].mean(axis=0) for w in self.windows]
+        return np.concatenate([row, *means, self._total / self._count])
 
 
 def feature_matrix(table: pd.DataFrame, windows: Sequence[int]) -> np.ndarray:
