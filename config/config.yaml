@@ -305,11 +305,14 @@ uncertainty:
       seed: 0
     worst_quantile: 0.9            # auroc_worst: frames above this error quantile (the worst decile)
   targets:                         # reports/tables/uncertainty_targets.csv: met / missed, by how much
-    auroc_worst: 0.8
+    auroc_worst: 0.85
     gate_sensitivity: 0.8          # share of frames above the acceptable error that the gate flags
+    gate_flagged_share: 0.25       # ... while flagging at most this share of all frames
+    selective_risk: 0.6            # mean error of the frames called safe / that of all frames, at most
+    interval_coverage: [0.85, 0.95]  # test scans in their 90 % FD / DE interval
+    interval_adaptivity: 0.5       # top-quarter error scans in the widest quarter of intervals, at least
     prompt_accuracy: 0.8           # gated prompts matching the injected events
     false_prompt_rate: 0.05        # event-free frames prompted, at most
-    reacquisition_cut: 0.25        # 1 - FD(reacquired) / FD(random, as many frames), affected scans
 
 hitl:
   prompts:                         # operator prompts (ultrasodm.hitl.prompts)

@@ -86,6 +86,12 @@ rule summarize_uncertainty:
             category="Uncertainty",
         ),
         pdf="reports/figures/uncertainty_reliability.pdf",
+        risk_png=report(
+            "reports/figures/risk_coverage.png",
+            caption="../workflow/report/risk_coverage.rst",
+            category="Uncertainty",
+        ),
+        risk_pdf="reports/figures/risk_coverage.pdf",
     log:
         "logs/reports/uncertainty_reliability.log",
     benchmark:
@@ -220,6 +226,8 @@ if HITL.variants:
         "reports/tables/uncertainty_calibration.csv",
         "reports/figures/uncertainty_reliability.png",
         "reports/figures/uncertainty_reliability.pdf",
+        "reports/figures/risk_coverage.png",
+        "reports/figures/risk_coverage.pdf",
         "reports/figures/saliency_examples.png",
         "reports/figures/saliency_examples.pdf",
     )

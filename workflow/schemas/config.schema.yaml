@@ -666,11 +666,14 @@ properties:
         default: {}
         description: "targets of reports/tables/uncertainty_targets.csv (met / missed, and by how much)"
         properties:
-          auroc_worst: {type: number, default: 0.8, description: "test AUROC of the chosen estimator for the worst-decile frames, at least"}
+          auroc_worst: {type: number, default: 0.85, description: "test AUROC of the chosen estimator for the worst-decile frames, at least"}
           gate_sensitivity: {type: number, default: 0.8, description: "share of test frames with error above the acceptable level that the gate flags, at least"}
+          gate_flagged_share: {type: number, default: 0.25, description: "share of all test frames the gate flags (caution or critical), at most"}
+          selective_risk: {type: number, default: 0.6, description: "mean local error of the test frames the gate calls safe over that of all test frames, at most"}
+          interval_coverage: {type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 2, maxItems: 2, default: [0.85, 0.95], description: "[low, high]: the share of test scans whose FD (DE) lies in its conformal interval (alpha 0.1) must lie in this range"}
+          interval_adaptivity: {type: number, default: 0.5, description: "share of the large-error test scans (top quarter of FD / DE) whose interval is in the widest quarter, at least"}
           prompt_accuracy: {type: number, default: 0.8, description: "share of event frames given the expected gated prompt, at least"}
           false_prompt_rate: {type: number, default: 0.05, description: "share of event-free frames given a gated prompt, at most"}
-          reacquisition_cut: {type: number, default: 0.25, description: "1 - FD(reacquired) / FD(random control of as many frames), mean over the affected scans, at least"}
 
   hitl:
     description: "the human-in-the-loop layer: prompts, saliency and closed-loop reacquisition (ultrasodm.hitl); prompts and reacquisition need the simulator's events and phantoms (synthetic data only)"

@@ -1,4 +1,4 @@
-"""Rule summarize_uncertainty: calibration table over variants and seeds, estimator table, reliability figure."""
+"""Rule summarize_uncertainty: calibration table over variants and seeds, estimator table, reliability figure, risk-coverage figure."""
 
 from ultrasodm.core.rulekit import rule_job
 
@@ -14,4 +14,5 @@ with rule_job(snakemake) as smk:
         estimators=list(smk.input.estimators),
         costs=list(smk.input.costs),
         estimators_out=smk.output.estimators,
+        risk_outs=(smk.output.risk_png, smk.output.risk_pdf),
     )

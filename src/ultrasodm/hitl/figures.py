@@ -65,6 +65,30 @@ def reliability_figure(runs: Mapping[str, Mapping], title: str = "", estimator: 
     return fig
 
 
+def risk_coverage_figure(runs: Mapping[str, Mapping], estimator: str = PAPER_ESTIMATOR):
+    """Selective prediction on the test split: keeping the share c of the frames the gate's score
+    trusts most, the mean local error of those kept (one curve per run, from the test reports'
+    ``risk_coverage``); the mean error of all frames (what a score that ranks at random keeps at
+    every coverage) dashed, and each run's safe share (its gate's operating point) marked."""
+    fig, ax = plt.subplots(figsize=(5.2, 3.8))
+    for i, (name, rep) in enumerate(runs.items()):
+        rows = rep["risk_coverage"]
+        c = [r["coverage"] for r in rows]
+        risk = [r["risk_mm"] for r in rows]
+        ax.plot(c, risk, color=f"C{i}", lw=1.3, label=name)
+        ax.axhline(risk[-1], color=f"C{i}", ls="--", lw=0.7)
+        safe = rep["shares"]["safe"]
+        ratio = rep.get("selective_risk_ratio")
+        if ratio is not None:
+            ax.plot([safe], [ratio * risk[-1]], "o", color=f"C{i}", ms=4)
+    ax.set_xlabel(f"coverage: share of frames kept (lowest {score_quantity(estimator)} first)")
+    ax.set_ylabel("mean local error of the kept frames (mm)")
+    ax.set_title("Risk-coverage on the test split (dashed: all frames; dot: the gate's safe frames)", fontsize=9)
+    ax.legend(fontsize=7, frameon=False)
+    fig.tight_layout()
+    return fig
+
+
 def estimator_reliability_figure(
     comparisons: Mapping[str, Mapping], calibrations: Mapping[str, Sequence[Mapping]] = {}
 ):

@@ -11,6 +11,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from ultrasodm.core.geometry import global_to_local
 from ultrasodm.core.rulekit import step
 from ultrasodm.core.utils import atomic_path, set_threads, write_json
 from ultrasodm.hitl.intervals import (
@@ -20,6 +21,8 @@ from ultrasodm.hitl.intervals import (
     interval_report,
     scan_table,
 )
+from ultrasodm.hitl.reacquisition import reacquired_local_error
+from ultrasodm.uncertainty.calibration import local_point_error
 from ultrasodm.uncertainty.conformal import SCALES
 from ultrasodm.uncertainty.estimators import ACQUISITION
 from ultrasodm.uncertainty.gate import Thresholds
@@ -321,13 +324,19 @@ def summarize_uncertainty_job(
     estimators: Sequence[str] = (),
     costs: Sequence[str] = (),
     estimators_out=None,
+    risk_outs: Sequence[str] = (),
 ) -> pd.DataFrame:
     """Rule ``summarize_uncertainty``: one row per (variant, seed) test report of the calibrated gate
     plus the mean and SD over seeds; the table of every estimator (``estimators``: the variants'
     ``estimators.json``, with the streaming cost per frame of ``costs``: the estimator benchmark's
     JSON files) and the reliability diagram of every estimator (the gate's framed); without
     estimator comparisons, the gate's reliability figure alone (one curve per seed)."""
-    from ultrasodm.hitl.figures import estimator_reliability_figure, reliability_figure, save_figure
+    from ultrasodm.hitl.figures import (
+        estimator_reliability_figure,
+        reliability_figure,
+        risk_coverage_figure,
+        save_figure,
+    )
 
     loaded = {name: json.loads(Path(p).read_text()) for name, p in reports.items()}
     rows = []
@@ -348,6 +357,12 @@ def summarize_uncertainty_job(
                 "spearman_rho": rep["spearman_rho"],
                 "gate_sensitivity": rep["gate_sensitivity"],
                 "gate_specificity": rep["gate_specificity"],
+                "selective_risk_ratio": rep.get("selective_risk_ratio"),
+                **{
+                    f"{m}_interval_{k}": rep["intervals"][m][k]
+                    for m in rep.get("intervals", {})
+                    for k in ("coverage", "adaptivity", "mean_width")
+                },
                 **{f"share_{k}": v for k, v in rep["shares"].items()},
                 **{f"error_{k}_mm": v for k, v in rep["mean_error_by_level_mm"].items()},
             }
@@ -377,6 +392,10 @@ def summarize_uncertainty_job(
             estimator=gates[0] if len(gates) == 1 else "the gate's estimator",
         )
     save_figure(fig, png_out, pdf_out)
+    if risk_outs:
+        with_curve = {f"{r['variant']} seed {r['seed']}": r for r in loaded.values() if "risk_coverage" in r}
+        gates = sorted({r.get("estimator", "mc_dropout") for r in loaded.values()})
+        save_figure(risk_coverage_figure(with_curve, gates[0] if len(gates) == 1 else "gate score"), *risk_outs)
     return table
 
 
@@ -786,6 +805,10 @@ def reacquire_job(
                 scan_frames = replace_frames(frames, idx, render(phantom, poses[idx], frames.shape[1:], S))
                 pred = predictor.predict(scan_frames, key=ref.key, pixel_mm=pixel_mm)
             m = trajectory_metrics(gts[ref.key], pred.global_pred, S_orig, orig_size)
+            local_gt = global_to_local(gts[ref.key])
+            error_before = local_point_error(global_to_local(before.global_pred), local_gt, S_orig, orig_size)
+            error_after = local_point_error(global_to_local(pred.global_pred), local_gt, S_orig, orig_size)
+            pairs = idx[idx >= 1] - 1  # frame t's own pair T_{t-1<-t}
             rows.append(
                 {
                     "variant": variant,
@@ -799,6 +822,9 @@ def reacquire_job(
                     "FD": m["FD"],
                     "DE": m["DE"],
                     "MD": m["MD"],
+                    # the local error of the re-rendered frames' own pairs, before and after
+                    "local_error_before_mm": float(error_before[pairs].mean()) if len(pairs) else None,
+                    "local_error_after_mm": float(error_after[pairs].mean()) if len(pairs) else None,
                 }
             )
         print(
@@ -833,8 +859,9 @@ def _critical_after(pred) -> int | None:
 
 
 def reacquisition_summary(table: pd.DataFrame) -> list[dict]:
-    """Per condition: mean and SD over scans of FD and DE, total re-rendered frames, and the
-    change of FD / DE against ``before`` (paired, per scan)."""
+    """Per condition: mean and SD over scans of FD and DE, total re-rendered frames, the change of
+    FD / DE against ``before`` (paired, per scan) and the local error of the re-rendered frames
+    before and after (``reacquired_local_error``)."""
     out = []
     base = table[table["condition"] == "before"].set_index(["seed", "key"])
     for condition, g in table.groupby("condition", sort=False):
@@ -851,6 +878,7 @@ def reacquisition_summary(table: pd.DataFrame) -> list[dict]:
             row[f"{m}_sd"] = float(g[m].std(ddof=1)) if len(g) > 1 else 0.0
             delta = paired[m] - base.loc[paired.index, m]
             row[f"{m}_change_mean"] = float(delta.mean())
+        row.update(reacquired_local_error(g))
         out.append(row)
     return out
 

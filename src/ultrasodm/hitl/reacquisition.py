@@ -20,6 +20,7 @@ nothing, as for a real operator who rescans a good region.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.uncertainty.gate import CRITICAL
@@ -70,3 +71,21 @@ def true_poses(
         if gap > 2.0:
             raise DataError(f"{root}: scan {subject}/{scan}: rebuilt poses are {gap:.1f} mm from the stored ones")
     return poses
+
+
+def reacquired_local_error(rows: pd.DataFrame) -> dict:
+    """Mean local error of the re-rendered frames' pairs before and after, over the scans of one
+    condition that re-rendered any, weighted by the frames re-rendered (what a reacquisition does
+    where it acts: the closed loop's own frames, the random control's, the oracle's event frames)."""
+    done = (
+        rows.dropna(subset=["local_error_before_mm", "local_error_after_mm"])
+        if "local_error_before_mm" in rows
+        else rows.iloc[:0]
+    )
+    if not len(done):
+        return {"local_error_before_mm": None, "local_error_after_mm": None}
+    w = done["reacquired_frames"].to_numpy(dtype=float)
+    return {
+        f"local_error_{when}_mm": float(np.average(done[f"local_error_{when}_mm"], weights=w))
+        for when in ("before", "after")
+    }
