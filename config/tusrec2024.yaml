@@ -131,8 +131,13 @@ uncertainty:                       # the HITL layer on the paper-scale UltrasODM
   k: 10                            # the paper's K is not stated; 10 passes of the regressor head
   seed: 0
   passes_per_call: null            # all K batched: only the regressor head runs K times
+  estimators:                      # label-free only: real scans carry no event labels
+    candidates: [mc_dropout, ensemble, error_model]   # the learned error model fitted on the validation
+    select: auroc_worst            # predictions; the best on validation gates and scales the intervals
+  intervals: {alpha: 0.1, large_quantile: 0.75}   # 90 % conformal FD / DE bounds from the validation scans
   calibration:
-    rule: isotonic
+    rule: sensitivity              # flag target_sensitivity of the validation frames above the acceptable error
+    target_sensitivity: 0.8
     sigma2_quantiles: [0.8, 0.95]
     # A clinic sets its tolerance here in mm of per-frame (local) corner error, e.g. 0.2 / 0.5;
     # null keeps the data-driven levels (validation error quantiles), as in the default config.
@@ -146,6 +151,7 @@ uncertainty:                       # the HITL layer on the paper-scale UltrasODM
 hitl:
   prompts:                         # rules are in mm and relative to recent frames: resolution free
     generator: rules               # real scans carry no event codes to learn the causes from
+    gate: gate                     # ... nor an acquisition cascade: the error gate's flagged frames are prompted
     history: 30                    # 1.5 s at 20 frames/s
     contact_asymmetry: 0.2
     contact_brightness_ratio: 0.95

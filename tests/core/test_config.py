@@ -56,10 +56,11 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
     hard = hard_cfg["simulate"]
     assert hard["tremor_hz"] == [1.0, 4.0] and hard["lean_deg"] == [0.0, 0.0] and not hard["consistent_pennation"]
     # the earlier regime keeps its 10 subjects in 5 folds (a fold the test split), while the default
-    # trains on 12 of 14 and tests on 16 held-out subjects of their own seed
+    # trains on 12 of 18 (6 validate) and tests on 16 held-out subjects of their own seed
     assert hard["n_subjects"] == 10 and hard["test_subjects"] == 0 and hard_cfg["split"]["test_folds"] == [4]
     assert hard_cfg["split"]["test_subjects"] == "folds"
-    assert default["simulate"]["n_subjects"] == 14 and len(default["split"]["train_folds"]) == 6
+    assert default["simulate"]["n_subjects"] == 18 and len(default["split"]["train_folds"]) == 6
+    assert len(default["split"]["val_folds"]) == 3
     assert default["simulate"]["test_subjects"] >= 8 and default["split"]["test_subjects"] == "held_out"
     # the paper's per-pair flow everywhere but the flow_context row, its own factor
     assert variant_spec(default, "ultrasodm")["architecture"]["flow_context"] == 0

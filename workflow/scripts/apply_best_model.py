@@ -25,5 +25,7 @@ with rule_job(snakemake) as smk:
         calibrations=dict(zip(seeds, inp.calibrations)) if "calibrations" in inp.keys() else None,
         mc_calibrations=dict(zip(seeds, inp.mc_calibrations)) if "mc_calibrations" in inp.keys() else None,
         acquisition=inp.get("acquisition"),
+        error_model=inp.get("error_model"),
+        intervals=dict(zip(seeds, inp.intervals)) if "intervals" in inp.keys() else None,
         threads=smk.threads,
     )

@@ -19,4 +19,5 @@ with rule_job(snakemake) as smk:
         threads=smk.threads,
         frames_csv=inp.get("frames"),
         classifier_path=inp.get("classifier"),
+        error_model_path=inp.get("error_model"),
     )

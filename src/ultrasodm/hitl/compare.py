@@ -99,7 +99,7 @@ def compare_estimators_job(
         diag = {split: diagnostic_table(caches[split], flows[split], history) for split in SPLITS}
     acq_scores = _acquisition_scores(cfg, train_cache, flows, diag) if "acquisition" in names else {}
     err_scores = (
-        _error_model_scores(ecfg["error_model"], preds, caches, diag, seeds, error_model_out)
+        _error_model_scores(ecfg["error_model"], preds, caches, diag, seeds, error_model_out, history)
         if "error_model" in names
         else {}
     )
@@ -182,7 +182,7 @@ def summary_rows(metrics: Mapping[str, Mapping[str, list]], chosen: str) -> list
     return rows
 
 
-def _error_model_scores(ecfg: Mapping[str, Any], preds, caches, diag, seeds, model_out) -> dict:
+def _error_model_scores(ecfg: Mapping[str, Any], preds, caches, diag, seeds, model_out, history: int) -> dict:
     """The label-free error model (``ultrasodm.uncertainty.error_model``) of one variant:
     ``{split: {seed: {key: (N,) score}}}``; validation frames get their out-of-fold (subject folds)
     scores, test frames those of the model fitted on every validation frame of every seed, which
@@ -200,7 +200,10 @@ def _error_model_scores(ecfg: Mapping[str, Any], preds, caches, diag, seeds, mod
     model = fit_error_model(
         x_val, val["error_mm"].to_numpy(), ecfg, source=f"{len(seeds)} seeds' validation predictions"
     )
-    model.fit.update(folds=len(subject_folds(val["key"].to_numpy(), int(ecfg["folds"]))), config=dict(ecfg))
+    # what scoring a new scan needs besides the features: the diagnostics' baseline history
+    model.fit.update(
+        folds=len(subject_folds(val["key"].to_numpy(), int(ecfg["folds"]))), config=dict(ecfg), history=int(history)
+    )
     out: dict[str, Any] = {split: {} for split in SPLITS}
     bounds = np.cumsum([0] + [len(t) for t in tables["val"]])
     for i, seed in enumerate(seeds):

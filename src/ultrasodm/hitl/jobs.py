@@ -731,6 +731,7 @@ def reacquire_job(
     threads: int = 1,
     frames_csv=None,
     classifier_path=None,
+    error_model_path=None,
 ) -> dict:
     """Rule ``reacquire_critical``: closed-loop reacquisition of the test scans
     (``ultrasodm.hitl.reacquisition``); per scan and condition FD, DE and the re-rendered frames.
@@ -740,8 +741,9 @@ def reacquire_job(
     The critical frames after re-rendering (``critical_frames``) are the gate's estimator's, from
     the predictor's own gate (``submission.apply.ScanPredictor``): MC dropout's levels, or, for
     the acquisition estimator, its saved classifier (``classifier_path``) on the diagnostics of the
-    frames the predictor resized and the flow it computed; for the other estimators (which need
-    every seed's network) that column is empty."""
+    frames the predictor resized and the flow it computed, for the error model its saved model
+    (``error_model_path``) on those and the predictor's MC dropout; for the other estimators (which
+    need every seed's network) that column is empty."""
     import zlib
 
     from ultrasodm.data import io
@@ -757,12 +759,14 @@ def reacquire_job(
     root = cfg["data"]["root"]
     thresholds = load_thresholds(thresholds_path)
     estimator = thresholds.details.get("estimator", "mc_dropout")
-    gated = estimator in APPLY_GATES and (estimator != "acquisition" or classifier_path is not None)
+    needs = {"acquisition": classifier_path, "error_model": error_model_path}  # the file each gate reads
+    gated = estimator in APPLY_GATES and (estimator not in needs or needs[estimator] is not None)
     settings = settings_from_config(
         cfg,
         mc=True,
         calibration=thresholds_path if gated else None,
         acquisition=classifier_path if estimator == "acquisition" else None,
+        error_model=error_model_path if estimator == "error_model" else None,
         encoder=encoder_path,
     )
     listed = None

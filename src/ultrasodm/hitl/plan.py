@@ -175,6 +175,8 @@ class HitlPlan:
             files["encoder"] = "results/contrastive/encoder.pt"
         if self.acquisition:  # scores the re-rendered scans when the acquisition estimator gates
             files["classifier"] = ACQUISITION_CLASSIFIER.format(variant=v)
+        if self.error_model:  # ... or the error model
+            files["error_model"] = ERROR_MODEL.format(variant=v)
         return files
 
     def runs(self, pattern: str) -> list[str]:

@@ -16,21 +16,27 @@ Per scan of a TUS-REC root (either layout, ``ultrasodm.data.io.list_scans``), fr
    the score of the estimator the thresholds were calibrated for: MC dropout's sigma_t^2 (needs
    ``mc > 0``) or the acquisition classifier's failure probability (needs the classifier file,
    ``ultrasodm.uncertainty.acquisition``; the frame diagnostics need the pixel size, read from the
-   root's calibration file). The other estimators (the seed ensemble, the heteroscedastic head) are
-   not computed here.
+   root's calibration file) or the label-free error model's predicted error (needs its file,
+   ``ultrasodm.uncertainty.error_model``, MC dropout and the same diagnostics). The other estimators
+   (the seed ensemble, the heteroscedastic head) are not computed here;
+6. with an intervals JSON (``ultrasodm.uncertainty.conformal``, of the gate's estimator) each scan
+   gets the upper ends of its conformal intervals [0, upper] of FD and DE (mm), written as scan
+   attributes and summary columns beside its prediction.
 
 Output folder ``DIR``::
 
     predictions.h5   /scans/<key>/global_pred       float64 [N,4,4]  T_{0<-i}
                      /scans/<key>/local_params_pred float64 [N-1,6]
                      /scans/<key>/sigma2            float64 [N]      (with --mc; frame 0: 0)
-                     /scans/<key>/gate_score        float64 [N]      (acquisition gate: failure probability)
+                     /scans/<key>/gate_score        float64 [N]      (acquisition gate: failure probability;
+                                                                     error-model gate: predicted error, mm)
                      /scans/<key>/level             int8    [N]      (with --calibration)
                      scan attrs subject, scan, n_frames, image_size (H, W original)
+                                [, FD_upper, DE_upper, FD_scale, DE_scale] (with --intervals)
                      root attrs variant, checkpoint, window, stride, mc_samples, mc_seed, image_size
                      [, tau1, tau2, gate_estimator]
     summary.csv      one row per scan: key, n_frames, seconds, frames_per_s, [sigma2 stats,
-                     share of safe / caution / critical frames]
+                     share of safe / caution / critical frames, FD_upper, DE_upper]
 
 (the layout of ``results/predictions/...`` in docs/design.md, so ``ultrasodm export`` reads both).
 """
@@ -57,7 +63,12 @@ from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
 from ultrasodm.core.windows import parse_window, window_length
 from ultrasodm.data import io
 from ultrasodm.models.variants import variants_with_stage
+from ultrasodm.priors.flow import scan_flow
 from ultrasodm.submission.layout import PREDICTIONS_FILE, SUMMARY_FILE
+from ultrasodm.uncertainty.conformal import INTERVAL_METRICS, frame_error_scale, scan_scales
+from ultrasodm.uncertainty.diagnostics import relative_features
+from ultrasodm.uncertainty.error_model import feature_matrix, load_error_model
+from ultrasodm.uncertainty.gate import load_thresholds
 
 DEFAULT_WINDOW = 7  # when neither the caller nor the checkpoint names one (the curriculum's end)
 
@@ -125,10 +136,12 @@ class ApplySettings:
     encoder: str | os.PathLike | None = None  # contrastive encoder.pt (variants with priors)
     calibration: str | os.PathLike | None = None  # thresholds JSON (gate levels; of mc_dropout: needs mc_samples)
     acquisition: str | os.PathLike | None = None  # the acquisition classifier JSON (thresholds of that estimator)
+    error_model: str | os.PathLike | None = None  # the label-free error model (thresholds of that estimator)
+    intervals: str | os.PathLike | None = None  # conformal FD / DE intervals JSON (of the gate's estimator)
 
 
 # the estimators whose score one model and its frames give here (the ensemble needs every seed)
-APPLY_GATES = ("mc_dropout", "acquisition")
+APPLY_GATES = ("mc_dropout", "acquisition", "error_model")
 
 
 def settings_from_config(cfg: Mapping[str, Any], *, mc: bool = False, **overrides) -> ApplySettings:
@@ -170,6 +183,7 @@ class ScanPrediction:
     level: np.ndarray | None  # int8 (N,) gate level, or None without thresholds
     gate_score: np.ndarray | None  # float64 (N,) the score the levels threshold (sigma2 for MC dropout)
     seconds: float
+    intervals: dict | None = None  # {"FD_upper", "DE_upper", "FD_scale", "DE_scale"} with an intervals file
 
 
 class ScanPredictor:
@@ -200,16 +214,16 @@ class ScanPredictor:
             raise ConfigError(f"mc_samples must be >= 0, got {settings.mc_samples}")
         self.flow_fn = self._flow_estimator(settings.flow) if self.has["flow"] else None
         self.encoder = self._encoder(settings.encoder) if self.has["embedding"] else None
-        self.thresholds = self.classifier = self.gate_estimator = None
+        self.thresholds = self.classifier = self.gate_estimator = self.error_model = self.intervals = None
         if settings.calibration is not None:
             self._load_gate(settings)
+        if settings.intervals is not None:
+            self._load_intervals(settings)
 
     def _load_gate(self, settings: ApplySettings) -> None:
         """The thresholds and what gives their score: MC dropout's K passes, or the acquisition
         classifier on the frame diagnostics (which need each pair's flow, also for a variant
         without flow). Thresholds of another estimator mean nothing on either score."""
-        from ultrasodm.uncertainty.gate import load_thresholds
-
         self.thresholds = load_thresholds(settings.calibration)
         self.gate_estimator = str(self.thresholds.details.get("estimator", "mc_dropout"))
         if self.gate_estimator not in APPLY_GATES:
@@ -229,6 +243,27 @@ class ScanPredictor:
                 )
             self.classifier = load_classifier(settings.acquisition)
             self.diagnostics_flow_fn = self.flow_fn or self._flow_estimator(settings.flow)
+        if self.gate_estimator == "error_model":
+            if settings.error_model is None:
+                raise ConfigError(
+                    f"{settings.calibration}: thresholds of the 'error_model' estimator: give its model "
+                    "(--error-model results/uncertainty/<variant>/error_model.pkl)"
+                )
+            self.error_model = load_error_model(settings.error_model)
+            self.diagnostics_flow_fn = self.flow_fn or self._flow_estimator(settings.flow)
+
+    def _load_intervals(self, settings: ApplySettings) -> None:
+        """The conformal q of FD and DE (``ultrasodm.uncertainty.conformal``), for the gate's score."""
+        path = Path(settings.intervals)
+        if self.thresholds is None:
+            raise ConfigError(f"{path}: the trajectory intervals scale the gate's score: give its --calibration")
+        if not path.exists():
+            raise DataError(f"{path}: intervals file not found")
+        self.intervals = json.loads(path.read_text())
+        if self.intervals.get("estimator") != self.gate_estimator:
+            raise ConfigError(
+                f"{path}: intervals of the '{self.intervals.get('estimator')}' estimator, the gate's is '{self.gate_estimator}'"
+            )
 
     @staticmethod
     def _flow_estimator(flow_cfg: Mapping[str, Any]):
@@ -318,14 +353,49 @@ class ScanPredictor:
         if self.thresholds is not None:
             from ultrasodm.uncertainty.gate import gate_levels
 
-            score = sigma2 if self.classifier is None else self._failure_probability(scan, key, pixel_mm)
+            if self.classifier is not None:
+                score = self._failure_probability(scan, key, pixel_mm)
+            elif self.error_model is not None:
+                score = self._predicted_error(scan, key, pixel_mm, sigma2, params)
+            else:
+                score = sigma2
             level = gate_levels(score, self.thresholds.tau1, self.thresholds.tau2)
-        return ScanPrediction(params_to_global(params), params, sigma2, level, score, time.perf_counter() - t0)
+        intervals = None
+        if self.intervals is not None:
+            u = scan_scales(frame_error_scale(score[1:], self.gate_estimator))
+            q = {m: self.intervals["metrics"][m]["q"] for m in INTERVAL_METRICS}
+            intervals = {**{f"{m}_upper": q[m] * u[m] for m in INTERVAL_METRICS}, **{f"{m}_scale": u[m] for m in u}}
+        return ScanPrediction(
+            params_to_global(params), params, sigma2, level, score, time.perf_counter() - t0, intervals
+        )
+
+    def _predicted_error(self, scan, key: str, pixel_mm, sigma2, params) -> np.ndarray:
+        """(N,) the error model's predicted local error of each frame (frame 0: 0) from the MC-dropout
+        sigma^2 and motion of this prediction and the frames' diagnostics (``ultrasodm.uncertainty.
+        error_model``; the diagnostics' history is the one the model was fitted with)."""
+        if pixel_mm is None:
+            raise ConfigError(f"{key}: the error model's gate needs the model-resolution pixel size (pixel_mm)")
+        frames = scan.arrays["frames"]
+        flow = scan.arrays.get("flow")
+        if flow is None:
+            flow = scan_flow(frames, self.diagnostics_flow_fn)
+        history = int(self.error_model.fit.get("history", 30))
+        diag = relative_features(frames, flow, history=history, pixel_mm=pixel_mm)
+        n = len(frames)
+        table = pd.DataFrame(
+            {
+                "key": key,
+                "frame": np.arange(1, n),
+                "mc_sigma2": sigma2[1:],
+                **{f"mu_{i}": params[:, i] for i in range(6)},
+                **{name: v[1:] for name, v in diag.items()},
+            }
+        )
+        return np.r_[0.0, self.error_model.score(feature_matrix(table, self.error_model.windows))]
 
     def _failure_probability(self, scan, key: str, pixel_mm) -> np.ndarray:
         """(N,) the acquisition classifier's score of a scan's model-resolution frames (frame 0: 0),
         from the flow the model read (or, for a variant without flow, computed the same way)."""
-        from ultrasodm.priors.flow import scan_flow
         from ultrasodm.uncertainty.acquisition import frame_scores
 
         if pixel_mm is None:
@@ -368,6 +438,8 @@ def summary_row(key: str, pred: ScanPrediction) -> dict:
         from ultrasodm.uncertainty.gate import level_shares
 
         row.update({f"share_{name}": v for name, v in level_shares(pred.level[1:]).items()})
+    if pred.intervals is not None:  # the conformal bounds the scan's FD and DE stay under (1 - alpha)
+        row.update({k: pred.intervals[k] for k in ("FD_upper", "DE_upper")})
     return row
 
 
@@ -440,7 +512,10 @@ def predict_root(
                 tau2=predictor.thresholds.tau2,
                 gate_estimator=predictor.gate_estimator,
             )
-        S = io.read_calib(io.calib_path(data_root))[0] if predictor.classifier is not None else None
+        if predictor.intervals is not None:
+            f.attrs.update(interval_alpha=float(predictor.intervals["metrics"]["FD"]["alpha"]))
+        needs_pixel_mm = predictor.classifier is not None or predictor.error_model is not None
+        S = io.read_calib(io.calib_path(data_root))[0] if needs_pixel_mm else None
         for ref in refs:
             frames = io.read_frames(ref.frames_path)  # (N, H, W) uint8, original size
             if bar is not None:
@@ -462,6 +537,8 @@ def predict_root(
                 g.create_dataset("level", data=pred.level.astype(np.int8), track_times=False)
             if pred.gate_score is not None and predictor.gate_estimator != "mc_dropout":  # else it is sigma2
                 g.create_dataset("gate_score", data=pred.gate_score, track_times=False)
+            if pred.intervals is not None:  # the scan's intervals [0, upper] of FD and DE (mm)
+                g.attrs.update(pred.intervals)
             rows.append(summary_row(ref.key, pred))
     if bar is not None:
         bar.close()
@@ -559,6 +636,8 @@ def apply_best_model(
     calibrations: Mapping[str, str | os.PathLike] | None = None,
     mc_calibrations: Mapping[str, str | os.PathLike] | None = None,
     acquisition=None,
+    error_model=None,
+    intervals: Mapping[str, str | os.PathLike] | None = None,
     threads: int = 1,
 ) -> pd.DataFrame:
     """Step ``apply_best_model`` (of the rule of that name): predict the ``split`` scans of the raw dataset root with the seed
@@ -567,7 +646,9 @@ def apply_best_model(
     ``uncertainty`` when ``apply.uncertainty`` is on, and gate levels from the chosen
     seed's thresholds when ``calibrations`` ``{seed: thresholds.json}`` are given: the gate's
     estimator when it is one that applies here (``APPLY_GATES``; the acquisition estimator with its
-    classifier file ``acquisition``), else MC dropout's (``mc_calibrations``, the same form)."""
+    classifier file ``acquisition``, the error model with its file ``error_model``), else MC
+    dropout's (``mc_calibrations``, the same form); with ``intervals`` ``{seed: intervals.json}``
+    the chosen seed's trajectory intervals when they are of the estimator that gates here."""
     best = json.loads(Path(best_path).read_text())
     seed = str(best["seed"])
     if seed not in model_paths:
@@ -576,8 +657,19 @@ def apply_best_model(
     unc_variants = variants_with_stage(cfg, "uncertainty")
     mc = bool((cfg.get("apply") or {}).get("uncertainty", True)) and variant in unc_variants
     calibration = gate_calibration(seed, calibrations, mc_calibrations, best_path) if mc else None
+    interval_file = None
+    if calibration is not None and intervals and seed in intervals:
+        gate = load_thresholds(calibration).details.get("estimator", "mc_dropout")
+        if json.loads(Path(intervals[seed]).read_text()).get("estimator") == gate:
+            interval_file = intervals[seed]
     settings = settings_from_config(
-        cfg, mc=mc, encoder=encoder, calibration=calibration, acquisition=acquisition if mc else None
+        cfg,
+        mc=mc,
+        encoder=encoder,
+        calibration=calibration,
+        acquisition=acquisition if mc else None,
+        error_model=error_model if mc else None,
+        intervals=interval_file,
     )
     return predict_root(
         model_paths[seed],
@@ -594,8 +686,6 @@ def apply_best_model(
 def gate_calibration(seed: str, calibrations, mc_calibrations, where) -> str | os.PathLike | None:
     """The thresholds file ``seed``'s gate uses here: its chosen estimator's (``calibrations``)
     when ``APPLY_GATES`` has it, else MC dropout's (``mc_calibrations``); None without either."""
-    from ultrasodm.uncertainty.gate import load_thresholds
-
     if not calibrations and not mc_calibrations:
         return None
     chosen, mc = (calibrations or {}).get(seed), (mc_calibrations or {}).get(seed)
@@ -719,6 +809,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="the acquisition classifier JSON (results/uncertainty/<variant>/acquisition.json): gates on it",
     )
+    parser.add_argument(
+        "--error-model",
+        default=None,
+        help="the label-free error model (results/uncertainty/<variant>/error_model.pkl): gates on it (needs --mc)",
+    )
+    parser.add_argument(
+        "--intervals",
+        default=None,
+        help="conformal intervals JSON (results/uncertainty/<variant>/seed<s>/intervals.json): each scan's FD and "
+        "DE upper bounds beside its prediction (needs the --calibration of the same estimator)",
+    )
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
     parser.add_argument(
         "--image-size",
@@ -757,6 +858,8 @@ def main(args: argparse.Namespace) -> int:
         encoder=args.encoder,
         calibration=args.calibration,
         acquisition=args.acquisition,
+        error_model=args.error_model,
+        intervals=args.intervals,
     )
     table = predict_root(
         args.checkpoint, args.data, args.out, settings, device=args.device, subjects=args.subjects, threads=args.threads

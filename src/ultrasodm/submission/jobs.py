@@ -60,6 +60,8 @@ def apply_variant_job(
     calibrations: Mapping[str, PathLike] | None = None,
     mc_calibrations: Mapping[str, PathLike] | None = None,
     acquisition: PathLike | None = None,
+    error_model: PathLike | None = None,
+    intervals: Mapping[str, PathLike] | None = None,
     threads: int = 1,
 ) -> dict:
     """Select, predict, export and score one variant on ``split``; ``val_summaries`` and
@@ -88,6 +90,8 @@ def apply_variant_job(
             calibrations=calibrations,
             mc_calibrations=mc_calibrations,
             acquisition=acquisition,
+            error_model=error_model,
+            intervals=intervals,
             threads=threads,
         )
     predictions = out_dir / PREDICTIONS_FILE

@@ -11,7 +11,7 @@ from typing import Any, Mapping, Sequence
 
 from ultrasodm.models.variants import needs_priors, variant_seeds, variant_spec, variants_with_stage
 from ultrasodm.submission.layout import EXPORT_DIR, PREDICTIONS_FILE, SUMMARY_FILE
-from ultrasodm.uncertainty.plan import ACQUISITION_CLASSIFIER, acquisition_enabled
+from ultrasodm.uncertainty.plan import ACQUISITION_CLASSIFIER, ERROR_MODEL, acquisition_enabled, error_model_enabled
 
 BEST_SEED = "results/apply/{variant}/best_seed.json"
 APPLY_DIR = "results/apply/{{variant}}/{split}"
@@ -48,7 +48,8 @@ class ApplyPlan:
         """Validation summaries and models of every seed (the job picks one), the split and
         validation report, the raw data root, the encoder for variants with priors, and, when the
         variant gets the uncertainty layer, every seed's gate thresholds (the chosen estimator's and
-        MC dropout's) and the acquisition classifier when the pipeline fits one."""
+        MC dropout's), the acquisition classifier and the error model when the pipeline fits them,
+        and every seed's trajectory intervals."""
         v = wildcards.variant
         seeds = self.variant_seeds(v)
         files: dict[str, Any] = {
@@ -68,6 +69,9 @@ class ApplyPlan:
             files["mc_calibrations"] = [f"results/uncertainty/{v}/seed{s}/thresholds_mc_dropout.json" for s in seeds]
             if acquisition_enabled(self.cfg):
                 files["acquisition"] = ACQUISITION_CLASSIFIER.format(variant=v)
+            if error_model_enabled(self.cfg):  # the error model's gate, and each seed's intervals
+                files["error_model"] = ERROR_MODEL.format(variant=v)
+            files["intervals"] = [f"results/uncertainty/{v}/seed{s}/intervals.json" for s in seeds]
         return files
 
     def outputs(self, directory=None) -> dict:
