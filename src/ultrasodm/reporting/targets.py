@@ -206,6 +206,7 @@ def uncertainty_targets(
             )
         if prompts is not None:
             ps = [p for p in prompts if p["variant"] == v]
+            prompt_gate = ps[0].get("estimator", chosen) if ps else chosen  # whose score picks the prompted frames
             ungated = _fmt(_mean(p["ungated"]["accuracy"] for p in ps))
             by_frame = _by_event_frame(ps)
             generators = ", ".join(sorted({p.get("generator", "rules") for p in ps}))
@@ -219,7 +220,7 @@ def uncertainty_targets(
                 _row(
                     v,
                     "prompt_accuracy",
-                    chosen,
+                    prompt_gate,
                     _mean(p["gated"]["accuracy"] for p in ps),
                     targets["prompt_accuracy"],
                     True,
@@ -232,7 +233,7 @@ def uncertainty_targets(
                 _row(
                     v,
                     "false_prompt_rate",
-                    chosen,
+                    prompt_gate,
                     _mean(p["gated"]["false_prompt_rate"] for p in ps),
                     targets["false_prompt_rate"],
                     False,
