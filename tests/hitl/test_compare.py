@@ -8,7 +8,7 @@ import pytest
 
 from ultrasodm.core.geometry import chain_local, params_to_matrix
 from ultrasodm.data.preprocess import write_cache
-from ultrasodm.hitl import jobs
+from ultrasodm.hitl import uncertainty_jobs
 from ultrasodm.hitl.compare import compare_estimators_job, gate_estimator
 from ultrasodm.uncertainty.gate import load_thresholds
 
@@ -99,7 +99,7 @@ def test_compare_chooses_the_ensemble_and_writes_gate_files(tmp_path, aleatoric)
 
     # the calibration reads the gate files: thresholds of the chosen estimator, and the paper's apart
     out = {k: tmp_path / k for k in ("th.json", "mc.json", "rep.json", "frames.csv")}
-    report = jobs.calibrate_uncertainty_job(
+    report = uncertainty_jobs.calibrate_uncertainty_job(
         CFG,
         "v",
         1,
@@ -122,9 +122,9 @@ def test_compare_chooses_the_ensemble_and_writes_gate_files(tmp_path, aleatoric)
     assert report["gate_sensitivity"] > 0.7
 
     # the estimator table and figure of the report
-    table = jobs.estimator_table({"v": rep})
+    table = uncertainty_jobs.estimator_table({"v": rep})
     assert set(table["estimator"]) == set(expected) and table.loc[table["gate"], "estimator"].eq("ensemble").all()
-    jobs.summarize_uncertainty_job(
+    uncertainty_jobs.summarize_uncertainty_job(
         {"a": out["rep.json"]},
         tmp_path / "cal.csv",
         tmp_path / "rel.png",
@@ -152,13 +152,13 @@ def test_uncertainty_job_compares_then_calibrates_every_seed(tmp_path, capsys):
 
     est, gates, per_seed = outs("job")
     capsys.readouterr()
-    result = jobs.uncertainty_job(CFG, "v", preds, caches, est, gates, per_seed)
+    result = uncertainty_jobs.uncertainty_job(CFG, "v", preds, caches, est, gates, per_seed)
     log = capsys.readouterr().err
     for name in ("compare_estimators", *(f"calibrate_uncertainty seed{s}" for s in SEEDS)):
         assert f"step {name}: " in log
     assert result["estimators"] == ["mc_dropout", "ensemble"] and result["chosen"] == "ensemble"
     assert set(result["calibration"]) == set(SEEDS)
-    got = jobs.estimator_metrics_of_seed(result, 1)  # what seed 1's MLflow run gets
+    got = uncertainty_jobs.estimator_metrics_of_seed(result, 1)  # what seed 1's MLflow run gets
     want = next(r for r in result["splits"]["test"]["ensemble"] if r["seed"] == 1)["auroc_worst"]
     assert got["test_auroc_worst_ensemble"] == want and set(got) == {
         f"{split}_{m}_{e}"
@@ -172,7 +172,7 @@ def test_uncertainty_job_compares_then_calibrates_every_seed(tmp_path, capsys):
 
     est2, gates2, per_seed2 = outs("alone")
     compare_estimators_job(CFG, "v", preds, caches, est2, gates2)
-    ref = jobs.calibrate_uncertainty_job(
+    ref = uncertainty_jobs.calibrate_uncertainty_job(
         CFG,
         "v",
         2,

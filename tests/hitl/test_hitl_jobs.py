@@ -9,7 +9,7 @@ import pytest
 from testkit.hitl import left_wedge, speckle_scan
 from ultrasodm.core.geometry import chain_local, params_to_matrix
 from ultrasodm.data.preprocess import write_cache
-from ultrasodm.hitl import jobs
+from ultrasodm.hitl import prompt_jobs, uncertainty_jobs
 from ultrasodm.hitl.frames import frame_table
 from ultrasodm.priors.flow import flow_estimator, scan_flow
 from ultrasodm.uncertainty.gate import load_thresholds
@@ -96,7 +96,7 @@ def test_calibration_and_prompt_jobs_end_to_end(tmp_path):
     np.testing.assert_allclose(table["error_mm"], np.sqrt(table["sigma2"]), rtol=1e-9)
 
     out = {k: tmp_path / f"{k}" for k in ("th.json", "rep.json", "frames.csv")}
-    rep = jobs.calibrate_uncertainty_job(
+    rep = uncertainty_jobs.calibrate_uncertainty_job(
         CFG, "v", 0, val_pred, val_cache, test_pred, test_cache, out["th.json"], out["rep.json"], out["frames.csv"]
     )
     th = load_thresholds(out["th.json"])
@@ -111,7 +111,7 @@ def test_calibration_and_prompt_jobs_end_to_end(tmp_path):
     assert set(frames["level"]) == {"safe", "caution", "critical"}
 
     conf, summ, pf = tmp_path / "conf.csv", tmp_path / "summ.json", tmp_path / "pframes.csv"
-    s = jobs.evaluate_prompts_job(CFG, "v", 0, test_pred, test_cache, test_flow, out["th.json"], conf, summ, pf)
+    s = prompt_jobs.evaluate_prompts_job(CFG, "v", 0, test_pred, test_cache, test_flow, out["th.json"], conf, summ, pf)
     # ungated, every poor-contact frame at the wedge onset and inside it gets the contact prompt
     assert s["ungated"]["per_event"]["poor_contact"]["share_expected_prompt"] >= 0.8
     # two 6-frame contact losses, the only events with a prompt: frames 1-5 of each, then one each
@@ -123,10 +123,14 @@ def test_calibration_and_prompt_jobs_end_to_end(tmp_path):
     assert (gated.loc[gated["event"] == 0, "event_frame"] == 0).all() and gated["event_frame"].max() > 1
 
     table_out = tmp_path / "unc.csv"
-    jobs.summarize_uncertainty_job({"a": out["rep.json"]}, table_out, tmp_path / "rel.png", tmp_path / "rel.pdf")
+    uncertainty_jobs.summarize_uncertainty_job(
+        {"a": out["rep.json"]}, table_out, tmp_path / "rel.png", tmp_path / "rel.pdf"
+    )
     assert (tmp_path / "rel.png").stat().st_size > 0 and (tmp_path / "rel.pdf").stat().st_size > 0
     assert list(pd.read_csv(table_out)["seed"].astype(str)) == ["0", "mean", "sd"]
-    acc = jobs.plot_prompts_job({0: conf}, {0: summ}, tmp_path / "acc.csv", tmp_path / "c.png", tmp_path / "c.pdf")
+    acc = prompt_jobs.plot_prompts_job(
+        {0: conf}, {0: summ}, tmp_path / "acc.csv", tmp_path / "c.png", tmp_path / "c.pdf"
+    )
     assert set(acc["mode"]) == {"gated", "ungated"} and (tmp_path / "c.png").exists()
 
 
@@ -140,11 +144,11 @@ def test_saliency_examples_prefer_one_flagged_frame_per_event():
             "level": ["critical", "caution", "critical", "caution", "safe", "caution"],
         }
     )
-    picked = jobs.pick_examples(table, 3)
+    picked = prompt_jobs.pick_examples(table, 3)
     assert picked["frame"].tolist() == [3, 4, 6]  # contact (most uncertain of its two), rapid, gain
-    assert jobs.pick_examples(table, 5)["frame"].tolist() == [3, 4, 6, 1, 2]  # then by sigma^2; never safe
+    assert prompt_jobs.pick_examples(table, 5)["frame"].tolist() == [3, 4, 6, 1, 2]  # then by sigma^2; never safe
     calm = table.assign(level="safe")
-    assert jobs.pick_examples(calm, 2)["frame"].tolist() == [3, 4]  # nothing flagged: the same order
+    assert prompt_jobs.pick_examples(calm, 2)["frame"].tolist() == [3, 4]  # nothing flagged: the same order
 
 
 def test_predict_job_runs_both_splits_as_the_step_alone(tmp_path, capsys):
@@ -178,14 +182,14 @@ def test_predict_job_runs_both_splits_as_the_step_alone(tmp_path, capsys):
 
     preds = {s: tmp_path / "job" / f"{s}.h5" for s in files}
     capsys.readouterr()
-    jobs.predict_job(cfg, ckpt, files, preds)
+    uncertainty_jobs.predict_job(cfg, ckpt, files, preds)
     log = capsys.readouterr().err
     for name in ("predict_uncertainty val", "predict_uncertainty test"):
         assert f"step {name}: " in log
 
     alone = {s: tmp_path / "alone" / f"{s}.h5" for s in files}
     for s in files:
-        jobs.predict_uncertainty_job(cfg, ckpt, files[s], alone[s], s)
+        uncertainty_jobs.predict_uncertainty_job(cfg, ckpt, files[s], alone[s], s)
         with h5py.File(preds[s]) as a, h5py.File(alone[s]) as b:
             assert set(a["scans"]) == set(b["scans"])
             for key in b["scans"]:
@@ -206,7 +210,7 @@ def test_learned_prompts_name_the_cause_stages_causes_beside_the_rules(tmp_path)
     val_cache, val_pred, _ = _split(tmp_path, "val", 1)
     test_cache, test_pred, test_flow = _split(tmp_path, "test", 2)
     th, rep, fr = (tmp_path / k for k in ("th.json", "rep.json", "frames.csv"))
-    jobs.calibrate_uncertainty_job(CFG, "v", 0, val_pred, val_cache, test_pred, test_cache, th, rep, fr)
+    uncertainty_jobs.calibrate_uncertainty_job(CFG, "v", 0, val_pred, val_cache, test_pred, test_cache, th, rep, fr)
     train = cause_scans(np.random.default_rng(0), range(4), history=10)
     stage1, stage2, cause, fit = fit_cascade(train, n_folds=2, history=10, cause_codes=tuple(PROMPT_OF_CAUSE))
     save_classifier(tmp_path / "acq.json", as_cascade(stage1, stage2, 10, 0.5, fit, cause))
@@ -214,7 +218,9 @@ def test_learned_prompts_name_the_cause_stages_causes_beside_the_rules(tmp_path)
 
     def run(cfg, name, classifier=None):
         paths = [tmp_path / f"{name}_{k}" for k in ("conf.csv", "summ.json", "frames.csv")]
-        s = jobs.evaluate_prompts_job(cfg, "v", 0, test_pred, test_cache, test_flow, th, *paths, classifier=classifier)
+        s = prompt_jobs.evaluate_prompts_job(
+            cfg, "v", 0, test_pred, test_cache, test_flow, th, *paths, classifier=classifier
+        )
         return s, paths
 
     s, (conf, summ, pf) = run(learned, "learned", tmp_path / "acq.json")
@@ -228,7 +234,9 @@ def test_learned_prompts_name_the_cause_stages_causes_beside_the_rules(tmp_path)
     frames = pd.read_csv(pf)
     assert frames["prompt_gated"].tolist() == [NO_PROMPT if p is None else p for p in expected]
     assert frames["prompt_gated"].nunique() >= 2 and "prompt_gated_rules" in frames
-    acc = jobs.plot_prompts_job({0: conf}, {0: summ}, tmp_path / "acc.csv", tmp_path / "c.png", tmp_path / "c.pdf")
+    acc = prompt_jobs.plot_prompts_job(
+        {0: conf}, {0: summ}, tmp_path / "acc.csv", tmp_path / "c.png", tmp_path / "c.pdf"
+    )
     rows = acc[acc["seed"].astype(str) == "0"].set_index("mode")
     assert list(rows.index) == ["gated", "gated_rules", "ungated"]
     assert rows["generator"].tolist() == ["learned", "rules", "rules"]

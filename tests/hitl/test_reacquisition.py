@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ultrasodm.hitl.jobs import reacquisition_summary
+from ultrasodm.hitl.reacquire_jobs import reacquisition_summary
 from ultrasodm.hitl.reacquisition import critical_frames, random_frames, replace_frames
 from ultrasodm.uncertainty.gate import CAUTION, CRITICAL, SAFE
 

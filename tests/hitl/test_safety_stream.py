@@ -13,7 +13,7 @@ from testkit.models import write_tiny_split
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import params_to_matrix
 from ultrasodm.data.preprocess import open_cache
-from ultrasodm.hitl import jobs
+from ultrasodm.hitl import uncertainty_jobs
 from ultrasodm.hitl.prompts import CONTACT
 from ultrasodm.hitl.stream import HITLStream, load_gate
 from ultrasodm.models import build_model
@@ -84,7 +84,7 @@ def _calibrate(tmp_path, cfg, preds, caches, **acq):
     gates = {split: {s: tmp_path / f"gate_{split}_{s}.h5" for s in seeds} for split in ("val", "test")}
     names = ("thresholds", "mc_thresholds", "prompt_thresholds", "reports", "frames")
     per_seed = {k: {s: tmp_path / f"{s}_{k}.out" for s in seeds} for k in names}
-    rep = jobs.uncertainty_job(cfg, "v", preds, caches, tmp_path / "est.json", gates, per_seed, **acq)
+    rep = uncertainty_jobs.uncertainty_job(cfg, "v", preds, caches, tmp_path / "est.json", gates, per_seed, **acq)
     return rep, per_seed
 
 

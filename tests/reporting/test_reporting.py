@@ -273,8 +273,8 @@ def test_trajectory_figure_draws_gt_green_and_prediction_red(runs):
 def _hitl_files(tmp_path, variant, seed, auroc_shift):
     """The HITL stage's per-run files, written by its own functions from known per-frame data."""
     from ultrasodm.core.utils import write_json
-    from ultrasodm.hitl.jobs import reacquisition_summary
     from ultrasodm.hitl.prompts import confusion_matrix, prompt_accuracy
+    from ultrasodm.hitl.reacquire_jobs import reacquisition_summary
     from ultrasodm.uncertainty.calibration import evaluate_thresholds
     from ultrasodm.uncertainty.gate import Thresholds
 

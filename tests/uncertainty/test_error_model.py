@@ -12,7 +12,7 @@ import pytest
 from testkit.hitl import speckle_scan
 from ultrasodm.core.geometry import chain_local, params_to_matrix
 from ultrasodm.data.preprocess import write_cache
-from ultrasodm.hitl import jobs
+from ultrasodm.hitl import uncertainty_jobs
 from ultrasodm.hitl.compare import compare_estimators_job
 from ultrasodm.uncertainty.error_model import (
     FEATURES,
@@ -185,7 +185,7 @@ def _run(tmp_path, events: bool) -> dict:
     gates = {split: {s: root / f"gate_{split}_{s}.h5" for s in seeds} for split in ("val", "test")}
     names = ("thresholds", "mc_thresholds", "prompt_thresholds", "intervals", "scan_intervals", "reports", "frames")
     per_seed = {k: {s: root / f"{s}_{k}.out" for s in seeds} for k in names}
-    rep = jobs.uncertainty_job(
+    rep = uncertainty_jobs.uncertainty_job(
         _cfg(), "v", preds, caches, root / "est.json", gates, per_seed, flows=flows, error_model_out=root / "em.pkl"
     )
     return {"report": rep, "files": per_seed, "gates": gates, "root": root}

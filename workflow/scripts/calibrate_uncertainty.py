@@ -5,7 +5,7 @@ validation; AUROC, Spearman and reliability on test."""
 from ultrasodm.core.rulekit import rule_job
 
 with rule_job(snakemake) as smk:
-    from ultrasodm.hitl.jobs import uncertainty_job
+    from ultrasodm.hitl.uncertainty_jobs import uncertainty_job
 
     inp, out, seeds = smk.input, smk.output, smk.params.seeds
 

@@ -3,7 +3,7 @@
 from ultrasodm.core.rulekit import rule_job
 
 with rule_job(snakemake) as smk:
-    from ultrasodm.hitl.jobs import evaluate_prompts_job
+    from ultrasodm.hitl.prompt_jobs import evaluate_prompts_job
 
     inp, out, wc = smk.input, smk.output, smk.wildcards
     evaluate_prompts_job(

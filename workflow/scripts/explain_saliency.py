@@ -3,7 +3,7 @@
 from ultrasodm.core.rulekit import rule_job
 
 with rule_job(snakemake) as smk:
-    from ultrasodm.hitl.jobs import explain_saliency_job
+    from ultrasodm.hitl.prompt_jobs import explain_saliency_job
     from ultrasodm.training.data import SplitFiles
 
     inp, out = smk.input, smk.output

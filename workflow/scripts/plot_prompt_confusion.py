@@ -3,7 +3,7 @@
 from ultrasodm.core.rulekit import rule_job
 
 with rule_job(snakemake) as smk:
-    from ultrasodm.hitl.jobs import plot_prompts_job
+    from ultrasodm.hitl.prompt_jobs import plot_prompts_job
 
     inp, out = smk.input, smk.output
     plot_prompts_job(dict(enumerate(inp.confusions)), dict(enumerate(inp.summaries)), out.table, out.png, out.pdf)

@@ -4,7 +4,7 @@ test scans of one (variant, seed)."""
 from ultrasodm.core.rulekit import rule_job
 
 with rule_job(snakemake) as smk:
-    from ultrasodm.hitl.jobs import predict_job
+    from ultrasodm.hitl.uncertainty_jobs import predict_job
     from ultrasodm.training.data import SplitFiles
 
     inp, out = smk.input, smk.output

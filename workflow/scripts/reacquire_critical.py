@@ -3,7 +3,7 @@
 from ultrasodm.core.rulekit import rule_job
 
 with rule_job(snakemake) as smk:
-    from ultrasodm.hitl.jobs import reacquire_job
+    from ultrasodm.hitl.reacquire_jobs import reacquire_job
 
     inp, out, wc = smk.input, smk.output, smk.wildcards
     reacquire_job(

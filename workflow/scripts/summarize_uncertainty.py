@@ -3,7 +3,7 @@
 from ultrasodm.core.rulekit import rule_job
 
 with rule_job(snakemake) as smk:
-    from ultrasodm.hitl.jobs import summarize_uncertainty_job
+    from ultrasodm.hitl.uncertainty_jobs import summarize_uncertainty_job
 
     reports = {str(i): p for i, p in enumerate(smk.input.reports)}
     summarize_uncertainty_job(

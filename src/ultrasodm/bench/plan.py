@@ -7,6 +7,7 @@ from __future__ import annotations
 from typing import Any, Iterable, Mapping
 
 from ultrasodm.models.variants import full_variant, needs_flow, needs_priors, variant_spec, variants_with_stage
+from ultrasodm.training.plan import predict_window
 
 LENGTHS = [64, 128, 256, 512, 1024, 2048, 4096]
 
@@ -70,12 +71,12 @@ def estimator_inputs(cfg: Mapping[str, Any], variant: str, seeds: list[str]) -> 
 
 def estimator_settings(cfg: Mapping[str, Any]) -> dict:
     """Settings of the estimator benchmark: candidates, K, MC seed, window, frames timed."""
-    unc, training = cfg["uncertainty"], cfg["training"]
+    unc = cfg["uncertainty"]
     return {
         "candidates": list(unc["estimators"]["candidates"]),
         "k": int(unc["k"]),
         "seed": int(unc["seed"]),
-        "window": int(training["predict"].get("window") or training["curriculum"]["end"]),
+        "window": int(predict_window(cfg)),
         "max_frames": int((cfg.get("performance") or {}).get("estimator_max_frames", 60)),
     }
 
@@ -88,13 +89,13 @@ def streaming_variants(cfg: Mapping[str, Any]) -> list[str]:
 def streaming_settings(cfg: Mapping[str, Any]) -> dict:
     """StreamingSettings of the rule: K, seed and passes per call of ``uncertainty``, the window of
     predict_scans, the flow settings of the pipeline, the engines of ``performance``."""
-    unc, training = cfg["uncertainty"], cfg["training"]
+    unc = cfg["uncertainty"]
     perf = cfg.get("performance") or {}
     return {
         "k": int(unc["k"]),
         "seed": int(unc["seed"]),
         "passes_per_call": unc.get("passes_per_call"),
-        "window": int(training["predict"].get("window") or training["curriculum"]["end"]),
+        "window": int(predict_window(cfg)),
         "max_frames": int(perf.get("streaming_max_frames", 200)),
         "acquisition_fps": 20.0,
         "goal_factor": 2.0,

@@ -23,14 +23,16 @@ LEVEL_COLOURS = {"safe": "#2ca02c", "caution": "#ff7f0e", "critical": "#d62728"}
 
 def save_figure(fig, *paths: str | os.PathLike | None, dpi: int = 150) -> None:
     """Write ``fig`` to each path (format from its suffix; None is skipped) via a temporary file,
-    then close it."""
-    for path in paths:
-        if path is None:
-            continue
-        path = Path(path)
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=path.suffix.lstrip("."))
-    plt.close(fig)
+    then close it (also when a write fails)."""
+    try:
+        for path in paths:
+            if path is None:
+                continue
+            path = Path(path)
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=path.suffix.lstrip(".").lower())
+    finally:
+        plt.close(fig)
 
 
 def reliability_figure(runs: Mapping[str, Mapping], title: str = "", estimator: str = PAPER_ESTIMATOR):

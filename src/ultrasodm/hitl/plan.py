@@ -146,7 +146,7 @@ class HitlPlan:
 
     def prompt_inputs(self, wildcards) -> dict:
         """Rule ``evaluate_prompts``: the gate's test file and the prompts' thresholds
-        (``hitl.jobs.prompt_gate``), the test cache and flow and, for the learned prompts, the
+        (``hitl.uncertainty_jobs.prompt_gate``), the test cache and flow and, for the learned prompts, the
         acquisition file (its cause stage)."""
         v, s = wildcards.variant, wildcards.seed
         files = {

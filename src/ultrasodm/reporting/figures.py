@@ -23,7 +23,7 @@ import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from ultrasodm.core.utils import atomic_path  # noqa: E402
+from ultrasodm.hitl.figures import save_figure as write_figure  # noqa: E402
 from ultrasodm.metrics.effects import higher_is_better  # noqa: E402
 from ultrasodm.reporting.tables import Column, header_text  # noqa: E402
 from ultrasodm.reporting.variants import Display, ordered_variants, role_colour, variant_label  # noqa: E402
@@ -45,14 +45,9 @@ def variant_styles(variants: Sequence[str], display: Display | None = None) -> d
 
 
 def save_figure(fig, paths: Sequence[str | os.PathLike], dpi: int = 150) -> None:
-    """Write ``fig`` to every path (format from the suffix: .png, .pdf), atomically, then close it."""
-    try:
-        for path in paths:
-            fmt = os.path.splitext(str(path))[1].lstrip(".").lower()
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=fmt)
-    finally:
-        plt.close(fig)
+    """Write ``fig`` to every path (format from the suffix: .png, .pdf), atomically, then close it
+    (``ultrasodm.hitl.figures.save_figure``, the one writer of every figure)."""
+    write_figure(fig, *paths, dpi=dpi)
 
 
 def ablation_figure(per_seed: pd.DataFrame, columns: Sequence[Column], display: Display | None = None, title: str = ""):

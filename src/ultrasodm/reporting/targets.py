@@ -80,8 +80,8 @@ def _mean(values) -> float | None:
 
 
 def reacquisition_effects(table: pd.DataFrame) -> dict:
-    """Per condition the local error of the re-rendered frames before / after (``hitl.jobs.
-    reacquired_local_error``) and the mean FD over the scans the gate re-rendered any frame of,
+    """Per condition the local error of the re-rendered frames before / after
+    (``hitl.reacquisition.reacquired_local_error``) and the mean FD over the scans the gate re-rendered any frame of,
     pooled over seeds; with the counts."""
     pivot = table.pivot_table(index=["seed", "key"], columns="condition", values="FD", aggfunc="first")
     frames = table[table["condition"] == "reacquired"].set_index(["seed", "key"])["reacquired_frames"]

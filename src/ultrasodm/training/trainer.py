@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import random
-import resource
 import sys
 import time
 from dataclasses import dataclass
@@ -38,7 +37,7 @@ import torch
 from tqdm import tqdm
 
 from ultrasodm.core.errors import ConfigError
-from ultrasodm.core.utils import atomic_path, config_hash, resolve_device, seed_everything, write_json
+from ultrasodm.core.utils import atomic_path, config_hash, peak_rss_mb, resolve_device, seed_everything, write_json
 from ultrasodm.core.windows import parse_window
 from ultrasodm.models.registry import build_from_spec, count_parameters, model_record
 from ultrasodm.models.variants import variant_spec, variant_training
@@ -108,10 +107,6 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
     )
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
-
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
 def _to_device(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict:
