@@ -136,7 +136,7 @@ def test_mc_dropout_stream_equals_window_predictor_samples(cfg, token_dropout, e
         np.testing.assert_allclose(streamed.immediate_params[t - 1], mu[0, -1].numpy(), atol=ATOL, rtol=1e-4)
         np.testing.assert_allclose(streamed.immediate_sigma2[t - 1], float(sigma2[0, -1]), atol=1e-8, rtol=1e-4)
 
-    # final: what apply.ScanPredictor computes with stride 1 and batch size 1
+    # final: what predict.scan.ScanPredictor computes with stride 1 and batch size 1
     starts, values = [], []
     for s, batch in iter_window_batches(scan, has, T, 1, batch_size=1):
         batch = {k: v for k, v in batch.items() if k not in ("local", "local_params")}

@@ -23,6 +23,7 @@ from ultrasodm.data.validate import run_validation
 from ultrasodm.metrics import tusrec_metrics
 from ultrasodm.models.registry import build_model, model_record
 from ultrasodm.models.variants import variant_spec
+from ultrasodm.predict import scan
 from ultrasodm.predict.window import predict_scans
 from ultrasodm.priors.contrastive import ContrastiveConfig, FrameEncoder, embed_cache, save_encoder
 from ultrasodm.priors.flow import precompute_flow
@@ -71,19 +72,19 @@ def _save_encoder(path):
 # --------------------------------------------------------------------------- refusal
 def test_first_state_mismatch_names_the_key():
     a = {"x.weight": torch.zeros(2, 3), "y": torch.zeros(1)}
-    assert apply.first_state_mismatch(a, dict(a)) is None
-    assert "'x.weight' has shape [3, 3]" in apply.first_state_mismatch(
+    assert scan.first_state_mismatch(a, dict(a)) is None
+    assert "'x.weight' has shape [3, 3]" in scan.first_state_mismatch(
         a, {"x.weight": torch.zeros(3, 3), "y": torch.zeros(1)}
     )
-    assert "'y' is missing" in apply.first_state_mismatch(a, {"x.weight": torch.zeros(2, 3)})
-    assert "'z' is in the checkpoint" in apply.first_state_mismatch(a, {**a, "z": torch.zeros(1)})
+    assert "'y' is missing" in scan.first_state_mismatch(a, {"x.weight": torch.zeros(2, 3)})
+    assert "'z' is in the checkpoint" in scan.first_state_mismatch(a, {**a, "z": torch.zeros(1)})
 
 
 def test_checkpoint_whose_config_does_not_match_its_weights_is_refused(tmp_path, cfg, capsys):
     """Weights of the baseline variant stored with the config of cnn_of: refused in one line."""
     bad = _save_model(tmp_path / "bad.pt", cfg, "baseline", record_variant="cnn_of")
     with pytest.raises(DataError, match=r"bad\.pt: weights do not match the config of variant 'cnn_of'.*'"):
-        apply.load_checkpoint(bad)
+        scan.load_checkpoint(bad)
     root = make_tiny_dataset(tmp_path / "d", n_subjects=1, n_frames=6)
     code = cli_main(
         [
@@ -102,25 +103,25 @@ def test_checkpoint_whose_config_does_not_match_its_weights_is_refused(tmp_path,
     assert code == 1 and len(err) == 1 and "bad.pt: weights do not match" in err[0]
     assert not (tmp_path / "o" / "predictions.h5").exists()
     good = _save_model(tmp_path / "good.pt", cfg, "cnn_of")
-    model, record = apply.load_checkpoint(good)
+    model, record = scan.load_checkpoint(good)
     assert record["variant"] == "cnn_of" and not model.training
     # the model resolution comes from the checkpoint when it records one (train_model does)
     with pytest.raises(ConfigError, match=r"good\.pt: the checkpoint does not record its image size"):
-        apply.ScanPredictor(good, apply.ApplySettings())
+        scan.ScanPredictor(good, scan.ApplySettings())
     record["image_size"] = list(MODEL_SIZE)
     torch.save(record, tmp_path / "sized.pt")
-    assert apply.ScanPredictor(tmp_path / "sized.pt", apply.ApplySettings()).image_size == tuple(MODEL_SIZE)
+    assert scan.ScanPredictor(tmp_path / "sized.pt", scan.ApplySettings()).image_size == tuple(MODEL_SIZE)
 
 
 def test_gate_needs_mc_and_priors_need_the_encoder(tmp_path, cfg):
     ckpt = _save_model(tmp_path / "m.pt", cfg, "ultrasodm")
     with pytest.raises(ConfigError, match="encoder"):
-        apply.ScanPredictor(ckpt, apply.ApplySettings(image_size=MODEL_SIZE))
+        scan.ScanPredictor(ckpt, scan.ApplySettings(image_size=MODEL_SIZE))
     save_thresholds(tmp_path / "t.json", Thresholds(0.1, 0.2))
     with pytest.raises(ConfigError, match="MC-dropout"):
-        apply.ScanPredictor(
+        scan.ScanPredictor(
             ckpt,
-            apply.ApplySettings(
+            scan.ApplySettings(
                 image_size=MODEL_SIZE, encoder=_save_encoder(tmp_path / "e.pt"), calibration=tmp_path / "t.json"
             ),
         )
@@ -132,11 +133,11 @@ def test_gate_needs_mc_and_priors_need_the_encoder(tmp_path, cfg):
         ("ensemble", r"ensemble\.json: thresholds of the 'ensemble' estimator, which one model"),
     ):
         save_thresholds(tmp_path / f"{estimator}.json", Thresholds(0.9, 0.99, details={"estimator": estimator}))
-        settings = apply.ApplySettings(
+        settings = scan.ApplySettings(
             image_size=MODEL_SIZE, encoder=encoder, calibration=tmp_path / f"{estimator}.json", mc_samples=4
         )
         with pytest.raises(ConfigError, match=message):
-            apply.ScanPredictor(ckpt, settings)
+            scan.ScanPredictor(ckpt, settings)
 
 
 def test_gate_calibration_uses_the_chosen_estimator_where_it_applies(tmp_path):
@@ -181,7 +182,7 @@ def test_acquisition_gate_on_raw_scans_scores_what_the_hitl_gate_scores(tmp_path
     expected = scan_scores(clf, diagnostic_table(cache, flow, history=5))
     tau1, tau2 = np.quantile(np.concatenate([v[1:] for v in expected.values()]), [0.3, 0.7])
     save_thresholds(tmp_path / "t.json", Thresholds(float(tau1), float(tau2), details={"estimator": "acquisition"}))
-    settings = apply.ApplySettings(
+    settings = scan.ApplySettings(
         image_size=MODEL_SIZE,
         window=4,
         flow=cfg["flow"],
@@ -226,7 +227,7 @@ def test_predictions_from_raw_scans_equal_the_pipeline_predictions(tmp_path, cfg
         batch_size=3,
     )
 
-    settings = apply.ApplySettings(
+    settings = scan.ApplySettings(
         image_size=MODEL_SIZE,
         window=4,
         stride=2,
@@ -366,7 +367,7 @@ def test_apply_variant_job_selects_predicts_exports_and_scores(tmp_path, cfg, ca
     assert json.loads((tmp_path / "apply" / "best.json").read_text())["seed"] == "1"
     assert summary["seed"] == 1 and summary["n_scans"] == 2
 
-    settings = apply.settings_from_config(job_cfg)
+    settings = scan.settings_from_config(job_cfg)
     apply.predict_root(models["1"], root, tmp_path / "alone", settings, subjects=["002"], progress=False)
     ours, alone = apply.read_prediction_file(out), apply.read_prediction_file(tmp_path / "alone")
     assert sorted(ours) == sorted(alone) == ["sub002__LH_Par_L_DtP", "sub002__RH_Per_C_PtD"]

@@ -37,7 +37,7 @@ def reacquire_job(
     With ``frames_csv`` (the calibration's per-frame test table: key, frame, level of the chosen
     estimator) the critical frames are that table's; otherwise the predictor's MC-dropout levels.
     The critical frames after re-rendering (``critical_frames``) are the gate's estimator's, from
-    the predictor's own gate (``submission.apply.ScanPredictor``): MC dropout's levels, or, for
+    the predictor's own gate (``predict.scan.ScanPredictor``): MC dropout's levels, or, for
     the acquisition estimator, its saved classifier (``classifier_path``) on the diagnostics of the
     frames the predictor resized and the flow it computed, for the error model its saved model
     (``error_model_path``) on those and the predictor's MC dropout; for the other estimators (which
@@ -48,8 +48,9 @@ def reacquire_job(
     from ultrasodm.data.preprocess import open_cache
     from ultrasodm.hitl.reacquisition import CONDITIONS, critical_frames, random_frames, replace_frames, true_poses
     from ultrasodm.metrics import trajectory_metrics
+    from ultrasodm.predict.scan import APPLY_GATES, ScanPredictor, model_pixel_mm, settings_from_config
     from ultrasodm.simulate import load_phantom, render
-    from ultrasodm.submission.apply import APPLY_GATES, ScanPredictor, model_pixel_mm, select_refs, settings_from_config
+    from ultrasodm.submission.apply import select_refs
     from ultrasodm.training.data import evenly_spaced
     from ultrasodm.uncertainty.gate import load_thresholds
 

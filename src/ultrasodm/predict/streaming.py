@@ -42,7 +42,7 @@ Two outputs per new frame t (frame 0 is the reference, nothing to predict):
   the causal trajectory T_{0<-t} chained from immediate estimates;
 - **final**: the window predictor averages each pair over all windows covering it (stride 1); pair
   p is final once the window starting at p has been seen (T-2 frames later). These are, to float
-  tolerance, what ``inference.predict_scan_params`` / ``apply.ScanPredictor`` give with stride 1
+  tolerance, what ``inference.predict_scan_params`` / ``predict.scan.ScanPredictor`` give with stride 1
   (and, for sigma^2, batch size 1: masks of a batch of windows are drawn together).
 
 Inputs per frame are what the pipeline's caches hold at model resolution: the frame (uint8
