@@ -132,11 +132,32 @@ def calibrate_uncertainty_job(
             {
                 f"test_{k}": v
                 for k, v in report.items()
-                if k in ("auroc_unacceptable", "auroc_critical_error", "auroc_worst", "spearman_rho", "tau1", "tau2")
+                if k
+                in (
+                    "auroc_unacceptable",
+                    "auroc_critical_error",
+                    "auroc_worst",
+                    "spearman_rho",
+                    "tau1",
+                    "tau2",
+                    "gate_sensitivity",
+                    "selective_risk_ratio",
+                )
                 and v is not None
             }
         )
         tracker.log_metrics({f"test_share_{k}": v for k, v in report["shares"].items()})
+        # the trajectory intervals' coverage and adaptivity on the test scans
+        tracker.log_metrics(
+            {
+                f"test_interval_{m}_{k}": r[k]
+                for m, r in report.get("intervals", {}).items()
+                for k in ("coverage", "adaptivity")
+                if r[k] is not None
+            }
+        )
+        if intervals_out is not None:
+            tracker.log_artifact(intervals_out)
         tracker.log_metrics({k: v for k, v in (extra_metrics or {}).items() if v is not None})
         tracker.log_artifact(thresholds_out)
         tracker.log_artifact(report_out)
