@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ultrasodm.hitl import figures, jobs
+from ultrasodm.hitl import figures, prompt_jobs, reacquire_jobs
 from ultrasodm.reporting.safety_loop import safety_loop_figure
 
 REPORT = {
@@ -95,7 +95,7 @@ def test_prompt_and_reacquisition_figures_name_the_gate(tmp_path, monkeypatch):
     summ.write_text(
         pd.Series({"variant": "v", "seed": 0, "estimator": "acquisition", "gated": acc, "ungated": acc}).to_json()
     )
-    jobs.plot_prompts_job({0: conf}, {0: summ}, tmp_path / "acc.csv", None, None)
+    prompt_jobs.plot_prompts_job({0: conf}, {0: summ}, tmp_path / "acc.csv", None, None)
     titles = " ".join(drawn[-1].split())  # the panel titles are wrapped
     assert "gate score of v: acquisition-failure classifier (acquisition-failure probability" in titles
     assert "sigma^2" not in drawn[-1]
@@ -106,5 +106,5 @@ def test_prompt_and_reacquisition_figures_name_the_gate(tmp_path, monkeypatch):
         for c in ("before", "reacquired")
     ]
     pd.DataFrame(rows).to_csv(table, index=False)
-    jobs.plot_reacquisition_job({0: table}, tmp_path / "r.csv", None, None)
+    reacquire_jobs.plot_reacquisition_job({0: table}, tmp_path / "r.csv", None, None)
     assert "critical frames of the v: acquisition-failure classifier" in drawn[-1]
