@@ -48,7 +48,7 @@ CANCELLED_RULE = "train_model"  # long enough to be caught running; its rerun re
 CANCEL_AFTER = 5  # seconds it has run when it is cancelled
 # the profile's `retries: 1` would resubmit a failed job within the run: the fault runs show the failure
 NO_RETRY = ("--retries", "0")
-# the cluster test runs when this is 1: it doubles the suite's time and has not yet run on a CI machine
+# the cluster test runs when this is 1 (.ci/run sets it after the suite): it doubles the suite's time
 OPT_IN = "ULTRASODM_SLURM_TESTS"
 
 
@@ -59,7 +59,7 @@ OPT_IN = "ULTRASODM_SLURM_TESTS"
 def cluster():
     """The local cluster, up for this module (left running if it ran before), SLURM_CONF set."""
     if os.environ.get(OPT_IN) != "1":
-        pytest.skip(f"opt-in until it has run in CI (8.5 min here): {OPT_IN}=1 python3 -m pytest tests/cluster")
+        pytest.skip(f"opt-in, run by .ci/run (8.5 min here): {OPT_IN}=1 python3 -m pytest tests/cluster")
     if os.geteuid() != 0:
         pytest.skip("the local SLURM cluster needs root (slurmd starts the jobs)")
     missing = [tool for tool in ("sbatch", "slurmctld", "slurmd", "munged") if shutil.which(tool) is None]

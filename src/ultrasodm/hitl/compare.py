@@ -78,10 +78,11 @@ def compare_estimators_job(
     error_model_out=None,
 ) -> dict:
     """``preds[split][seed]`` MC-dropout prediction files, ``caches[split]`` cache files,
-        ``gate_outs[split][seed]`` the gate files to write; ``train_cache`` and ``flows[split]`` (train,
-        val, test) for the acquisition estimator (without them it is not a candidate), whose fitted
-        classifier goes to ``classifier_out`` (JSON); the flows also give the error model its diagnostics,
-    and its fitted model goes to ``error_model_out``. Returns the report (estimators.json)."""
+    ``gate_outs[split][seed]`` the gate files to write; ``train_cache`` and ``flows[split]`` (train,
+    val, test) for the acquisition estimator (without them it is not a candidate), whose fitted
+    classifier goes to ``classifier_out`` (JSON); the flows also give the error model its
+    diagnostics, and its fitted model goes to ``error_model_out``. Returns the report
+    (estimators.json)."""
     set_threads(threads)
     ecfg = cfg["uncertainty"]["estimators"]
     q, n_bins = float(ecfg["worst_quantile"]), int(cfg["uncertainty"]["calibration"]["n_bins"])

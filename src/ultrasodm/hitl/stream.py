@@ -32,8 +32,9 @@ streamed here: such thresholds are refused. ``load_gate`` reads a thresholds fil
 classifier it needs.
 
 Which frames get a prompt: those at caution or critical under ``prompt_thresholds`` when given
-(the acquisition cascade's own thresholds, ``hitl.uncertainty_jobs.prompt_gate``: a prompt says what went wrong
-in the acquisition, the gate how far the pose can be trusted), else under the gate's. The prompt of such a frame comes from the cascade's cause stage when the stream has
+(the acquisition cascade's own thresholds, ``hitl.uncertainty_jobs.prompt_gate``: a prompt says
+what went wrong in the acquisition, the gate how far the pose can be trusted), else under the
+gate's. The prompt of such a frame comes from the cascade's cause stage when the stream has
 a cascade with one (``prompts="learned"``, whichever estimator gates: the learned generator of
 ``ultrasodm.hitl.prompts``), else from the diagnostic rules (``prompts="rules"``), as the offline
 ``evaluate_prompts``.

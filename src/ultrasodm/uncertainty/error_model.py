@@ -14,9 +14,9 @@ what a real scan gives at inference time, frame t's
   speckle decorrelation, ...), the same numbers offline and in the streaming loop;
 - and, for temporal context, each of those features' mean over the last w frames for every w of
   ``context_windows`` and its mean since the scan's first pair (``CausalContext``): the error of a
-  pair depends on the scan it is in (the pose errors are correlated over a scan), and on
-  validation the context raised the out-of-fold worst-decile AUROC from 0.78 to 0.85
-  (docs/experiments.md). Every feature is causal: frame t's uses frames 0..t only.
+  pair depends on the scan it is in (the pose errors are correlated over a scan); the windows were
+  chosen on validation, out of fold (docs/experiments.md). Every feature is causal: frame t's uses
+  frames 0..t only.
 
 The target is log(error + ``ERROR_FLOOR_MM``): errors are positive and heavy-tailed, and the log
 makes the fit a model of relative error. The score is the exponential of the predicted log error,
@@ -130,7 +130,7 @@ def log_error(error_mm) -> np.ndarray:
 
 @dataclass
 class ErrorModel:
-    """A fitted error model: ``score`` gives the predicted log error of each row of features
+    """A fitted error model: ``score`` gives the predicted error (mm) of each row of features
     (``feature_matrix`` with its ``windows``)."""
 
     regressor: HistGradientBoostingRegressor
@@ -172,9 +172,10 @@ def fit_error_model(x: np.ndarray, error_mm, cfg: Mapping[str, Any], source: str
 
 
 def cross_fit(x: np.ndarray, error_mm, keys: Sequence[str], cfg: Mapping[str, Any]) -> np.ndarray:
-    """Out-of-fold scores (predicted errors, mm) of every row: rows of each subject fold (``acquisition.subject_folds``
-    over ``keys``, the scan keys) scored by the model fitted on the other folds. One subject only:
-    no fold can be held out, and the rows get the in-sample scores (said by ``folds_used``)."""
+    """Out-of-fold scores (predicted errors, mm) of every row: the rows of each subject fold
+    (``acquisition.subject_folds`` over ``keys``, the scan keys) scored by the model fitted on the
+    other folds. With one subject no fold can be held out, and the rows get in-sample scores (the
+    comparison's ``error_model.folds`` says how many folds there were)."""
     x = np.asarray(x, dtype=np.float64)
     folds = subject_folds(np.asarray(keys), int(cfg["folds"]))
     out = np.empty(len(x))
