@@ -299,7 +299,7 @@ uncertainty:
       seed: 0
     acquisition:                   # the acquisition-failure classifier (ultrasodm.uncertainty.acquisition)
       C: 1.0                       # inverse L2 strength of its logistic regression (fitted on train)
-      spline_knots: 4              # each diagnostic through a cubic B-spline basis (0: linear); ba88632 data: gated prompts 0.42 -> 0.54
+      spline_knots: 4              # each diagnostic through a cubic B-spline basis (0: linear; docs/experiments.md)
       hold_probability: 0.5        # the held baseline leaves out frames the first stage gives P(event) >= this
       hold_folds: 6                # subject folds of the first stage's out-of-fold scores (the second stage's training)
       seed: 0

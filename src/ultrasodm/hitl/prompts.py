@@ -7,9 +7,8 @@ A prompt is issued when sigma_t^2 >= tau1 (caution or critical), as in the paper
 - ``learned`` (the default): the prompt of the most probable cause of the frame's acquisition
   failure, from the cause stage of the acquisition cascade (``ultrasodm.uncertainty.acquisition``:
   a regression of the simulator's event code on the frame's diagnostics against the running and
-  the held baseline, fitted on the train split's event frames; ``cause_prompts``). On the 7c7727d
-  run's data (scratch, at 5 % false alarms): gated expected prompts, 6-fold subject-grouped
-  cross-validation on train 0.711 -> 0.725, validation 0.669 -> 0.727, test 0.691 -> 0.765.
+  the held baseline, fitted on the train split's event frames; ``cause_prompts``); it won the
+  subject-grouped cross-validation on train against the rules (docs/experiments.md).
 - ``rules``: the hand-set diagnostic rules below (``choose_prompt``), kept as a row of the report
   and used for the ungated evaluation.
 

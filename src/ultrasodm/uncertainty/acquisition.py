@@ -16,26 +16,24 @@ rapid sweep stop standing out. Stage 1, the regression above, decides which fram
 baseline leaves out (P(event) >= ``hold_probability``); stage 2 reads each frame's diagnostics
 against both baselines (``CASCADE_INPUTS``). Stage 2 is trained on the held baseline that stage 1's
 out-of-fold scores make (folds of whole subjects), so it learns from stage 1's real mistakes; stage 1
-never reads the held baseline, so a frame flagged by mistake cannot keep the next ones flagged. On
-the 7c7727d run's data (scratch, nested 6-fold subject-grouped cross-validation on train, gated
-prompt accuracy at 5 % false alarms): 0.645 -> 0.677, no fold worse; test false prompts at the
-validation threshold 8.5 % -> 2.0 %. Freezing the baseline on the classifier's own flags instead ran
-away (docs/experiments.md, ``hitl.prompts.history``). A third regression, the cause stage, reads the
+never reads the held baseline, so a frame flagged by mistake cannot keep the next ones flagged
+(chosen by subject-grouped cross-validation on train: docs/experiments.md). A third regression, the cause stage, reads the
 same inputs as stage 2 and names the cause of a frame that has one (``fit_cause``): the operator
 prompts of ``ultrasodm.hitl.prompts`` come from it.
 
 With ``spline_knots`` > 0 each standardised input first goes through a cubic B-spline basis
 (``spline_basis``: uniform knots over the input's training range, constant beyond it), so the
 regression is additive but not linear in each diagnostic: a 3x speed and a 1.3x speed are not
-just more and less of one thing, and a frame can be suspect for being too dark or too bright. On
-the default data (ba88632 run) that raised the test AUROC for event frames from 0.77 to 0.84 and the
-gated prompt accuracy from 0.42 to 0.54 (docs/experiments.md, ``spline_knots``). The basis is written here in numpy (the
-Cox-de Boor recursion; tested equal to scikit-learn's ``SplineTransformer`` with constant extrapolation) so
-that the saved classifier scores frames without scikit-learn, as the streaming loop needs.
+just more and less of one thing, and a frame can be suspect for being too dark or too bright
+(docs/experiments.md, ``spline_knots``). The basis is written here in numpy (the Cox-de Boor
+recursion; tested equal to scikit-learn's ``SplineTransformer`` with constant extrapolation) so that
+the saved classifier scores frames without scikit-learn, as the streaming loop needs.
 
 It is fitted on the TRAIN split's frames and their simulator event codes only (the model's training
-frames: no model output is needed, so nothing of validation or test enters the fit); the gate's
-thresholds are calibrated on validation as for every estimator, and the test split is only scored.
+frames: no model output is needed, so nothing of validation or test enters the fit). It reads
+simulator labels, so it never gates the poses: it is scored beside the label-free estimators,
+decides which frames get a prompt (its own thresholds, calibrated on validation:
+``hitl.uncertainty_jobs.prompt_gate``) and names their cause; the test split is only scored.
 The inputs are ratios and logs of ratios to the causal baseline (and the flow in mm), so they do not
 depend on the image or flow resolution. Every estimator's frame 0 scores 0 (the reference frame).
 
@@ -83,17 +81,14 @@ FRAME_INPUTS = (
 # ... and the same of the frame before (causal: no look-ahead). An event lasts several frames
 # (events.DURATIONS: 2-30), so the previous frame's diagnostics are evidence about this one, and
 # they keep a burst flagged while the causal baseline, which takes in the burst's own frames, makes
-# its ratios shrink. Scratch on the 191fd7c run's data, 5 % false alarms on val: flagged frames of
-# the events with a prompt val 0.755 -> 0.784, test 0.706 -> 0.824; 6-fold subject-grouped
-# cross-validation on train: gated prompt accuracy 0.608 -> 0.645. The 7c7727d run, test: gated
-# prompts 0.58 -> 0.68, rapid motion flagged 0.61 -> 0.86 (docs/experiments.md).
+# its ratios shrink (chosen by subject-grouped cross-validation on train: docs/experiments.md).
 PREVIOUS_PREFIX = "previous_"
 INPUTS = FRAME_INPUTS + tuple(PREVIOUS_PREFIX + name for name in FRAME_INPUTS)
 # The cascade's second stage (``AcquisitionCascade``) reads the same inputs against a second, held
 # baseline too: one that leaves out the frames the first stage (the classifier of ``INPUTS``) finds
 # suspect. The running baseline takes in a long event's own frames, so the ratios of its later frames
-# shrink (the 7c7727d run, test: the expected prompt on frames 1-5 of an event 78 %, from the 11th
-# 39 %); the held one keeps the frames before the event. The first stage never reads the held
+# shrink (the expected prompt falls from an event's first frames to its later ones); the held one
+# keeps the frames before the event. The first stage never reads the held
 # baseline, so a frame it flags by mistake cannot make the next ones look suspect to it.
 HELD_PREFIX = "held_"
 _PAIR = FRAME_INPUTS + tuple(HELD_PREFIX + name for name in FRAME_INPUTS)
@@ -380,10 +375,8 @@ def fit_cause(x: np.ndarray, y: np.ndarray, cause_codes: tuple[int, ...], seed: 
 
     Without class weights: stage 2 weighs the classes alike, to find the rare ones among the many
     event-free frames, but a cause named for a flagged frame is right as often as the causes it
-    tells apart come. On the 7c7727d run's data (scratch, 6-fold subject-grouped cross-validation
-    on train, gated at 5 % false alarms): expected prompts 0.711 (the rules) -> 0.725 unweighted,
-    0.669 with balanced weights, which name many a rapid sweep a slip (docs/experiments.md,
-    ``hitl.prompts.generator``)."""
+    tells apart come; balanced weights named many a rapid sweep a slip (subject-grouped
+    cross-validation on train: docs/experiments.md, ``hitl.prompts.generator``)."""
     rows = np.isin(y, np.asarray(cause_codes, dtype=np.int64))
     present = sorted({int(c) for c in y[rows]})
     if not present:
