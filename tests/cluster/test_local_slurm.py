@@ -274,9 +274,13 @@ def test_jobs_ask_for_the_resources_of_the_profile(slurm_run, profile):
         assert minutes(job["TimeLimit"]) == wanted["runtime"], (rule, job["TimeLimit"])
         gpus = job.get("TresPerJob", "")
         assert gpus == ("gres:gpu:1" if wanted.get("gpu") else ""), (rule, gpus)
-    # every GPU rule of the profile is in the run, and only they got a GPU
+    # every GPU rule of the profile that this workflow has is in the run, and only they got a GPU
+    # (the profile also sizes the evaluate rule of a seed list that the tiny config does not have)
     on_gpu = {rule_of(j) for j in slurm_run.first_jobs if j.get("TresPerJob")}
-    assert on_gpu == {rule for rule, res in content["set-resources"].items() if res.get("gpu")}
+    gpu_rules = {rule for rule, res in content["set-resources"].items() if res.get("gpu")}
+    assert on_gpu <= gpu_rules, on_gpu - gpu_rules
+    absent = gpu_rules - on_gpu
+    assert all(re.fullmatch(r"evaluate_model_seeds_\w+", rule) for rule in absent), absent
 
 
 def test_job_failing_on_the_node_stops_the_run_with_its_error(slurm_run, profile, tmp_path):
