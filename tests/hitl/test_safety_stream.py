@@ -176,14 +176,10 @@ def test_stream_gates_with_the_acquisition_classifier_as_offline(tmp_path):
         HITLStream(ultrasodm_model(), ensemble, window=4, k=4, pixel_mm=pixel_mm)
 
 
-def test_stream_gates_with_mc_dropout_as_offline_when_it_is_chosen(tmp_path):
-    """MC dropout the only candidate: the offline path (mc_predict_split, comparison, calibration)
-    and the stream with the same thresholds give every test frame the same level. With a window of
-    two frames each pair has one window, so the causal sigma^2 is the offline one (batch size 1:
-    the same dropout masks)."""
-    cfg = tiny_config()
-    cfg["uncertainty"]["calibration"] = CAL
-    cfg["uncertainty"]["estimators"]["candidates"] = ["mc_dropout"]
+def _mc_predicted_splits(tmp_path, cfg):
+    """A random-weight UltrasODM (tmp_path/model.pt) and its MC-dropout predictions of a tiny
+    validation and test split with a window of two frames (one window per pair: the streamed
+    sigma^2 is the offline one) -> (files, preds, caches) keyed by split."""
     torch.manual_seed(0)
     model = build_model("ultrasodm", cfg, 3)
     with torch.no_grad():
@@ -198,6 +194,18 @@ def test_stream_gates_with_mc_dropout_as_offline_when_it_is_chosen(tmp_path):
         mc_predict_split(
             tmp_path / "model.pt", SplitFiles(**files[split]), preds[split]["0"], k=4, seed=3, window=2, batch_size=1
         )
+    return files, preds, caches
+
+
+def test_stream_gates_with_mc_dropout_as_offline_when_it_is_chosen(tmp_path):
+    """MC dropout the only candidate: the offline path (mc_predict_split, comparison, calibration)
+    and the stream with the same thresholds give every test frame the same level. With a window of
+    two frames each pair has one window, so the causal sigma^2 is the offline one (batch size 1:
+    the same dropout masks)."""
+    cfg = tiny_config()
+    cfg["uncertainty"]["calibration"] = CAL
+    cfg["uncertainty"]["estimators"]["candidates"] = ["mc_dropout"]
+    files, preds, caches = _mc_predicted_splits(tmp_path, cfg)
     rep, per_seed = _calibrate(tmp_path, cfg, preds, caches)
     assert rep["chosen"] == "mc_dropout"
     th, clf = load_gate(per_seed["thresholds"]["0"])
@@ -287,20 +295,7 @@ def test_stream_gates_with_the_error_model_as_offline(tmp_path):
     cfg["uncertainty"]["calibration"] = CAL
     cfg["uncertainty"]["estimators"]["candidates"] = ["mc_dropout", "error_model"]
     cfg["uncertainty"]["estimators"]["error_model"].update(min_samples_leaf=5, context_windows=[2, 4])
-    torch.manual_seed(0)
-    model = build_model("ultrasodm", cfg, 3)
-    with torch.no_grad():
-        for p in model.regressor.parameters():
-            p.normal_(0, 0.5)
-    torch.save(model_record(model, variant_spec(cfg, "ultrasodm"), 3), tmp_path / "model.pt")
-    files, preds, caches = {}, {}, {}
-    for split, seed in (("val", 1), ("test", 2)):
-        files[split] = write_tiny_split(tmp_path / split, split, n_frames=12, seed=seed)
-        preds[split] = {"0": tmp_path / f"{split}.h5"}
-        caches[split] = files[split]["cache"]
-        mc_predict_split(
-            tmp_path / "model.pt", SplitFiles(**files[split]), preds[split]["0"], k=4, seed=3, window=2, batch_size=1
-        )
+    files, preds, caches = _mc_predicted_splits(tmp_path, cfg)
     flows = {split: files[split]["flow"] for split in ("val", "test")}
     _calibrate(tmp_path, cfg, preds, caches, flows=flows, error_model_out=tmp_path / "em.pkl")
     with h5py.File(tmp_path / "gate_test_0.h5") as f:

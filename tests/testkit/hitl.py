@@ -77,10 +77,7 @@ def event_split(tmp_path, name: str, seed: int, seeds, n=40, h=48, w=64):
     resting probe) and, for each training seed of ``seeds``, exact predictions whose sigma2 is noise:
     the data where the acquisition estimator finds the events and MC dropout cannot. Returns the
     cache, the flow file and ``{seed: prediction file}``."""
-    import h5py
     import numpy as np
-
-    from ultrasodm.data.preprocess import write_cache
 
     rng = np.random.default_rng(seed)
     items, preds = [], {s: {} for s in seeds}
@@ -109,13 +106,25 @@ def event_split(tmp_path, name: str, seed: int, seeds, n=40, h=48, w=64):
                 "local_params_pred": rng.normal(0, 0.01, (n - 1, 6)),
                 "sigma2": np.r_[0.0, rng.uniform(0, 1, n - 1)],
             }
+    return write_split_files(tmp_path, name, items, preds)
+
+
+def write_split_files(tmp_path, name: str, items, preds):
+    """A split's cache of ``items`` (write_cache's scan dicts), a zero flow (a resting probe) and one
+    prediction file per seed of ``preds`` ({seed: {key: {field: array}}}) -> (cache, flow, {seed: path})."""
+    import h5py
+    import numpy as np
+
+    from ultrasodm.data.preprocess import write_cache
+
+    n, h, w = items[0]["frames"].shape
     cache, flow = tmp_path / f"{name}_cache.h5", tmp_path / f"{name}_flow.h5"
     write_cache(cache, items, S_orig=np.diag([0.5, 0.5, 1.0, 1.0]), C=np.eye(4), orig_size=(h, w), split=name)
     with h5py.File(flow, "w") as f:
         for it in items:
-            f[f"scans/{it['key']}/flow"] = np.zeros((n - 1, 2, h, w), np.float16)
+            f[f"scans/{it['key']}/flow"] = np.zeros((len(it["frames"]) - 1, 2, h, w), np.float16)
     paths = {}
-    for s in seeds:
+    for s in preds:
         paths[s] = tmp_path / f"{name}_seed{s}.h5"
         with h5py.File(paths[s], "w") as f:
             for key, p in preds[s].items():

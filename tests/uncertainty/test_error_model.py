@@ -9,9 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from testkit.hitl import speckle_scan
+from testkit.hitl import speckle_scan, write_split_files
 from ultrasodm.core.geometry import chain_local, params_to_matrix
-from ultrasodm.data.preprocess import write_cache
 from ultrasodm.hitl import uncertainty_jobs
 from ultrasodm.hitl.compare import compare_estimators_job
 from ultrasodm.uncertainty.error_model import (
@@ -71,19 +70,7 @@ def _dark_split(tmp_path, name, seed, seeds, events=True, n_subjects=4):
                     "local_params_pred": local,
                     "sigma2": np.r_[0.0, r.uniform(0.5, 1.5, N - 1)],
                 }
-    cache, flow = tmp_path / f"{name}_cache.h5", tmp_path / f"{name}_flow.h5"
-    write_cache(cache, items, S_orig=np.diag([0.5, 0.5, 1.0, 1.0]), C=np.eye(4), orig_size=(H, W), split=name)
-    with h5py.File(flow, "w") as f:
-        for it in items:
-            f[f"scans/{it['key']}/flow"] = np.zeros((N - 1, 2, H, W), np.float16)
-    paths = {}
-    for s in seeds:
-        paths[s] = tmp_path / f"{name}_seed{s}.h5"
-        with h5py.File(paths[s], "w") as f:
-            for key, p in preds[s].items():
-                for field, v in p.items():
-                    f[f"scans/{key}/{field}"] = v
-    return cache, flow, paths
+    return write_split_files(tmp_path, name, items, preds)
 
 
 def _table(n_scans=12, n=40, seed=0):

@@ -99,8 +99,10 @@ def compare_estimators_job(
         history = int(cfg["hitl"]["prompts"]["history"])
         diag = {split: diagnostic_table(caches[split], flows[split], history) for split in SPLITS}
     acq_scores = _acquisition_scores(cfg, train_cache, flows, diag) if "acquisition" in names else {}
+    # each seed's frames with their errors, read once (key, frame, sigma2, error_mm, event, ...)
+    tables = {(split, seed): frame_table(preds[split][seed], caches[split]) for split in SPLITS for seed in seeds}
     err_scores = (
-        _error_model_scores(ecfg["error_model"], preds, caches, diag, seeds, error_model_out, history)
+        _error_model_scores(ecfg["error_model"], tables, preds, diag, seeds, error_model_out, history)
         if "error_model" in names
         else {}
     )
@@ -110,7 +112,7 @@ def compare_estimators_job(
     scores: dict[tuple[str, str], dict] = {}
     for split in SPLITS:
         for i, seed in enumerate(seeds):
-            table = frame_table(preds[split][seed], caches[split])  # key, frame, sigma2, error_mm, event
+            table = tables[(split, seed)]
             keys = list(dict.fromkeys(table["key"]))
             try:
                 per_est = scan_scores(runs[split], i, [n for n in names if n in MODEL_ESTIMATORS])
@@ -183,15 +185,14 @@ def summary_rows(metrics: Mapping[str, Mapping[str, list]], chosen: str) -> list
     return rows
 
 
-def _error_model_scores(ecfg: Mapping[str, Any], preds, caches, diag, seeds, model_out, history: int) -> dict:
-    """The label-free error model (``ultrasodm.uncertainty.error_model``) of one variant:
+def _error_model_scores(ecfg: Mapping[str, Any], frame_tables, preds, diag, seeds, model_out, history: int) -> dict:
+    """The label-free error model (``ultrasodm.uncertainty.error_model``) of one variant, from
+    each seed's ``frame_tables[(split, seed)]`` and the splits' diagnostics ``diag``:
     ``{split: {seed: {key: (N,) score}}}``; validation frames get their out-of-fold (subject folds)
     scores, test frames those of the model fitted on every validation frame of every seed, which
     ``model_out`` receives."""
     tables = {
-        split: [
-            _with_diagnostics(frame_table(preds[split][s], caches[split]), diag[split], preds[split][s]) for s in seeds
-        ]
+        split: [_with_diagnostics(frame_tables[(split, s)], diag[split], preds[split][s]) for s in seeds]
         for split in SPLITS
     }
     val = pd.concat(tables["val"], ignore_index=True)

@@ -330,12 +330,7 @@ class ScanPredictor:
         """(N,) the error model's predicted local error of each frame (frame 0: 0) from the MC-dropout
         sigma^2 and motion of this prediction and the frames' diagnostics (``ultrasodm.uncertainty.
         error_model``; the diagnostics' history is the one the model was fitted with)."""
-        if pixel_mm is None:
-            raise ConfigError(f"{key}: the error model's gate needs the model-resolution pixel size (pixel_mm)")
-        frames = scan.arrays["frames"]
-        flow = scan.arrays.get("flow")
-        if flow is None:
-            flow = scan_flow(frames, self.diagnostics_flow_fn)
+        frames, flow = self._diagnostics_inputs(scan, key, pixel_mm)
         history = int(self.error_model.fit.get("history", 30))
         diag = relative_features(frames, flow, history=history, pixel_mm=pixel_mm)
         n = len(frames)
@@ -355,13 +350,17 @@ class ScanPredictor:
         from the flow the model read (or, for a variant without flow, computed the same way)."""
         from ultrasodm.uncertainty.acquisition import frame_scores
 
+        frames, flow = self._diagnostics_inputs(scan, key, pixel_mm)
+        return frame_scores(self.classifier, frames, flow, pixel_mm, self.classifier.history)
+
+    def _diagnostics_inputs(self, scan, key: str, pixel_mm) -> tuple[np.ndarray, np.ndarray]:
+        """The model-resolution frames and the flow the frame diagnostics read: the flow the model
+        read, or, for a variant without flow, computed the same way."""
         if pixel_mm is None:
-            raise ConfigError(f"{key}: the acquisition gate needs the model-resolution pixel size (pixel_mm)")
+            raise ConfigError(f"{key}: the {self.gate_estimator} gate needs the model-resolution pixel size (pixel_mm)")
         frames = scan.arrays["frames"]
         flow = scan.arrays.get("flow")
-        if flow is None:
-            flow = scan_flow(frames, self.diagnostics_flow_fn)
-        return frame_scores(self.classifier, frames, flow, pixel_mm, self.classifier.history)
+        return frames, scan_flow(frames, self.diagnostics_flow_fn) if flow is None else flow
 
     def n_windows(self, n_frames: int) -> int:
         from ultrasodm.predict.window import window_starts
