@@ -28,9 +28,25 @@ rule apply_best_model:
     params:
         seeds=APPLY.seeds,  # of the variant: its training seeds, or the HITL seeds where it is gated
         split=APPLY.split,
-        # what the result depends on besides the inputs (the rest is read from the config)
-        apply=config["apply"],
-        evaluation=config["evaluation"],
+        # what the result depends on besides the inputs: how the scans are read, preprocessed and
+        # predicted, as the rules upstream did
+        config=declare(
+            *TRACKED,
+            "device",
+            "apply",
+            "-apply.variants",
+            "evaluation.chunk_frames",
+            "preprocess.image_size",
+            "flow",
+            "grouping",
+            "-grouping.figure_scan",
+            "training.predict",
+            "training.curriculum.end",
+            "uncertainty.k",
+            "uncertainty.seed",
+            "uncertainty.passes_per_call",
+            "variants.{variant}",
+        ),
     script:
         "../workflow/scripts/apply_best_model.py"
 

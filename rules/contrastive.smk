@@ -2,8 +2,8 @@
 # paper's triplet loss, per-frame embeddings, DBSCAN motion groups (soft priors for the models,
 # never a cut of the sequence), and the check of the paper's claim that the groups are the
 # forward / backward / transition motion phases.
-# Only the config keys a rule uses are its params, so that e.g. a new variant does not retrain the
-# encoder; the whole config still reaches MLflow (tags, params) through snakemake.config.
+# Only the config keys a rule's job reads are its params (declare, rules/common.smk), so that e.g.
+# a new variant does not retrain the encoder; MLflow logs those keys as the run's params.
 
 
 rule pretrain_contrastive:
@@ -22,7 +22,7 @@ rule pretrain_contrastive:
         ENV
     threads: 1
     params:
-        contrastive=config["contrastive"],
+        config=declare(*TRACKED, "device", "contrastive"),
     script:
         "../workflow/scripts/pretrain_contrastive.py"
 
@@ -40,6 +40,8 @@ rule embed_frames:
     conda:
         ENV
     threads: 1
+    params:
+        device=config["device"],
     script:
         "../workflow/scripts/embed_frames.py"
 
@@ -85,7 +87,7 @@ rule score_motion_phases:
     threads: 1
     params:
         splits=SPLITS,
-        grouping={k: v for k, v in config["grouping"].items() if k != "figure_scan"},
+        config=declare(*TRACKED, "grouping", "-grouping.figure_scan"),
     script:
         "../workflow/scripts/score_motion_phases.py"
 

@@ -28,9 +28,15 @@ rule predict_uncertainty:
     threads: 1
     params:
         splits=list(HITL.splits),
-        # what the job reads from the config (a change reruns it): the MC passes, the window
-        mc_dropout={key: config["uncertainty"][key] for key in ("k", "seed", "passes_per_call")},
-        predict=config["training"]["predict"],
+        # the MC passes and the window
+        config=declare(
+            "device",
+            "training.predict",
+            "training.curriculum.end",
+            "uncertainty.k",
+            "uncertainty.seed",
+            "uncertainty.passes_per_call",
+        ),
     script:
         "../workflow/scripts/predict_uncertainty.py"
 
@@ -53,13 +59,20 @@ rule calibrate_uncertainty:
     threads: 1
     params:
         seeds=HITL.seeds,
-        # what the job reads from the config (a change reruns it): estimators, calibration, the
-        # diagnostics' history and the prompts' gate
-        uncertainty=config["uncertainty"],
-        history=config["hitl"]["prompts"]["history"],
-        prompt_gate={key: config["hitl"]["prompts"][key] for key in ("gate", "false_alarm_rates")},
-        # the trajectory intervals' FD and DE are the evaluation's
-        evaluation={key: config["evaluation"][key] for key in ("drift_points", "rate_denominator")},
+        # estimators, calibration, the diagnostics' history, the prompts' gate; the trajectory
+        # intervals' FD and DE are the evaluation's
+        config=declare(
+            *TRACKED,
+            "uncertainty.k",
+            "uncertainty.estimators",
+            "uncertainty.calibration",
+            "uncertainty.intervals",
+            "hitl.prompts.history",
+            "hitl.prompts.gate",
+            "hitl.prompts.false_alarm_rates",
+            "evaluation.drift_points",
+            "evaluation.rate_denominator",
+        ),
     script:
         "../workflow/scripts/calibrate_uncertainty.py"
 
@@ -118,7 +131,7 @@ rule evaluate_prompts:
         ENV
     threads: 1
     params:
-        prompts=config["hitl"]["prompts"],
+        config=declare(*TRACKED, "hitl.prompts"),
     script:
         "../workflow/scripts/evaluate_prompts.py"
 
@@ -169,7 +182,9 @@ rule explain_saliency:
     threads: 1
     params:
         run=HITL.example_run,
-        saliency=config["hitl"]["saliency"],
+        config=declare(
+            "hitl.saliency", "training.predict.window", "training.curriculum.end", "uncertainty.k", "uncertainty.seed"
+        ),
     script:
         "../workflow/scripts/explain_saliency.py"
 
@@ -188,8 +203,22 @@ rule reacquire_critical:
         ENV
     threads: 1
     params:
-        uncertainty=config["uncertainty"],
-        reacquisition=config["hitl"]["reacquisition"],
+        # the scans are re-rendered, preprocessed and predicted as the rules upstream did
+        config=declare(
+            *TRACKED,
+            "data.root",
+            "device",
+            "preprocess.image_size",
+            "flow",
+            "grouping",
+            "-grouping.figure_scan",
+            "training.predict",
+            "training.curriculum.end",
+            "uncertainty.k",
+            "uncertainty.seed",
+            "uncertainty.passes_per_call",
+            "hitl.reacquisition",
+        ),
     script:
         "../workflow/scripts/reacquire_critical.py"
 

@@ -24,10 +24,7 @@ rule train_model:
     threads: 1
     params:
         # what the result depends on, so that changing it (and only it) retrains
-        training=MODELS.training,
-        variant=MODELS.variant_entry,
-        weighting=MODELS.weighting,
-        device=config["device"],
+        config=MODELS.train_config,
     script:
         "../workflow/scripts/train_model.py"
 
@@ -58,9 +55,17 @@ for _name, _seeds, _variants in MODELS.seed_groups():
         params:
             seeds=_seeds,
             splits=list(MODELS.splits),
-            predict=config["training"]["predict"],
             window=MODELS.window,
-            device=config["device"],
+            # the display keys: this job tags the model run with them (label, role)
+            config=declare(
+                *TRACKED,
+                "device",
+                "evaluation",
+                "training.predict.stride",
+                "training.predict.batch_size",
+                "variants.{variant}.label",
+                "variants.{variant}.role",
+            ),
         script:
             "../workflow/scripts/evaluate_model.py"
 

@@ -19,12 +19,15 @@ def _one_thread():
 
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
-    """Directory of a finished tiny run of `rule all` (fails the dependent tests if the run fails)."""
+    """Directory of a finished tiny run of `rule all` (fails the dependent tests if the run fails).
+    Every job records the config keys it read under ``config_reads/`` (ultrasodm.core.rulekit)."""
     from testkit.config import tiny_workflow_config
     from testkit.workflow import prepare_workdir, snakemake
+    from ultrasodm.core.rulekit import RECORD_READS_ENV
 
     workdir = prepare_workdir(tmp_path_factory.mktemp("tiny_run"), tiny_workflow_config())
-    proc = snakemake(workdir, "--cores", "2", "--quiet", "progress")
+    reads = {RECORD_READS_ENV: str(workdir / "config_reads")}
+    proc = snakemake(workdir, "--cores", "2", "--quiet", "progress", env=reads)
     (workdir / "snakemake.stdout").write_text(proc.stdout)
     (workdir / "snakemake.stderr").write_text(proc.stderr)
     if proc.returncode != 0:

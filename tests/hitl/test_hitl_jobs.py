@@ -204,7 +204,8 @@ def test_learned_prompts_name_the_cause_stages_causes_beside_the_rules(tmp_path)
     from testkit.hitl import cause_scans
     from ultrasodm.core.errors import DataError
     from ultrasodm.hitl.prompts import NO_PROMPT, PROMPT_OF_CAUSE, cause_prompts
-    from ultrasodm.uncertainty.acquisition import as_cascade, fit_cascade, load_classifier, save_classifier
+    from ultrasodm.uncertainty.acquisition import fit_cascade
+    from ultrasodm.uncertainty.acquisition_model import as_cascade, load_classifier, save_classifier
     from ultrasodm.uncertainty.gate import gate_levels
 
     val_cache, val_pred, _ = _split(tmp_path, "val", 1)

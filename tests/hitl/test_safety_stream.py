@@ -233,7 +233,9 @@ def test_stream_prompts_name_the_cause_stages_cause_as_offline(tmp_path):
     from testkit.hitl import cause_scans
     from ultrasodm.hitl.prompts import PROMPT_OF_CAUSE, cause_prompts
     from ultrasodm.priors.flow import flow_estimator, scan_flow
-    from ultrasodm.uncertainty.acquisition import as_cascade, diagnostic_table, fit_cascade
+    from ultrasodm.uncertainty.acquisition import fit_cascade
+    from ultrasodm.uncertainty.acquisition_features import diagnostic_table
+    from ultrasodm.uncertainty.acquisition_model import as_cascade
 
     train = cause_scans(np.random.default_rng(0), range(4))
     stage1, stage2, cause, fit = fit_cascade(train, n_folds=2, history=15, cause_codes=tuple(PROMPT_OF_CAUSE))

@@ -5,6 +5,8 @@ import subprocess
 from ultrasodm.reporting.summary import (
     build_summary,
     demote_headings,
+    paste_into_readme,
+    readme_block,
     runtime_totals,
     source_commit,
     targets_markdown,
@@ -112,3 +114,31 @@ def test_source_commit_names_head_and_marks_a_changed_tree_dirty(tmp_path):
     assert source_commit(tmp_path) == head
     (tmp_path / "a.txt").write_text("2")
     assert source_commit(tmp_path) == f"{head}-dirty"
+
+
+def test_readme_block_keeps_the_header_and_the_readme_sections_only():
+    page = build_summary("abc1234", {"table2": TABLE2, "ablation": ABLATION, "runtime": "- jobs: 3"}, SPEED)
+    block = readme_block(page)
+    assert block.startswith("**Results of this run**") and "- commit: `abc1234`" in block
+    assert "### Ablation effects" in block and "#### Ablation effects" in block and "- jobs: 3" in block
+    assert "Table 2" not in block and "15.8" not in block
+
+
+def test_paste_into_readme_replaces_only_the_marked_block(tmp_path):
+    summary = tmp_path / "summary.md"
+    summary.write_text(build_summary("abc1234", {"ablation": ABLATION}, SPEED))
+    readme = tmp_path / "README.md"
+    readme.write_text("# Title\n\n<!-- results:begin -->\nold figures\n<!-- results:end -->\n\nafter\n")
+    paste_into_readme(summary, readme)
+    text = readme.read_text()
+    assert text.startswith("# Title\n\n<!-- results:begin -->\n**Results of this run**")
+    assert "old figures" not in text and "| + optical flow | -2.4 (0.9) |" in text
+    assert text.endswith("<!-- results:end -->\n\nafter\n")
+    readme.write_text("no markers\n")
+    try:
+        paste_into_readme(summary, readme)
+    except ValueError as exc:
+        assert "README.md" in str(exc)
+    else:
+        raise AssertionError("a README without markers must be refused")
+    assert readme.read_text() == "no markers\n"  # left as it was

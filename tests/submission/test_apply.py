@@ -30,13 +30,8 @@ from ultrasodm.priors.flow import precompute_flow
 from ultrasodm.priors.grouping import group_file
 from ultrasodm.submission import apply
 from ultrasodm.training.data import SplitFiles
-from ultrasodm.uncertainty.acquisition import (
-    INPUTS,
-    AcquisitionClassifier,
-    diagnostic_table,
-    save_classifier,
-    scan_scores,
-)
+from ultrasodm.uncertainty.acquisition_features import INPUTS, diagnostic_table
+from ultrasodm.uncertainty.acquisition_model import AcquisitionClassifier, save_classifier, scan_scores
 from ultrasodm.uncertainty.gate import Thresholds, gate_levels, save_thresholds
 
 MODEL_SIZE = (16, 24)  # model resolution (h, w); the tiny data are 24 x 32

@@ -7,6 +7,7 @@ minutes on two cores while exercising exactly the code paths of the default repr
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -17,8 +18,9 @@ import yaml
 from testkit.config import REPO
 
 
-def snakemake(workdir: Path, *args: str, timeout: int = 900) -> subprocess.CompletedProcess:
-    """Run the project's Snakefile in ``workdir`` (its own config/config.yaml, results/, logs/)."""
+def snakemake(workdir: Path, *args: str, timeout: int = 900, env: dict | None = None) -> subprocess.CompletedProcess:
+    """Run the project's Snakefile in ``workdir`` (its own config/config.yaml, results/, logs/);
+    ``env``: variables added to this process's environment."""
     cmd = [
         sys.executable,
         "-m",
@@ -31,7 +33,9 @@ def snakemake(workdir: Path, *args: str, timeout: int = 900) -> subprocess.Compl
         str(workdir / "config" / "config.yaml"),
         *args,
     ]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=workdir)
+    return subprocess.run(
+        cmd, capture_output=True, text=True, timeout=timeout, cwd=workdir, env={**os.environ, **(env or {})}
+    )
 
 
 def prepare_workdir(workdir: Path, cfg: dict) -> Path:

@@ -51,18 +51,24 @@ def test_evaluate_outputs_keep_the_per_seed_and_split_paths():
 def test_params_are_what_a_model_depends_on():
     cfg = load_config()
     plan = ModelsPlan(cfg, "m")
-    assert "predict" not in plan.training and plan.training["epochs"] == cfg["training"]["epochs"]
     weighted = [v for v, e in cfg["variants"].items() if e.get("uncertainty_weighting")]
     plain = [v for v in cfg["variants"] if v not in weighted]
     assert weighted and plain
-    assert plan.weighting(wc(variant=weighted[0])) == cfg["uncertainty"]["weighting"]
-    assert plan.weighting(wc(variant=plain[0])) is None
-    entry = plan.variant_entry(wc(variant=plain[0]))
+    values = plan.train_config(wc(variant=plain[0]))["values"]
+    # how the model is predicted is not what it learns, but for the window its file records
+    assert values["training"]["predict"] == {"window": cfg["training"]["predict"]["window"]}
+    assert values["training"]["epochs"] == cfg["training"]["epochs"]
+    assert "uncertainty" not in values  # the weighting is the weighted variants' only
+    assert plan.train_config(wc(variant=weighted[0]))["values"]["uncertainty"] == {
+        "weighting": cfg["uncertainty"]["weighting"]
+    }
+    entry = values["variants"][plain[0]]
+    assert list(values["variants"]) == [plain[0]]  # no other variant's entry
     assert "label" not in entry and entry["model"] == cfg["variants"][plain[0]]["model"]  # no display keys
+    assert "seeds" not in entry and "parent" not in plan.train_config(wc(variant="flow"))["values"]["variants"]["flow"]
     assert plan.window(wc(variant="flow")) == cfg["training"]["curriculum"]["end"]  # predict.window null by default
     assert plan.window(wc(variant="flow_mamba_long")) == "scan"  # its own whole-scan window
     assert predict_window(cfg) == cfg["training"]["curriculum"]["end"]
-    assert "seeds" not in entry and "parent" not in plan.variant_entry(wc(variant="flow"))  # never retrain
 
 
 def test_one_evaluate_rule_per_seed_list():

@@ -13,22 +13,23 @@ from testkit.hitl import diagnostic_scans, event_split, left_wedge, speckle_scan
 from ultrasodm.core.errors import DataError
 from ultrasodm.data.preprocess import open_cache
 from ultrasodm.hitl.compare import compare_estimators_job
-from ultrasodm.uncertainty.acquisition import (
+from ultrasodm.uncertainty.acquisition import fit_cascade, fit_classifier
+from ultrasodm.uncertainty.acquisition_features import (
     FRAME_INPUTS,
     INPUTS,
+    design_matrix,
+    diagnostic_table,
+    spline_basis,
+)
+from ultrasodm.uncertainty.acquisition_model import (
     AcquisitionCascade,
     as_cascade,
     as_classifier,
-    design_matrix,
-    diagnostic_table,
     failure_probability,
-    fit_cascade,
-    fit_classifier,
     frame_scores,
     load_classifier,
     save_classifier,
     scan_scores,
-    spline_basis,
 )
 from ultrasodm.uncertainty.diagnostics import NEUTRAL, decorrelation, relative_features
 from ultrasodm.uncertainty.estimators import auroc_of

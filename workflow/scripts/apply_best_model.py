@@ -2,14 +2,14 @@
 
 from pathlib import Path
 
-from ultrasodm.core.rulekit import rule_job
+from ultrasodm.core.rulekit import job_config, rule_job
 
 with rule_job(snakemake) as smk:
     from ultrasodm.submission.jobs import apply_variant_job
 
     inp, out, seeds = smk.input, smk.output, smk.params.seeds
     apply_variant_job(
-        smk.config,
+        job_config(smk),
         smk.wildcards.variant,
         smk.params.split,
         dict(zip(seeds, inp.summaries)),

@@ -2,7 +2,7 @@
 frames (the best on validation writes the gate files), then per seed tau1, tau2 calibrated on
 validation; AUROC, Spearman and reliability on test."""
 
-from ultrasodm.core.rulekit import rule_job
+from ultrasodm.core.rulekit import job_config, rule_job
 
 with rule_job(snakemake) as smk:
     from ultrasodm.hitl.uncertainty_jobs import uncertainty_job
@@ -13,7 +13,7 @@ with rule_job(snakemake) as smk:
         return dict(zip(seeds, paths))
 
     uncertainty_job(
-        smk.config,
+        job_config(smk),
         smk.wildcards.variant,
         {"val": by_seed(inp.val_preds), "test": by_seed(inp.test_preds)},
         {"val": inp.val_cache, "test": inp.test_cache},

@@ -12,6 +12,6 @@ with rule_job(snakemake) as smk:
         smk.input.cache,
         smk.output.embeddings,
         smk.threads,
-        device=smk.config["device"],
+        device=smk.params.device,
     )
     print(f"embed_frames: {summary}", file=sys.stderr)

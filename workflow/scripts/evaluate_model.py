@@ -1,13 +1,13 @@
 """Rule evaluate_model: predict every split of every seed of one variant with the sliding window, score it."""
 
-from ultrasodm.core.rulekit import rule_job
+from ultrasodm.core.rulekit import job_config, rule_job
 
 with rule_job(snakemake) as smk:
     from ultrasodm.metrics.jobs import SplitOutputs, evaluate_variant_job
     from ultrasodm.training.data import SplitFiles
     from ultrasodm.training.plan import evaluate_key
 
-    out, p = smk.output, smk.params
+    out, p, cfg = smk.output, smk.params, job_config(smk)
 
     def outputs(seed):
         return {
@@ -16,14 +16,14 @@ with rule_job(snakemake) as smk:
         }
 
     evaluate_variant_job(
-        smk.config,
+        cfg,
         smk.wildcards.variant,
         {seed: smk.input[evaluate_key(seed, "", "model")] for seed in p.seeds},
         {split: SplitFiles.from_inputs(smk.input, split) for split in p.splits},
         {seed: outputs(seed) for seed in p.seeds},
         window=p.window,
-        stride=p.predict["stride"],
-        batch_size=p.predict["batch_size"],
-        device=p.device,
+        stride=cfg["training"]["predict"]["stride"],
+        batch_size=cfg["training"]["predict"]["batch_size"],
+        device=cfg["device"],
         threads=smk.threads,
     )

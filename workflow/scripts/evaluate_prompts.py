@@ -1,13 +1,13 @@
 """Rule evaluate_prompts: operator prompts of the test frames against the injected events."""
 
-from ultrasodm.core.rulekit import rule_job
+from ultrasodm.core.rulekit import job_config, rule_job
 
 with rule_job(snakemake) as smk:
     from ultrasodm.hitl.prompt_jobs import evaluate_prompts_job
 
     inp, out, wc = smk.input, smk.output, smk.wildcards
     evaluate_prompts_job(
-        smk.config,
+        job_config(smk),
         wc.variant,
         int(wc.seed),
         inp.test_pred,

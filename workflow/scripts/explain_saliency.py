@@ -1,6 +1,6 @@
 """Rule explain_saliency: pose saliency and uncertainty heatmaps of example flagged test frames."""
 
-from ultrasodm.core.rulekit import rule_job
+from ultrasodm.core.rulekit import job_config, rule_job
 
 with rule_job(snakemake) as smk:
     from ultrasodm.hitl.prompt_jobs import explain_saliency_job
@@ -9,7 +9,7 @@ with rule_job(snakemake) as smk:
     inp, out = smk.input, smk.output
     variant, seed = smk.params.run
     explain_saliency_job(
-        smk.config,
+        job_config(smk),
         variant,
         int(seed),
         inp.model,

@@ -1,7 +1,7 @@
 """Rule predict_uncertainty: MC-dropout sliding-window prediction (mu, sigma^2) of the validation and
 test scans of one (variant, seed)."""
 
-from ultrasodm.core.rulekit import rule_job
+from ultrasodm.core.rulekit import job_config, rule_job
 
 with rule_job(snakemake) as smk:
     from ultrasodm.hitl.uncertainty_jobs import predict_job
@@ -9,7 +9,7 @@ with rule_job(snakemake) as smk:
 
     inp, out = smk.input, smk.output
     predict_job(
-        smk.config,
+        job_config(smk),
         inp.model,
         {split: SplitFiles.from_inputs(inp, split) for split in smk.params.splits},
         {split: out[f"{split}_pred"] for split in smk.params.splits},

@@ -1,13 +1,13 @@
 """Rule reacquire_critical: re-render critical test frames at their true pose, estimate again."""
 
-from ultrasodm.core.rulekit import rule_job
+from ultrasodm.core.rulekit import job_config, rule_job
 
 with rule_job(snakemake) as smk:
     from ultrasodm.hitl.reacquire_jobs import reacquire_job
 
     inp, out, wc = smk.input, smk.output, smk.wildcards
     reacquire_job(
-        smk.config,
+        job_config(smk),
         wc.variant,
         int(wc.seed),
         inp.model,

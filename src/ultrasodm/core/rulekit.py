@@ -15,6 +15,13 @@ rule's ``threads`` (``ultrasodm.core.utils.set_threads``), and turns a ``DataErr
 ``ConfigError`` into its one-line message and exit status 1 (no traceback: the message names the
 file and the problem). Any other exception keeps its traceback, in the log.
 
+A job's config is what its rule declares (``core.config_contract``): the rule's
+``params: config=declare(...)`` (``rules/common.smk``) holds the declared paths and their values, and
+``job_config(smk)`` hands the job those values and nothing else. With
+``ULTRASODM_RECORD_CONFIG_READS=<dir>`` set, each job also writes the key paths it read and those
+its rule declared to ``<dir>/<rule>-<pid>.json`` (the tiny workflow test checks the one covers the
+other).
+
 A job that runs several steps of the pipeline in one process (to pay the Python / torch / MLflow
 start-up once) names each with ``step``, so its log shows where the time went.
 """
@@ -22,14 +29,19 @@ start-up once) names each with ``step``, so its log shows where the time went.
 from __future__ import annotations
 
 import contextlib
+import json
+import os
 import sys
 import time
+from pathlib import Path
 from typing import Any, Iterator
 
+from ultrasodm.core.config_contract import TrackedConfig
 from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.core.utils import set_threads
 
 ONE_LINE_ERRORS = (DataError, ConfigError)
+RECORD_READS_ENV = "ULTRASODM_RECORD_CONFIG_READS"
 
 
 class rule_job(contextlib.AbstractContextManager):
@@ -49,6 +61,7 @@ class rule_job(contextlib.AbstractContextManager):
         return self.smk
 
     def __exit__(self, exc_type, exc, tb) -> bool:
+        _write_reads(self.smk)
         if exc_type is not None and issubclass(exc_type, ONE_LINE_ERRORS):
             print(exc, file=sys.stderr)
             sys.stderr.flush()
@@ -63,3 +76,35 @@ def step(name: str) -> Iterator[None]:
     start = time.perf_counter()
     yield
     print(f"step {name}: {time.perf_counter() - start:.1f} s", file=sys.stderr)
+
+
+def job_config(smk: Any) -> dict:
+    """The config its rule declares (``params.config`` of ``declare(...)``), for the job to read.
+
+    Only the declared paths are in it, so a job cannot depend on a key that does not rerun it.
+    """
+    contract = getattr(smk.params, "config", None)
+    if not isinstance(contract, dict) or set(contract) != {"paths", "values"}:
+        raise ConfigError(f"rule {smk.rule}: its job reads the config, so its params need config=declare(...)")
+    if not os.environ.get(RECORD_READS_ENV):
+        return contract["values"]
+    reads = _recorded(smk)
+    reads["declared"] = list(contract["paths"])
+    return TrackedConfig(contract["values"], reads["reads"].add)
+
+
+def _recorded(smk: Any) -> dict:
+    if not hasattr(smk, "_config_reads"):
+        smk._config_reads = {"declared": [], "reads": set()}
+    return smk._config_reads
+
+
+def _write_reads(smk: Any) -> None:
+    directory = os.environ.get(RECORD_READS_ENV)
+    if not directory or not hasattr(smk, "_config_reads"):
+        return
+    reads = smk._config_reads
+    path = Path(directory) / f"{smk.rule}-{os.getpid()}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = {"rule": smk.rule, "declared": reads["declared"], "reads": sorted(reads["reads"])}
+    path.write_text(json.dumps(record, indent=1))

@@ -41,6 +41,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
+from ultrasodm.core.config_contract import untracked
 from ultrasodm.core.utils import config_hash, write_json
 
 # MLflow limits (mlflow.utils.validation): values longer than this are rejected, batches are capped.
@@ -312,7 +313,9 @@ def run_tags(
     *, rule: str, dataset: str, config: Mapping[str, Any], variant=None, seed=None, stage: str = "none"
 ) -> dict:
     """The tags every run carries (strings; ``variant``/``seed`` are ``"none"`` when not applicable).
-    A run of a variant also carries the ``label`` and ``role`` of its config entry."""
+    A run of a variant also carries the description of its config entry as its note; the scoring
+    jobs add the entry's ``label`` and ``role`` (``display_tags``), so that relabelling a variant
+    re-tags its runs without retraining them."""
     tags = {
         "stage": stage,
         "rule": rule,
@@ -323,12 +326,15 @@ def run_tags(
         "git_commit": git_commit(),
     }
     entry = ((config.get("variants") or {}).get(variant) or {}) if variant is not None else {}
-    if entry:
-        tags["label"] = str(entry.get("label") or variant)
-        tags["role"] = str(entry.get("role") or "extra")
-        if entry.get("description"):
-            tags["mlflow.note.content"] = str(entry["description"])  # the run's description in the UI
+    if entry.get("description"):
+        tags["mlflow.note.content"] = str(entry["description"])  # the run's description in the UI
     return tags
+
+
+def display_tags(config: Mapping[str, Any], variant: str) -> dict:
+    """The ``label`` and ``role`` tags of a variant's runs, from its config entry."""
+    entry = (config.get("variants") or {}).get(variant) or {}
+    return {"label": str(entry.get("label") or variant), "role": str(entry.get("role") or "extra")}
 
 
 @contextlib.contextmanager
@@ -357,6 +363,7 @@ def tracked_run(
     if tracking_cfg is None:
         yield tracker
         return
+    config = untracked(config)  # logged whole: the job's declared config, not a read of it
     try:
         client = _client(tracking_cfg)
         experiment_id = _get_or_create_experiment(client, tracking_cfg)
@@ -376,9 +383,9 @@ def tracked_run(
     tracker._end("FINISHED")
 
 
-def _model_run_id(client, experiment_id: str, variant: str, seed: int, config: Mapping[str, Any]) -> str | None:
-    """The newest model run of (variant, seed): the one trained with this config if there is one
-    (its ``config_hash``), else the newest of any config (an evaluation setting changed since)."""
+def _model_run_id(client, experiment_id: str, variant: str, seed: int) -> str | None:
+    """The newest model run of (variant, seed): the one that trained the model being scored, since
+    a scoring job runs after the training job it depends on."""
     found = client.search_runs(
         [experiment_id],
         filter_string=(
@@ -386,12 +393,9 @@ def _model_run_id(client, experiment_id: str, variant: str, seed: int, config: M
             f"and tags.variant = '{variant}' and tags.seed = '{int(seed)}'"
         ),
         order_by=["attributes.start_time DESC"],
-        max_results=50,
+        max_results=1,
     )
-    if not found:
-        return None
-    same = [r for r in found if r.data.tags.get("config_hash") == config_hash(dict(config))]
-    return (same or found)[0].info.run_id
+    return found[0].info.run_id if found else None
 
 
 def log_model_run_metrics(
@@ -406,7 +410,8 @@ def log_model_run_metrics(
     """Add one split's evaluation to the run of the model it scores: the mean of every metric as
     ``{split}_{metric}`` (``val_DE``, ``test_GPE_score``, ...; names that sort by split, then
     metric), ``artifacts`` (files) under ``metrics/{split}/``, and ``figure()`` (a callable returning
-    a matplotlib Figure, drawn only when tracking is on) as ``figures/trajectories_{split}.png``.
+    a matplotlib Figure, drawn only when tracking is on) as ``figures/trajectories_{split}.png``;
+    the run is tagged with the variant's ``label`` and ``role`` (``display_tags``).
 
     The model run is found by its tags (``stage=models``, ``rule=train_model``, variant, seed; see
     :func:`_model_run_id`); MLflow lets a client write into a finished run, so its status stays
@@ -417,6 +422,7 @@ def log_model_run_metrics(
     tracking_cfg = cfg.get("tracking")
     if not tracking_cfg:
         return None
+    cfg = untracked(cfg)  # logged whole where the run is created: the job's declared config
     metrics = {
         f"{split}_{name}": m["mean"]
         for name, m in (summary.get("metrics") or {}).items()
@@ -425,7 +431,7 @@ def log_model_run_metrics(
     try:
         client = _client(tracking_cfg)
         experiment_id = _get_or_create_experiment(client, tracking_cfg)
-        run_id = _model_run_id(client, experiment_id, variant, seed, cfg)
+        run_id = _model_run_id(client, experiment_id, variant, seed)
         if run_id is None:
             tags = run_tags(
                 rule="evaluate_predictions",
@@ -446,6 +452,7 @@ def log_model_run_metrics(
     tracker = RunTracker(client, run_id)
     if created:
         tracker.log_params({"config": dict(cfg)})  # as the training run would have
+    tracker.set_tags(display_tags(cfg, variant))
     tracker.log_metrics(metrics)
     tracker.flush()
     for path in artifacts:

@@ -35,8 +35,10 @@ from ultrasodm.core.utils import atomic_path, set_threads, write_json
 from ultrasodm.hitl.frames import frame_table
 from ultrasodm.hitl.prompts import PROMPT_OF_CAUSE
 from ultrasodm.predict.mc import read_uncertainty_predictions
-from ultrasodm.uncertainty.acquisition import as_cascade, diagnostic_table, fit_cascade, save_classifier, subject_folds
-from ultrasodm.uncertainty.acquisition import scan_scores as acquisition_scan_scores
+from ultrasodm.uncertainty.acquisition import fit_cascade
+from ultrasodm.uncertainty.acquisition_features import diagnostic_table
+from ultrasodm.uncertainty.acquisition_model import as_cascade, save_classifier
+from ultrasodm.uncertainty.acquisition_model import scan_scores as acquisition_scan_scores
 from ultrasodm.uncertainty.error_model import (
     DIAGNOSTIC_FEATURES,
     cross_fit,
@@ -53,6 +55,7 @@ from ultrasodm.uncertainty.estimators import (
     estimator_metrics,
     scan_scores,
 )
+from ultrasodm.uncertainty.folds import subject_folds
 
 SPLITS = ("val", "test")
 

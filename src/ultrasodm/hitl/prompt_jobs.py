@@ -127,7 +127,7 @@ def _learned_prompts(classifier, table: pd.DataFrame, levels: np.ndarray, histor
     has no cause stage: its train split held no frame of a cause)."""
     from ultrasodm.core.errors import DataError
     from ultrasodm.hitl.prompts import cause_prompts
-    from ultrasodm.uncertainty.acquisition import AcquisitionCascade, load_classifier
+    from ultrasodm.uncertainty.acquisition_model import AcquisitionCascade, load_classifier
 
     if classifier is None:
         raise DataError("hitl.prompts.generator 'learned' needs the acquisition classifier file")

@@ -50,7 +50,7 @@ from torch import nn
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.hitl.prompts import DEFAULT_RULES, GENERATORS, cause_prompts, choose_prompt
-from ultrasodm.uncertainty.acquisition import AcquisitionCascade, failure_probability, load_classifier
+from ultrasodm.uncertainty.acquisition_model import AcquisitionCascade, failure_probability, load_classifier
 from ultrasodm.uncertainty.diagnostics import CausalBaseline, frame_features
 from ultrasodm.uncertainty.error_model import ErrorModel, frame_row
 from ultrasodm.uncertainty.gate import LEVEL_NAMES, SAFE, Thresholds, gate_level, load_thresholds

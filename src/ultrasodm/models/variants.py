@@ -71,6 +71,18 @@ def _merge(base: dict, override: Mapping, where: str) -> dict:
     return out
 
 
+def _check_override(base: Mapping, override: Mapping, where: str) -> None:
+    """The checks of ``_merge`` (every key known, a mapping where the base has one) without reading
+    the base keys that ``override`` leaves alone."""
+    for key, value in override.items():
+        if key not in base:
+            raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(sorted(base))})")
+        if isinstance(base[key], Mapping):
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{where}.{key}: expected a mapping, got {value!r}")
+            _check_override(base[key], value, f"{where}.{key}")
+
+
 def variant_spec(cfg: Mapping[str, Any], name: str) -> dict:
     """The resolved specification of variant ``name``: model kind, components, loss weights and
     architecture sizes (shared ``training`` settings with the variant's overrides applied), and
@@ -97,14 +109,10 @@ def variant_spec(cfg: Mapping[str, Any], name: str) -> dict:
             raise ConfigError(
                 f"variants.{name}.training.{unknown[0]}: not a per-variant key (known: {', '.join(TRAINING_OVERRIDES)})"
             )
-        shared = {k: training[k] for k in TRAINING_OVERRIDES if k in training}
-        merged = _merge(shared, entry["training"], f"variants.{name}.training")  # checks the keys
+        _check_override(training, entry["training"], f"variants.{name}.training")
         # the keys the entry sets, no more: a shared setting it leaves alone (the prediction stride)
         # is not part of its spec, so changing that setting changes no model
-        spec["training"] = {
-            k: {sub: merged[k][sub] for sub in v} if isinstance(v, Mapping) else merged[k]
-            for k, v in entry["training"].items()
-        }
+        spec["training"] = copy.deepcopy(dict(entry["training"]))
     if entry.get("lr") is not None:  # only set when given, as heteroscedastic: other specs stay as they were
         spec["lr"] = float(entry["lr"])
     if entry.get("heteroscedastic", False):
@@ -300,13 +308,18 @@ def variant_display(cfg: Mapping[str, Any]) -> dict[str, dict]:
     return out
 
 
-def variants_with_stage(cfg: Mapping[str, Any], stage: str) -> list[str]:
-    """The configured variants whose ``stages`` name ``stage`` (``uncertainty``: the HITL layer;
-    ``streaming``: the streaming benchmark), in row order."""
+def has_stage(cfg: Mapping[str, Any], name: str, stage: str) -> bool:
+    """Whether variant ``name``'s ``stages`` name ``stage`` (``uncertainty``: the HITL layer;
+    ``streaming``: the streaming benchmark); reads that variant's entry only."""
     if stage not in EXTRA_STAGES:
         raise ValueError(f"unknown stage {stage!r} (known: {', '.join(EXTRA_STAGES)})")
-    entries = cfg.get("variants") or {}
-    return [n for n in variant_order(cfg) if stage in ((entries[n] or {}).get("stages") or [])]
+    entry = (cfg.get("variants") or {}).get(name) or {}
+    return stage in (entry.get("stages") or [])
+
+
+def variants_with_stage(cfg: Mapping[str, Any], stage: str) -> list[str]:
+    """The configured variants whose ``stages`` name ``stage`` (see ``has_stage``), in row order."""
+    return [n for n in variant_order(cfg) if has_stage(cfg, n, stage)]
 
 
 def full_variant(cfg: Mapping[str, Any]) -> str | None:

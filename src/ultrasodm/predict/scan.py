@@ -191,7 +191,7 @@ class ScanPredictor:
         if self.gate_estimator == "mc_dropout" and settings.mc_samples < 1:
             raise ConfigError("gate levels need MC-dropout: give mc_samples >= 1 with a calibration file")
         if self.gate_estimator == "acquisition":
-            from ultrasodm.uncertainty.acquisition import load_classifier
+            from ultrasodm.uncertainty.acquisition_model import load_classifier
 
             if settings.acquisition is None:
                 raise ConfigError(
@@ -348,7 +348,7 @@ class ScanPredictor:
     def _failure_probability(self, scan, key: str, pixel_mm) -> np.ndarray:
         """(N,) the acquisition classifier's score of a scan's model-resolution frames (frame 0: 0),
         from the flow the model read (or, for a variant without flow, computed the same way)."""
-        from ultrasodm.uncertainty.acquisition import frame_scores
+        from ultrasodm.uncertainty.acquisition_model import frame_scores
 
         frames, flow = self._diagnostics_inputs(scan, key, pixel_mm)
         return frame_scores(self.classifier, frames, flow, pixel_mm, self.classifier.history)

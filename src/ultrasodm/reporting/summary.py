@@ -9,6 +9,9 @@ into the README (between its ``results:begin`` / ``results:end`` markers) or com
 
 ``build_summary`` is pure (texts and records in, markdown out); ``write_summary`` reads the files
 and writes the page atomically; ``source_commit`` is what the rule's params call at plan time.
+``readme_block`` keeps the header and the sections the README shows, and
+``python -m ultrasodm.reporting.summary reports/summary.md README.md`` pastes them between the
+README's markers, so the README's figures are a run's own.
 """
 
 from __future__ import annotations
@@ -35,6 +38,10 @@ SECTIONS = (
     ("targets", "Uncertainty targets"),
     ("runtime", "Runtime"),
 )
+
+# the sections of the page the README shows (the rest: reports/summary.md)
+README_SECTIONS = ("ablation", "runtime")
+README_BEGIN, README_END = "<!-- results:begin -->", "<!-- results:end -->"
 
 TARGET_COLUMNS = ("variant", "target", "estimator", "value", "direction", "threshold", "status", "shortfall")
 
@@ -177,3 +184,37 @@ def write_summary(
     with atomic_path(out_path) as tmp:
         tmp.write_text(text)
     return text
+
+
+def readme_block(page: str, sections: Sequence[str] = README_SECTIONS) -> str:
+    """The header of a summary page and its ``sections`` (keys of ``SECTIONS``), in page order."""
+    headings = {heading: key for key, heading in SECTIONS}
+    header, *parts = re.split(r"^### ", page, flags=re.M)
+    kept = [header.rstrip()]
+    for part in parts:
+        heading = part.splitlines()[0].strip()
+        if headings.get(heading) in sections:
+            kept.append("### " + part.rstrip())
+    return "\n\n".join(kept) + "\n"
+
+
+def paste_into_readme(summary_path, readme_path, sections: Sequence[str] = README_SECTIONS) -> None:
+    """Replace what lies between the README's results markers with ``readme_block`` of the page."""
+    readme = Path(readme_path).read_text()
+    if readme.count(README_BEGIN) != 1 or readme.count(README_END) != 1:
+        raise ValueError(f"{readme_path}: needs one {README_BEGIN} and one {README_END} line")
+    before, rest = readme.split(README_BEGIN)
+    _, after = rest.split(README_END)
+    block = readme_block(Path(summary_path).read_text(), sections)
+    with atomic_path(readme_path) as tmp:
+        tmp.write_text(f"{before}{README_BEGIN}\n{block}{README_END}{after}")
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Paste a run's summary page into the README's results block.")
+    parser.add_argument("summary", help="reports/summary.md of the run")
+    parser.add_argument("readme", help="README.md")
+    args = parser.parse_args()
+    paste_into_readme(args.summary, args.readme)

@@ -57,7 +57,7 @@ import pandas as pd
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path, set_threads
 from ultrasodm.data import io
-from ultrasodm.models.variants import variants_with_stage
+from ultrasodm.models.variants import has_stage
 from ultrasodm.predict.scan import (  # the predictor of one scan, shared with the HITL stage
     APPLY_GATES,
     ApplySettings,
@@ -303,8 +303,7 @@ def apply_best_model(
     if seed not in model_paths:
         raise DataError(f"{best_path}: seed {seed} has no model among {sorted(model_paths)}")
     subjects, keys = split_keys(split_path, split, report_path)
-    unc_variants = variants_with_stage(cfg, "uncertainty")
-    mc = bool((cfg.get("apply") or {}).get("uncertainty", True)) and variant in unc_variants
+    mc = bool((cfg.get("apply") or {}).get("uncertainty", True)) and has_stage(cfg, variant, "uncertainty")
     calibration = gate_calibration(seed, calibrations, mc_calibrations, best_path) if mc else None
     interval_file = None
     if calibration is not None and intervals and seed in intervals:

@@ -9,8 +9,17 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
+from ultrasodm.core.config_contract import declare
 from ultrasodm.core.windows import parse_window
-from ultrasodm.models.variants import training_entry, variant_inputs, variant_order, variant_seeds, variant_training
+from ultrasodm.models.variants import (
+    ABLATION_KEYS,
+    DISPLAY_KEYS,
+    training_entry,
+    variant_inputs,
+    variant_order,
+    variant_seeds,
+    variant_training,
+)
 
 MODEL = "results/models/{variant}/seed{seed}/model.pt"
 TRAIN_STATS = "results/models/{variant}/seed{seed}/train_stats.json"
@@ -66,21 +75,29 @@ class ModelsPlan:
         files["tracking"] = self.tracking_marker
         return files
 
-    def variant_entry(self, wildcards) -> dict:
-        """The variant's config entry without its display keys (a param: changing it retrains that
-        variant only; relabelling or recolouring it does not)."""
-        return training_entry(self.cfg, wildcards.variant)
-
-    def weighting(self, wildcards) -> dict | None:
-        """uncertainty.weighting for the variants trained with it, else None."""
-        if training_entry(self.cfg, wildcards.variant).get("uncertainty_weighting"):
-            return self.cfg["uncertainty"]["weighting"]
-        return None
-
-    @property
-    def training(self) -> dict:
-        """What a trained model depends on in ``training`` (not how it is later predicted)."""
-        return {k: v for k, v in self.cfg["training"].items() if k != "predict"}
+    def train_config(self, wildcards) -> dict:
+        """``params.config`` of ``train_model`` (``core.config_contract.declare``): what a trained
+        model depends on. The shared ``training`` settings but not how the model is later predicted
+        (``training.predict``), except the window, which its model file records as the one to
+        predict with; the variant's entry but not its display and ablation keys, so that
+        relabelling, recolouring or re-parenting a variant never retrains it;
+        ``uncertainty.weighting`` for the variants trained with it."""
+        v = wildcards.variant
+        paths = [
+            "data.name",
+            "tracking.uri",
+            "tracking.experiment",
+            "tracking.log_models",
+            "device",
+            "training",
+            "-training.predict",
+            "training.predict.window",
+            f"variants.{v}",
+            *(f"-variants.{v}.{key}" for key in DISPLAY_KEYS + ABLATION_KEYS),
+        ]
+        if training_entry(self.cfg, v).get("uncertainty_weighting"):
+            paths.append("uncertainty.weighting")
+        return declare(self.cfg, paths)
 
     def window(self, wildcards) -> int | str:
         """The variant's prediction window (frames, or "scan")."""

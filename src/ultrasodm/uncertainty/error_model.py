@@ -47,8 +47,8 @@ from sklearn.ensemble import HistGradientBoostingRegressor
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path
-from ultrasodm.uncertainty.acquisition import subject_folds
 from ultrasodm.uncertainty.diagnostics import RAW_FEATURES, RELATIVE_FEATURES
+from ultrasodm.uncertainty.folds import subject_folds
 
 ERROR_FLOOR_MM = 0.01  # below any error the metrics resolve: keeps log(error) finite
 MOTION_FEATURES = ("abs_a1", "abs_a2", "abs_a3", "abs_tx", "abs_ty", "abs_tz")
