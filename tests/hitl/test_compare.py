@@ -94,7 +94,7 @@ def test_compare_chooses_the_ensemble_and_writes_gate_files(tmp_path, aleatoric)
     assert gate_estimator(gates["test"]["0"]) == "ensemble"
     with h5py.File(gates["test"]["1"]) as f:
         g = f["scans/sub002__scan0"]
-        np.testing.assert_array_equal(g["sigma2"][()], g["score_ensemble"][()])
+        np.testing.assert_array_equal(g["gate_score"][()], g["score_ensemble"][()])
         assert g["score_mc_dropout"].shape == (N,)
 
     # the calibration reads the gate files: thresholds of the chosen estimator, and the paper's apart

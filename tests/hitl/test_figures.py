@@ -67,7 +67,7 @@ def test_saliency_and_safety_loop_say_what_the_maps_explain(estimator):
         {
             "key": "k",
             "frame": range(1, 9),
-            "sigma2": [0.05, 0.1, 0.9, 0.2, 0.5, 0.95, 0.1, 0.3],
+            "gate_score": [0.05, 0.1, 0.9, 0.2, 0.5, 0.95, 0.1, 0.3],
             "level": ["safe", "safe", "critical", "safe", "caution", "critical", "safe", "caution"],
             "event": [0, 0, 2, 0, 0, 2, 0, 0],
         }

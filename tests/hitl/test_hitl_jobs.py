@@ -93,7 +93,7 @@ def test_calibration_and_prompt_jobs_end_to_end(tmp_path):
     table = frame_table(test_pred, test_cache)
     assert len(table) == 2 * (N - 1)
     # error of a pure x-shift of sqrt(sigma^2) mm is sqrt(sigma^2) at every corner
-    np.testing.assert_allclose(table["error_mm"], np.sqrt(table["sigma2"]), rtol=1e-9)
+    np.testing.assert_allclose(table["error_mm"], np.sqrt(table["gate_score"]), rtol=1e-9)
 
     out = {k: tmp_path / f"{k}" for k in ("th.json", "rep.json", "frames.csv")}
     rep = uncertainty_jobs.calibrate_uncertainty_job(
@@ -105,7 +105,7 @@ def test_calibration_and_prompt_jobs_end_to_end(tmp_path):
     # reaches the error level
     for tau, q in ((th.tau1, 0.6), (th.tau2, 0.9)):
         level = np.quantile(val["error_mm"], q)
-        assert tau == pytest.approx(val.loc[val["error_mm"] >= level, "sigma2"].min(), rel=1e-12)
+        assert tau == pytest.approx(val.loc[val["error_mm"] >= level, "gate_score"].min(), rel=1e-12)
     assert rep["auroc_unacceptable"] == pytest.approx(1.0) and rep["spearman_rho"] == pytest.approx(1.0)
     frames = pd.read_csv(out["frames.csv"])
     assert set(frames["level"]) == {"safe", "caution", "critical"}
@@ -140,7 +140,7 @@ def test_saliency_examples_prefer_one_flagged_frame_per_event():
             "key": ["a"] * 6,
             "frame": range(1, 7),
             "event": [0, 2, 2, 1, 0, 3],
-            "sigma2": [0.9, 0.5, 0.6, 0.2, 0.8, 0.1],
+            "gate_score": [0.9, 0.5, 0.6, 0.2, 0.8, 0.1],
             "level": ["critical", "caution", "critical", "caution", "safe", "caution"],
         }
     )
@@ -230,7 +230,7 @@ def test_learned_prompts_name_the_cause_stages_causes_beside_the_rules(tmp_path)
     assert s["gated_rules"] == rules["gated"] and s["ungated"] == rules["ungated"]
     table = frame_table(test_pred, test_cache, test_flow, history=10)
     clf = load_classifier(tmp_path / "acq.json")
-    levels = gate_levels(table["sigma2"].to_numpy(), load_thresholds(th).tau1, load_thresholds(th).tau2)
+    levels = gate_levels(table["gate_score"].to_numpy(), load_thresholds(th).tau1, load_thresholds(th).tau2)
     expected = cause_prompts(clf.cause_probabilities(table, clf.held_diagnostics(table)), clf.cause.classes_, levels)
     frames = pd.read_csv(pf)
     assert frames["prompt_gated"].tolist() == [NO_PROMPT if p is None else p for p in expected]

@@ -104,7 +104,7 @@ def _stream_levels(stream, cache_path, flow_path, extra=None):
     return out
 
 
-def _offline(frames_csv, score="sigma2", thresholds=None):
+def _offline(frames_csv, score="gate_score", thresholds=None):
     """{(key, t): (level, score)} of the offline per-frame table: its gate's levels, or those of
     ``thresholds`` on the ``score`` column."""
     table = pd.read_csv(frames_csv, dtype={"key": str})

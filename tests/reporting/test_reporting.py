@@ -368,9 +368,9 @@ def test_safety_loop_on_a_real_tiny_model(tmp_path):
     files = SplitFiles(paths["cache"], paths["flow"], paths["embedding"], paths["group"])
     mc_predict_split(tmp_path / "model.pt", files, tmp_path / "unc.h5", k=3, seed=0, window=4, split="test")
     frames = frame_table(tmp_path / "unc.h5", paths["cache"])
-    th = Thresholds(*[float(q) for q in np.quantile(frames["sigma2"], [0.5, 0.85])])
+    th = Thresholds(*[float(q) for q in np.quantile(frames["gate_score"], [0.5, 0.85])])
     save_thresholds(tmp_path / "th.json", th)
-    frames["level"] = [LEVEL_NAMES[c] for c in gate_levels(frames["sigma2"], th.tau1, th.tau2)]
+    frames["level"] = [LEVEL_NAMES[c] for c in gate_levels(frames["gate_score"], th.tau1, th.tau2)]
     frames.to_csv(tmp_path / "frames.csv", index=False)
 
     key = choose_scan(frames)
@@ -380,7 +380,7 @@ def test_safety_loop_on_a_real_tiny_model(tmp_path):
     assert set(levels) == set(scan["level"]) & {"safe", "caution", "critical"}  # one of each present level
     crit = scan[scan.level == "critical"]
     if len(crit):
-        assert int(crit.sort_values("sigma2")["frame"].iloc[-1]) in picks  # the most uncertain critical frame
+        assert int(crit.sort_values("gate_score")["frame"].iloc[-1]) in picks  # the most uncertain critical frame
     png, pdf = tmp_path / "loop.png", tmp_path / "loop.pdf"
     shown = plot_safety_loop(
         tmp_path / "model.pt",

@@ -237,7 +237,7 @@ def test_comparison_fits_the_classifier_on_train_and_scores_the_events_without_g
     with h5py.File(gates["test"]["0"], "r") as f:
         key = table["key"].iloc[0]
         g = f[f"scans/{key}"]
-        assert np.array_equal(g["sigma2"][()], g[f"score_{rep['chosen']}"][()]) and "score_mc_dropout" in g
+        assert np.array_equal(g["gate_score"][()], g[f"score_{rep['chosen']}"][()]) and "score_mc_dropout" in g
         gate = {k: f[f"scans/{k}/score_acquisition"][()] for k in f["scans"]}
     # the saved classifier reproduces the gate's scores (what the streaming loop loads), also on
     # frames and flow given as arrays (the reacquisition's re-rendered scans)

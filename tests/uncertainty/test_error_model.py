@@ -204,7 +204,7 @@ def test_estimator_gate_and_intervals_need_no_simulator_events(tmp_path):
         )
         with h5py.File(with_events["gates"]["test"][seed]) as fa, h5py.File(without["gates"]["test"][seed]) as fb:
             for key in fa["scans"]:
-                np.testing.assert_array_equal(fa[f"scans/{key}/sigma2"][()], fb[f"scans/{key}/sigma2"][()])
+                np.testing.assert_array_equal(fa[f"scans/{key}/gate_score"][()], fb[f"scans/{key}/gate_score"][()])
     # without the acquisition cascade the prompts are gated by the gate's own thresholds
     assert json.loads(without["files"]["prompt_thresholds"]["0"].read_text()) == json.loads(
         without["files"]["thresholds"]["0"].read_text()

@@ -285,7 +285,7 @@ def _matched(by_key: Mapping[str, np.ndarray], run: Mapping[str, Mapping], path)
     """The acquisition scores of the scans of one prediction file, checked against its frame counts."""
     out = {}
     for key, p in run.items():
-        if key not in by_key or len(by_key[key]) != len(p["sigma2"]):
+        if key not in by_key or len(by_key[key]) != len(p["global_pred"]):
             raise DataError(f"{path}: scan {key} has no diagnostics of as many frames in the cache and flow")
         out[key] = by_key[key]
     return out
@@ -299,7 +299,7 @@ def _write_gate_file(path, run: Mapping[str, Mapping], per_est: Mapping, chosen:
             g["global_pred"] = p["global_pred"]
             if "local_params_pred" in p:
                 g["local_params_pred"] = p["local_params_pred"]
-            g["sigma2"] = per_est[chosen][key]
+            g["gate_score"] = per_est[chosen][key]
             for name, by_key in per_est.items():
                 g[f"score_{name}"] = by_key[key]
 

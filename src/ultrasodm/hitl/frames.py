@@ -1,10 +1,11 @@
 """Per-frame table of a split: the evidence every HITL evaluation reads.
 
 One row per frame t >= 1 of every scan (frame 0 is the reference and has no local pose):
-key, frame, sigma2, mc_sigma2 (the MC-dropout sigma^2, whichever score sigma2 holds), mu_0..mu_5 (the
+key, frame, gate_score (the score that gates: the chosen estimator's in a gate file, MC-dropout
+sigma^2 in an MC-dropout file), mc_sigma2 (the MC-dropout sigma^2), mu_0..mu_5 (the
 predicted local parameters, where the file has them), error_mm (``calibration.local_point_error`` of
 the predicted mu against the ground truth, original-image mm), ``score_<estimator>`` of every compared estimator when the file is
-a gate file (``ultrasodm.hitl.compare``; sigma2 is then the chosen estimator's score), event (simulator code, or -1 when the data carry none) and, when
+a gate file (``ultrasodm.hitl.compare``), event (simulator code, or -1 when the data carry none) and, when
 a flow file is given, the relative diagnostics of ``ultrasodm.uncertainty.diagnostics``.
 """
 
@@ -48,8 +49,8 @@ def frame_table(pred_path, cache_path, flow_path=None, history: int = 30) -> pd.
                 scan = cache.read(key, ("global", "events", "frames"))
                 p = preds[key]
                 n = scan["n_frames"]
-                if p["global_pred"].shape != scan["global"].shape or len(p["sigma2"]) != n:
-                    raise DataError(f"{pred_path}: scan {key} has {len(p['sigma2'])} frames, the cache {n}")
+                if p["global_pred"].shape != scan["global"].shape:
+                    raise DataError(f"{pred_path}: scan {key} has {len(p['global_pred'])} frames, the cache {n}")
                 err = local_point_error(
                     global_to_local(p["global_pred"]), global_to_local(scan["global"]), cache.S_orig, cache.orig_size
                 )  # (N-1,)
@@ -57,13 +58,14 @@ def frame_table(pred_path, cache_path, flow_path=None, history: int = 30) -> pd.
                 table = {
                     "key": key,
                     "frame": np.arange(1, n),
-                    "sigma2": p["sigma2"][1:],
+                    # the score that gates: the chosen estimator's in a gate file, else MC dropout's
+                    "gate_score": p.get("gate_score", p.get("sigma2"))[1:],
                     "error_mm": err,
                     "event": np.asarray(events, dtype=np.int64)[1:],
                     # every estimator's score where the file is a gate file (ultrasodm.hitl.compare)
                     **{name: v[1:] for name, v in p.items() if name.startswith("score_")},
-                    # the MC-dropout sigma^2 whichever estimator the file's sigma2 holds (the error model reads it)
-                    "mc_sigma2": p.get("score_mc_dropout", p["sigma2"])[1:],
+                    # the MC-dropout sigma^2 whichever estimator gates (the error model reads it)
+                    "mc_sigma2": p.get("score_mc_dropout", p.get("sigma2"))[1:],
                 }
                 if "local_params_pred" in p:  # the predicted local motion mu_t (rad, mm)
                     table.update({f"mu_{i}": p["local_params_pred"][:, i] for i in range(6)})

@@ -1,7 +1,7 @@
 """Each scan's FD and DE beside its conformal interval (``ultrasodm.uncertainty.conformal``): the
 per-scan table of a gate file, the calibration on the validation scans and its scoring on test.
 
-``scan_table`` reads a gate file (``ultrasodm.hitl.compare``: its ``sigma2`` holds the chosen
+``scan_table`` reads a gate file (``ultrasodm.hitl.compare``: its ``gate_score`` holds the chosen
 estimator's per-frame score, out-of-fold on validation for the error model) and the split's cache
 (ground truth) and gives one row per scan: key, subject, FD and DE of the prediction (the
 evaluation's ``drift_points`` / ``rate_denominator``, ``metrics.trajectory``) and the scan's scales
@@ -50,7 +50,7 @@ def scan_table(pred_path, cache_path, estimator: str, evaluation: Mapping[str, A
                 drift_points=evaluation.get("drift_points", "reference"),
                 rate_denominator=evaluation.get("rate_denominator", "path"),
             )
-            u = scan_scales(frame_error_scale(p["sigma2"][1:], estimator))
+            u = scan_scales(frame_error_scale(p["gate_score"][1:], estimator))
             rows.append(
                 {
                     "key": key,

@@ -71,7 +71,7 @@ def evaluate_prompts_job(
     summary = {"variant": variant, "seed": int(seed), "n_frames": len(table), "generator": generator}
     summary["estimator"] = th.details.get("estimator", "mc_dropout")  # whose score gates the prompts
     column = f"score_{summary['estimator']}"
-    levels = gate_levels(table[column if column in table else "sigma2"].to_numpy(), th.tau1, th.tau2)
+    levels = gate_levels(table[column if column in table else "gate_score"].to_numpy(), th.tau1, th.tau2)
     rules = summary["rules"] = rules_of(pcfg)
     table["event_frame"] = event_positions(table["event"].to_numpy(), table["key"].to_numpy())
     learned = _learned_prompts(classifier, table, levels, pcfg["history"]) if generator == "learned" else None
@@ -212,7 +212,7 @@ def pick_examples(frames: pd.DataFrame, n: int) -> pd.DataFrame:
     flagged = frames[frames["level"] != "safe"]
     if flagged.empty:
         flagged = frames
-    flagged = flagged.sort_values("sigma2", ascending=False, kind="stable")
+    flagged = flagged.sort_values("gate_score", ascending=False, kind="stable")
     picked = []
     for name in _EXAMPLE_ORDER:
         hit = flagged[flagged["event"] == EVENT_NAMES.index(name)] if name in EVENT_NAMES else flagged.iloc[:0]
@@ -275,7 +275,7 @@ def explain_saliency_job(
                 "frame": ex["frame"],
                 "saliency": ex["saliency"],
                 "heatmap": ex["heatmap"],
-                "title": f"{row['key']} #{t}\nevent: {event}\n{row['level']}, {symbol}={row['sigma2']:.3g}\n{prompt}",
+                "title": f"{row['key']} #{t}\nevent: {event}\n{row['level']}, {symbol}={row['gate_score']:.3g}\n{prompt}",
                 "key": row["key"],
                 "t": t,
                 "event": event,

@@ -71,7 +71,7 @@ def calibrate_uncertainty_job(
     ``compare_estimators``): tau1, tau2 on the validation split, their evaluation on the test split
     (``ultrasodm.uncertainty.calibration``); per-frame test table with each frame's level.
 
-    ``val_pred`` / ``test_pred`` are gate files (``ultrasodm.hitl.compare``: sigma2 = the chosen
+    ``val_pred`` / ``test_pred`` are gate files (``ultrasodm.hitl.compare``: ``gate_score`` = the chosen
     estimator's score) or MC-dropout files. With ``mc_thresholds_out``, the paper's MC-dropout
     sigma^2 (``score_mc_dropout`` of the gate files) is calibrated too: the thresholds that
     ``ultrasodm predict --mc --calibration`` (which computes MC-dropout sigma^2) needs.
@@ -103,28 +103,28 @@ def calibrate_uncertainty_job(
         )
         return th
 
-    th = fit("sigma2", estimator)
+    th = fit("gate_score", estimator)
     save_thresholds(thresholds_out, th)
     if prompt_thresholds_out is not None:
         save_thresholds(prompt_thresholds_out, prompt_gate(cfg, val, th, fit))
     if mc_thresholds_out is not None:
-        column = f"score_{PAPER_ESTIMATOR}" if f"score_{PAPER_ESTIMATOR}" in val else "sigma2"
+        column = f"score_{PAPER_ESTIMATOR}" if f"score_{PAPER_ESTIMATOR}" in val else "gate_score"
         save_thresholds(mc_thresholds_out, fit(column, PAPER_ESTIMATOR) if estimator != PAPER_ESTIMATOR else th)
-    report = evaluate_thresholds(test["sigma2"].to_numpy(), test["error_mm"].to_numpy(), th, cal["n_bins"])
+    report = evaluate_thresholds(test["gate_score"].to_numpy(), test["error_mm"].to_numpy(), th, cal["n_bins"])
     report.update(
         variant=variant,
         seed=int(seed),
         split="test",
         estimator=estimator,
         worst_quantile=q,
-        auroc_worst=auroc_worst(test["sigma2"].to_numpy(), test["error_mm"].to_numpy(), q),
+        auroc_worst=auroc_worst(test["gate_score"].to_numpy(), test["error_mm"].to_numpy(), q),
     )
     if intervals_out is not None:
         report["intervals"] = trajectory_intervals(
             cfg, variant, seed, estimator, val_pred, val_cache, test_pred, test_cache, intervals_out, scans_out
         )
     write_json(report_out, report)
-    test["level"] = [LEVEL_NAMES[c] for c in gate_levels(test["sigma2"], th.tau1, th.tau2)]
+    test["level"] = [LEVEL_NAMES[c] for c in gate_levels(test["gate_score"], th.tau1, th.tau2)]
     test["estimator"] = estimator
     write_csv(test, frames_out)
     with track(cfg, "calibrate_uncertainty", variant, int(seed)) as tracker:

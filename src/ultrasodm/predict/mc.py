@@ -110,9 +110,10 @@ def mc_predict_split(
 
 
 def read_uncertainty_predictions(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
-    """``{key: {"global_pred": (N,4,4), "sigma2": (N,)}}`` of a file written by ``mc_predict_split``
-    (plus ``local_params_pred`` (N-1, 6), ``aleatoric`` (N,) and the estimators' ``score_<name>`` (N,)
-    of a gate file, ``ultrasodm.hitl.compare``, where the file has them)."""
+    """``{key: {"global_pred": (N,4,4), "sigma2": (N,)}}`` of a file written by ``mc_predict_split``,
+    or ``{key: {"global_pred", "gate_score": (N,), "score_<name>": (N,) of every estimator}}`` of a
+    gate file (``ultrasodm.hitl.compare``: ``gate_score`` is the chosen estimator's), plus
+    ``local_params_pred`` (N-1, 6) and ``aleatoric`` (N,) where the file has them."""
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: prediction file not found")
@@ -121,14 +122,14 @@ def read_uncertainty_predictions(path: str | Path) -> dict[str, dict[str, np.nda
         if "scans" not in f:
             raise DataError(f"{path}: no /scans group")
         for key, g in f["scans"].items():
-            if "sigma2" not in g or "global_pred" not in g:
-                raise DataError(f"{path}: scan {key} lacks sigma2 or global_pred (not an MC-dropout prediction)")
-            out[key] = {"global_pred": g["global_pred"][()], "sigma2": g["sigma2"][()]}
-            out[key].update(
-                {
-                    name: g[name][()]
-                    for name in g
-                    if name in ("local_params_pred", "aleatoric") or name.startswith("score_")
-                }
-            )
+            if "global_pred" not in g or ("sigma2" not in g and "gate_score" not in g):
+                raise DataError(
+                    f"{path}: scan {key} lacks global_pred, or sigma2 and gate_score (not an MC-dropout or gate file)"
+                )
+            out[key] = {
+                name: g[name][()]
+                for name in g
+                if name in ("global_pred", "sigma2", "gate_score", "local_params_pred", "aleatoric")
+                or name.startswith("score_")
+            }
     return out

@@ -10,7 +10,7 @@ frame), each with its pose saliency, uncertainty heatmap and what the loop tells
 maps explain the pose regressor (the heatmap is its MC-dropout sigma^2 gradient) whichever
 estimator gates; the figure says so when the gate's is another.
 
-The inputs are the HITL stage's outputs: its per-frame test table (sigma2, level, event, error,
+The inputs are the HITL stage's outputs: its per-frame test table (gate_score, level, event, error,
 gated prompt), its thresholds and the trained model; the maps come from the HITL stage's own
 functions (``ultrasodm.hitl.saliency.pose_saliency``, ``uncertainty_heatmap``, ``smooth_map``) on
 the trailing window that ends at the frame, as in its saliency-examples figure.
@@ -36,7 +36,7 @@ from ultrasodm.uncertainty.estimators import LABELS, score_quantity, score_symbo
 from ultrasodm.uncertainty.gate import LEVEL_NAMES  # noqa: E402
 
 EVENT_COLOURS = {1: "#1f77b4", 2: "#9467bd", 3: "#8c564b", 4: "#e377c2", 5: "#17becf"}  # by event code
-REQUIRED = ("key", "frame", "sigma2", "level")
+REQUIRED = ("key", "frame", "gate_score", "level")
 
 
 def _check(frames: pd.DataFrame, where: str) -> None:
@@ -68,7 +68,7 @@ def choose_frames(scan_frames: pd.DataFrame, n: int = 3) -> list[int]:
     """Example frames of one scan: the most uncertain critical frame, the median-uncertainty
     caution frame and the least uncertain safe frame (those present), topped up with the most
     uncertain remaining frames; returned in temporal order."""
-    f = scan_frames.sort_values("sigma2", kind="stable")
+    f = scan_frames.sort_values("gate_score", kind="stable")
     picks: list[int] = []
     for level, pick in (("critical", -1), ("caution", None), ("safe", 0)):
         rows = f[f["level"] == level]
@@ -128,7 +128,7 @@ def safety_loop_figure(
     estimator: str = "mc_dropout",
 ):
     """The figure described in the module docstring. ``scan_frames``: the per-frame rows of one scan
-    (``key, frame, sigma2, level`` and, when present, ``event``, ``error_mm``, ``prompt_gated``);
+    (``key, frame, gate_score, level`` and, when present, ``event``, ``error_mm``, ``prompt_gated``);
     ``examples``: frame -> {"frame", "saliency", "heatmap"} (``explain_frames``)."""
     _check(scan_frames, "safety loop")
     f = scan_frames.sort_values("frame")
@@ -138,7 +138,7 @@ def safety_loop_figure(
         1 + n, 4, height_ratios=[1.35] + [1.0] * n, width_ratios=[1, 1, 1, 1.35], hspace=0.5, wspace=0.08
     )
     ax = fig.add_subplot(gs[0, :3])  # the legend goes into the space above the text column
-    x, s2 = f["frame"].to_numpy(), f["sigma2"].to_numpy(dtype=np.float64)
+    x, s2 = f["frame"].to_numpy(), f["gate_score"].to_numpy(dtype=np.float64)
     positive = s2[s2 > 0]
     floor = positive.min() / 2 if positive.size else 1e-12
     y = np.maximum(s2, floor)
@@ -221,7 +221,7 @@ def safety_loop_figure(
                 a.set_title(name, fontsize=9 if name != HEATMAP_TITLE else 7.5)
         level = info["level"]
         relation = {"safe": r"< $\tau_1$", "caution": r"in [$\tau_1$, $\tau_2$)", "critical": r"$\geq \tau_2$"}[level]
-        lines = [f"level: {level.upper()}", f"{score_symbol(estimator)} = {info['sigma2']:.3g} {relation}"]
+        lines = [f"level: {level.upper()}", f"{score_symbol(estimator)} = {info['gate_score']:.3g} {relation}"]
         if "error_mm" in info:
             lines.append(f"true local error: {info['error_mm']:.2f} mm")
         if "event" in info:
