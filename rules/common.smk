@@ -30,21 +30,16 @@ wildcard_constraints:
     seed=_alternatives([str(s) for s in all_seeds(config)]),
 
 
-# A job's config is what its rule declares: `params: config=declare("training.predict", ...)` hands
+# A job reads the config that its params declare: `config=declare("training.predict", ...)` hands
 # the job (through ultrasodm.core.rulekit.job_config) those paths of the config and nothing else, so
 # what it reads is what reruns it. A "-path" leaves that key out ("training", "-training.predict": a
 # trained model does not depend on how it is later predicted); "{variant}" is the job's wildcard.
-# The tiny workflow test records every job's reads and checks its rule declares them.
-from ultrasodm.core.config_contract import declare as _declare
+# The tiny workflow test records every job's reads and checks that they are declared.
+from ultrasodm.core.config_contract import declarer
 
+declare = declarer(config)
 # what every MLflow-tracked job reads: its dataset's name and the store
 TRACKED = ("data.name", "tracking.uri", "tracking.experiment")
-
-
-def declare(*paths):
-    if any("{" in p for p in paths):
-        return lambda wildcards: _declare(config, [p.format(**dict(wildcards.items())) for p in paths])
-    return _declare(config, paths)
 
 
 # Each rules/<stage>.smk registers what `rule all` builds, so adding a stage touches one file.

@@ -8,7 +8,15 @@ import json
 
 import pytest
 
-from ultrasodm.core.config_contract import TrackedConfig, config_slice, declare, reads_key, uncovered_reads, untracked
+from ultrasodm.core.config_contract import (
+    TrackedConfig,
+    config_slice,
+    declare,
+    declarer,
+    reads_key,
+    uncovered_reads,
+    untracked,
+)
 
 CFG = {
     "training": {"lr": 0.1, "predict": {"window": 7, "stride": 2}, "curriculum": {"end": 7}},
@@ -68,3 +76,16 @@ def test_uncovered_reads_flag_what_the_declaration_hides_or_leaves_out():
     assert reads_key(["training.predict"], paths, "training.predict.window")
     assert not reads_key(["training"], paths, "training.predict.stride")  # excluded: not seen
     assert not reads_key(["training.lr"], ["training"], "training.predict.stride")
+
+
+def test_the_rule_files_declare_fills_a_job_s_wildcards():
+    class Wildcards(dict):  # what a params function receives: .items() of the job's wildcards
+        pass
+
+    declare_paths = declarer(CFG)
+    assert declare_paths("device") == {"paths": ["device"], "values": {"device": "cpu"}}
+    per_job = declare_paths("variants.{variant}.model")
+    assert per_job(Wildcards(variant="baseline")) == {
+        "paths": ["variants.baseline.model"],
+        "values": {"variants": {"baseline": {"model": "network"}}},
+    }

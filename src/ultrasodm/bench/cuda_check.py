@@ -24,9 +24,15 @@ import torch
 
 from ultrasodm.core.config import REPO, load_config
 from ultrasodm.core.errors import ConfigError, DataError
-from ultrasodm.core.utils import seed_everything, set_threads, write_json
-from ultrasodm.models.variants import full_variant
+from ultrasodm.core.geometry import params_to_matrix_torch
+from ultrasodm.core.utils import resolve_device, seed_everything, set_threads, write_json
+from ultrasodm.models.mamba import selective_scan_backend
+from ultrasodm.models.registry import build_from_spec
+from ultrasodm.models.variants import full_variant, needs_priors, variant_spec
+from ultrasodm.predict.streaming import StreamingPredictor
 from ultrasodm.priors.flow import window_flow
+from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 
 
 def random_batch(
@@ -35,7 +41,6 @@ def random_batch(
     """A training batch of the model contract with random content: frames (B, T, h, w) in [0, 1],
     flow (B, T-1, flow_channels, h, w) (4: with the flow context), embedding (B, T, E), group (B, T),
     targets local / local_params."""
-    from ultrasodm.core.geometry import params_to_matrix_torch
 
     g = torch.Generator().manual_seed(seed)
     h, w = image_size
@@ -70,9 +75,6 @@ def training_steps(
     """``steps`` optimiser steps of the trainer's step (AdamW, bfloat16 autocast on CUDA when
     ``training.mixed_precision``, the encoder recomputed in backward when ``checkpointing``, global
     gradient clipping); seconds per step after the first, peak CUDA memory, losses."""
-    from ultrasodm.models.registry import build_from_spec
-    from ultrasodm.models.variants import needs_priors, variant_spec
-    from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
 
     tc = cfg["training"]
     spec = variant_spec(cfg, variant)
@@ -123,9 +125,8 @@ def training_steps(
 def streaming_check(model, cfg: Mapping[str, Any], device, n_frames: int, k: int, window: int, seed: int = 0) -> dict:
     """Stream ``n_frames`` random frames through the full model with K MC passes; the same frames
     with the window re-run per frame; fps, latency percentiles and the largest difference."""
+    # here, not at the top: it loads matplotlib and scikit-learn, which importing this module does not
     from ultrasodm.bench.streaming import latency_summary
-    from ultrasodm.predict.streaming import StreamingPredictor
-    from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 
     model.eval()
     model.gradient_checkpointing = False
@@ -194,7 +195,6 @@ def run_cuda_check(
     threads: int = 2,
     seed: int = 0,
 ) -> dict:
-    from ultrasodm.core.utils import resolve_device
 
     set_threads(threads)
     cfg = load_config(configfile)
@@ -216,7 +216,6 @@ def run_cuda_check(
         "cuda": torch.version.cuda,
         "bf16_supported": bool(torch.cuda.is_bf16_supported()) if device.type == "cuda" else None,
     }
-    from ultrasodm.models.mamba import selective_scan_backend
 
     info["selective_scan_backend"] = selective_scan_backend(torch.zeros(1, device=device))
     print(f"cuda check on {info['device_name']}: {variant}, B={B}, T={T}, {steps} steps", file=sys.stderr)

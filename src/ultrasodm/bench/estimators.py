@@ -28,12 +28,13 @@ from ultrasodm.bench.scaling import machine_info
 from ultrasodm.bench.streaming import _scan_arrays, _window_batch
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import set_threads, write_json
+from ultrasodm.models.registry import load_model
 from ultrasodm.uncertainty.estimators import available_estimators
+from ultrasodm.uncertainty.heteroscedastic import aleatoric_sigma2
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 
 
 def _estimator_fns(models: Sequence[torch.nn.Module], names: Sequence[str], k: int, seed: int) -> dict[str, Callable]:
-    from ultrasodm.uncertainty.heteroscedastic import aleatoric_sigma2
-    from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 
     def ensemble(batch):
         return torch.stack([m(batch)["params"] for m in models]).var(0, unbiased=False).sum(-1)
@@ -78,7 +79,7 @@ def benchmark_estimators(
     threads: int = 1,
 ) -> dict:
     """Time every available estimator of ``variant`` on the first test scan; write ``out_json``."""
-    from ultrasodm.models.registry import load_model
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.training.data import SplitFiles, load_split
 
     set_threads(threads)

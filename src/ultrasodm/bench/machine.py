@@ -61,7 +61,10 @@ def _numpy_workload(seed: int) -> Callable[[], object]:
 
 
 def _torch_workload(seed: int) -> Callable[[], object]:
+    # here, not at the top: torch loads only for the callers that need it
     import torch
+
+    # here, not at the top: torch loads only for the callers that need it
     from torch import nn
 
     gen = torch.Generator().manual_seed(seed)
@@ -98,6 +101,7 @@ def _cpu_model() -> str:
 
 def measure_machine_speed(out_json=None, repeats: int = 3, seed: int = 0) -> dict:
     """Time the four workloads on one thread; write ``out_json`` (when given); return the record."""
+    # here, not at the top: torch loads only for the callers that need it
     import torch
 
     set_threads(1)

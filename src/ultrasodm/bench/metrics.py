@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 import tracemalloc
@@ -23,6 +22,7 @@ from typing import Sequence
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
+from ultrasodm.bench.child import run_child
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import chain_local, params_to_matrix
 from ultrasodm.core.utils import peak_rss_mb, write_json
@@ -110,16 +110,7 @@ def run_benchmark(
         "chunk_frames": int(chunk_frames),
         "seed": int(seed),
     }
-    env = dict(os.environ)
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        env[var] = str(int(threads))  # read by numpy's BLAS when the child imports it
-    child = subprocess.run(
-        [sys.executable, "-m", "ultrasodm.bench.metrics", "--child", json.dumps(args)],
-        env=env, capture_output=True, text=True, check=False,
-    )  # fmt: skip
-    if child.returncode != 0:
-        raise RuntimeError(f"benchmark subprocess failed:\n{child.stderr.strip()}")
-    result = json.loads(child.stdout.strip().splitlines()[-1])
+    result = run_child("ultrasodm.bench.metrics", json.dumps(args), threads=threads)
     H, W = args["image_size"]
     # What holding the four DDF arrays (global/local, ground truth/prediction) at once would take.
     full_ddfs_gb = {f"float{8 * b}": 4 * (n_frames - 1) * 3 * H * W * b / 1e9 for b in (4, 8)}

@@ -248,9 +248,11 @@ def write_runtime_tables(
 
 def plot_runtime(table: pd.DataFrame, totals: dict, png_path, pdf_path) -> None:
     """Per rule: summed wall time (left) and peak RSS (right), longest first."""
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib
 
     matplotlib.use("Agg")
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib.pyplot as plt
 
     rules = (

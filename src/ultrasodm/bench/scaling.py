@@ -25,15 +25,18 @@ import contextlib
 import os
 import platform
 import statistics
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+import pandas as pd
 import torch
 from torch import nn
 
 from ultrasodm.bench.measure import peak_memory_bytes, time_call
-from ultrasodm.core.utils import atomic_path, seed_everything, write_json
+from ultrasodm.core.utils import atomic_path, seed_everything, set_threads, write_json
+from ultrasodm.models.mamba import SelectiveSSM
 from ultrasodm.reporting.figures import save_figure
 
 MODES = ("forward", "forward_backward", "step")
@@ -69,7 +72,6 @@ def build_mamba(settings: ScalingSettings) -> nn.Module:
     """The project's temporal Mamba (``ultrasodm.models.mamba.SelectiveSSM``: mambapy blocks, the
     parallel scan on CPU, the fused kernel on CUDA when ``mamba_ssm`` is installed); the same
     module the Inner and Dual Mamba of the full model are made of."""
-    from ultrasodm.models.mamba import SelectiveSSM
 
     return SelectiveSSM(settings.d_model, settings.n_layers, settings.d_state, settings.expand_factor)
 
@@ -276,7 +278,6 @@ def run_scaling(settings: ScalingSettings = ScalingSettings(), log=print) -> Sca
 
 
 def write_scaling(result: ScalingResult, json_path, csv_path) -> None:
-    import pandas as pd
 
     write_json(json_path, result.to_json())
     with atomic_path(csv_path) as tmp:
@@ -294,9 +295,11 @@ _LABELS = {
 
 def plot_scaling(result: ScalingResult, png_path, pdf_path) -> None:
     """Log-log time and peak memory against sequence length, exponent of each curve in its label."""
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib
 
     matplotlib.use("Agg")
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
@@ -342,9 +345,6 @@ def benchmark_sequence_scaling(
     settings: ScalingSettings, json_path, csv_path, png_path, pdf_path, threads=1
 ) -> ScalingResult:
     """The whole benchmark, as the rule runs it: measure, write JSON + CSV, draw the figure."""
-    import sys
-
-    from ultrasodm.core.utils import set_threads
 
     set_threads(threads)
     result = run_scaling(settings, log=lambda line: print(line, file=sys.stderr, flush=True))

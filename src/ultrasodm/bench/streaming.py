@@ -32,12 +32,18 @@ import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import pandas as pd
 import torch
 
 from ultrasodm.bench.scaling import machine_info
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path, set_threads, write_json
+from ultrasodm.models.registry import load_model
+from ultrasodm.models.variants import needs_flow, needs_priors
+from ultrasodm.predict.engines import engine_part
 from ultrasodm.reporting.figures import save_figure
+from ultrasodm.uncertainty.gate import load_thresholds
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 
 
 @dataclass(frozen=True)
@@ -110,6 +116,7 @@ def _scan_arrays(data, max_frames: int) -> tuple[str, dict]:
 
 def _window_batch(arrays, has, t: int, T: int) -> dict:
     """The trailing window of frame t (frames max(0, t-T+1) .. t) as a batch of one."""
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.training.data import Scan, scan_window
 
     s = max(0, t - T + 1)
@@ -119,7 +126,6 @@ def _window_batch(arrays, has, t: int, T: int) -> dict:
 
 def _rerun_window(model, batch, settings) -> torch.Tensor:
     """What a non-streaming system does per new frame: the network on the whole trailing window."""
-    from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 
     if settings.k > 0:
         return mc_dropout_predict(model, batch, settings.k, settings.seed, settings.passes_per_call)[0]
@@ -131,7 +137,7 @@ def _embedder(encoder, engine: str):
     """frames uint8 (n, h, w) -> embeddings, the frame encoder run by ``engine``; by TorchScript
     for ``onnxruntime``: the encoder's adaptive pooling onto 4 x 4 (from 4 x 5 at 64 x 80 px) has
     no ONNX form."""
-    from ultrasodm.predict.engines import engine_part
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.priors.contrastive import frames_to_tensor
 
     part = engine_part("torchscript" if engine == "onnxruntime" else engine, encoder.eval())
@@ -190,11 +196,11 @@ def run_streaming_benchmark(
 ) -> dict:
     """Stream one test scan and re-run its windows; returns the JSON-ready result (with a
     ``per_frame`` table)."""
-    from ultrasodm.models.registry import load_model
-    from ultrasodm.models.variants import needs_flow, needs_priors
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.predict.streaming import StreamingPredictor
+
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.training.data import SplitFiles, flow_context_pairs, load_split
-    from ultrasodm.uncertainty.gate import load_thresholds
 
     model, record = load_model(model_path)
     spec = record["spec"]
@@ -221,11 +227,13 @@ def run_streaming_benchmark(
 
     flow_fn = encoder = None
     if has["flow"]:
+        # here, not at the top: it loads OpenCV, which importing this module does not
         from ultrasodm.priors.flow import flow_estimator
 
         fc = dict(settings.flow or {})
         flow_fn = flow_estimator(fc.get("method", "dis"), fc.get("dis_preset", "medium"), fc.get("dis_finest_scale", 0))
     if has["embedding"] and encoder_path is not None:
+        # here, not at the top: it loads OpenCV, which importing this module does not
         from ultrasodm.priors.contrastive import load_encoder
 
         encoder, _ = load_encoder(encoder_path)
@@ -273,7 +281,6 @@ def run_streaming_benchmark(
 
 
 def write_streaming(result: dict, json_path, csv_path) -> None:
-    import pandas as pd
 
     write_json(json_path, {k: v for k, v in result.items() if k != "per_frame"})
     with atomic_path(csv_path) as tmp:
@@ -307,10 +314,14 @@ def _color(method: str, names: list[str]) -> str:
 def plot_streaming(result: dict, png_path, pdf_path) -> None:
     """Left: latency per frame; middle: latency percentiles against the frame interval; right:
     frames per second against the acquisition rate and the goal."""
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib
 
     matplotlib.use("Agg")
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib.pyplot as plt
+
+    # here, not at the top: matplotlib loads only for the callers that need it
     from matplotlib.ticker import ScalarFormatter
 
     s = result["settings"]

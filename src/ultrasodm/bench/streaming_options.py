@@ -27,6 +27,8 @@ import torch
 from ultrasodm.bench.scaling import machine_info
 from ultrasodm.bench.streaming import _embedder, _scan_arrays, latency_summary
 from ultrasodm.core.utils import set_threads, write_json
+from ultrasodm.models.registry import load_model
+from ultrasodm.uncertainty.gate import Thresholds
 
 
 @contextmanager
@@ -47,12 +49,17 @@ def _compiled(predictor):
 
 
 def run_options(model_path, files: dict, encoder_path, k=10, window=7, max_frames=120, warmup=10, compile=True):
-    from ultrasodm.models.registry import load_model
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.predict.streaming import StreamingPredictor
+
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.priors.contrastive import load_encoder
+
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.priors.flow import flow_estimator
+
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.training.data import SplitFiles, load_split
-    from ultrasodm.uncertainty.gate import Thresholds
 
     set_threads(1)
     model, record = load_model(model_path)

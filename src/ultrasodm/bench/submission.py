@@ -16,27 +16,28 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from ultrasodm.bench.child import run_child
+from ultrasodm.bench.metrics import synthetic_scan
 from ultrasodm.core.utils import peak_rss_mb, write_json
+from ultrasodm.metrics import tusrec_metrics
+from ultrasodm.submission.export import write_scan_ddfs
+from ultrasodm.submission.score import score_export
 
 
 def _child(step: str, args: dict) -> dict:
     """One step in this process: ``export`` writes the file, ``score`` scores it (and, for the
     check, computes ``tusrec_metrics`` from the transforms after the measured part)."""
-    from ultrasodm.bench.metrics import synthetic_scan
 
     T_gt, T_pred, S, landmarks = synthetic_scan(args["n_frames"], args["image_size"], args["n_landmarks"], args["seed"])
     rss0 = peak_rss_mb()
     wall = time.perf_counter()
     out: dict = {}
     if step == "export":
-        from ultrasodm.submission.export import write_scan_ddfs
-
         write_scan_ddfs(
             args["path"],
             T_pred,
@@ -48,8 +49,6 @@ def _child(step: str, args: dict) -> dict:
             compression=args["compression"],
         )
     else:
-        from ultrasodm.submission.score import score_export
-
         out["scores"] = score_export(
             args["path"], T_gt, S, args["image_size"], landmarks, chunk_frames=args["chunk_frames"]
         )
@@ -59,8 +58,6 @@ def _child(step: str, args: dict) -> dict:
         peak_rss_mb=peak_rss_mb(),
     )
     if step == "score":
-        from ultrasodm.metrics import tusrec_metrics
-
         direct = tusrec_metrics(T_gt, T_pred, S, args["image_size"], landmarks, chunk_frames=args["chunk_frames"])
         out["max_rel_diff_vs_tusrec_metrics"] = max(
             abs(out["scores"][k] - direct[k]) / max(abs(direct[k]), 1e-12) for k in direct
@@ -80,7 +77,6 @@ def run_benchmark(
     workdir=None,
 ) -> dict:
     """Export then score in two fresh subprocesses (one thread each); write the JSON ``out``."""
-    env = {**os.environ, **{v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}}
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         args = {
             "n_frames": int(n_frames),
@@ -93,16 +89,7 @@ def run_benchmark(
         }
         steps = {}
         for step in ("export", "score"):
-            child = subprocess.run(
-                [sys.executable, "-m", "ultrasodm.bench.submission", "--child", step, json.dumps(args)],
-                env=env,
-                capture_output=True,
-                text=True,
-                check=False,
-            )
-            if child.returncode != 0:
-                raise RuntimeError(f"benchmark step {step} failed: {child.stderr.strip().splitlines()[-1:]}")
-            steps[step] = json.loads(child.stdout.strip().splitlines()[-1])
+            steps[step] = run_child("ultrasodm.bench.submission", step, json.dumps(args), threads=1)
         file_mb = os.path.getsize(args["path"]) / 2**20
     H, W = args["image_size"]
     doc = {

@@ -14,6 +14,9 @@ import copy
 from pathlib import Path
 from typing import Any, Mapping
 
+import jsonschema
+import yaml
+
 from ultrasodm.core.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[3]
@@ -23,7 +26,6 @@ SCHEMA = REPO / "workflow" / "schemas" / "config.schema.yaml"
 
 def read_yaml_mapping(path: str | Path) -> dict:
     """A YAML file holding a mapping; one-line ConfigError naming the file otherwise."""
-    import yaml
 
     try:
         data = yaml.safe_load(Path(path).read_text())
@@ -44,8 +46,10 @@ def load_config(
     schema: str | Path = SCHEMA,
 ) -> dict:
     """``base``, then ``configfile``, then ``overrides`` merged on top; validated, defaults filled."""
-    import jsonschema
+    # here, not at the top: Snakemake loads only for the callers that need it
     from snakemake.exceptions import WorkflowError
+
+    # here, not at the top: Snakemake loads only for the callers that need it
     from snakemake.utils import update_config, validate
 
     cfg = read_yaml_mapping(base)

@@ -79,6 +79,19 @@ def declare(config: dict, paths: Iterable[str]) -> dict:
     return {"paths": paths, "values": values}
 
 
+def declarer(config: dict) -> Callable[..., Any]:
+    """The ``declare(*paths)`` of the rule files (``rules/common.smk``): a rule's ``params.config``
+    of these paths of ``config``; a path with a ``{wildcard}`` gives a params function that fills it
+    from each job's wildcards."""
+
+    def declare_paths(*paths: str):
+        if any("{" in p for p in paths):
+            return lambda wildcards: declare(config, [p.format(**dict(wildcards.items())) for p in paths])
+        return declare(config, paths)
+
+    return declare_paths
+
+
 def _hidden_above(path: str, paths: list[str]) -> bool:
     return any(p.startswith("-") and covers(p[1:], path) and p[1:] != path for p in paths)
 

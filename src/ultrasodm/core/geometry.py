@@ -55,6 +55,7 @@ def _as_float64(x: Array) -> Array:
 
 def _eye_like(x: Array, batch_shape: Sequence[int]) -> Array:
     if _is_torch(x):
+        # here, not at the top: torch loads only for the callers that need it
         import torch
 
         return torch.eye(4, dtype=x.dtype, device=x.device).expand(*batch_shape, 4, 4)
@@ -63,6 +64,7 @@ def _eye_like(x: Array, batch_shape: Sequence[int]) -> Array:
 
 def _stack(items: list, axis: int) -> Array:
     if _is_torch(items[0]):
+        # here, not at the top: torch loads only for the callers that need it
         import torch
 
         return torch.stack(items, dim=axis)
@@ -124,6 +126,7 @@ def orthonormalise(T: Array) -> Array:
     """Replace the rotation block of each (..., 4, 4) matrix by the nearest rotation (SVD, det +1)
     and the last row by (0, 0, 0, 1); the translation is kept. For measured tracker poses."""
     if _is_torch(T):
+        # here, not at the top: torch loads only for the callers that need it
         import torch
 
         R = T[..., :3, :3]
@@ -179,6 +182,7 @@ def image_points(image_size: Sequence[int], which: str = "corners") -> np.ndarra
 def transform_points(T: Array, pts: Array) -> Array:
     """Apply (..., 4, 4) transforms to homogeneous points (4, P) -> (..., 4, P)."""
     if _is_torch(T) and not _is_torch(pts):
+        # here, not at the top: torch loads only for the callers that need it
         import torch
 
         pts = torch.as_tensor(pts, dtype=T.dtype, device=T.device)
@@ -227,6 +231,7 @@ def matrix_to_params(T: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- 6-DoF, torch
 def params_to_matrix_torch(params: torch.Tensor) -> torch.Tensor:
     """Differentiable (..., 6) -> (..., 4, 4); same convention as ``params_to_matrix``."""
+    # here, not at the top: torch loads only for the callers that need it
     import torch
 
     if params.shape[-1] != 6:
@@ -252,6 +257,7 @@ def matrix_to_params_torch(T: torch.Tensor) -> torch.Tensor:
 
     Gradients are finite away from gimbal lock (|a2| = pi/2), which forearm sweeps never reach.
     """
+    # here, not at the top: torch loads only for the callers that need it
     import torch
 
     R = T[..., :3, :3]

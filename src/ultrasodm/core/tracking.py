@@ -84,6 +84,7 @@ def _sqlite_path(uri: str) -> Path | None:
 
 def _client(tracking_cfg: Mapping[str, Any]):
     _quiet_mlflow()
+    # here, not at the top: MLflow loads only for the callers that need it
     from mlflow import MlflowClient
 
     uri = tracking_cfg["uri"]
@@ -137,6 +138,7 @@ def init_tracking(tracking_cfg: Mapping[str, Any], marker_path: str | os.PathLik
         "error": None,
     }
     try:
+        # here, not at the top: MLflow loads only for the callers that need it
         import mlflow
 
         marker["mlflow_version"] = mlflow.__version__
@@ -246,6 +248,7 @@ class RunTracker:
         """
         if not self.active:
             return
+        # here, not at the top: MLflow loads only for the callers that need it
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
@@ -270,6 +273,7 @@ class RunTracker:
         """Log params (nested dicts are flattened to dotted keys). A key logged twice must keep its value."""
         if not self.active:
             return
+        # here, not at the top: MLflow loads only for the callers that need it
         from mlflow.entities import Param
 
         flat = flatten_config(params)
@@ -463,6 +467,7 @@ def log_model_run_metrics(
         except Exception as exc:  # a figure of the side channel must not fail the scoring job
             _warn("trajectory figure", exc)
         else:
+            # here, not at the top: matplotlib loads only for the callers that need it
             import matplotlib.pyplot as plt
 
             tracker.log_figure(fig, f"figures/trajectories_{split}.png")

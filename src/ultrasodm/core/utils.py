@@ -7,6 +7,7 @@ import hashlib
 import json
 import os
 import random
+import resource
 import sys
 import tempfile
 from pathlib import Path
@@ -79,6 +80,7 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % (2**32))
     try:
+        # here, not at the top: torch loads only for the callers that need it
         import torch
 
         torch.manual_seed(seed)
@@ -94,6 +96,7 @@ def config_hash(cfg: dict, length: int = 12) -> str:
 
 def resolve_device(name: str):
     """Config ``device`` (cpu | cuda | auto: CUDA when available) -> ``torch.device``."""
+    # here, not at the top: torch loads only for the callers that need it
     import torch
 
     if name == "auto":
@@ -115,7 +118,6 @@ def peak_rss_mb() -> float:
                     return int(line.split()[1]) / 1024.0  # kB
     except OSError:
         pass
-    import resource
 
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / 2**20 if sys.platform == "darwin" else peak / 1024.0

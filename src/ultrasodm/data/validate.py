@@ -15,6 +15,7 @@ Report (``results/validation/report.json``, docs/design.md)::
 from __future__ import annotations
 
 import argparse
+import sys
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -310,7 +311,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import sys
 
     report = validate_dataset(args.root, min_frames=args.window, skip_bad=args.skip_bad, ortho_tol=args.rotation_tol)
     if args.report:

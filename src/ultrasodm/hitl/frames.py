@@ -17,6 +17,7 @@ import pandas as pd
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import global_to_local
+from ultrasodm.data.preprocess import open_cache
 from ultrasodm.predict.mc import read_uncertainty_predictions
 from ultrasodm.uncertainty.calibration import local_point_error
 from ultrasodm.uncertainty.diagnostics import relative_features
@@ -35,7 +36,6 @@ def _flow_of(f: h5py.File | None, path, key: str, n_frames: int) -> np.ndarray |
 
 def frame_table(pred_path, cache_path, flow_path=None, history: int = 30) -> pd.DataFrame:
     """Rows for every frame t >= 1 of the split (see the module docstring)."""
-    from ultrasodm.data.preprocess import open_cache
 
     preds = read_uncertainty_predictions(pred_path)
     rows = []

@@ -3,10 +3,12 @@ gate's estimator."""
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any, Mapping
 
 import pandas as pd
 
+from ultrasodm.core.tracking import RunTracker, tracked_run
 from ultrasodm.core.utils import atomic_path
 
 
@@ -17,9 +19,6 @@ def write_csv(df: pd.DataFrame, path) -> None:
 
 def track(cfg: Mapping[str, Any], rule: str, variant: str | None, seed: int | None):
     """An MLflow run of this job (a do-nothing tracker when the config has no tracking section)."""
-    import contextlib
-
-    from ultrasodm.core.tracking import RunTracker, tracked_run
 
     if not cfg.get("tracking"):
         return contextlib.nullcontext(RunTracker())
@@ -38,6 +37,7 @@ def track(cfg: Mapping[str, Any], rule: str, variant: str | None, seed: int | No
 
 def gate_name(estimator: str) -> str:
     """The gate's estimator and its quantity, as the figures name it."""
+    # here, not at the top: it loads scikit-learn, which importing this module does not
     from ultrasodm.uncertainty.estimators import LABELS, score_quantity
 
     return f"{LABELS.get(estimator, estimator)} ({score_quantity(estimator)})"

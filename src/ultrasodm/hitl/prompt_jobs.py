@@ -11,9 +11,11 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import set_threads, write_json
 from ultrasodm.hitl.jobkit import gate_name, track, write_csv
 from ultrasodm.training.plan import predict_window
+from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, load_thresholds
 
 # Panel titles of the prompt figure per mode of ``evaluate_prompts_job``, with the gate's name.
 _MODE_TITLES = {
@@ -47,8 +49,10 @@ def evaluate_prompts_job(
     cause and needs the acquisition file ``classifier``, ``rules`` the diagnostic rules); with the
     learned generator ``gated_rules``, the rules under the same gate (a row beside it); and
     ``ungated``, the diagnostic rules on every frame, to separate the rules from the gate."""
-    from ultrasodm.core.errors import DataError
+    # here, not at the top: it loads torch, scikit-learn and OpenCV, which importing this module does not
     from ultrasodm.hitl.frames import frame_table
+
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.hitl.prompts import (
         NO_PROMPT,
         accuracy_by_position,
@@ -58,7 +62,6 @@ def evaluate_prompts_job(
         rules_of,
         scan_prompts,
     )
-    from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, load_thresholds
 
     set_threads(threads)
     pcfg = cfg["hitl"]["prompts"]
@@ -125,8 +128,10 @@ def _learned_prompts(classifier, table: pd.DataFrame, levels: np.ndarray, histor
     """The learned generator's gated prompts of a ``frame_table``: the cause stage of the acquisition
     file ``classifier`` over the frames' diagnostics against both baselines (None when the cascade
     has no cause stage: its train split held no frame of a cause)."""
-    from ultrasodm.core.errors import DataError
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.hitl.prompts import cause_prompts
+
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.uncertainty.acquisition_model import AcquisitionCascade, load_classifier
 
     if classifier is None:
@@ -147,7 +152,10 @@ def plot_prompts_job(
 ) -> pd.DataFrame:
     """Rule ``plot_prompt_confusion``: confusion matrices summed over seeds (one panel per mode of
     ``evaluate_prompts_job``) and a table of the accuracies per seed with their mean and SD."""
+    # here, not at the top: it loads matplotlib and scikit-learn, which importing this module does not
     from ultrasodm.hitl.figures import confusion_figure, save_figure
+
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.hitl.prompts import EVENT_NAMES, NO_PROMPT, PROMPTS, band_label
 
     counts = pd.concat([pd.read_csv(p) for p in confusions.values()], ignore_index=True)
@@ -207,6 +215,7 @@ def pick_examples(frames: pd.DataFrame, n: int) -> pd.DataFrame:
     """Up to ``n`` caution / critical frames: the most uncertain frame of each event kind (in
     ``_EXAMPLE_ORDER``), then the most uncertain remaining ones. When the gate flagged no frame at
     all, the most uncertain frames stand in (their level, "safe", is shown in the figure)."""
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.hitl.prompts import EVENT_NAMES
 
     flagged = frames[frames["level"] != "safe"]
@@ -241,11 +250,19 @@ def explain_saliency_job(
     critical test frames (``ultrasodm.hitl.saliency``), as one figure. The maps explain the pose
     regressor (its MC-dropout sigma^2); the frames' level and score are the gate's estimator's
     (``estimator`` of the per-frame table), and the figure says so when that is not MC dropout."""
-    from ultrasodm.core.errors import DataError
+    # here, not at the top: it loads matplotlib and scikit-learn, which importing this module does not
     from ultrasodm.hitl.figures import saliency_figure, save_figure
+
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.hitl.prompts import EVENT_NAMES
+
+    # here, not at the top: it loads torch and OpenCV, which importing this module does not
     from ultrasodm.hitl.saliency import explain_frame
+
+    # here, not at the top: it loads torch, which importing this module does not
     from ultrasodm.models.registry import load_model
+
+    # here, not at the top: it loads torch and OpenCV, which importing this module does not
     from ultrasodm.training.data import load_split
 
     set_threads(threads)
@@ -259,6 +276,7 @@ def explain_saliency_job(
     examples = pick_examples(table, scfg["n_examples"])
     if examples.empty:
         raise DataError(f"{frames_csv}: no frames to explain")
+    # here, not at the top: it loads scikit-learn, which importing this module does not
     from ultrasodm.uncertainty.estimators import score_symbol
 
     T = int(predict_window(cfg))

@@ -4,6 +4,7 @@ simulator re-renders the critical frames, the scan is estimated again) and ``plo
 from __future__ import annotations
 
 import sys
+import zlib
 from typing import Any, Mapping
 
 import numpy as np
@@ -11,9 +12,19 @@ import pandas as pd
 
 from ultrasodm.core.geometry import global_to_local
 from ultrasodm.core.utils import set_threads, write_json
+from ultrasodm.data import io
 from ultrasodm.hitl.jobkit import gate_name, track, write_csv
-from ultrasodm.hitl.reacquisition import reacquired_local_error
+from ultrasodm.hitl.reacquisition import (
+    CONDITIONS,
+    critical_frames,
+    random_frames,
+    reacquired_local_error,
+    replace_frames,
+    true_poses,
+)
+from ultrasodm.metrics import trajectory_metrics
 from ultrasodm.uncertainty.calibration import local_point_error
+from ultrasodm.uncertainty.gate import load_thresholds
 
 
 def reacquire_job(
@@ -42,17 +53,21 @@ def reacquire_job(
     frames the predictor resized and the flow it computed, for the error model its saved model
     (``error_model_path``) on those and the predictor's MC dropout; for the other estimators (which
     need every seed's network) that column is empty."""
-    import zlib
 
-    from ultrasodm.data import io
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.data.preprocess import open_cache
-    from ultrasodm.hitl.reacquisition import CONDITIONS, critical_frames, random_frames, replace_frames, true_poses
-    from ultrasodm.metrics import trajectory_metrics
+
+    # here, not at the top: it loads torch and OpenCV, which importing this module does not
     from ultrasodm.predict.scan import APPLY_GATES, ScanPredictor, model_pixel_mm, settings_from_config
+
+    # here, not at the top: it loads torch, which importing this module does not
     from ultrasodm.simulate import load_phantom, render
+
+    # here, not at the top: it loads torch and OpenCV, which importing this module does not
     from ultrasodm.submission.apply import select_refs
+
+    # here, not at the top: it loads torch and OpenCV, which importing this module does not
     from ultrasodm.training.data import evenly_spaced
-    from ultrasodm.uncertainty.gate import load_thresholds
 
     set_threads(threads)
     root = cfg["data"]["root"]
@@ -156,7 +171,6 @@ def reacquire_job(
 def _critical_after(pred) -> int | None:
     """Critical frames of a condition's scan (its raw frames, re-rendered ones in place) by the
     gate's estimator (None where the predictor does not gate)."""
-    from ultrasodm.hitl.reacquisition import critical_frames
 
     return int(len(critical_frames(pred.level))) if pred.level is not None else None
 
@@ -188,6 +202,7 @@ def reacquisition_summary(table: pd.DataFrame) -> list[dict]:
 
 def plot_reacquisition_job(tables: Mapping[str, str], table_out, png_out, pdf_out) -> pd.DataFrame:
     """Rule ``plot_reacquisition``: all seeds' per-scan tables -> summary table and figure."""
+    # here, not at the top: it loads matplotlib, which importing this module does not
     from ultrasodm.hitl.figures import reacquisition_figure, save_figure
 
     table = pd.concat([pd.read_csv(p) for p in tables.values()], ignore_index=True)

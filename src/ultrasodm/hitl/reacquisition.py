@@ -58,6 +58,7 @@ def true_poses(
     """True image-mm -> world poses (N, 4, 4) of a simulated scan, rebuilt from the simulator's
     seeds (the stored tforms carry tracker noise). With ``tforms`` and ``C`` the rebuild is checked
     against the stored poses: more than 2 mm apart means the root was simulated differently."""
+    # here, not at the top: it loads torch, which importing this module does not
     from ultrasodm.simulate import Protocol, SimConfig, load_phantom, read_sim_params, scan_sweep
 
     cfg = SimConfig.from_dict(read_sim_params(root)["config"])

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ultrasodm.training.data import scan_window
 from ultrasodm.uncertainty.mc_dropout import mc_dropout_samples, predictive_moments
 
 TEMPORAL_MODULE = "dual_mamba"
@@ -164,7 +165,6 @@ def explain_frame(
     """Frame t (>= 1) of a ``training.data.Scan`` explained on the trailing window of ``window``
     frames ending at t: {"frame" (h, w) uint8, "saliency" and "heatmap" (display-smoothed, [0, 1]),
     "sigma2" of the window's MC passes}."""
-    from ultrasodm.training.data import scan_window
 
     T = min(window, scan.n_frames)
     start = max(0, min(t - T + 1, scan.n_frames - T))  # the trailing window ending at frame t

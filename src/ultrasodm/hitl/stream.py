@@ -50,6 +50,8 @@ from torch import nn
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.hitl.prompts import DEFAULT_RULES, GENERATORS, cause_prompts, choose_prompt
+from ultrasodm.predict.streaming import StreamingPredictor
+from ultrasodm.priors.flow import flow_estimator
 from ultrasodm.uncertainty.acquisition_model import AcquisitionCascade, failure_probability, load_classifier
 from ultrasodm.uncertainty.diagnostics import CausalBaseline, frame_features
 from ultrasodm.uncertainty.error_model import ErrorModel, frame_row
@@ -126,8 +128,6 @@ class HITLStream:
         is a cascade with a cause stage, else ``rules``); ``error_model``: needed when the
         thresholds are the error model's; ``prompt_thresholds``: the prompts' own gate (None: the
         gate's levels prompt)."""
-        from ultrasodm.predict.streaming import StreamingPredictor
-        from ultrasodm.priors.flow import flow_estimator
 
         self.estimator = _estimator(thresholds)
         self.prompt_thresholds = prompt_thresholds

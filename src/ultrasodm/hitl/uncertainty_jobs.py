@@ -13,6 +13,8 @@ import pandas as pd
 
 from ultrasodm.core.rulekit import step
 from ultrasodm.core.utils import set_threads, write_json
+from ultrasodm.hitl.compare import compare_estimators_job, gate_estimator
+from ultrasodm.hitl.frames import frame_table
 from ultrasodm.hitl.intervals import (
     apply_scan_intervals,
     calibrate_scan_intervals,
@@ -21,16 +23,17 @@ from ultrasodm.hitl.intervals import (
     scan_table,
 )
 from ultrasodm.hitl.jobkit import track, write_csv
+from ultrasodm.predict.mc import mc_predict_split
 from ultrasodm.training.plan import predict_window
+from ultrasodm.uncertainty.calibration import calibrate, evaluate_thresholds
 from ultrasodm.uncertainty.conformal import SCALES
-from ultrasodm.uncertainty.estimators import ACQUISITION
-from ultrasodm.uncertainty.gate import Thresholds
+from ultrasodm.uncertainty.estimators import ACQUISITION, LABELS, PAPER_ESTIMATOR, auroc_worst
+from ultrasodm.uncertainty.gate import LEVEL_NAMES, Thresholds, gate_levels, level_shares, save_thresholds
 
 
 def predict_uncertainty_job(cfg: Mapping[str, Any], model_path, files, out_path, split: str, threads: int = 1) -> dict:
     """Step ``predict_uncertainty`` (rule ``calibrate_uncertainty``): MC-dropout sliding-window
     prediction of one split."""
-    from ultrasodm.predict.mc import mc_predict_split
 
     unc, predict = cfg["uncertainty"], cfg["training"]["predict"]
     return mc_predict_split(
@@ -79,11 +82,6 @@ def calibrate_uncertainty_job(
     ``prompt_thresholds_out`` receives the prompts' gate (``prompt_gate``); ``intervals_out`` and
     ``scans_out`` the trajectory intervals (``trajectory_intervals``), whose test coverage goes into
     the report."""
-    from ultrasodm.hitl.compare import gate_estimator
-    from ultrasodm.hitl.frames import frame_table
-    from ultrasodm.uncertainty.calibration import calibrate, evaluate_thresholds
-    from ultrasodm.uncertainty.estimators import PAPER_ESTIMATOR, auroc_worst
-    from ultrasodm.uncertainty.gate import LEVEL_NAMES, gate_levels, level_shares, save_thresholds
 
     set_threads(threads)
     cal = cfg["uncertainty"]["calibration"]
@@ -256,7 +254,6 @@ def uncertainty_job(
     ``flows[split]`` feed the acquisition estimator, ``classifier_out`` receives its fitted
     classifier (JSON); ``flows`` also feed the error model, ``error_model_out`` receives it. Returns the estimator comparison with the test report of each seed under
     ``calibration``."""
-    from ultrasodm.hitl.compare import compare_estimators_job
 
     with step("compare_estimators"):
         comparison = compare_estimators_job(
@@ -323,6 +320,7 @@ def summarize_uncertainty_job(
     ``estimators.json``, with the streaming cost per frame of ``costs``: the estimator benchmark's
     JSON files) and the reliability diagram of every estimator (the gate's framed); without
     estimator comparisons, the gate's reliability figure alone (one curve per seed)."""
+    # here, not at the top: it loads matplotlib, which importing this module does not
     from ultrasodm.hitl.figures import (
         estimator_reliability_figure,
         reliability_figure,
@@ -394,7 +392,6 @@ def summarize_uncertainty_job(
 def estimator_table(comparisons: Mapping[str, Mapping], costs: Sequence[Mapping] = ()) -> pd.DataFrame:
     """One row per (variant, estimator, split): AUROC for the worst frames and Spearman (mean, SD
     over seeds), whether it feeds the gate / is the paper's, and its measured streaming cost."""
-    from ultrasodm.uncertainty.estimators import LABELS
 
     cost = {(c["variant"], e["estimator"]): e for c in costs for e in c["estimators"]}
     rows = []

@@ -93,9 +93,11 @@ def table_markdown(table: pd.DataFrame, cfg: Mapping) -> str:
 
 
 def plot_learnability(table: pd.DataFrame, path) -> None:
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib
 
     matplotlib.use("Agg")
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))

@@ -52,6 +52,7 @@ from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path
 from ultrasodm.data.preprocess import open_cache
 from ultrasodm.learnability.features import feature_names, probe_features, scan_base_features, window_mean
+from ultrasodm.learnability.figure import plot_learnability, table_markdown
 from ultrasodm.learnability.probe import Ridge, fit_ridge, r2_score
 from ultrasodm.metrics import trajectory_metrics, tusrec_metrics
 from ultrasodm.priors.flow import ncc
@@ -434,7 +435,6 @@ def run_learnability(
     compare_flow=None,
 ) -> pd.DataFrame:
     """Workflow entry point: the table (CSV + Markdown) and the figure; returns the table."""
-    from ultrasodm.learnability.figure import plot_learnability, table_markdown
 
     cfg = {**DEFAULTS, **dict(cfg or {})}
     rows = learnability_rows(fit_cache, fit_flow, eval_cache, eval_flow, cfg, compare_cache, compare_flow)

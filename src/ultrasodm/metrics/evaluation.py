@@ -14,9 +14,13 @@ from typing import Mapping
 
 import h5py
 import numpy as np
+import pandas as pd
 
 from ultrasodm.core.errors import DataError
+from ultrasodm.core.tracking import log_model_run_metrics
 from ultrasodm.core.utils import set_threads
+from ultrasodm.metrics import scan_metrics, summarise, write_per_scan_table, write_summary
+from ultrasodm.metrics.figures import model_trajectory_figure
 
 
 def read_predictions(path: str | Path) -> dict[str, np.ndarray]:
@@ -41,8 +45,8 @@ def evaluate_predictions(
     mm (``S_orig``, ``orig_size``; landmarks when present): ``ultrasodm.metrics.scan_metrics``.
     Writes the per-scan CSV and the summary JSON (mean / SD over scans, plus ``meta`` such as
     variant, seed, split); returns the summary."""
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.data.preprocess import open_cache
-    from ultrasodm.metrics import scan_metrics, summarise, write_per_scan_table, write_summary
 
     ev = dict(evaluation or {})
     options = {k: ev[k] for k in ("drift_points", "rate_denominator", "chunk_frames") if k in ev}
@@ -80,10 +84,6 @@ def evaluate_predictions_job(
     """Step ``evaluate_predictions`` (rule ``evaluate_model``): score, then add the scores to the model's MLflow run
     (``log_model_run_metrics``): the mean of each metric as ``{split}_<metric>``, the per-scan
     table and the summary as artifacts, and (test split) the trajectory figure of its scans."""
-    import pandas as pd  # (already loaded by ultrasodm.metrics)
-
-    from ultrasodm.core.tracking import log_model_run_metrics
-    from ultrasodm.metrics.figures import model_trajectory_figure
 
     set_threads(threads)
     summary = evaluate_predictions(

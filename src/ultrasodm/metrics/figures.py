@@ -42,11 +42,14 @@ def model_trajectory_figure(
 ):
     """The figure (a matplotlib Figure, Agg) of ``predictions`` ``{key: global_pred (N, 4, 4)}``
     against the cache's ground truth; ``per_scan`` (columns key, DE, FD) titles the panels."""
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib
 
     matplotlib.use("Agg")
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib.pyplot as plt
 
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.data.preprocess import open_cache
 
     metrics = per_scan.set_index("key") if per_scan is not None and "key" in per_scan else None

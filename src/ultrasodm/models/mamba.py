@@ -25,6 +25,7 @@ from ultrasodm.models.temporal import TemporalModule
 
 def _import_mamba_ssm_scan():
     try:
+        # here, not at the top: mamba_ssm loads only for the callers that need it
         from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
     except Exception:  # not installed, or built for another CUDA
         return None

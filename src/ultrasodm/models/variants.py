@@ -58,16 +58,13 @@ STREAMS = ("fps", "nps")
 
 def _merge(base: dict, override: Mapping, where: str) -> dict:
     """Deep-merge ``override`` into a copy of ``base``; unknown keys are a ConfigError."""
-    out = copy.deepcopy(base)
+    _check_override(base, override, where)
+    return _overlay(copy.deepcopy(base), override)
+
+
+def _overlay(out: dict, override: Mapping) -> dict:
     for key, value in override.items():
-        if key not in out:
-            raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(sorted(out))})")
-        if isinstance(out[key], dict):
-            if not isinstance(value, Mapping):
-                raise ConfigError(f"{where}.{key}: expected a mapping, got {value!r}")
-            out[key] = _merge(out[key], value, f"{where}.{key}")
-        else:
-            out[key] = copy.deepcopy(value)
+        out[key] = _overlay(out[key], value) if isinstance(out[key], dict) else copy.deepcopy(value)
     return out
 
 

@@ -85,6 +85,7 @@ class OnnxPart:
     """
 
     def __init__(self, module: nn.Module, threads: int = 1):
+        # here, not at the top: onnxruntime loads only for the callers that need it
         import onnxruntime as ort
 
         self.module = module
@@ -96,6 +97,7 @@ class OnnxPart:
         self._sessions: dict[tuple, tuple] = {}
 
     def _export(self, inputs: tuple[torch.Tensor, ...]):
+        # here, not at the top: onnxruntime loads only for the callers that need it
         import onnxruntime as ort
 
         names = [f"input{i}" for i in range(len(inputs))]

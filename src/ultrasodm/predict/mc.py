@@ -31,7 +31,8 @@ import numpy as np
 import torch
 
 from ultrasodm.core.errors import DataError
-from ultrasodm.core.utils import atomic_path, set_threads
+from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
+from ultrasodm.models.registry import load_model
 from ultrasodm.uncertainty.heteroscedastic import aleatoric_sigma2
 from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
 
@@ -53,9 +54,10 @@ def mc_predict_split(
 ) -> dict:
     """Predict every scan of a split (``training.data.SplitFiles``) with K MC-dropout passes per
     window; write the file described in the module docstring. Returns a small summary."""
-    from ultrasodm.core.utils import resolve_device
-    from ultrasodm.models.registry import load_model
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.predict.window import params_to_global, predict_scan_params
+
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.training.data import load_split
 
     set_threads(threads)

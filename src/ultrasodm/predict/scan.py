@@ -21,11 +21,19 @@ from torch import nn
 from ultrasodm.core.errors import ConfigError, DataError
 from ultrasodm.core.utils import resolve_device
 from ultrasodm.core.windows import parse_window, window_length
-from ultrasodm.priors.flow import scan_flow
+from ultrasodm.data.preprocess import model_scaling, resize_frames
+from ultrasodm.models.registry import build_from_spec, load_model
+from ultrasodm.models.variants import needs_flow, needs_priors
+from ultrasodm.predict.window import average_over_windows, iter_window_batches, params_to_global, window_starts
+from ultrasodm.priors.contrastive import load_encoder
+from ultrasodm.priors.flow import flow_estimator, scan_flow
+from ultrasodm.training.data import Scan, flow_context_pairs, scan_positions
+from ultrasodm.uncertainty.acquisition_model import frame_scores
 from ultrasodm.uncertainty.conformal import INTERVAL_METRICS, frame_error_scale, scan_scales
 from ultrasodm.uncertainty.diagnostics import relative_features
 from ultrasodm.uncertainty.error_model import feature_matrix, load_error_model
-from ultrasodm.uncertainty.gate import load_thresholds
+from ultrasodm.uncertainty.gate import gate_levels, load_thresholds
+from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
 
 DEFAULT_WINDOW = 7  # when neither the caller nor the checkpoint names one (the curriculum's end)
 
@@ -51,7 +59,6 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
 
     A checkpoint whose weights do not fit its own config is refused with a one-line DataError
     naming the file and the first mismatching key, instead of torch's multi-line RuntimeError."""
-    from ultrasodm.models.registry import build_from_spec, load_model
 
     path = Path(path)
     if not path.exists():
@@ -147,8 +154,6 @@ class ScanPredictor:
     """A loaded model plus everything its variant needs to turn raw frames into a trajectory."""
 
     def __init__(self, checkpoint: str | os.PathLike, settings: ApplySettings, device: str = "cpu"):
-        from ultrasodm.models.variants import needs_flow, needs_priors
-        from ultrasodm.training.data import flow_context_pairs, scan_positions
 
         self.device = resolve_device(device)
         self.checkpoint = Path(checkpoint)
@@ -191,6 +196,7 @@ class ScanPredictor:
         if self.gate_estimator == "mc_dropout" and settings.mc_samples < 1:
             raise ConfigError("gate levels need MC-dropout: give mc_samples >= 1 with a calibration file")
         if self.gate_estimator == "acquisition":
+            # here, not at the top: it loads OpenCV, which importing this module does not
             from ultrasodm.uncertainty.acquisition_model import load_classifier
 
             if settings.acquisition is None:
@@ -224,7 +230,6 @@ class ScanPredictor:
 
     @staticmethod
     def _flow_estimator(flow_cfg: Mapping[str, Any]):
-        from ultrasodm.priors.flow import flow_estimator
 
         # The same keys and defaults as ultrasodm.priors.flow.precompute_flow.
         return flow_estimator(
@@ -232,7 +237,6 @@ class ScanPredictor:
         )
 
     def _encoder(self, path):
-        from ultrasodm.priors.contrastive import load_encoder
 
         if path is None:
             raise ConfigError(
@@ -256,16 +260,19 @@ class ScanPredictor:
     def model_inputs(self, frames: np.ndarray) -> dict[str, np.ndarray]:
         """Raw uint8 frames (N, H, W) -> the arrays of a training ``Scan`` at model resolution:
         frames (N, h, w) uint8 [+ flow (N-1, 2, h, w) float16, embedding (N, E), group (N,)]."""
-        from ultrasodm.data.preprocess import resize_frames
 
         small = resize_frames(frames, self.image_size)  # (N, h, w) uint8, cv2.INTER_AREA
         arrays: dict[str, np.ndarray] = {"frames": small}
         if self.flow_fn is not None:
+            # here, not at the top: it loads OpenCV, which importing this module does not
             from ultrasodm.priors.flow import scan_flow
 
             arrays["flow"] = scan_flow(small, self.flow_fn)  # (N-1, 2, h, w) float16, as stored
         if self.encoder is not None:
+            # here, not at the top: it loads torch and OpenCV, which importing this module does not
             from ultrasodm.priors.contrastive import embed_frames
+
+            # here, not at the top: it loads scikit-learn and OpenCV, which importing this module does not
             from ultrasodm.priors.grouping import GROUPING_DEFAULTS, dbscan_groups
 
             g = {**GROUPING_DEFAULTS, **dict(self.settings.grouping)}
@@ -282,9 +289,6 @@ class ScanPredictor:
     def predict(self, frames: np.ndarray, key: str = "scan", progress=None, pixel_mm=None) -> ScanPrediction:
         """Trajectory (and uncertainty) of one scan from its raw frames uint8 (N, H, W); ``pixel_mm``:
         the (x, y) size in mm of a model-resolution pixel, needed by the acquisition gate."""
-        from ultrasodm.predict.window import average_over_windows, iter_window_batches, params_to_global
-        from ultrasodm.training.data import Scan
-        from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
 
         if frames.ndim != 3 or len(frames) < 2:
             raise DataError(f"{key}: need uint8 frames [N,H,W] with N >= 2, got {list(frames.shape)}")
@@ -308,8 +312,6 @@ class ScanPredictor:
         sigma2 = scan_sigma2(merged[:, 6]) if s.mc_samples > 0 else None  # (N,), sigma_0^2 = 0
         score = level = None
         if self.thresholds is not None:
-            from ultrasodm.uncertainty.gate import gate_levels
-
             if self.classifier is not None:
                 score = self._failure_probability(scan, key, pixel_mm)
             elif self.error_model is not None:
@@ -348,7 +350,6 @@ class ScanPredictor:
     def _failure_probability(self, scan, key: str, pixel_mm) -> np.ndarray:
         """(N,) the acquisition classifier's score of a scan's model-resolution frames (frame 0: 0),
         from the flow the model read (or, for a variant without flow, computed the same way)."""
-        from ultrasodm.uncertainty.acquisition_model import frame_scores
 
         frames, flow = self._diagnostics_inputs(scan, key, pixel_mm)
         return frame_scores(self.classifier, frames, flow, pixel_mm, self.classifier.history)
@@ -363,7 +364,6 @@ class ScanPredictor:
         return frames, scan_flow(frames, self.diagnostics_flow_fn) if flow is None else flow
 
     def n_windows(self, n_frames: int) -> int:
-        from ultrasodm.predict.window import window_starts
 
         return len(window_starts(n_frames, window_length(self.window, n_frames), self.settings.stride))
 
@@ -371,7 +371,6 @@ class ScanPredictor:
 def model_pixel_mm(S: np.ndarray, orig_size: Sequence[int], image_size: Sequence[int]) -> tuple[float, float]:
     """(x, y) mm of a model-resolution pixel: the diagonal of the cache's S_model
     (``ultrasodm.data.preprocess.model_scaling``), what the frame diagnostics were fitted with."""
-    from ultrasodm.data.preprocess import model_scaling
 
     S_model = model_scaling(S, orig_size, image_size)
     return float(S_model[0, 0]), float(S_model[1, 1])

@@ -65,8 +65,12 @@ import torch
 from torch import nn
 
 from ultrasodm.core.errors import DataError
+from ultrasodm.core.geometry import params_to_matrix
+from ultrasodm.models.embedding import VideoPatchEmbedding
 from ultrasodm.predict.engines import ENGINES, engine_part
 from ultrasodm.priors.flow import flow_context_mean
+from ultrasodm.uncertainty.gate import gate_level
+from ultrasodm.uncertainty.mc_dropout import predictive_moments, stochastic_part
 
 
 @dataclass
@@ -114,6 +118,7 @@ def _seeded(seed: int, device: torch.device):
     draw from torch's default CPU generator only, so seeding and restoring that one generator
     gives the same draws as torch.manual_seed (0.002 ms instead of 0.5 ms a call)."""
     if device.type != "cpu":
+        # here, not at the top: it loads torch, which importing this module does not
         from ultrasodm.uncertainty.mc_dropout import seeded_rng
 
         with seeded_rng(seed, device):
@@ -179,8 +184,6 @@ class StreamingPredictor:
         engine: str = "torch",
         threads: int = 1,
     ):
-        from ultrasodm.models.embedding import VideoPatchEmbedding
-        from ultrasodm.uncertainty.mc_dropout import stochastic_part
 
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -259,6 +262,7 @@ class StreamingPredictor:
             prior = m.prior(emb, grp)[0, 0]  # (D,)
         orders = None
         if m.streams:
+            # here, not at the top: it loads torch, which importing this module does not
             from ultrasodm.models.sampling import sample_orderings
 
             N = grid[0] * grid[1]
@@ -297,7 +301,6 @@ class StreamingPredictor:
     @torch.inference_mode()
     def _predict_window(self, pairs: list[_Pair]) -> tuple[np.ndarray, np.ndarray | None]:
         """(T', 6) params and (T',) sigma^2 (None without MC) of one window of cached pairs."""
-        from ultrasodm.uncertainty.mc_dropout import predictive_moments
 
         m = self.model
         tokens, orders = self._window_tokens(pairs)
@@ -332,7 +335,6 @@ class StreamingPredictor:
     def _level(self, sigma2: float | None) -> int | None:
         if self.thresholds is None or sigma2 is None:
             return None
-        from ultrasodm.uncertainty.gate import gate_level
 
         return gate_level(sigma2, self.thresholds)
 
@@ -388,7 +390,6 @@ class StreamingPredictor:
         first = t - len(pairs)  # pair index of the window's first pair
         s2_last = None if sigma2 is None else float(sigma2[-1])
         immediate = PairResult(t - 1, params[-1].astype(np.float64), s2_last, self._level(s2_last))
-        from ultrasodm.core.geometry import params_to_matrix
 
         self._pose = self._pose @ params_to_matrix(immediate.params[None])[0]
         final: list[PairResult] = []

@@ -326,10 +326,14 @@ def pick_figure_scan(cache_path, grouping_cfg: Mapping[str, Any] | None = None) 
 def plot_embeddings(cache_path, embeddings_path, groups_path, png_path, pdf_path, grouping_cfg=None) -> str:
     """Figure: one scan's embeddings in 2-D (PCA), coloured by DBSCAN group (left) and by true phase
     (right), points joined in temporal order. Returns the scan key drawn."""
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib
 
     matplotlib.use("Agg")
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib.pyplot as plt
+
+    # here, not at the top: scikit-learn loads only for the callers that need it
     from sklearn.decomposition import PCA
 
     cfg = _cfg(grouping_cfg)

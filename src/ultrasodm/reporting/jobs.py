@@ -7,12 +7,18 @@ input lists with their wildcards).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
+from pathlib import Path
 from typing import Mapping, Sequence
 
+import pandas as pd
+
 from ultrasodm.core.errors import ConfigError
+from ultrasodm.core.utils import atomic_path
 from ultrasodm.reporting import collect, tables
 from ultrasodm.reporting.tables import METRIC_TABLES, TableSpec
+from ultrasodm.reporting.targets import uncertainty_targets
 from ultrasodm.reporting.variants import Display
 
 PathLike = str | os.PathLike
@@ -55,6 +61,7 @@ def plot_ablation(
     display: Display | None = None,
 ) -> None:
     """Bars of ``metrics`` (keys of the metric tables' columns) per variant, seeds as dots."""
+    # here, not at the top: it loads matplotlib and scikit-learn, which importing this module does not
     from ultrasodm.reporting.figures import ablation_figure, save_figure
 
     known = {c.key: c for c in tables.metric_columns(METRIC_TABLES)}
@@ -70,6 +77,7 @@ def plot_training_curves(
     stats: Mapping[tuple[str, str], PathLike], outputs: Sequence[PathLike], display: Display | None = None
 ) -> None:
     """Training / validation loss per epoch of every network variant and seed."""
+    # here, not at the top: it loads matplotlib and scikit-learn, which importing this module does not
     from ultrasodm.reporting.figures import save_figure, training_curves_figure
 
     save_figure(training_curves_figure(collect.training_histories(stats), display), outputs)
@@ -87,7 +95,10 @@ def plot_trajectories(
 ) -> None:
     """3-D frame-centre trajectories, ground truth against each method in ``predictions``
     (``{variant: prediction file of the test split}``, in display order)."""
+    # here, not at the top: it loads matplotlib and scikit-learn, which importing this module does not
     from ultrasodm.reporting.figures import save_figure
+
+    # here, not at the top: it loads matplotlib and OpenCV, which importing this module does not
     from ultrasodm.reporting.trajectories import load_trajectories, trajectory_figure
 
     data = load_trajectories(cache, predictions, scans, n_scans)
@@ -136,6 +147,7 @@ def plot_safety_loop(
     n_examples: int = 3,
 ) -> dict:
     """The HITL safety loop on one test scan (``ultrasodm.reporting.safety_loop``)."""
+    # here, not at the top: it loads torch, matplotlib, scikit-learn and OpenCV, which importing this module does not
     from ultrasodm.reporting.safety_loop import plot_safety_loop as _plot
 
     return _plot(
@@ -162,13 +174,6 @@ def uncertainty_targets_job(
     table_out: PathLike,
 ):
     """Step ``uncertainty_targets`` of rule ``make_hitl_table`` (``ultrasodm.reporting.targets``)."""
-    import json
-    from pathlib import Path
-
-    import pandas as pd
-
-    from ultrasodm.core.utils import atomic_path
-    from ultrasodm.reporting.targets import uncertainty_targets
 
     def load(paths):
         return [json.loads(Path(p).read_text()) for p in paths]

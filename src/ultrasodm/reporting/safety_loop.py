@@ -31,9 +31,16 @@ import pandas as pd  # noqa: E402
 from ultrasodm.core.errors import DataError  # noqa: E402
 from ultrasodm.hitl.figures import HEATMAP_TITLE, LEVEL_COLOURS, heatmap_note  # noqa: E402
 from ultrasodm.hitl.prompts import NO_PROMPT  # noqa: E402
+from ultrasodm.hitl.saliency import explain_frame
+from ultrasodm.models.registry import load_model
+from ultrasodm.reporting.figures import save_figure
 from ultrasodm.simulate.events import EVENT_NAMES  # noqa: E402
+from ultrasodm.training.data import load_split
 from ultrasodm.uncertainty.estimators import LABELS, score_quantity, score_symbol  # noqa: E402
-from ultrasodm.uncertainty.gate import LEVEL_NAMES  # noqa: E402
+from ultrasodm.uncertainty.gate import (
+    LEVEL_NAMES,  # noqa: E402
+    load_thresholds,
+)
 
 EVENT_COLOURS = {1: "#1f77b4", 2: "#9467bd", 3: "#8c564b", 4: "#e377c2", 5: "#17becf"}  # by event code
 REQUIRED = ("key", "frame", "gate_score", "level")
@@ -90,9 +97,6 @@ def explain_frames(
     ``frames`` (t >= 1) of scan ``key``, each on the trailing window of ``window`` frames ending at t.
 
     ``files``: ``ultrasodm.training.data.SplitFiles`` of the test split."""
-    from ultrasodm.hitl.saliency import explain_frame
-    from ultrasodm.models.registry import load_model
-    from ultrasodm.training.data import load_split
 
     model, record = load_model(model_path)
     files = files.for_spec(record["spec"])
@@ -263,8 +267,6 @@ def plot_safety_loop(
 ) -> dict:
     """Rule ``plot_safety_loop``: pick the scan and frames, explain them, draw, save PNG + PDF.
     Returns ``{"scan", "frames"}``."""
-    from ultrasodm.reporting.figures import save_figure
-    from ultrasodm.uncertainty.gate import load_thresholds
 
     frames = pd.read_csv(frames_csv, dtype={"key": str})
     _check(frames, str(frames_csv))

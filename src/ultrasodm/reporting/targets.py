@@ -97,6 +97,7 @@ def reacquisition_effects(table: pd.DataFrame) -> dict:
 def _by_event_frame(prompts: Sequence[Mapping]) -> str:
     """'1-5 0.95, 6-10 0.71, 11+ 0.32': the gated expected-prompt share per band of frames of an
     event (``ultrasodm.hitl.prompts.accuracy_by_position``), mean over seeds."""
+    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.hitl.prompts import band_label
 
     bands = [p["gated"]["by_event_frame"] for p in prompts]

@@ -61,9 +61,11 @@ def _quiet_middle(events: np.ndarray | None, n: int) -> int:
 
 def plot_data_overview(root, png, pdf=None, n_examples: int = 4) -> None:
     """Write the overview figure of the dataset at ``root`` to ``png`` (and ``pdf``)."""
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib
 
     matplotlib.use("Agg")
+    # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib.pyplot as plt
 
     refs = io.list_scans(root)

@@ -534,6 +534,7 @@ def make_phantom(
     if consistent_pennation:
         # fibre depth + pen * w constant: pen < 0 puts the fibres' superficial end towards the wrist
         anatomy = replace(anatomy, consistent_pennation=True, pennation=tuple(-abs(p) for p in anatomy.pennation))
+    # here, not at the top: SciPy loads only for the callers that need it
     from scipy.spatial.transform import Rotation
 
     world_from_q = np.eye(4)

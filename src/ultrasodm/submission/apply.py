@@ -54,9 +54,13 @@ import h5py
 import numpy as np
 import pandas as pd
 
+from ultrasodm.core.config import read_yaml_mapping
 from ultrasodm.core.errors import DataError
+from ultrasodm.core.tracking import tracked_run
 from ultrasodm.core.utils import atomic_path, set_threads
 from ultrasodm.data import io
+from ultrasodm.data.validate import validated_refs
+from ultrasodm.metrics import summarise, write_per_scan_table, write_summary
 from ultrasodm.models.variants import has_stage
 from ultrasodm.predict.scan import (  # the predictor of one scan, shared with the HITL stage
     APPLY_GATES,
@@ -67,7 +71,8 @@ from ultrasodm.predict.scan import (  # the predictor of one scan, shared with t
     settings_from_config,
 )
 from ultrasodm.submission.layout import PREDICTIONS_FILE, SUMMARY_FILE
-from ultrasodm.uncertainty.gate import load_thresholds
+from ultrasodm.submission.score import SCORE_COLUMNS, score_dir
+from ultrasodm.uncertainty.gate import level_shares, load_thresholds
 
 
 # --------------------------------------------------------------------------- a dataset root
@@ -84,8 +89,6 @@ def summary_row(key: str, pred: ScanPrediction) -> dict:
         s = pred.sigma2[1:]
         row.update(sigma2_mean=float(s.mean()), sigma2_median=float(np.median(s)), sigma2_max=float(s.max()))
     if pred.level is not None:
-        from ultrasodm.uncertainty.gate import level_shares
-
         row.update({f"share_{name}": v for name, v in level_shares(pred.level[1:]).items()})
     if pred.intervals is not None:  # the conformal bounds the scan's FD and DE stay under (1 - alpha)
         row.update({k: pred.intervals[k] for k in ("FD_upper", "DE_upper")})
@@ -138,6 +141,7 @@ def predict_root(
     rows = []
     bar = None
     if progress:
+        # here, not at the top: tqdm loads only for the callers that need it
         from tqdm import tqdm
 
         # one tick per window, so a single 1600-frame scan shows its progress too
@@ -263,7 +267,6 @@ def split_keys(split_path, split: str, report_path=None) -> tuple[list[str], lis
     subjects = [str(s) for s in splits[split]]
     if report_path is None:
         return subjects, None
-    from ultrasodm.data.validate import validated_refs
 
     report = json.loads(Path(report_path).read_text())
     wanted = {f"{int(s):03d}" for s in subjects}
@@ -359,8 +362,6 @@ def score_apply_job(
 ) -> dict:
     """Step ``score_exports`` (rule ``apply_best_model``): score the export of every predicted scan (all must be there), write
     the per-scan CSV and the summary (+ variant, seed, split), log the means to MLflow."""
-    from ultrasodm.core.tracking import tracked_run
-    from ultrasodm.submission.score import score_dir
 
     set_threads(threads)
     best = json.loads(Path(best_path).read_text())
@@ -369,7 +370,6 @@ def score_apply_job(
     table, missing = score_dir(export_dir, data_root, chunk_frames=chunk, expected=expected)
     if missing:
         raise DataError(f"{export_dir}: no export of predicted scan(s) {', '.join(missing[:3])}")
-    from ultrasodm.metrics import summarise, write_per_scan_table, write_summary
 
     write_per_scan_table(table.to_dict("records"), out_csv)
     summary = write_summary(
@@ -400,7 +400,6 @@ def score_apply_job(
 def tabulate_scores(summaries: Mapping[str, str | os.PathLike], out_csv) -> pd.DataFrame:
     """Rule ``tabulate_apply_scores``: one row per variant from the ``score_exports`` summaries: the seed applied, how it was
     chosen, and mean / SD over scans of GPE, GLE, LPE, LLE, their scores and final_score."""
-    from ultrasodm.submission.score import SCORE_COLUMNS
 
     rows = []
     for variant, path in summaries.items():
@@ -426,7 +425,6 @@ def tabulate_scores(summaries: Mapping[str, str | os.PathLike], out_csv) -> pd.D
 def load_config_file(path: str | os.PathLike | None) -> dict:
     """A pipeline config YAML as written (its flow / grouping / preprocess / uncertainty sections are
     used; no defaults filled: the command line's own defaults apply to what it leaves out)."""
-    from ultrasodm.core.config import read_yaml_mapping
 
     return {} if path is None else read_yaml_mapping(path)
 

@@ -43,6 +43,7 @@ from ultrasodm.core.utils import atomic_path
 from ultrasodm.data import io
 from ultrasodm.metrics import DEFAULT_CHUNK_FRAMES, ddf_chunks, landmark_ddf
 from ultrasodm.metrics._inputs import as_image_size, as_scale, as_transforms
+from ultrasodm.metrics.evaluation import read_predictions
 from ultrasodm.submission.layout import PREDICTIONS_FILE
 
 EXPORT_FORMAT = "tusrec-ddf"
@@ -209,7 +210,6 @@ def export_predictions(
     """Export every scan of a prediction file (``/scans/<key>/global_pred``: ``ultrasodm predict``
     or the ``predict_scans`` rule) to ``out_dir/<key>.h5``, at the ORIGINAL image size and S of
     the scan in ``data_root`` (either layout) and with its landmarks. Returns the files written."""
-    from ultrasodm.metrics.evaluation import read_predictions
 
     predictions = read_predictions(pred_file)  # {key: (N, 4, 4)}
     if not predictions:
@@ -224,6 +224,7 @@ def export_predictions(
             + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else "")
         )
     if progress:
+        # here, not at the top: tqdm loads only for the callers that need it
         from tqdm import tqdm
 
         keys = tqdm(keys, desc="export", unit="scan", file=sys.stderr)

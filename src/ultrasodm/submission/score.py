@@ -143,6 +143,7 @@ def score_dir(
     rows = []
     keys = list(exports)
     if progress:
+        # here, not at the top: tqdm loads only for the callers that need it
         from tqdm import tqdm
 
         keys = tqdm(keys, desc="score", unit="scan", file=sys.stderr)

@@ -5,8 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Mapping
 
+from ultrasodm.core.tracking import MODEL_RULE, MODEL_STAGE, tracked_run
 from ultrasodm.core.utils import set_threads
 from ultrasodm.training.data import SplitFiles
+from ultrasodm.training.trainer import train_variant
 
 
 def train_model_job(
@@ -26,8 +28,6 @@ def train_model_job(
     ``inputs``: ``{train_cache, val_cache}`` and, when the variant uses them, ``{train,val}_flow``,
     ``{train,val}_embedding``, ``{train,val}_group`` (paths).
     """
-    from ultrasodm.core.tracking import MODEL_RULE, MODEL_STAGE, tracked_run
-    from ultrasodm.training.trainer import train_variant
 
     set_threads(threads)
     files = {

@@ -43,6 +43,7 @@ from ultrasodm.models.registry import build_from_spec, count_parameters, model_r
 from ultrasodm.models.variants import variant_spec, variant_training
 from ultrasodm.training.data import SplitData, SplitFiles, WindowDataset, epoch_order, evenly_spaced, load_split
 from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
+from ultrasodm.uncertainty.weighting import uncertainty_weights
 
 CHECKPOINT_FORMAT = "ultrasodm-checkpoint/1"
 
@@ -189,7 +190,6 @@ def _uncertainty_weighting(cfg: Mapping, spec: Mapping, model, seed: int):
     """(batch, step) -> per-pair loss weights from MC-dropout (ultrasodm.uncertainty.weighting), or None."""
     if not spec["uncertainty_weighting"]:
         return None
-    from ultrasodm.uncertainty.weighting import uncertainty_weights
 
     wcfg = cfg["uncertainty"]["weighting"]
     return lambda batch, step: uncertainty_weights(  # its own seed per step: the loop's RNG is untouched

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from ultrasodm.core.errors import DataError
+from ultrasodm.data.preprocess import open_cache
 from ultrasodm.uncertainty.diagnostics import RAW_FEATURES, RELATIVE_FEATURES, held_relative_features, relative_features
 
 # The classifier's inputs from the relative diagnostics of a frame: logs of the ratio features (a
@@ -197,7 +198,6 @@ def cascade_design(rel: Mapping[str, np.ndarray], held: Mapping[str, np.ndarray]
 
 def diagnostic_table(cache_path, flow_path, history: int = 30) -> pd.DataFrame:
     """key, frame (t >= 1), event and the relative diagnostics of every frame of a split."""
-    from ultrasodm.data.preprocess import open_cache
 
     rows = []
     with open_cache(cache_path) as cache, h5py.File(flow_path, "r") as flows:

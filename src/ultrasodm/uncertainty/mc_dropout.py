@@ -27,6 +27,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from ultrasodm.models import enable_mc_dropout
+
 
 def predictive_moments(samples: torch.Tensor | np.ndarray):
     """(K, ..., 6) pose samples -> mu (..., 6), sigma2 (...): the paper's mean and scalar variance."""
@@ -41,7 +43,6 @@ def predictive_moments(samples: torch.Tensor | np.ndarray):
 def mc_dropout_mode(model: nn.Module) -> Iterator[nn.Module]:
     """Inside the block only the model's dropout layers are stochastic (``enable_mc_dropout`` of the
     model package: BatchNorm & co stay in eval mode); the previous train/eval state comes back after."""
-    from ultrasodm.models import enable_mc_dropout
 
     previous = {m: m.training for m in model.modules()}
     enable_mc_dropout(model)
