@@ -28,7 +28,7 @@ from ultrasodm.predict.window import predict_scans
 from ultrasodm.priors.contrastive import ContrastiveConfig, FrameEncoder, embed_cache, save_encoder
 from ultrasodm.priors.flow import precompute_flow
 from ultrasodm.priors.grouping import group_file
-from ultrasodm.submission import apply
+from ultrasodm.submission import apply, selection
 from ultrasodm.training.data import SplitFiles
 from ultrasodm.uncertainty.acquisition_features import INPUTS, diagnostic_table
 from ultrasodm.uncertainty.acquisition_model import AcquisitionClassifier, save_classifier, scan_scores
@@ -310,11 +310,11 @@ def test_select_best_seed(tmp_path):
         return p
 
     paths = {"0": summary(0, 0.2, 3.0), "1": summary(1, 0.5, 4.0), "2": summary(2, 0.5, 2.0)}
-    best = apply.select_best_seed(paths, "final_score")
+    best = selection.select_best_seed(paths, "final_score")
     assert best["seed"] == "1" and best["value"] == 0.5  # highest score; tie -> first listed
-    assert apply.select_best_seed(paths, "GPE")["seed"] == "2"  # lowest error
+    assert selection.select_best_seed(paths, "GPE")["seed"] == "2"  # lowest error
     with pytest.raises(DataError, match="no metric 'DE'"):
-        apply.select_best_seed(paths, "DE")
+        selection.select_best_seed(paths, "DE")
 
 
 # --------------------------------------------------------------------------- the rule's job

@@ -225,39 +225,6 @@ def read_prediction_file(path: str | os.PathLike) -> dict[str, dict[str, np.ndar
 
 
 # --------------------------------------------------------------------------- the pipeline's rules
-SELECTION_RULE = (
-    "the seed whose validation-split mean of the metric is best (highest for *_score "
-    "metrics, lowest for errors); ties go to the seed listed first"
-)
-
-
-def higher_is_better(metric: str) -> bool:
-    """Normalised scores (``GPE_score``, ``final_score``) grow with quality; errors shrink."""
-    return metric.endswith("score")
-
-
-def select_best_seed(summaries: Mapping[str, str | os.PathLike], metric: str) -> dict:
-    """Pick the best seed of a variant from its validation summaries ``{seed: summary.json}``
-    (``ultrasodm.metrics.write_summary`` format). Returns ``{"seed", "metric", "value",
-    "values": {seed: mean}, "rule"}``."""
-    values: dict[str, float | None] = {}
-    for seed, path in summaries.items():
-        try:
-            doc = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DataError(f"{path}: cannot read summary ({exc})") from None
-        metrics = doc.get("metrics") or {}
-        if metric not in metrics:
-            raise DataError(f"{path}: no metric '{metric}' (has: {', '.join(sorted(metrics)) or 'none'})")
-        values[str(seed)] = metrics[metric].get("mean")
-    finite = [(s, v) for s, v in values.items() if v is not None and np.isfinite(v)]
-    if not finite:
-        raise DataError(f"{next(iter(summaries.values()))}: metric '{metric}' is undefined for every seed")
-    sign = -1.0 if higher_is_better(metric) else 1.0
-    best_seed, best_value = min(finite, key=lambda sv: sign * sv[1])  # min keeps the first of ties
-    return {"seed": best_seed, "metric": metric, "value": best_value, "values": values, "rule": SELECTION_RULE}
-
-
 def split_keys(split_path, split: str, report_path=None) -> tuple[list[str], list[str] | None]:
     """Subjects of ``split`` (split.json) and, with the validation report, the keys of its valid
     scans (bad scans skipped by ``data.skip_bad_scans`` stay out, as in the preprocess cache)."""
@@ -293,7 +260,7 @@ def apply_best_model(
     threads: int = 1,
 ) -> pd.DataFrame:
     """Step ``apply_best_model`` (of the rule of that name): predict the ``split`` scans of the raw dataset root with the seed
-    chosen by ``select_best_seed`` (``best_path``), through ``predict_root`` exactly as the
+    chosen by ``selection.select_best_seed`` (``best_path``), through ``predict_root`` exactly as the
     command line does. MC-dropout (uncertainty.k passes) for the variants whose ``stages`` name
     ``uncertainty`` when ``apply.uncertainty`` is on, and gate levels from the chosen
     seed's thresholds when ``calibrations`` ``{seed: thresholds.json}`` are given: the gate's

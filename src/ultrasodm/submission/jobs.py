@@ -4,7 +4,7 @@ Four steps of the pipeline, each a tested function of its own module, run in seq
 the job's log (``ultrasodm.core.rulekit.step``), so the Python / torch / MLflow start-up (~10 s)
 is paid once per variant instead of four times:
 
-1. ``select_best_model``: the seed with the best validation metric (``apply.select_best_seed``);
+1. ``select_best_model``: the seed with the best validation metric (``selection.select_best_seed``);
 2. ``apply_best_model``: that seed's model on the RAW held-out scans (``apply.apply_best_model``,
    the ``ultrasodm predict`` path);
 3. ``export_predictions``: the TUS-REC arrays GP, GL, LP, LL (``export.export_predictions``,
@@ -27,9 +27,10 @@ from typing import Any, Mapping
 
 from ultrasodm.core.rulekit import step
 from ultrasodm.core.utils import set_threads, write_json
-from ultrasodm.submission.apply import apply_best_model, score_apply_job, select_best_seed
+from ultrasodm.submission.apply import apply_best_model, score_apply_job
 from ultrasodm.submission.export import export_predictions
 from ultrasodm.submission.layout import EXPORT_DIR, PREDICTIONS_FILE
+from ultrasodm.submission.selection import select_best_seed
 
 PathLike = str | os.PathLike
 
