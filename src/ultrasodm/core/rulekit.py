@@ -29,7 +29,6 @@ start-up once) names each with ``step``, so its log shows where the time went.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import sys
 import time
@@ -38,7 +37,7 @@ from typing import Any, Iterator
 
 from ultrasodm.core.config_contract import TrackedConfig
 from ultrasodm.core.errors import ConfigError, DataError
-from ultrasodm.core.utils import set_threads
+from ultrasodm.core.utils import set_threads, write_json
 
 ONE_LINE_ERRORS = (DataError, ConfigError)
 RECORD_READS_ENV = "ULTRASODM_RECORD_CONFIG_READS"
@@ -106,5 +105,4 @@ def _write_reads(smk: Any) -> None:
     reads = smk._config_reads
     path = Path(directory) / f"{smk.rule}-{os.getpid()}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    record = {"rule": smk.rule, "declared": reads["declared"], "reads": sorted(reads["reads"])}
-    path.write_text(json.dumps(record, indent=1))
+    write_json(path, {"rule": smk.rule, "declared": reads["declared"], "reads": sorted(reads["reads"])})
