@@ -11,7 +11,7 @@ from scipy.spatial.distance import cdist
 
 from ultrasodm.bench.metrics import run_benchmark, synthetic_scan
 from ultrasodm.core.errors import DataError
-from ultrasodm.core.geometry import chain_local, global_transforms, params_to_matrix
+from ultrasodm.core.geometry import chain_local, global_to_local, global_transforms, params_to_matrix
 from ultrasodm.metrics import (
     TRAJECTORY_KEYS,
     ddf_chunks,
@@ -25,6 +25,7 @@ from ultrasodm.metrics import (
     write_per_scan_table,
     write_summary,
 )
+from ultrasodm.metrics.tusrec import _pixel_errors
 
 S = np.diag([0.25, 0.2, 1.0, 1.0])  # anisotropic on purpose: x and y must not be swapped
 SIZE = (30, 40)  # (H, W)
@@ -343,6 +344,27 @@ def test_tusrec_metrics_match_brute_force(chunk_frames):
         assert got[f"{k}_identity"] == pytest.approx(ident[k], rel=1e-10)
         assert got[f"{k}_score"] == pytest.approx(1 - got[k] / ident[k], rel=1e-10)
     assert got["final_score"] == pytest.approx(np.mean([got[f"{k}_score"] for k in ("GPE", "LPE", "GLE", "LLE")]))
+
+
+def test_pixel_errors_equal_the_differenced_ddfs_at_full_size_and_near_zero_error():
+    # The quadratic form of tusrec._pixel_errors against the explicit DDFs of ddf_chunks, at the real
+    # frame size and on a prediction whose error vanishes at one pixel (rotated about it): the case
+    # where a sum of squares expanded in x and y loses the most digits.
+    H, W = 120, 160
+    gt, pred = random_trajectory(12, seed=11, noise=1.0)
+    pivot = S @ np.array([37.0, 81.0, 0.0, 1.0])  # image mm of pixel (37, 81)
+    about_pivot = translation(pivot[:3]) @ rotation("x", 2.0) @ rotation("z", 3.0) @ translation(-pivot[:3])
+    pred[5] = gt[5] @ about_pivot
+    for kind, (A, B) in {"global": (gt, pred), "local": (global_to_local(gt), global_to_local(pred))}.items():
+        chunks = zip(*(ddf_chunks(T, S, (H, W), 4, kind=kind, dtype=np.float64) for T in (A, B)))
+        diffs = np.concatenate([np.linalg.norm(d_gt - d_pred, axis=1) for (_, d_gt), (_, d_pred) in chunks])
+        identity = np.concatenate(
+            [np.linalg.norm(d, axis=1) for _, d in ddf_chunks(A, S, (H, W), 4, kind=kind, dtype=np.float64)]
+        )
+        error, identity_error = _pixel_errors(A, B, S, (H, W), 3, kind)
+        assert error == pytest.approx(diffs.mean(), rel=1e-10)
+        assert identity_error == pytest.approx(identity.mean(), rel=1e-10)
+    assert np.linalg.norm(((gt[5] - pred[5]) @ pivot)[:3]) < 1e-12  # the pivot pixel's error is zero
 
 
 def test_final_score_without_landmarks_averages_available_scores():

@@ -11,8 +11,8 @@ the four scores; for a scan without landmarks it is the mean of ``GPE_score`` an
 (the landmark keys are then absent). A score is NaN when the ground truth does not move at all
 (``X_identity = 0``), and so is ``final_score``.
 
-Memory: the DDFs come from ``ultrasodm.metrics.ddf.ddf_chunks`` a few frames at a time, so a
-1600-frame 480 x 640 scan is scored in well under 1.5 GB (the full DDFs would be ~24 GB).
+Memory: the pixel errors are formed ``chunk_frames`` frames at a time (``_pixel_errors``), so a
+1600-frame 480 x 640 scan is scored in well under 1.5 GB (its full DDFs would be ~24 GB).
 """
 
 from __future__ import annotations
@@ -21,27 +21,52 @@ from typing import Sequence
 
 import numpy as np
 
-from ultrasodm.core.geometry import global_to_local
+from ultrasodm.core.geometry import global_to_local, image_points
 from ultrasodm.metrics._inputs import as_image_size, as_landmarks, as_pair, as_scale
-from ultrasodm.metrics.ddf import DEFAULT_CHUNK_FRAMES, ddf_chunks, landmark_ddf
+from ultrasodm.metrics.ddf import DEFAULT_CHUNK_FRAMES, landmark_ddf
 
 SCORED = ("GPE", "GLE", "LPE", "LLE")
 
+_EYE = np.eye(4)
+
 
 def _pixel_errors(T_gt, T_pred, S, image_size, chunk_frames, kind) -> tuple[float, float]:
-    """(mean ||D_gt - D_pred||, mean ||D_gt||) over all DDF frames and pixels."""
-    err_sum = 0.0
-    identity_sum = 0.0
-    count = 0
-    gt_chunks = ddf_chunks(T_gt, S, image_size, chunk_frames, kind=kind, dtype=np.float64)
-    pred_chunks = ddf_chunks(T_pred, S, image_size, chunk_frames, kind=kind, dtype=np.float64)
-    for (rows, d_gt), (_, d_pred) in zip(gt_chunks, pred_chunks):  # each (n, 3, P)
-        # Sums of squares over the 3 components with einsum: no (n, 3, P) temporary of squares.
-        identity_sum += np.sqrt(np.einsum("nkp,nkp->np", d_gt, d_gt)).sum()
-        diff = np.subtract(d_gt, d_pred, out=d_pred)  # reuse the prediction's buffer
-        err_sum += np.sqrt(np.einsum("nkp,nkp->np", diff, diff)).sum()
-        count += diff.shape[0] * diff.shape[2]
-    return err_sum / count, identity_sum / count
+    """(mean ||D_gt - D_pred||, mean ||D_gt||) over all DDF frames and pixels.
+
+    Both are means of ||A (S p)|| with A = (T_gt - T_pred)[:3] or (T_gt - I)[:3] (ddf.py: D = (T - I) S p),
+    and a pixel p = (x, y, 0, 1) lies in the image plane, so S p = S_xy1 z with z = (x, y, 1) and
+    ||A S p||^2 = z^T M z, M = (A S_xy1)^T (A S_xy1): six coefficients per frame against six fixed
+    pixel grids (x^2, y^2, 1, 2xy, 2x, 2y) instead of two 3 x H*W DDFs per frame. ~4x faster than
+    differencing the DDFs of ``ddf_chunks``, which a test compares it with (the quadratic form's
+    rounding near a zero-error pixel is ~1e-8 of the mean error, far below the printed digits)."""
+    first = 1 if kind == "global" else 0  # a global array holds the identity at frame 0 (ddf.py)
+    T_gt = np.asarray(T_gt, dtype=np.float64)[first:, :3, :]
+    T_pred = np.asarray(T_pred, dtype=np.float64)[first:, :3, :]
+    S_xy1 = as_scale(S)[:, [0, 1, 3]]  # (4, 3): the z = 0 plane's columns
+    grids = _quadratic_grids(as_image_size(image_size))  # (6, P)
+    error_sum = _sum_of_norms(T_gt - T_pred, S_xy1, grids, chunk_frames)
+    identity_sum = _sum_of_norms(T_gt - _EYE[:3], S_xy1, grids, chunk_frames)
+    count = T_gt.shape[0] * grids.shape[1]
+    return error_sum / count, identity_sum / count
+
+
+def _quadratic_grids(image_size: tuple[int, int]) -> np.ndarray:
+    """(6, H*W): x^2, y^2, 1, 2xy, 2x, 2y of every 1-based pixel, in ``image_points`` order."""
+    x, y = image_points(image_size, "all")[:2]
+    return np.stack([x * x, y * y, np.ones_like(x), 2 * x * y, 2 * x, 2 * y])
+
+
+def _sum_of_norms(A, S_xy1, grids, chunk_frames) -> float:
+    """Sum over frames i and pixels p of ||A_i S p|| for A: (n, 3, 4), ``chunk_frames`` frames at a time."""
+    B = A @ S_xy1  # (n, 3, 3): pixel (x, y, 1) -> mm offset
+    M = np.einsum("nki,nkj->nij", B, B)  # (n, 3, 3), symmetric
+    coefficients = np.stack([M[:, 0, 0], M[:, 1, 1], M[:, 2, 2], M[:, 0, 1], M[:, 0, 2], M[:, 1, 2]], axis=1)
+    total = 0.0
+    for start in range(0, coefficients.shape[0], chunk_frames):
+        squared = coefficients[start : start + chunk_frames] @ grids  # (n, P)
+        # rounding can leave a zero-error pixel at -1e-16 of the scale
+        total += np.sqrt(np.maximum(squared, 0.0, out=squared), out=squared).sum()
+    return float(total)
 
 
 def _landmark_errors(T_gt, T_pred, S, landmarks, kind) -> tuple[float, float]:
@@ -75,6 +100,9 @@ def tusrec_metrics(
     T_gt, T_pred = as_pair(T_gt, T_pred)
     S = as_scale(S)
     image_size = as_image_size(image_size)
+    chunk_frames = int(chunk_frames)
+    if chunk_frames < 1:
+        raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
     # Checked before the costly pixel pass, so a bad landmark file fails at once.
     lm = None if landmarks is None or len(landmarks) == 0 else as_landmarks(landmarks, T_gt.shape[0], image_size)
     local_gt, local_pred = global_to_local(T_gt), global_to_local(T_pred)  # (N-1, 4, 4)
