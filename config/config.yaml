@@ -16,7 +16,7 @@ data:
 simulate:
   seed: 2024
   n_subjects: 18                   # 12 train, 6 val (split below; val calibrates the HITL layer)
-  test_subjects: 16                # held out: rendered from test_seed, scored once (split.test_subjects: held_out)
+  test_subjects: 32                # held out: rendered from test_seed, scored once (split.test_subjects: held_out)
   test_seed: 90125
   scans_per_subject: 4
   protocol_design: paired           # a subject: one arm, both planes, each in both directions (unconfounded direction)
@@ -127,22 +127,22 @@ variants:                          # every variant is trained and evaluated for 
   # in which the two differ; checked when the workflow starts), and reports/tables/ablation_effects
   # pairs its test scans with its parent's, seed by seed. The paper's chain (its Ablation Study):
   # Baseline -> + Optical flow -> + Mamba -> UltrasODM (+HITL), here split into one factor per row.
-  # The comparison methods and the FPS / NPS ablations train 3 seeds (Table 1 as the paper: 3 runs);
-  # the buildup rows 5, for the effects' confidence intervals.
+  # The buildup rows train 5 seeds (the effects' confidence intervals), the FPS / NPS ablations 3;
+  # Table 1's comparison methods one (the budget; three as the paper: config/ablations/comparison_seeds.yaml).
   linear:
     description: "Linear: constant motion, the training set's mean local transform (no network)"
     label: Linear
     role: comparison
     colour: "#7f7f7f"
     model: constant_motion
-    seeds: [0, 1, 2]
+    seeds: [0]
   cnn_of:
     description: "CNN-OF: a small CNN on a frame pair plus its optical flow"
     label: CNN-OF
     role: comparison
     colour: "#8c564b"
     components: {encoder: cnn, flow: input, tokens: pool}
-    seeds: [0, 1, 2]
+    seeds: [0]
   dc2net:
     description: "DC2-Net (Guo et al. 2022): ResNet, self-attention context, margin-ranking contrastive loss"
     label: DC2-Net
@@ -151,14 +151,14 @@ variants:                          # every variant is trained and evaluated for 
     components: {encoder: resnet, tokens: pool, temporal: attention}
     loss: {ranking: 0.1}
     lr: 1.0e-3                     # its own rate (chosen on validation GPE; docs/experiments.md)
-    seeds: [0, 1, 2]
+    seeds: [0]
   ultrasom:
     description: "UltrasOM (Sun et al. 2025): optical-flow stream, video patch embedding, bidirectional Mamba"
     label: UltrasOM
     role: comparison
     colour: "#bcbd22"
     components: {encoder: efficientnet, flow: blend, tokens: patch, temporal: bi_mamba}
-    seeds: [0, 1, 2]
+    seeds: [0]
   baseline:
     description: "EfficientNet baseline on frame pairs"
     label: Baseline (EfficientNet)
@@ -250,7 +250,7 @@ ablation:                          # reports/tables/ablation_effects (every row 
   bootstrap: 10000                 # subject-cluster resamples
   confidence: 0.95
   seed: 0
-  max_ci_width: {DE: 1.0, GPE_score: 0.06}   # what the 16 held-out test subjects are sized for
+  max_ci_width: {DE: 1.0, GPE_score: 0.06}   # the targets; 32 held-out test subjects: width ~ 1 / sqrt(subjects)
 
 evaluation:
   drift_points: reference          # reference: centre, (1,1), (W,1) averaged; centre: centre only

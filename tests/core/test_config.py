@@ -46,9 +46,10 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
         cfg = load_config(path)
         added = set(cfg["variants"]) - base
         # an ablation adds variants, or (a data regime such as hard_synthetic) changes the simulator, or
-        # (a regime of every variant) the shared training settings
+        # (a regime of every variant) the shared training settings, or (comparison_seeds) the seeds of rows
         changes = cfg["simulate"] != default["simulate"] or cfg["training"] != default["training"]
-        assert added or changes, f"{path.name} adds no variant and keeps the data and the training"
+        reseeded = any(cfg["variants"][v].get("seeds") != default["variants"][v].get("seeds") for v in base)
+        assert added or changes or reseeded, f"{path.name} adds no variant and keeps the data, training and seeds"
         for name in added:
             variant_spec(cfg, name)  # resolves: components and architecture keys are known
         check_ablation_chain(cfg)  # an added row with a parent differs from it in what it declares
@@ -56,7 +57,7 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
     hard = hard_cfg["simulate"]
     assert hard["tremor_hz"] == [1.0, 4.0] and hard["lean_deg"] == [0.0, 0.0] and not hard["consistent_pennation"]
     # the earlier regime keeps its 10 subjects in 5 folds (a fold the test split), while the default
-    # trains on 12 of 18 (6 validate) and tests on 16 held-out subjects of their own seed
+    # trains on 12 of 18 (6 validate) and tests on 32 held-out subjects of their own seed
     assert hard["n_subjects"] == 10 and hard["test_subjects"] == 0 and hard_cfg["split"]["test_folds"] == [4]
     assert hard_cfg["split"]["test_subjects"] == "folds"
     assert default["simulate"]["n_subjects"] == 18 and len(default["split"]["train_folds"]) == 6
@@ -64,6 +65,10 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
     assert default["simulate"]["test_subjects"] >= 8 and default["split"]["test_subjects"] == "held_out"
     # the paper's per-pair flow everywhere but the flow_context row, its own factor
     assert variant_spec(default, "ultrasodm")["architecture"]["flow_context"] == 0
+    # Table 1's comparison methods: one seed by default, the paper's three in their overlay
+    seeds = load_config(REPO / "config" / "ablations" / "comparison_seeds.yaml")["variants"]
+    for name in ("cnn_of", "dc2net", "ultrasom"):
+        assert default["variants"][name]["seeds"] == [0] and seeds[name]["seeds"] == [0, 1, 2]
     history = load_config(REPO / "config" / "ablations" / "flow_history.yaml")
     assert variant_spec(history, "flow_history")["architecture"]["flow_context"] == 31
     assert "flow_history" not in default["variants"] and "flow_history" in history["ablation"]["drift_variants"]

@@ -76,10 +76,14 @@ def test_a_row_that_changes_other_than_it_declares_is_refused(cfg, edit, match):
 def test_seeds_of_the_hitl_layer_and_of_each_row(cfg):
     from ultrasodm.models.variants import all_seeds, hitl_seeds, variant_runs
 
-    assert hitl_seeds(cfg) == [0, 1, 2] and variant_seeds(cfg, "cnn_of") == [0, 1, 2]
+    assert (
+        hitl_seeds(cfg) == [0, 1, 2]
+        and variant_seeds(cfg, "cnn_of") == [0]
+        and variant_seeds(cfg, "ultrasodm_fps_only") == [0, 1, 2]
+    )
     assert all_seeds(cfg) == [0, 1, 2, 3, 4]
     runs = variant_runs(cfg)
-    assert ("ultrasodm", 4) in runs and ("cnn_of", 4) not in runs and len(runs) == len(set(runs))
+    assert ("ultrasodm", 4) in runs and ("cnn_of", 1) not in runs and len(runs) == len(set(runs))
     broken = copy.deepcopy(cfg)
     broken["uncertainty"]["seeds"] = [0, 7]  # seed 7 trains no uncertainty variant
     with pytest.raises(ConfigError, match="uncertainty.seeds"):
