@@ -49,6 +49,18 @@ def test_whole_scan_moments_match_the_window_and_are_seeded(setup):
         assert f.attrs["mc_samples"] == 6 and f.attrs["mc_seed"] == 3
 
 
+def test_whole_scan_window_is_accepted_as_in_predict_scans(setup):
+    # a 4-frame scan predicted as one whole-scan window is the 4-frame window's prediction
+    _, path, files, tmp = setup
+    summary = mc_predict_split(path, files, tmp / "scan.h5", k=4, seed=1, window="scan", batch_size=2)
+    mc_predict_split(path, files, tmp / "four.h5", k=4, seed=1, window=4, batch_size=2)
+    assert summary["window"] == "scan"
+    whole, four = read_uncertainty_predictions(tmp / "scan.h5"), read_uncertainty_predictions(tmp / "four.h5")
+    for key, pred in four.items():
+        np.testing.assert_allclose(whole[key]["sigma2"], pred["sigma2"], rtol=1e-6)
+        np.testing.assert_allclose(whole[key]["global_pred"], pred["global_pred"], atol=1e-6)
+
+
 def test_heteroscedastic_variant_writes_its_aleatoric_variance(tmp_path):
     variants = {"het": {"components": {"encoder": "cnn", "tokens": "pool"}, "heteroscedastic": True}}
     cfg = tiny_config(variants=variants)

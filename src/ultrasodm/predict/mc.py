@@ -32,6 +32,7 @@ import torch
 
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.utils import atomic_path, resolve_device, set_threads
+from ultrasodm.core.windows import parse_window
 from ultrasodm.models.registry import load_model
 from ultrasodm.uncertainty.heteroscedastic import aleatoric_sigma2
 from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict, scan_sigma2
@@ -69,7 +70,7 @@ def mc_predict_split(
         raise DataError(f"{model_path}: variant '{record['variant']}' has no network, hence no MC-dropout")
     files = files.for_spec(spec)
     data = load_split(files)
-    T = int(window) if window else int(record.get("window", 7))
+    T = parse_window(window or record.get("window", 7))  # frames, or the whole scan (as predict_scans)
     hetero = bool(spec.get("heteroscedastic", False))
 
     def predict(batch: dict) -> torch.Tensor:
