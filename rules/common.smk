@@ -2,6 +2,9 @@
 # constraints built from the configured values, and the registry of final targets.
 from snakemake.utils import validate
 
+from ultrasodm.core.config import drop_unset_variants
+
+drop_unset_variants(config)  # an overlay's `variants: {name: null}` runs the other rows only
 validate(config, schema="../workflow/schemas/config.schema.yaml")
 
 

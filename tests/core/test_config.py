@@ -18,6 +18,29 @@ def test_defaults_are_filled_and_overlays_merge_recursively():
     assert paper["device"] == "auto" and "linear" in paper["variants"]  # variants: {} merges into the base's
 
 
+def test_an_overlay_drops_a_row_with_null_and_config_files_merge_in_order(tmp_path):
+    cfg = load_config(overrides={"variants": {"cnn_of": None, "dc2net": None}})
+    assert "cnn_of" not in cfg["variants"] and "dc2net" not in cfg["variants"] and "ultrasom" in cfg["variants"]
+    first, second = tmp_path / "a.yaml", tmp_path / "b.yaml"
+    first.write_text("training: {epochs: 2, steps_per_epoch: 3}\n")
+    second.write_text("training: {epochs: 4}\n")
+    merged = load_config([first, second])
+    assert merged["training"]["epochs"] == 4 and merged["training"]["steps_per_epoch"] == 3
+
+
+def test_tusrec_scale_smoke_runs_the_paper_settings_on_a_few_full_size_scans():
+    from ultrasodm.models.variants import check_ablation_chain, variant_runs
+
+    cfg = load_config([REPO / "config" / "tusrec2024.yaml", REPO / "config" / "ablations" / "tusrec_scale_smoke.yaml"])
+    assert list(cfg["variants"]) == ["linear", "baseline", "flow", "ultrasodm"]
+    assert variant_runs(cfg) == [(v, 0) for v in cfg["variants"]]
+    sim = cfg["simulate"]
+    assert sim["image_size"] == [480, 640] and sim["n_frames"] == 500 and sim["n_subjects"] == 3
+    assert cfg["data"]["source"] == "synthetic" and cfg["preprocess"]["image_size"] == [240, 320]
+    assert cfg["training"]["in_memory"] is False and cfg["training"]["architecture"]["dim"] == 256
+    assert check_ablation_chain(cfg) == {"flow": "baseline"}  # UltrasODM's parent is not in this run
+
+
 def test_bad_configs_say_file_key_and_problem(tmp_path):
     with pytest.raises(ConfigError, match=r"config\.yaml: invalid config: training\.epochs: 0 is less than"):
         load_config(overrides={"training": {"epochs": 0}})
@@ -48,7 +71,8 @@ def test_every_opt_in_ablation_is_a_valid_overlay_that_adds_its_variants():
         # an ablation adds variants, or (a data regime such as hard_synthetic) changes the simulator, or
         # (a regime of every variant) the shared training settings, or (comparison_seeds) the seeds of rows
         changes = cfg["simulate"] != default["simulate"] or cfg["training"] != default["training"]
-        reseeded = any(cfg["variants"][v].get("seeds") != default["variants"][v].get("seeds") for v in base)
+        kept = base & set(cfg["variants"])
+        reseeded = any(cfg["variants"][v].get("seeds") != default["variants"][v].get("seeds") for v in kept)
         assert added or changes or reseeded, f"{path.name} adds no variant and keeps the data, training and seeds"
         for name in added:
             variant_spec(cfg, name)  # resolves: components and architecture keys are known

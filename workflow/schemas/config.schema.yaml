@@ -385,7 +385,7 @@ properties:
           batch_size: {type: integer, minimum: 1, default: 16, description: "windows per inference call"}
 
   variants:
-    description: "variant name -> variant settings (ultrasodm.models.variants): every entry is trained for every seed, predicted and evaluated, and its row added to the tables; no variant name is written in the code or the rules; display keys and stages never retrain a model; opt-in entries live in config/ablations/ (README: adding a variant)"
+    description: "variant name -> variant settings (ultrasodm.models.variants): every entry is trained for every seed, predicted and evaluated, and its row added to the tables; no variant name is written in the code or the rules; display keys and stages never retrain a model; opt-in entries live in config/ablations/ (README: adding a variant); an overlay drops a row by setting its entry to null"
     type: object
     additionalProperties:
       type: object

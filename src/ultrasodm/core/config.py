@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import copy
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import jsonschema
 import yaml
@@ -38,14 +38,26 @@ def read_yaml_mapping(path: str | Path) -> dict:
     return data
 
 
+def drop_unset_variants(cfg: dict) -> dict:
+    """Remove the variants that a config merged on top sets to null (``variants: {cnn_of: null}``),
+    so that an overlay runs a subset of the rows (config/ablations/tusrec_scale_smoke.yaml). In
+    place, before validation (a variant entry is a mapping); returns ``cfg``."""
+    variants = cfg.get("variants")
+    if isinstance(variants, dict):
+        for name in [name for name, entry in variants.items() if entry is None]:
+            del variants[name]
+    return cfg
+
+
 def load_config(
-    configfile: str | Path | None = None,
+    configfile: str | Path | Sequence[str | Path] | None = None,
     overrides: Mapping[str, Any] | None = None,
     *,
     base: str | Path = DEFAULT_CONFIG,
     schema: str | Path = SCHEMA,
 ) -> dict:
-    """``base``, then ``configfile``, then ``overrides`` merged on top; validated, defaults filled."""
+    """``base``, then ``configfile`` (or several, in order, as ``--configfile a.yaml b.yaml``), then
+    ``overrides`` merged on top; variants set to null dropped; validated, defaults filled."""
     # here, not at the top: Snakemake loads only for the callers that need it
     from snakemake.exceptions import WorkflowError
 
@@ -53,10 +65,12 @@ def load_config(
     from snakemake.utils import update_config, validate
 
     cfg = read_yaml_mapping(base)
-    if configfile is not None:
-        update_config(cfg, read_yaml_mapping(configfile))
+    configfiles = [configfile] if isinstance(configfile, (str, Path)) else list(configfile or [])
+    for path in configfiles:
+        update_config(cfg, read_yaml_mapping(path))
     if overrides:
         update_config(cfg, copy.deepcopy(dict(overrides)))
+    drop_unset_variants(cfg)
     try:
         validate(cfg, str(schema), set_default=True)
     except WorkflowError as exc:  # wraps the jsonschema error: name the key and the problem
@@ -66,5 +80,6 @@ def load_config(
             if cause
             else str(exc).splitlines()[0]
         )
-        raise ConfigError(f"{configfile or base}: invalid config: {detail}") from None
+        where = ", ".join(map(str, configfiles)) or base
+        raise ConfigError(f"{where}: invalid config: {detail}") from None
     return cfg
