@@ -136,6 +136,8 @@ rule collect_benchmarks:
         # the rules whose jobs are the learning the budget is for (their share is reported): the
         # pose networks and the contrastive frame encoder (= ultrasodm.bench.runtime.TRAINING_RULES)
         training_rules=["train_model", "pretrain_contrastive"],
+        # the bytes each stage leaves on disk (a TUS-REC-size run sizes its cluster storage by them)
+        disk_root="results",
     script:
         "../workflow/scripts/collect_benchmarks.py"
 

@@ -90,6 +90,15 @@ def test_collect_table_totals_and_outputs(tmp_path):
     }
     (tmp_path / "speed.json").write_text(json.dumps(speed))
 
+    results = tmp_path / "results"
+    for rel, size in {
+        "cache/train.h5": 2_000_000,
+        "cache/val.h5": 500_000,
+        "flow/a/b.h5": 1_000_000,
+        "note.txt": 10,
+    }.items():
+        (results / rel).parent.mkdir(parents=True, exist_ok=True)
+        (results / rel).write_bytes(b"\0" * size)
     out = {k: tmp_path / f"runtime.{k}" for k in ("csv", "md", "png", "pdf", "json")}
     collect_runtime(
         b,
@@ -103,6 +112,7 @@ def test_collect_table_totals_and_outputs(tmp_path):
         budget_s=1800,
         base=tmp_path,
         machine_speed_path=tmp_path / "speed.json",
+        disk_root="results",
     )
     csv = pd.read_csv(out["csv"])
     assert list(csv.columns) == ["rule", "wildcards", "s", "max_rss_mb", "cpu_time_s"] and len(csv) == 4
@@ -114,6 +124,11 @@ def test_collect_table_totals_and_outputs(tmp_path):
     per_rule = json.loads(out["json"].read_text())["per_rule"]
     assert per_rule[0]["rule"] == "train_model" and per_rule[0]["max_rss_mb"] == 1200
     assert out["png"].stat().st_size > 5_000
+    # the bytes on disk of each stage of results/, largest first, the files at its top under "."
+    assert "| `results/cache` | 2.5 |" in md and "| `results/.` | 0.0 |" in md and "| total | 3.5 |" in md
+    assert md.index("`results/cache`") < md.index("`results/flow`")
+    disk = json.loads(out["json"].read_text())["disk_bytes"]
+    assert disk == {"root": "results", "folders": {"cache": 2_500_000, "flow": 1_000_000, ".": 10}}
 
 
 def test_machine_speed_reference_times_fixed_workloads(tmp_path):

@@ -21,6 +21,7 @@ with rule_job(snakemake) as smk:
         budget_s=p.budget_s,
         training_rules=p.training_rules,
         machine_speed_path=smk.input.speed,
+        disk_root=p.disk_root,
     )
     print(
         f"{totals['jobs']} jobs, {totals['sum_s']:.0f} s of job time, {totals['span_s']:.0f} s elapsed, "

@@ -186,6 +186,36 @@ def _markdown(df: pd.DataFrame, floats: str = "{:.1f}") -> str:
     return "\n".join(lines)
 
 
+def folder_bytes(root: str | os.PathLike) -> dict[str, int]:
+    """Bytes of the files under each folder of ``root`` (``results/``: its stages), largest first;
+    the files directly in ``root`` count under ``"."``. Apparent sizes (``st_size``); a missing root
+    gives {}. What a stage leaves on disk, not its peak (a deleted export does not count)."""
+    root = Path(root)
+    if not root.is_dir():
+        return {}
+    sizes: dict[str, int] = {}
+    for path in root.rglob("*"):
+        if path.is_file() and not path.is_symlink():
+            rel = path.relative_to(root).parts
+            top = rel[0] if len(rel) > 1 else "."
+            sizes[top] = sizes.get(top, 0) + path.stat().st_size
+    return dict(sorted(sizes.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
+def _disk_markdown(sizes: Mapping[str, int], root: str) -> list[str]:
+    rows = [f"| `{root}/{name}` | {size / 1e6:.1f} |" for name, size in sizes.items()]
+    total = sum(sizes.values())
+    return [
+        "",
+        f"## Bytes on disk of `{root}/`",
+        "",
+        "| folder | MB |",
+        "|---|---|",
+        *rows,
+        f"| total | {total / 1e6:.1f} |",
+    ]
+
+
 def write_runtime_tables(
     table: pd.DataFrame,
     totals: dict,
@@ -194,8 +224,10 @@ def write_runtime_tables(
     json_path=None,
     skipped: Sequence[str] = (),
     machine_speed: dict | None = None,
+    disk: tuple[str, Mapping[str, int]] | None = None,
 ) -> None:
-    """reports/tables/runtime.csv (one row per job) and runtime.md (per rule, then the totals)."""
+    """reports/tables/runtime.csv (one row per job) and runtime.md (per rule, then the totals, then
+    with ``disk`` = (root, ``folder_bytes(root)``) the bytes on disk per folder)."""
     jobs = table[["rule", "wildcards", "s", "max_rss_mb", "cpu_time_s"]]
     with atomic_path(csv_path) as tmp:
         jobs.to_csv(tmp, index=False, float_format="%.3f")
@@ -232,6 +264,8 @@ def write_runtime_tables(
         text.append(f"- {speed_line(machine_speed)}")
     if skipped:
         text.append(f"- left out (no rule of this workflow and config): {len(skipped)} file(s)")
+    if disk is not None:
+        text += _disk_markdown(disk[1], disk[0])
     with atomic_path(md_path) as tmp:
         tmp.write_text("\n".join(text) + "\n")
     if json_path is not None:
@@ -242,6 +276,7 @@ def write_runtime_tables(
                 "per_rule": per_rule(table).to_dict(orient="records") if not table.empty else [],
                 "skipped": list(skipped),
                 "machine_speed": machine_speed,
+                "disk_bytes": None if disk is None else {"root": disk[0], "folders": dict(disk[1])},
             },
         )
 
@@ -298,10 +333,12 @@ def collect_runtime(
     base=".",
     training_rules: Sequence[str] = TRAINING_RULES,
     machine_speed_path=None,
+    disk_root: str | None = None,
 ) -> dict:
     """The rule ``collect_benchmarks``: table, markdown, figure; returns the totals. With
     ``machine_speed_path`` (``ultrasodm.bench.machine``'s JSON of the same run) the table prints
-    that reference, so the times can be scaled to another machine."""
+    that reference, so the times can be scaled to another machine; with ``disk_root`` (``results``)
+    it adds the bytes on disk of each of that folder's stages (``folder_bytes``)."""
     table, skipped = collect_benchmarks(root, patterns, constraints, base)
     totals = runtime_totals(table, budget_s, training_rules)
     speed = None
@@ -310,6 +347,7 @@ def collect_runtime(
             speed = json.loads(Path(machine_speed_path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise DataError(f"{machine_speed_path}: cannot read the machine-speed reference ({exc})") from None
-    write_runtime_tables(table, totals, csv_path, md_path, json_path, skipped, machine_speed=speed)
+    disk = None if disk_root is None else (str(disk_root), folder_bytes(Path(base) / disk_root))
+    write_runtime_tables(table, totals, csv_path, md_path, json_path, skipped, machine_speed=speed, disk=disk)
     plot_runtime(table, totals, png_path, pdf_path)
     return totals
