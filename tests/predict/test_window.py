@@ -85,6 +85,42 @@ def test_predict_and_evaluate_a_split(tmp_path, split):
     assert json.loads((tmp_path / "s.json").read_text())["variant"] == "ultrasodm"
 
 
+@pytest.mark.parametrize("path", ["window", "mc"])
+def test_a_split_is_predicted_one_scan_in_memory_at_a_time(tmp_path, monkeypatch, path):
+    # training.in_memory: false promises that no job holds a whole split: each scan's arrays must be
+    # freed before the next scan is read (a TUS-REC test split is tens of GB at 240 x 320)
+    import gc
+    import weakref
+
+    import torch
+
+    from ultrasodm.models import build_model, model_record, variant_spec
+    from ultrasodm.predict.mc import mc_predict_split
+    from ultrasodm.training.data import Scan
+
+    p = write_tiny_split(tmp_path / "split", "test", n_scans=3, n_frames=9, seed=5)
+    files = SplitFiles(p["cache"], p["flow"], p["embedding"], p["group"])
+    cfg = tiny_config()
+    torch.manual_seed(0)
+    torch.save(model_record(build_model("flow", cfg), variant_spec(cfg, "flow"), None, window=4), tmp_path / "m.pt")
+    read, load = [], Scan.loaded
+
+    def loaded_alone(scan):
+        gc.collect()
+        assert all(ref() is None for ref in read), f"a scan read before {scan.key} is still in memory"
+        out = load(scan)
+        read.append(weakref.ref(out.arrays["frames"]))
+        return out
+
+    monkeypatch.setattr(Scan, "loaded", loaded_alone)
+    if path == "window":
+        predict_scans(tmp_path / "m.pt", files, tmp_path / "p.h5", stride=2, batch_size=2)
+    else:
+        mc_predict_split(tmp_path / "m.pt", files, tmp_path / "p.h5", k=2, seed=0, stride=2, batch_size=2)
+    assert len(read) == 3 and len(read_predictions(tmp_path / "p.h5")) == 3
+    assert all(isinstance(s.arrays["frames"], h5py.Dataset) for s in load_split(files, in_memory=False).scans)
+
+
 def test_perfect_predictions_score_zero(tmp_path, split):
     with h5py.File(split.cache) as c, h5py.File(tmp_path / "p.h5", "w") as f:
         for key in c["scans"]:

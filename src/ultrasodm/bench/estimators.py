@@ -92,7 +92,7 @@ def benchmark_estimators(
     files = SplitFiles(
         split_files["cache"], split_files.get("flow"), split_files.get("embedding"), split_files.get("group")
     ).for_spec(spec)
-    data = load_split(files)
+    data = load_split(files, in_memory=False)  # one scan is read
     key, arrays = _scan_arrays(data, max_frames)
     n = len(arrays["frames"])
     T = int(window) if window else int(loaded[0][1].get("window", 7))

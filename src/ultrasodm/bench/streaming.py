@@ -212,7 +212,7 @@ def run_streaming_benchmark(
         split_files.get("embedding") if has["embedding"] else None,
         split_files.get("group") if has["group"] else None,
     )
-    key, arrays = _scan_arrays(load_split(files), settings.max_frames)
+    key, arrays = _scan_arrays(load_split(files, in_memory=False), settings.max_frames)  # one scan is read
     n = len(arrays["frames"])
     if n < 3:
         raise DataError(f"{split_files['cache']}: scan {key} has {n} frames; the benchmark needs >= 3")

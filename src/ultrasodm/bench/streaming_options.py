@@ -63,7 +63,7 @@ def run_options(model_path, files: dict, encoder_path, k=10, window=7, max_frame
 
     set_threads(1)
     model, record = load_model(model_path)
-    data = load_split(SplitFiles(files["cache"], files["flow"], files["embedding"], files["group"]))
+    data = load_split(SplitFiles(files["cache"], files["flow"], files["embedding"], files["group"]), in_memory=False)
     key, arrays = _scan_arrays(data, max_frames)
     n = len(arrays["frames"])
     thresholds = Thresholds(1e-4, 1e-3)  # gate levels are a lookup; their values do not change the time

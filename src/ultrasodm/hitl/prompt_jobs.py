@@ -270,7 +270,7 @@ def explain_saliency_job(
     model, record = load_model(model_path)
     spec = record["spec"]
     files = files.for_spec(spec)
-    data = load_split(files)
+    data = load_split(files, in_memory=False)  # the examples' windows are read
     scans = {s.key: s for s in data.scans}
     table = pd.read_csv(frames_csv)
     examples = pick_examples(table, scfg["n_examples"])

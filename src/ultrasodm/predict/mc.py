@@ -69,7 +69,7 @@ def mc_predict_split(
     if spec["model"] != "network":
         raise DataError(f"{model_path}: variant '{record['variant']}' has no network, hence no MC-dropout")
     files = files.for_spec(spec)
-    data = load_split(files)
+    data = load_split(files, in_memory=False)  # read scan by scan (predict_scans)
     T = parse_window(window or record.get("window", 7))  # frames, or the whole scan (as predict_scans)
     hetero = bool(spec.get("heteroscedastic", False))
 
@@ -95,7 +95,7 @@ def mc_predict_split(
             heteroscedastic=hetero,
         )
         for scan in data.scans:
-            merged = predict_scan_params(predict, scan, data.has, T, stride, batch_size, dev)  # (N-1, 7)
+            merged = predict_scan_params(predict, scan.loaded(), data.has, T, stride, batch_size, dev)  # (N-1, 7)
             g = f.create_group(f"scans/{scan.key}")
             g["local_params_pred"] = merged[:, :6]
             g["global_pred"] = params_to_global(merged[:, :6])

@@ -116,7 +116,9 @@ def predict_scans(
     model.to(dev).eval()
     spec = record["spec"]
     files = files.for_spec(spec)
-    data = load_split(files)
+    # opened lazily, then read scan by scan: a TUS-REC split (~240 scans, tens of GB of frames and
+    # flow at 240 x 320) is never in memory at once
+    data = load_split(files, in_memory=False)
     T = parse_window(window or record.get("window", 7))  # frames, or the whole scan
     predict = lambda batch: model(batch)["params"]  # noqa: E731
     n_frames = 0
@@ -130,7 +132,8 @@ def predict_scans(
             seed=-1 if seed is None else int(seed),
         )
         for scan in data.scans:
-            params = predict_scan_params(predict, scan, data.has, T, stride, batch_size, dev)
+            # its arrays read once and freed when the call returns, before the next scan is read
+            params = predict_scan_params(predict, scan.loaded(), data.has, T, stride, batch_size, dev)
             g = f.create_group(f"scans/{scan.key}")
             g["local_params_pred"] = params
             g["global_pred"] = params_to_global(params)

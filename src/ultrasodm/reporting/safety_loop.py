@@ -100,7 +100,7 @@ def explain_frames(
 
     model, record = load_model(model_path)
     files = files.for_spec(record["spec"])
-    data = load_split(files)
+    data = load_split(files, in_memory=False)  # one scan's windows are read
     scans = {s.key: s for s in data.scans}
     if key not in scans:
         raise DataError(f"{files.cache}: no scan {key}")

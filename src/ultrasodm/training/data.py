@@ -88,6 +88,11 @@ class Scan:
     def read(self, name: str, start: int = 0, stop: int | None = None) -> np.ndarray:
         return np.asarray(self.arrays[name][start:stop])
 
+    def loaded(self) -> "Scan":
+        """This scan with every array read into memory: a job that goes through a lazily opened
+        split (``load_split(..., in_memory=False)``) scan by scan holds one scan at a time."""
+        return Scan(self.key, self.n_frames, {name: np.asarray(a[()]) for name, a in self.arrays.items()})
+
 
 @dataclass
 class SplitData:
