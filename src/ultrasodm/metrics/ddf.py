@@ -8,8 +8,10 @@ with T = T_{0<-i} (global DDF) or T_{i-1<-i} (local DDF). It is evaluated here a
 which is the same number but avoids subtracting two large coordinates from each other.
 
 A whole global DDF of a 1600-frame 480 x 640 scan is about 5.9 GB in float32, so nothing here
-holds more than ``chunk_frames`` frames of it. The metrics (``ultrasodm.metrics.tusrec``) and the
-export of DDF files both consume these generators, so what is exported is what is scored.
+holds more than ``chunk_frames`` frames of it. The export of DDF files consumes these generators;
+the metrics (``ultrasodm.metrics.tusrec``) reach the same pixel errors in closed form, and the
+submission scorer (``ultrasodm.submission.score``) reads them back from the exported arrays, so the
+tests hold the export, the closed form and these DDFs against each other.
 """
 
 from __future__ import annotations
