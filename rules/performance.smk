@@ -68,6 +68,26 @@ rule benchmark_sequence_scaling:
         "../workflow/scripts/benchmark_sequence_scaling.py"
 
 
+# FLOPs of a training step and of the whole training of every network variant at the run's
+# resolution (ultrasodm.bench.training_cost): counted, not timed, so it needs no GPU and no core of
+# its own; docs/cluster.md turns the paper-scale config's count into GPU-hours.
+rule benchmark_training_flops:
+    output:
+        json="benchmarks/performance/training_flops.json",
+    log:
+        "logs/benchmarks/performance/training_flops.log",
+    benchmark:
+        "benchmarks/performance/training_flops.tsv"
+    conda:
+        ENV
+    threads: 1
+    params:
+        config=declare("training", "variants", "preprocess.image_size", "contrastive.embedding_dim"),
+        windows=2,
+    script:
+        "../workflow/scripts/benchmark_training_flops.py"
+
+
 # Streaming cost per frame of each uncertainty estimator of a HITL variant (all its seeds); read by
 # summarize_uncertainty (rules/hitl.smk), so it exists only for the HITL variants.
 rule benchmark_estimators:
@@ -144,6 +164,7 @@ rule collect_benchmarks:
 
 register_final(
     MACHINE_SPEED,
+    "benchmarks/performance/training_flops.json",
     "benchmarks/performance/sequence_scaling.json",
     "reports/figures/sequence_scaling.png",
     "reports/figures/sequence_scaling.pdf",

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from testkit.config import tiny_config
-from ultrasodm.bench.training_cost import main, training_step_flops
+from ultrasodm.bench.training_cost import training_flops_job, training_step_flops, variant_training_flops
 from ultrasodm.core.errors import ConfigError
 
 
@@ -24,8 +24,18 @@ def test_step_flops_are_linear_in_the_windows_and_grow_with_the_frame():
         training_step_flops(cfg, "linear", windows=1, window=4)
 
 
-def test_cli_writes_one_row_per_variant(tmp_path):
-    out = tmp_path / "flops.json"
-    assert main(["--variants", "baseline", "flow", "--windows", "1", "--window", "3", "--out", str(out)]) == 0
-    rows = json.loads(out.read_text())["steps"]
-    assert [r["variant"] for r in rows] == ["baseline", "flow"] and rows[1]["flops"] > rows[0]["flops"]
+def test_the_job_scales_the_step_to_the_batch_and_the_training(tmp_path):
+    cfg = tiny_config()
+    rows = {r["variant"]: r for r in training_flops_job(cfg, tmp_path / "flops.json", windows=1)}
+    assert "linear" not in rows and set(rows) == {v for v in cfg["variants"] if v != "linear"}
+    assert json.loads((tmp_path / "flops.json").read_text())["variants"][0]["variant"] == next(iter(rows))
+    base = rows["baseline"]
+    assert (
+        base["window"] == cfg["training"]["curriculum"]["end"]
+        and base["windows_per_step"] == cfg["training"]["batch_size"]
+    )
+    assert base["step_flops"] == base["flops_per_window"] * base["windows_per_step"]
+    assert base["training_flops"] == base["step_flops"] * cfg["training"]["epochs"] * cfg["training"]["steps_per_epoch"]
+    # dynamic batching: batch_frames // T windows a step
+    dynamic = tiny_config(batch_frames=12)
+    assert variant_training_flops(dynamic, "baseline", windows=1)["windows_per_step"] == 12 // base["window"]

@@ -8,15 +8,12 @@ operations are not counted). A step is taken as three forward passes: the backwa
 the gradients of the inputs and of the weights, each about one forward (the usual estimate; the
 counter's own backward formula counts EfficientNet's depthwise convolutions about ten times over,
 so it is not used). The count is linear in the batch, so a few windows give the step of
-``training.batch_frames`` by scaling.
-
-    python -m ultrasodm.bench.training_cost --configfile config/tusrec2024.yaml --windows 2 \\
-        --out benchmarks/performance/training_flops.json
+``training.batch_frames`` by scaling. Rule ``benchmark_training_flops`` writes
+``benchmarks/performance/training_flops.json`` for the run's config.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 from typing import Any, Mapping
 
@@ -25,12 +22,13 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from ultrasodm.bench.cuda_check import random_batch
-from ultrasodm.core.config import load_config
 from ultrasodm.core.errors import ConfigError
 from ultrasodm.core.utils import seed_everything, set_threads, write_json
 from ultrasodm.models.registry import build_from_spec
-from ultrasodm.models.variants import needs_priors, variant_spec
+from ultrasodm.models.variants import needs_priors, variant_spec, variant_training
+from ultrasodm.training.data import scan_positions
 from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
+from ultrasodm.training.trainer import windows_per_step
 
 
 def training_step_flops(cfg: Mapping[str, Any], variant: str, windows: int, window: int, seed: int = 0) -> dict:
@@ -46,6 +44,8 @@ def training_step_flops(cfg: Mapping[str, Any], variant: str, windows: int, wind
     S = np.diag([0.2, 0.2, 1.0, 1.0])  # the loss points' scale: no FLOPs depend on it
     criterion = PoseLoss(spec["loss"], loss_points_mm(S, size), lever_arm_mm(S, size))
     batch = random_batch(windows, window, size, E, "cpu", seed, getattr(model, "flow_channels", 2))
+    if scan_positions(spec):  # a row that times pairs by their place in the scan reads each window's start
+        batch["start"] = torch.zeros(windows, dtype=torch.int64)
     with torch.no_grad(), FlopCounterMode(display=False) as counter:
         criterion(model(batch), batch)
     forward = int(counter.get_total_flops())
@@ -61,28 +61,36 @@ def training_step_flops(cfg: Mapping[str, Any], variant: str, windows: int, wind
     }
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--configfile", nargs="*", default=[], help="config files merged on config/config.yaml")
-    parser.add_argument("--variants", nargs="*", default=None, help="default: every variant with a network")
-    parser.add_argument("--windows", type=int, default=2, help="windows counted (the count is linear in them)")
-    parser.add_argument("--window", type=int, default=None, help="frames per window (default: curriculum end)")
-    parser.add_argument("--out", required=True)
-    args = parser.parse_args(argv)
-    try:
-        set_threads(2)
-        cfg = load_config(args.configfile)
-        window = args.window or int(cfg["training"]["curriculum"]["end"])
-        names = args.variants or [v for v in cfg["variants"] if variant_spec(cfg, v)["model"] == "network"]
-        rows = [training_step_flops(cfg, v, args.windows, window) for v in names]
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    write_json(args.out, {"configfiles": args.configfile, "torch": torch.__version__, "steps": rows})
+def variant_training_flops(cfg: Mapping[str, Any], variant: str, windows: int = 2) -> dict:
+    """``training_step_flops`` of ``variant`` at its last curriculum window, scaled to its step
+    (``windows_per_step``: ``batch_frames // T`` or ``batch_size`` windows) and its whole training
+    (``epochs * steps_per_epoch`` steps). With a growing curriculum and a fixed ``batch_size`` the
+    early steps are cheaper: the total is then an upper bound; under ``batch_frames`` it is about exact."""
+    tc = variant_training(cfg, variant)
+    window = int(tc["curriculum"]["end"])
+    row = training_step_flops(cfg, variant, windows, window)
+    per_step = windows_per_step(tc, window)
+    steps = int(tc["epochs"]) * int(tc["steps_per_epoch"])
+    row.update(
+        windows_per_step=per_step,
+        step_flops=row["flops_per_window"] * per_step,
+        steps=steps,
+        training_flops=row["flops_per_window"] * per_step * steps,
+    )
+    return row
+
+
+def training_flops_job(cfg: Mapping[str, Any], out, windows: int = 2) -> list[dict]:
+    """Rule ``benchmark_training_flops``: ``variant_training_flops`` of every variant with a network,
+    written to ``out`` (JSON: one row per variant, with the torch version)."""
+    set_threads(1)
+    names = [v for v in cfg["variants"] if variant_spec(cfg, v)["model"] == "network"]
+    rows = [variant_training_flops(cfg, v, windows) for v in names]
+    write_json(out, {"torch": torch.__version__, "counted_windows": int(windows), "variants": rows})
     for r in rows:
-        print(f"{r['variant']}: {r['flops_per_window'] / 1e9:.1f} GFLOP per window of {window} frames", file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+        print(
+            f"{r['variant']}: {r['step_flops'] / 1e12:.3f} TFLOP per step, "
+            f"{r['training_flops'] / 1e15:.3f} PFLOP over {r['steps']} steps",
+            file=sys.stderr,
+        )
+    return rows
