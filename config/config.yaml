@@ -16,7 +16,7 @@ data:
 simulate:
   seed: 2024
   n_subjects: 18                   # 12 train, 6 val (split below; val calibrates the HITL layer)
-  test_subjects: 32                # held out: rendered from test_seed, scored once (split.test_subjects: held_out)
+  test_subjects: 32                # held out: rendered from test_seed, scored once (split.test_subjects: held_out); 16 -> 32: docs/experiments.md
   test_seed: 90125
   scans_per_subject: 4
   protocol_design: paired           # a subject: one arm, both planes, each in both directions (unconfounded direction)
@@ -250,7 +250,7 @@ ablation:                          # reports/tables/ablation_effects (every row 
   bootstrap: 10000                 # subject-cluster resamples
   confidence: 0.95
   seed: 0
-  max_ci_width: {DE: 1.0, GPE_score: 0.06}   # the targets; 32 held-out test subjects: width ~ 1 / sqrt(subjects)
+  max_ci_width: {DE: 1.0, GPE_score: 0.06}   # the targets (32 test subjects: DE missed on 6 of 8 steps; docs/experiments.md)
 
 evaluation:
   drift_points: reference          # reference: centre, (1,1), (W,1) averaged; centre: centre only
