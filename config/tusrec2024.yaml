@@ -116,7 +116,10 @@ training:                          # paper scale on one GPU: EfficientNet-B1, D 
   predict: {stride: 1, batch_size: 64}
 
 variants:                          # the same rows as config/config.yaml (merged); add paper-scale ablations here
-  dc2net: {lr: null}               # its synthetic-data rate (config.yaml) does not carry over: the shared training.lr
+  # the paper's three runs for Table 1's comparison methods too (config.yaml trains them once, for its budget)
+  cnn_of: {seeds: [0, 1, 2]}
+  dc2net: {lr: null, seeds: [0, 1, 2]}   # lr: its synthetic-data rate (config.yaml) does not carry over: the shared training.lr
+  ultrasom: {seeds: [0, 1, 2]}
 
 report:                            # the paper's figure: baseline / optical flow / UltrasODM on 3 test scans
   ablation_metrics: [DE, FD, HD]

@@ -16,6 +16,13 @@ def test_defaults_are_filled_and_overlays_merge_recursively():
     paper = load_config(REPO / "config" / "tusrec2024.yaml", {"training": {"epochs": 2}})
     assert paper["training"]["epochs"] == 2 and paper["training"]["batch_frames"] == 112
     assert paper["device"] == "auto" and "linear" in paper["variants"]  # variants: {} merges into the base's
+    # the paper's three runs for every network row, Table 1's comparison methods included
+    from ultrasodm.models.variants import variant_runs
+
+    seeds = {}
+    for variant, seed in variant_runs(paper):
+        seeds.setdefault(variant, []).append(seed)
+    assert all(s == [0, 1, 2] for v, s in seeds.items() if v != "linear"), seeds
 
 
 def test_an_overlay_drops_a_row_with_null_and_config_files_merge_in_order(tmp_path):
