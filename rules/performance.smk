@@ -71,7 +71,7 @@ rule benchmark_sequence_scaling:
 # FLOPs of a training step and of the whole training of every network variant at the run's
 # resolution (ultrasodm.bench.training_cost): counted, not timed, so it needs no GPU and no core of
 # its own; docs/cluster.md turns the paper-scale config's count into GPU-hours.
-rule benchmark_training_flops:
+rule count_training_flops:
     output:
         json="benchmarks/performance/training_flops.json",
     log:
@@ -85,7 +85,7 @@ rule benchmark_training_flops:
         config=declare("training", "variants", "preprocess.image_size", "contrastive.embedding_dim"),
         windows=2,
     script:
-        "../workflow/scripts/benchmark_training_flops.py"
+        "../workflow/scripts/count_training_flops.py"
 
 
 # Streaming cost per frame of each uncertainty estimator of a HITL variant (all its seeds); read by

@@ -95,10 +95,14 @@ def tiny_workflow_config(extra: dict | None = None) -> dict:
         if isinstance(cfg.get(section), dict) and key in cfg[section]:
             cfg[section][key] = deep_merge(cfg[section][key], value) if isinstance(value, dict) else value
     cfg["variants"] = {name: base["variants"][name] for name in TINY_VARIANTS}
+    cfg["variants"]["linear"] = {
+        **cfg["variants"]["linear"],
+        "seeds": [0, 1, 2],
+    }  # its own seeds: a second evaluate rule
     return deep_merge(cfg, extra or {})
 
 
-# The tiny run trains the Linear row (its own three seeds: a second evaluate rule), the baseline and
+# The tiny run trains the Linear row (three seeds of its own here: a second evaluate rule), the baseline and
 # the optical-flow model (a buildup step: the ablation effects) and the full model (which the HITL
 # and streaming stages need); every other variant is built and trained a step in the unit tests.
 TINY_VARIANTS = ["linear", "baseline", "flow", "ultrasodm"]

@@ -8,7 +8,7 @@ operations are not counted). A step is taken as three forward passes: the backwa
 the gradients of the inputs and of the weights, each about one forward (the usual estimate; the
 counter's own backward formula counts EfficientNet's depthwise convolutions about ten times over,
 so it is not used). The count is linear in the batch, so a few windows give the step of
-``training.batch_frames`` by scaling. Rule ``benchmark_training_flops`` writes
+``training.batch_frames`` by scaling. Rule ``count_training_flops`` writes
 ``benchmarks/performance/training_flops.json`` for the run's config.
 """
 
@@ -81,7 +81,7 @@ def variant_training_flops(cfg: Mapping[str, Any], variant: str, windows: int = 
 
 
 def training_flops_job(cfg: Mapping[str, Any], out, windows: int = 2) -> list[dict]:
-    """Rule ``benchmark_training_flops``: ``variant_training_flops`` of every variant with a network,
+    """Rule ``count_training_flops``: ``variant_training_flops`` of every variant with a network,
     written to ``out`` (JSON: one row per variant, with the torch version)."""
     set_threads(1)
     names = [v for v in cfg["variants"] if variant_spec(cfg, v)["model"] == "network"]

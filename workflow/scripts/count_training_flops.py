@@ -1,4 +1,4 @@
-"""Rule benchmark_training_flops: the FLOPs of a training step and of the whole training of every
+"""Rule count_training_flops: the FLOPs of a training step and of the whole training of every
 network variant at the run's resolution."""
 
 from ultrasodm.core.rulekit import job_config, rule_job
