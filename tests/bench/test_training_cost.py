@@ -39,3 +39,14 @@ def test_the_job_scales_the_step_to_the_batch_and_the_training(tmp_path):
     # dynamic batching: batch_frames // T windows a step
     dynamic = tiny_config(batch_frames=12)
     assert variant_training_flops(dynamic, "baseline", windows=1)["windows_per_step"] == 12 // base["window"]
+
+
+def test_training_inputs_serve_a_row_that_times_pairs_by_scan_position():
+    # the shared set-up of the FLOP count and the GPU check: the whole-scan row reads its windows' start
+    import torch
+
+    from ultrasodm.bench.cuda_check import training_inputs
+
+    model, criterion, batch = training_inputs(tiny_config(), "flow_mamba_long", 2, 5, torch.device("cpu"))
+    assert batch["start"].tolist() == [0, 0]
+    assert torch.isfinite(criterion(model(batch), batch)["total"])

@@ -31,6 +31,7 @@ from ultrasodm.models.registry import build_from_spec
 from ultrasodm.models.variants import full_variant, needs_priors, variant_spec
 from ultrasodm.predict.streaming import StreamingPredictor
 from ultrasodm.priors.flow import window_flow
+from ultrasodm.training.data import scan_positions
 from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
 from ultrasodm.uncertainty.mc_dropout import mc_dropout_predict
 
@@ -41,7 +42,6 @@ def random_batch(
     """A training batch of the model contract with random content: frames (B, T, h, w) in [0, 1],
     flow (B, T-1, flow_channels, h, w) (4: with the flow context), embedding (B, T, E), group (B, T),
     targets local / local_params."""
-
     g = torch.Generator().manual_seed(seed)
     h, w = image_size
     params = torch.randn(B, T - 1, 6, generator=g) * torch.tensor([0.01, 0.01, 0.01, 0.5, 0.5, 0.5])
@@ -55,6 +55,23 @@ def random_batch(
         batch["embedding"] = torch.nn.functional.normalize(torch.randn(B, T, embedding_dim, generator=g), dim=-1)
         batch["group"] = torch.randint(-1, 3, (B, T), generator=g)
     return {k: v.to(device) for k, v in batch.items()}
+
+
+def training_inputs(cfg: Mapping[str, Any], variant: str, batch_size: int, window: int, device, seed: int = 0):
+    """(model in train mode, its pose loss, a random batch of ``batch_size`` windows of ``window``
+    frames at ``preprocess.image_size``) of ``variant``: what one training step needs, without data.
+    A row that times pairs by their place in the scan gets each window's start."""
+    spec = variant_spec(cfg, variant)
+    E = cfg["contrastive"].get("embedding_dim", 16) if needs_priors(spec) else None
+    seed_everything(seed)
+    model = build_from_spec(spec, E).to(device).train()
+    size = cfg["preprocess"]["image_size"]
+    S = np.diag([0.2, 0.2, 1.0, 1.0])  # loss points need a pixel -> mm scale; its value is irrelevant here
+    criterion = PoseLoss(spec["loss"], loss_points_mm(S, size), lever_arm_mm(S, size)).to(device)
+    batch = random_batch(batch_size, window, size, E, device, seed, getattr(model, "flow_channels", 2))
+    if scan_positions(spec):
+        batch["start"] = torch.zeros(batch_size, dtype=torch.int64, device=device)
+    return model, criterion, batch
 
 
 def _sync(device) -> None:
@@ -75,19 +92,12 @@ def training_steps(
     """``steps`` optimiser steps of the trainer's step (AdamW, bfloat16 autocast on CUDA when
     ``training.mixed_precision``, the encoder recomputed in backward when ``checkpointing``, global
     gradient clipping); seconds per step after the first, peak CUDA memory, losses."""
-
     tc = cfg["training"]
-    spec = variant_spec(cfg, variant)
-    E = cfg["contrastive"].get("embedding_dim", 16) if needs_priors(spec) else None
-    seed_everything(seed)
-    model = build_from_spec(spec, E).to(device).train()
+    model, criterion, batch = training_inputs(cfg, variant, batch_size, window, device, seed)
     model.gradient_checkpointing = bool(checkpointing)
     size = cfg["preprocess"]["image_size"]
-    S = np.diag([0.2, 0.2, 1.0, 1.0])  # loss points need a pixel -> mm scale; its value is irrelevant here
-    criterion = PoseLoss(spec["loss"], loss_points_mm(S, size), lever_arm_mm(S, size)).to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc["weight_decay"])
     amp = device.type == "cuda" and tc["mixed_precision"]
-    batch = random_batch(batch_size, window, size, E, device, seed, getattr(model, "flow_channels", 2))
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     times, losses = [], []

@@ -63,8 +63,6 @@ def _numpy_workload(seed: int) -> Callable[[], object]:
 def _torch_workload(seed: int) -> Callable[[], object]:
     # here, not at the top: torch loads only for the callers that need it
     import torch
-
-    # here, not at the top: torch loads only for the callers that need it
     from torch import nn
 
     gen = torch.Generator().manual_seed(seed)

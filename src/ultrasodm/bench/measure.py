@@ -17,6 +17,7 @@ from typing import Callable
 
 import numpy as np
 import torch
+from torch.profiler import ProfilerActivity, profile
 
 
 @dataclass(frozen=True)
@@ -53,9 +54,6 @@ def peak_memory_bytes(fn: Callable[[], object]) -> int:
     raw event list is reached through ``prof.profiler.kineto_results``, the same list that
     ``torch.profiler``'s own memory timeline reads; it has no public accessor.
     """
-    # here, not at the top: torch loads only for the callers that need it
-    from torch.profiler import ProfilerActivity, profile
-
     with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
         fn()
     try:

@@ -25,6 +25,7 @@ import re
 from pathlib import Path
 from typing import Mapping, Sequence
 
+import matplotlib.pyplot as plt  # Agg: set by ultrasodm.reporting.figures before any figure
 import numpy as np
 import pandas as pd
 
@@ -283,13 +284,6 @@ def write_runtime_tables(
 
 def plot_runtime(table: pd.DataFrame, totals: dict, png_path, pdf_path) -> None:
     """Per rule: summed wall time (left) and peak RSS (right), longest first."""
-    # here, not at the top: matplotlib loads only for the callers that need it
-    import matplotlib
-
-    matplotlib.use("Agg")
-    # here, not at the top: matplotlib loads only for the callers that need it
-    import matplotlib.pyplot as plt
-
     rules = (
         per_rule(table) if not table.empty else pd.DataFrame({"rule": [], "total_s": [], "max_rss_mb": [], "jobs": []})
     )

@@ -29,6 +29,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 
+import matplotlib.pyplot as plt  # Agg: set by ultrasodm.reporting.figures before any figure
 import numpy as np
 import pandas as pd
 import torch
@@ -72,7 +73,6 @@ def build_mamba(settings: ScalingSettings) -> nn.Module:
     """The project's temporal Mamba (``ultrasodm.models.mamba.SelectiveSSM``: mambapy blocks, the
     parallel scan on CPU, the fused kernel on CUDA when ``mamba_ssm`` is installed); the same
     module the Inner and Dual Mamba of the full model are made of."""
-
     return SelectiveSSM(settings.d_model, settings.n_layers, settings.d_state, settings.expand_factor)
 
 
@@ -295,13 +295,6 @@ _LABELS = {
 
 def plot_scaling(result: ScalingResult, png_path, pdf_path) -> None:
     """Log-log time and peak memory against sequence length, exponent of each curve in its label."""
-    # here, not at the top: matplotlib loads only for the callers that need it
-    import matplotlib
-
-    matplotlib.use("Agg")
-    # here, not at the top: matplotlib loads only for the callers that need it
-    import matplotlib.pyplot as plt
-
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     colors = {"mamba": "tab:blue", "transformer": "tab:red"}
     styles = {"forward": "-", "forward_backward": "--", "step": ":"}
@@ -345,7 +338,6 @@ def benchmark_sequence_scaling(
     settings: ScalingSettings, json_path, csv_path, png_path, pdf_path, threads=1
 ) -> ScalingResult:
     """The whole benchmark, as the rule runs it: measure, write JSON + CSV, draw the figure."""
-
     set_threads(threads)
     result = run_scaling(settings, log=lambda line: print(line, file=sys.stderr, flush=True))
     write_scaling(result, json_path, csv_path)

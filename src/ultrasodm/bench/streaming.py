@@ -31,9 +31,11 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 
+import matplotlib.pyplot as plt  # Agg: set by ultrasodm.reporting.figures before any figure
 import numpy as np
 import pandas as pd
 import torch
+from matplotlib.ticker import ScalarFormatter
 
 from ultrasodm.bench.scaling import machine_info
 from ultrasodm.core.errors import DataError
@@ -126,7 +128,6 @@ def _window_batch(arrays, has, t: int, T: int) -> dict:
 
 def _rerun_window(model, batch, settings) -> torch.Tensor:
     """What a non-streaming system does per new frame: the network on the whole trailing window."""
-
     if settings.k > 0:
         return mc_dropout_predict(model, batch, settings.k, settings.seed, settings.passes_per_call)[0]
     with torch.no_grad():
@@ -198,8 +199,6 @@ def run_streaming_benchmark(
     ``per_frame`` table)."""
     # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.predict.streaming import StreamingPredictor
-
-    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.training.data import SplitFiles, flow_context_pairs, load_split
 
     model, record = load_model(model_path)
@@ -314,16 +313,6 @@ def _color(method: str, names: list[str]) -> str:
 def plot_streaming(result: dict, png_path, pdf_path) -> None:
     """Left: latency per frame; middle: latency percentiles against the frame interval; right:
     frames per second against the acquisition rate and the goal."""
-    # here, not at the top: matplotlib loads only for the callers that need it
-    import matplotlib
-
-    matplotlib.use("Agg")
-    # here, not at the top: matplotlib loads only for the callers that need it
-    import matplotlib.pyplot as plt
-
-    # here, not at the top: matplotlib loads only for the callers that need it
-    from matplotlib.ticker import ScalarFormatter
-
     s = result["settings"]
     budget_ms = 1e3 / s["acquisition_fps"]
     goal_fps = s["goal_factor"] * s["acquisition_fps"]

@@ -51,14 +51,8 @@ def _compiled(predictor):
 def run_options(model_path, files: dict, encoder_path, k=10, window=7, max_frames=120, warmup=10, compile=True):
     # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.predict.streaming import StreamingPredictor
-
-    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.priors.contrastive import load_encoder
-
-    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.priors.flow import flow_estimator
-
-    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.training.data import SplitFiles, load_split
 
     set_threads(1)

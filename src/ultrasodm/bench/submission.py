@@ -32,7 +32,6 @@ from ultrasodm.submission.score import score_export
 def _child(step: str, args: dict) -> dict:
     """One step in this process: ``export`` writes the file, ``score`` scores it (and, for the
     check, computes ``tusrec_metrics`` from the transforms after the measured part)."""
-
     T_gt, T_pred, S, landmarks = synthetic_scan(args["n_frames"], args["image_size"], args["n_landmarks"], args["seed"])
     rss0 = peak_rss_mb()
     wall = time.perf_counter()

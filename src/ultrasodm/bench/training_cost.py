@@ -2,7 +2,7 @@
 run (docs/cluster.md) is built on, counted on the CPU without a GPU.
 
 The forward pass of a variant and its pose loss on a random batch of the configured resolution
-(``bench.cuda_check.random_batch``) run under PyTorch's ``torch.utils.flop_counter.FlopCounterMode``,
+(``bench.cuda_check.training_inputs``) run under PyTorch's ``torch.utils.flop_counter.FlopCounterMode``,
 which counts the matrix products and convolutions (the FLOPs that set a GPU's time; element-wise
 operations are not counted). A step is taken as three forward passes: the backward pass computes
 the gradients of the inputs and of the weights, each about one forward (the usual estimate; the
@@ -17,35 +17,22 @@ from __future__ import annotations
 import sys
 from typing import Any, Mapping
 
-import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from ultrasodm.bench.cuda_check import random_batch
+from ultrasodm.bench.cuda_check import training_inputs
 from ultrasodm.core.errors import ConfigError
-from ultrasodm.core.utils import seed_everything, set_threads, write_json
-from ultrasodm.models.registry import build_from_spec
-from ultrasodm.models.variants import needs_priors, variant_spec, variant_training
-from ultrasodm.training.data import scan_positions
-from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
+from ultrasodm.core.utils import set_threads, write_json
+from ultrasodm.models.variants import variant_spec, variant_training
 from ultrasodm.training.trainer import windows_per_step
 
 
 def training_step_flops(cfg: Mapping[str, Any], variant: str, windows: int, window: int, seed: int = 0) -> dict:
     """FLOPs of one training step of ``variant`` on ``windows`` windows of ``window`` frames at
     ``preprocess.image_size``: ``{"forward_flops", "flops" (the step: 3 forwards), "flops_per_window", ...}``."""
-    spec = variant_spec(cfg, variant)
-    if spec["model"] != "network":
+    if variant_spec(cfg, variant)["model"] != "network":
         raise ConfigError(f"variant {variant} has no network to train")
-    E = cfg["contrastive"]["embedding_dim"] if needs_priors(spec) else None
-    seed_everything(seed)
-    model = build_from_spec(spec, E).train()
-    size = cfg["preprocess"]["image_size"]
-    S = np.diag([0.2, 0.2, 1.0, 1.0])  # the loss points' scale: no FLOPs depend on it
-    criterion = PoseLoss(spec["loss"], loss_points_mm(S, size), lever_arm_mm(S, size))
-    batch = random_batch(windows, window, size, E, "cpu", seed, getattr(model, "flow_channels", 2))
-    if scan_positions(spec):  # a row that times pairs by their place in the scan reads each window's start
-        batch["start"] = torch.zeros(windows, dtype=torch.int64)
+    model, criterion, batch = training_inputs(cfg, variant, windows, window, torch.device("cpu"), seed)
     with torch.no_grad(), FlopCounterMode(display=False) as counter:
         criterion(model(batch), batch)
     forward = int(counter.get_total_flops())
@@ -53,7 +40,7 @@ def training_step_flops(cfg: Mapping[str, Any], variant: str, windows: int, wind
         "variant": variant,
         "windows": int(windows),
         "window": int(window),
-        "image_size": list(size),
+        "image_size": list(cfg["preprocess"]["image_size"]),
         "forward_flops": forward,
         "flops": 3 * forward,  # forward + backward (inputs' and weights' gradients)
         "flops_per_window": 3 * forward / windows,

@@ -26,7 +26,6 @@ SCHEMA = REPO / "workflow" / "schemas" / "config.schema.yaml"
 
 def read_yaml_mapping(path: str | Path) -> dict:
     """A YAML file holding a mapping; one-line ConfigError naming the file otherwise."""
-
     try:
         data = yaml.safe_load(Path(path).read_text())
     except (OSError, yaml.YAMLError) as exc:
@@ -60,8 +59,6 @@ def load_config(
     ``overrides`` merged on top; variants set to null dropped; validated, defaults filled."""
     # here, not at the top: Snakemake loads only for the callers that need it
     from snakemake.exceptions import WorkflowError
-
-    # here, not at the top: Snakemake loads only for the callers that need it
     from snakemake.utils import update_config, validate
 
     cfg = read_yaml_mapping(base)

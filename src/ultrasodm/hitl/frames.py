@@ -36,7 +36,6 @@ def _flow_of(f: h5py.File | None, path, key: str, n_frames: int) -> np.ndarray |
 
 def frame_table(pred_path, cache_path, flow_path=None, history: int = 30) -> pd.DataFrame:
     """Rows for every frame t >= 1 of the split (see the module docstring)."""
-
     preds = read_uncertainty_predictions(pred_path)
     rows = []
     flow_file = h5py.File(flow_path, "r") if flow_path is not None else None

@@ -19,7 +19,6 @@ def write_csv(df: pd.DataFrame, path) -> None:
 
 def track(cfg: Mapping[str, Any], rule: str, variant: str | None, seed: int | None):
     """An MLflow run of this job (a do-nothing tracker when the config has no tracking section)."""
-
     if not cfg.get("tracking"):
         return contextlib.nullcontext(RunTracker())
     name = rule if variant is None else f"{rule} {variant} seed{seed}"

@@ -130,8 +130,6 @@ def _learned_prompts(classifier, table: pd.DataFrame, levels: np.ndarray, histor
     has no cause stage: its train split held no frame of a cause)."""
     # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.hitl.prompts import cause_prompts
-
-    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.uncertainty.acquisition_model import AcquisitionCascade, load_classifier
 
     if classifier is None:

@@ -65,8 +65,6 @@ def reacquire_job(
 
     # here, not at the top: it loads torch and OpenCV, which importing this module does not
     from ultrasodm.submission.apply import select_refs
-
-    # here, not at the top: it loads torch and OpenCV, which importing this module does not
     from ultrasodm.training.data import evenly_spaced
 
     set_threads(threads)
@@ -171,7 +169,6 @@ def reacquire_job(
 def _critical_after(pred) -> int | None:
     """Critical frames of a condition's scan (its raw frames, re-rendered ones in place) by the
     gate's estimator (None where the predictor does not gate)."""
-
     return int(len(critical_frames(pred.level))) if pred.level is not None else None
 
 

@@ -165,7 +165,6 @@ def explain_frame(
     """Frame t (>= 1) of a ``training.data.Scan`` explained on the trailing window of ``window``
     frames ending at t: {"frame" (h, w) uint8, "saliency" and "heatmap" (display-smoothed, [0, 1]),
     "sigma2" of the window's MC passes}."""
-
     T = min(window, scan.n_frames)
     start = max(0, min(t - T + 1, scan.n_frames - T))  # the trailing window ending at frame t
     batch = torch.utils.data.default_collate([scan_window(scan, start, T, has)])

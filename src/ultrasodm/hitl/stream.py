@@ -128,7 +128,6 @@ class HITLStream:
         is a cascade with a cause stage, else ``rules``); ``error_model``: needed when the
         thresholds are the error model's; ``prompt_thresholds``: the prompts' own gate (None: the
         gate's levels prompt)."""
-
         self.estimator = _estimator(thresholds)
         self.prompt_thresholds = prompt_thresholds
         self.prompt_estimator = self.estimator if prompt_thresholds is None else _estimator(prompt_thresholds)

@@ -34,7 +34,6 @@ from ultrasodm.uncertainty.gate import LEVEL_NAMES, Thresholds, gate_levels, lev
 def predict_uncertainty_job(cfg: Mapping[str, Any], model_path, files, out_path, split: str, threads: int = 1) -> dict:
     """Step ``predict_uncertainty`` (rule ``calibrate_uncertainty``): MC-dropout sliding-window
     prediction of one split."""
-
     unc, predict = cfg["uncertainty"], cfg["training"]["predict"]
     return mc_predict_split(
         model_path,
@@ -82,7 +81,6 @@ def calibrate_uncertainty_job(
     ``prompt_thresholds_out`` receives the prompts' gate (``prompt_gate``); ``intervals_out`` and
     ``scans_out`` the trajectory intervals (``trajectory_intervals``), whose test coverage goes into
     the report."""
-
     set_threads(threads)
     cal = cfg["uncertainty"]["calibration"]
     q = cfg["uncertainty"]["estimators"]["worst_quantile"]
@@ -254,7 +252,6 @@ def uncertainty_job(
     ``flows[split]`` feed the acquisition estimator, ``classifier_out`` receives its fitted
     classifier (JSON); ``flows`` also feed the error model, ``error_model_out`` receives it. Returns the estimator comparison with the test report of each seed under
     ``calibration``."""
-
     with step("compare_estimators"):
         comparison = compare_estimators_job(
             cfg,
@@ -392,7 +389,6 @@ def summarize_uncertainty_job(
 def estimator_table(comparisons: Mapping[str, Mapping], costs: Sequence[Mapping] = ()) -> pd.DataFrame:
     """One row per (variant, estimator, split): AUROC for the worst frames and Spearman (mean, SD
     over seeds), whether it feeds the gate / is the paper's, and its measured streaming cost."""
-
     cost = {(c["variant"], e["estimator"]): e for c in costs for e in c["estimators"]}
     rows = []
     for variant, comp in comparisons.items():

@@ -435,7 +435,6 @@ def run_learnability(
     compare_flow=None,
 ) -> pd.DataFrame:
     """Workflow entry point: the table (CSV + Markdown) and the figure; returns the table."""
-
     cfg = {**DEFAULTS, **dict(cfg or {})}
     rows = learnability_rows(fit_cache, fit_flow, eval_cache, eval_flow, cfg, compare_cache, compare_flow)
     table = pd.DataFrame(rows, columns=list(COLUMNS))

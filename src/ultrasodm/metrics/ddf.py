@@ -32,7 +32,7 @@ DEFAULT_CHUNK_FRAMES = 2
 _EYE = np.eye(4)
 
 
-def _first_row(kind: str) -> int:
+def first_ddf_row(kind: str) -> int:
     # A global array (N, 4, 4) holds the identity at frame 0, which has no DDF; a local array
     # (N-1, 4, 4) holds T_{i-1<-i} for i = 1..N-1, one DDF each.
     if kind not in DDF_KINDS:
@@ -42,7 +42,7 @@ def _first_row(kind: str) -> int:
 
 def n_ddf_frames(T, kind: str = "global") -> int:
     """Number of DDF rows of ``T``: N-1 for global (N, 4, 4) and for local (N-1, 4, 4)."""
-    return int(np.shape(T)[0]) - _first_row(kind)
+    return int(np.shape(T)[0]) - first_ddf_row(kind)
 
 
 def ddf_chunks(
@@ -63,7 +63,7 @@ def ddf_chunks(
     chunk fills (row r is frame r + 1), ``ddf`` is (n, 3, H*W) in ``dtype`` (float32 is the
     export format; the metrics ask for float64). Pixels run row by row (y slow, x fast).
     """
-    first = _first_row(kind)
+    first = first_ddf_row(kind)
     T = as_transforms(T, f"{kind} transforms", first + 1)
     S = as_scale(S)
     chunk_frames = int(chunk_frames)
@@ -94,7 +94,7 @@ def landmark_ddf(
     by T[f-1] = T_{f-1<-f} (``kind="local"``, shape (N-1, 4, 4)). With ``image_size`` the pixels
     are also checked to lie inside the image.
     """
-    first = _first_row(kind)
+    first = first_ddf_row(kind)
     T = as_transforms(T, f"{kind} transforms", first + 1)
     S = as_scale(S)
     n_frames = T.shape[0] + 1 - first  # frames of the scan

@@ -84,7 +84,6 @@ def evaluate_predictions_job(
     """Step ``evaluate_predictions`` (rule ``evaluate_model``): score, then add the scores to the model's MLflow run
     (``log_model_run_metrics``): the mean of each metric as ``{split}_<metric>``, the per-scan
     table and the summary as artifacts, and (test split) the trajectory figure of its scans."""
-
     set_threads(threads)
     summary = evaluate_predictions(
         pred_path,

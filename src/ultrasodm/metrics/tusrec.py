@@ -23,7 +23,7 @@ import numpy as np
 
 from ultrasodm.core.geometry import global_to_local, image_points
 from ultrasodm.metrics._inputs import as_image_size, as_landmarks, as_pair, as_scale
-from ultrasodm.metrics.ddf import DEFAULT_CHUNK_FRAMES, landmark_ddf
+from ultrasodm.metrics.ddf import DEFAULT_CHUNK_FRAMES, first_ddf_row, landmark_ddf
 
 SCORED = ("GPE", "GLE", "LPE", "LLE")
 
@@ -39,7 +39,7 @@ def _pixel_errors(T_gt, T_pred, S, image_size, chunk_frames, kind) -> tuple[floa
     pixel grids (x^2, y^2, 1, 2xy, 2x, 2y) instead of two 3 x H*W DDFs per frame. ~4x faster than
     differencing the DDFs of ``ddf_chunks``, which a test compares it with (the quadratic form's
     rounding near a zero-error pixel is ~1e-8 of the mean error, far below the printed digits)."""
-    first = 1 if kind == "global" else 0  # a global array holds the identity at frame 0 (ddf.py)
+    first = first_ddf_row(kind)  # a global array holds the identity at frame 0
     T_gt = np.asarray(T_gt, dtype=np.float64)[first:, :3, :]
     T_pred = np.asarray(T_pred, dtype=np.float64)[first:, :3, :]
     S_xy1 = as_scale(S)[:, [0, 1, 3]]  # (4, 3): the z = 0 plane's columns

@@ -57,8 +57,6 @@ def mc_predict_split(
     window; write the file described in the module docstring. Returns a small summary."""
     # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.predict.window import params_to_global, predict_scan_params
-
-    # here, not at the top: it loads OpenCV, which importing this module does not
     from ultrasodm.training.data import load_split
 
     set_threads(threads)

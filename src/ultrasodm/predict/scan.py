@@ -25,10 +25,11 @@ from ultrasodm.data.preprocess import model_scaling, resize_frames
 from ultrasodm.models.registry import build_from_spec, load_model
 from ultrasodm.models.variants import needs_flow, needs_priors
 from ultrasodm.predict.window import average_over_windows, iter_window_batches, params_to_global, window_starts
-from ultrasodm.priors.contrastive import load_encoder
+from ultrasodm.priors.contrastive import embed_frames, load_encoder
 from ultrasodm.priors.flow import flow_estimator, scan_flow
+from ultrasodm.priors.grouping import GROUPING_DEFAULTS, dbscan_groups
 from ultrasodm.training.data import Scan, flow_context_pairs, scan_positions
-from ultrasodm.uncertainty.acquisition_model import frame_scores
+from ultrasodm.uncertainty.acquisition_model import frame_scores, load_classifier
 from ultrasodm.uncertainty.conformal import INTERVAL_METRICS, frame_error_scale, scan_scales
 from ultrasodm.uncertainty.diagnostics import relative_features
 from ultrasodm.uncertainty.error_model import feature_matrix, load_error_model
@@ -59,7 +60,6 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
 
     A checkpoint whose weights do not fit its own config is refused with a one-line DataError
     naming the file and the first mismatching key, instead of torch's multi-line RuntimeError."""
-
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: checkpoint not found")
@@ -196,9 +196,6 @@ class ScanPredictor:
         if self.gate_estimator == "mc_dropout" and settings.mc_samples < 1:
             raise ConfigError("gate levels need MC-dropout: give mc_samples >= 1 with a calibration file")
         if self.gate_estimator == "acquisition":
-            # here, not at the top: it loads OpenCV, which importing this module does not
-            from ultrasodm.uncertainty.acquisition_model import load_classifier
-
             if settings.acquisition is None:
                 raise ConfigError(
                     f"{settings.calibration}: thresholds of the 'acquisition' estimator: give its classifier "
@@ -260,21 +257,11 @@ class ScanPredictor:
     def model_inputs(self, frames: np.ndarray) -> dict[str, np.ndarray]:
         """Raw uint8 frames (N, H, W) -> the arrays of a training ``Scan`` at model resolution:
         frames (N, h, w) uint8 [+ flow (N-1, 2, h, w) float16, embedding (N, E), group (N,)]."""
-
         small = resize_frames(frames, self.image_size)  # (N, h, w) uint8, cv2.INTER_AREA
         arrays: dict[str, np.ndarray] = {"frames": small}
         if self.flow_fn is not None:
-            # here, not at the top: it loads OpenCV, which importing this module does not
-            from ultrasodm.priors.flow import scan_flow
-
             arrays["flow"] = scan_flow(small, self.flow_fn)  # (N-1, 2, h, w) float16, as stored
         if self.encoder is not None:
-            # here, not at the top: it loads torch and OpenCV, which importing this module does not
-            from ultrasodm.priors.contrastive import embed_frames
-
-            # here, not at the top: it loads scikit-learn and OpenCV, which importing this module does not
-            from ultrasodm.priors.grouping import GROUPING_DEFAULTS, dbscan_groups
-
             g = {**GROUPING_DEFAULTS, **dict(self.settings.grouping)}
             arrays["embedding"] = embed_frames(self.encoder, small)  # (N, E) float32
             arrays["group"] = dbscan_groups(arrays["embedding"], g["eps"], g["min_samples"])  # (N,)
@@ -289,7 +276,6 @@ class ScanPredictor:
     def predict(self, frames: np.ndarray, key: str = "scan", progress=None, pixel_mm=None) -> ScanPrediction:
         """Trajectory (and uncertainty) of one scan from its raw frames uint8 (N, H, W); ``pixel_mm``:
         the (x, y) size in mm of a model-resolution pixel, needed by the acquisition gate."""
-
         if frames.ndim != 3 or len(frames) < 2:
             raise DataError(f"{key}: need uint8 frames [N,H,W] with N >= 2, got {list(frames.shape)}")
         t0 = time.perf_counter()
@@ -350,7 +336,6 @@ class ScanPredictor:
     def _failure_probability(self, scan, key: str, pixel_mm) -> np.ndarray:
         """(N,) the acquisition classifier's score of a scan's model-resolution frames (frame 0: 0),
         from the flow the model read (or, for a variant without flow, computed the same way)."""
-
         frames, flow = self._diagnostics_inputs(scan, key, pixel_mm)
         return frame_scores(self.classifier, frames, flow, pixel_mm, self.classifier.history)
 
@@ -371,6 +356,5 @@ class ScanPredictor:
 def model_pixel_mm(S: np.ndarray, orig_size: Sequence[int], image_size: Sequence[int]) -> tuple[float, float]:
     """(x, y) mm of a model-resolution pixel: the diagonal of the cache's S_model
     (``ultrasodm.data.preprocess.model_scaling``), what the frame diagnostics were fitted with."""
-
     S_model = model_scaling(S, orig_size, image_size)
     return float(S_model[0, 0]), float(S_model[1, 1])

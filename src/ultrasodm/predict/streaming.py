@@ -67,10 +67,11 @@ from torch import nn
 from ultrasodm.core.errors import DataError
 from ultrasodm.core.geometry import params_to_matrix
 from ultrasodm.models.embedding import VideoPatchEmbedding
+from ultrasodm.models.sampling import sample_orderings
 from ultrasodm.predict.engines import ENGINES, engine_part
 from ultrasodm.priors.flow import flow_context_mean
 from ultrasodm.uncertainty.gate import gate_level
-from ultrasodm.uncertainty.mc_dropout import predictive_moments, stochastic_part
+from ultrasodm.uncertainty.mc_dropout import predictive_moments, seeded_rng, stochastic_part
 
 
 @dataclass
@@ -118,9 +119,6 @@ def _seeded(seed: int, device: torch.device):
     draw from torch's default CPU generator only, so seeding and restoring that one generator
     gives the same draws as torch.manual_seed (0.002 ms instead of 0.5 ms a call)."""
     if device.type != "cpu":
-        # here, not at the top: it loads torch, which importing this module does not
-        from ultrasodm.uncertainty.mc_dropout import seeded_rng
-
         with seeded_rng(seed, device):
             yield
         return
@@ -262,9 +260,6 @@ class StreamingPredictor:
             prior = m.prior(emb, grp)[0, 0]  # (D,)
         orders = None
         if m.streams:
-            # here, not at the top: it loads torch, which importing this module does not
-            from ultrasodm.models.sampling import sample_orderings
-
             N = grid[0] * grid[1]
             s = m.sampling
             o = sample_orderings(frames, grid, min(s["tokens"], N), min(s["k"], N), s["tau_grad"])
@@ -301,7 +296,6 @@ class StreamingPredictor:
     @torch.inference_mode()
     def _predict_window(self, pairs: list[_Pair]) -> tuple[np.ndarray, np.ndarray | None]:
         """(T', 6) params and (T',) sigma^2 (None without MC) of one window of cached pairs."""
-
         m = self.model
         tokens, orders = self._window_tokens(pairs)
         if self.k == 0:

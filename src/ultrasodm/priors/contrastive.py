@@ -374,7 +374,6 @@ def pretrain_contrastive(
     ``curve_path`` (CSV) and, step by step, to MLflow when ``tracking_cfg`` (section ``tracking``)
     is given; ``run_config`` (the whole config) is what the run is tagged and parametrised with.
     """
-
     set_threads(threads)
     cfg = ContrastiveConfig.from_dict(contrastive_cfg)
     torch_device = resolve_device(device)

@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 from scipy.ndimage import uniform_filter1d
 from sklearn.cluster import DBSCAN
+from sklearn.decomposition import PCA
 from sklearn.metrics import adjusted_rand_score
 
 from ultrasodm.core.errors import DataError
@@ -260,7 +261,6 @@ def score_motion_phases(
     ``tracking_cfg`` is given (``run_config``: the whole config, for tags and params). With
     ``embedding_paths`` the summary also holds ``eps_sensitivity``: the same check with DBSCAN rerun
     over :data:`EPS_GRID`, so that a verdict cannot hinge on one choice of tau_sim."""
-
     cfg = _cfg(grouping_cfg)
     table = pd.concat([phase_table(cache_paths[s], group_paths[s], cfg) for s in cache_paths], ignore_index=True)
     summary = {
@@ -332,9 +332,6 @@ def plot_embeddings(cache_path, embeddings_path, groups_path, png_path, pdf_path
     matplotlib.use("Agg")
     # here, not at the top: matplotlib loads only for the callers that need it
     import matplotlib.pyplot as plt
-
-    # here, not at the top: scikit-learn loads only for the callers that need it
-    from sklearn.decomposition import PCA
 
     cfg = _cfg(grouping_cfg)
     key = pick_figure_scan(cache_path, cfg)

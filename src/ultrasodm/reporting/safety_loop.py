@@ -97,7 +97,6 @@ def explain_frames(
     ``frames`` (t >= 1) of scan ``key``, each on the trailing window of ``window`` frames ending at t.
 
     ``files``: ``ultrasodm.training.data.SplitFiles`` of the test split."""
-
     model, record = load_model(model_path)
     files = files.for_spec(record["spec"])
     data = load_split(files, in_memory=False)  # one scan's windows are read
@@ -267,7 +266,6 @@ def plot_safety_loop(
 ) -> dict:
     """Rule ``plot_safety_loop``: pick the scan and frames, explain them, draw, save PNG + PDF.
     Returns ``{"scan", "frames"}``."""
-
     frames = pd.read_csv(frames_csv, dtype={"key": str})
     _check(frames, str(frames_csv))
     th = load_thresholds(thresholds_path)

@@ -329,7 +329,6 @@ def score_apply_job(
 ) -> dict:
     """Step ``score_exports`` (rule ``apply_best_model``): score the export of every predicted scan (all must be there), write
     the per-scan CSV and the summary (+ variant, seed, split), log the means to MLflow."""
-
     set_threads(threads)
     best = json.loads(Path(best_path).read_text())
     expected = sorted(read_prediction_file(pred_path))
@@ -367,7 +366,6 @@ def score_apply_job(
 def tabulate_scores(summaries: Mapping[str, str | os.PathLike], out_csv) -> pd.DataFrame:
     """Rule ``tabulate_apply_scores``: one row per variant from the ``score_exports`` summaries: the seed applied, how it was
     chosen, and mean / SD over scans of GPE, GLE, LPE, LLE, their scores and final_score."""
-
     rows = []
     for variant, path in summaries.items():
         doc = json.loads(Path(path).read_text())
@@ -392,7 +390,6 @@ def tabulate_scores(summaries: Mapping[str, str | os.PathLike], out_csv) -> pd.D
 def load_config_file(path: str | os.PathLike | None) -> dict:
     """A pipeline config YAML as written (its flow / grouping / preprocess / uncertainty sections are
     used; no defaults filled: the command line's own defaults apply to what it leaves out)."""
-
     return {} if path is None else read_yaml_mapping(path)
 
 

@@ -210,7 +210,6 @@ def export_predictions(
     """Export every scan of a prediction file (``/scans/<key>/global_pred``: ``ultrasodm predict``
     or the ``predict_scans`` rule) to ``out_dir/<key>.h5``, at the ORIGINAL image size and S of
     the scan in ``data_root`` (either layout) and with its landmarks. Returns the files written."""
-
     predictions = read_predictions(pred_file)  # {key: (N, 4, 4)}
     if not predictions:
         raise DataError(f"{pred_file}: no scans")

@@ -51,7 +51,6 @@ class SplitFiles:
 
     def for_spec(self, spec) -> "SplitFiles":
         """Only the inputs variant ``spec`` reads; a file it needs but lacks is a ConfigError (not zeros)."""
-
         flow, priors = needs_flow(spec), needs_priors(spec)
         if flow and self.flow is None:
             raise ConfigError(f"variant {spec['name']} uses optical flow but no flow file was given")

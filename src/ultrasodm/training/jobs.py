@@ -28,7 +28,6 @@ def train_model_job(
     ``inputs``: ``{train_cache, val_cache}`` and, when the variant uses them, ``{train,val}_flow``,
     ``{train,val}_embedding``, ``{train,val}_group`` (paths).
     """
-
     set_threads(threads)
     files = {
         split: SplitFiles(

@@ -78,11 +78,7 @@ def _has_both_classes(y: np.ndarray) -> bool:
 def _fit_logistic(x: np.ndarray, y: np.ndarray, seed: int, C: float, spline_knots: int, class_weight="balanced"):
     # here, not at the top: scikit-learn loads only for the callers that need it
     from sklearn.linear_model import LogisticRegression
-
-    # here, not at the top: scikit-learn loads only for the callers that need it
     from sklearn.pipeline import make_pipeline
-
-    # here, not at the top: scikit-learn loads only for the callers that need it
     from sklearn.preprocessing import StandardScaler
 
     steps = [StandardScaler()] + ([SplineFeatures(int(spline_knots))] if spline_knots else [])

@@ -198,7 +198,6 @@ def cascade_design(rel: Mapping[str, np.ndarray], held: Mapping[str, np.ndarray]
 
 def diagnostic_table(cache_path, flow_path, history: int = 30) -> pd.DataFrame:
     """key, frame (t >= 1), event and the relative diagnostics of every frame of a split."""
-
     rows = []
     with open_cache(cache_path) as cache, h5py.File(flow_path, "r") as flows:
         pixel_mm = (cache.S_model[0, 0], cache.S_model[1, 1])

@@ -43,7 +43,6 @@ def predictive_moments(samples: torch.Tensor | np.ndarray):
 def mc_dropout_mode(model: nn.Module) -> Iterator[nn.Module]:
     """Inside the block only the model's dropout layers are stochastic (``enable_mc_dropout`` of the
     model package: BatchNorm & co stay in eval mode); the previous train/eval state comes back after."""
-
     previous = {m: m.training for m in model.modules()}
     enable_mc_dropout(model)
     try:
