@@ -14,6 +14,11 @@
 # - a training batch of 14 frames instead of 112: on CPU the activations sit in host memory. The
 #   GPU's share grows about linearly with batch_frames.
 # - prediction stride 6 instead of 1: each pair is encoded once instead of six times.
+# - prediction batches of 32 windows instead of 64: on CPU their activations sit in host memory
+#   (64 took UltrasODM's prediction jobs to 8.2-8.3 GB); on a GPU node they sit in GPU memory.
+# - the reacquisition re-estimates one test scan, without the random control: each condition
+#   predicts the whole scan again from raw frames (~6 min a scan here), and one scan gives the
+#   per-scan cost.
 data:
   source: synthetic
   root: results/data/synthetic
@@ -46,7 +51,7 @@ training:
   steps_per_epoch: 2
   batch_frames: 14
   val_windows: 4
-  predict: {stride: 6}
+  predict: {stride: 6, batch_size: 32}
 
 variants:
   cnn_of: null
@@ -71,6 +76,7 @@ uncertainty:
 
 hitl:
   saliency: {n_examples: 1, ig_steps: 4}
+  reacquisition: {random_control: false, max_scans: 1}
 
 tracking:
   experiment: ultrasodm-tusrec-scale-smoke
