@@ -26,6 +26,7 @@ include: "rules/apply.smk"
 include: "rules/summary.smk"
 include: "rules/report.smk"
 include: "rules/ablation.smk"
+include: "rules/crossval.smk"
 
 
 rule all:

@@ -100,7 +100,7 @@ training:                          # paper scale on one GPU: EfficientNet-B1, D 
   mixed_precision: true            # bfloat16 autocast (CUDA)
   gradient_checkpointing: true
   in_memory: false                 # ~46 GB of training cache: read windows from the HDF5 files
-  num_workers: 0                   # lazy HDF5 reads stay in the main process
+  num_workers: 4                   # worker processes reading the windows, each with its own HDF5 handles
   val_windows: 256
   architecture:
     dim: 256

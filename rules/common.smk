@@ -10,6 +10,9 @@ validate(config, schema="../workflow/schemas/config.schema.yaml")
 
 ENV = "../envs/ultrasodm.yaml"
 DATA_ROOT = config["data"]["root"]
+# The dataset as a rule's input. local() keeps a module's path rewriting off it, so that the fold
+# modules of cross-validation (rules/crossval.smk) read this one dataset, not a copy of their own.
+DATA_INPUT = local(DATA_ROOT)
 SPLITS = ["train", "val", "test"]
 from ultrasodm.models.variants import all_seeds, check_ablation_chain, hitl_seeds, variant_runs
 

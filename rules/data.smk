@@ -5,7 +5,7 @@
 rule validate_dataset:
     input:
         # the dataset root: written by simulate_dataset (data.source: synthetic) or real TUS-REC data
-        root=DATA_ROOT,
+        root=DATA_INPUT,
     output:
         report="results/validation/report.json",
     log:
@@ -23,14 +23,18 @@ rule validate_dataset:
         "../workflow/scripts/validate_dataset.py"
 
 
+# The validation report as an input: local(), like DATA_INPUT, so that cross-validation's fold
+# modules read this one report of the dataset instead of validating it again.
+VALIDATION_REPORT = local("results/validation/report.json")
+
 # split.test_subjects: held_out reads the simulator's held-out subjects from the dataset root
-_HELD_OUT_ROOT = {"root": DATA_ROOT} if config["split"]["test_subjects"] == "held_out" else {}
+_HELD_OUT_ROOT = {"root": DATA_INPUT} if config["split"]["test_subjects"] == "held_out" else {}
 
 
 rule split_subjects:
     input:
         **_HELD_OUT_ROOT,
-        report="results/validation/report.json",
+        report=VALIDATION_REPORT,
     output:
         split="results/splits/split.json",
     log:
@@ -48,7 +52,7 @@ rule split_subjects:
 
 rule preprocess:
     input:
-        report="results/validation/report.json",
+        report=VALIDATION_REPORT,
         split="results/splits/split.json",
     output:
         cache="results/cache/{split}.h5",

@@ -48,6 +48,16 @@ def test_tusrec_scale_smoke_runs_the_paper_settings_on_a_few_full_size_scans():
     assert check_ablation_chain(cfg) == {"flow": "baseline"}  # UltrasODM's parent is not in this run
 
 
+def test_tusrec_crossval_tests_every_one_of_the_five_folds_once():
+    from ultrasodm.data.crossval import fold_configs
+
+    cfg = load_config([REPO / "config" / "tusrec2024.yaml", REPO / "config" / "tusrec2024_crossval.yaml"])
+    runs = fold_configs(cfg)
+    assert [run["split"]["test_folds"] for run in runs.values()] == [[0], [1], [2], [3], [4]]
+    assert all(len(run["split"]["train_folds"]) == 3 and run["variants"] == cfg["variants"] for run in runs.values())
+    assert fold_configs(load_config(REPO / "config" / "tusrec2024.yaml")) == {}  # off unless asked for
+
+
 def test_bad_configs_say_file_key_and_problem(tmp_path):
     with pytest.raises(ConfigError, match=r"config\.yaml: invalid config: training\.epochs: 0 is less than"):
         load_config(overrides={"training": {"epochs": 0}})

@@ -1,11 +1,13 @@
 """MLflow tracking: schema/experiment creation, two parallel writers, the side-channel failure mode."""
 
+import fcntl
 import json
 import subprocess
 import sys
 
 import pytest
 
+from ultrasodm.core import tracking
 from ultrasodm.core.tracking import (
     VIEW_KEY,
     flatten_config,
@@ -143,6 +145,33 @@ def test_init_with_unusable_store_reports_without_raising(tmp_path, capsys):
     assert marker["ok"] is False and marker["error"]
     assert json.loads((tmp_path / "marker.json").read_text())["ok"] is False
     assert "WARNING: MLflow tracking failed (init:" in capsys.readouterr().err
+
+
+def _lock_is_free(cfg) -> bool:
+    db = tracking._sqlite_path(cfg["uri"])
+    with open(db.with_name(db.name + ".lock"), "w") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        fcntl.flock(f, fcntl.LOCK_UN)
+        return True
+
+
+def test_init_creates_the_store_under_an_exclusive_lock(tmp_path, monkeypatch):
+    """Cross-validation's fold modules initialise their experiments in one new store at once: the
+    schema migration and the experiment creation run under the store's lock, one process at a time."""
+    cfg = _tracking_cfg(tmp_path)
+    seen = []
+    create = tracking._get_or_create_experiment
+
+    def checked_create(client, tracking_cfg):
+        seen.append(_lock_is_free(cfg))
+        return create(client, tracking_cfg)
+
+    monkeypatch.setattr(tracking, "_get_or_create_experiment", checked_create)
+    assert init_tracking(cfg)["ok"] is True
+    assert seen == [False] and _lock_is_free(cfg)  # held while creating, released after
 
 
 def test_flatten_config_uses_dotted_keys():

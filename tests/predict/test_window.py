@@ -10,6 +10,7 @@ import pytest
 from testkit.config import tiny_config
 from testkit.models import write_tiny_split
 from ultrasodm.core.errors import DataError
+from ultrasodm.data.lazy import LazyH5Dataset
 from ultrasodm.metrics.evaluation import evaluate_predictions, read_predictions
 from ultrasodm.predict.window import (
     average_over_windows,
@@ -118,7 +119,7 @@ def test_a_split_is_predicted_one_scan_in_memory_at_a_time(tmp_path, monkeypatch
     else:
         mc_predict_split(tmp_path / "m.pt", files, tmp_path / "p.h5", k=2, seed=0, stride=2, batch_size=2)
     assert len(read) == 3 and len(read_predictions(tmp_path / "p.h5")) == 3
-    assert all(isinstance(s.arrays["frames"], h5py.Dataset) for s in load_split(files, in_memory=False).scans)
+    assert all(isinstance(s.arrays["frames"], LazyH5Dataset) for s in load_split(files, in_memory=False).scans)
 
 
 def test_perfect_predictions_score_zero(tmp_path, split):

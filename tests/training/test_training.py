@@ -155,6 +155,18 @@ def test_same_seed_same_numbers_and_resume_equality(tmp_path, splits):
     assert other["n_parameters"] == full["n_parameters"]
 
 
+def test_lazy_split_trains_in_worker_processes_to_the_same_weights(tmp_path, splits):
+    """training.in_memory: false with num_workers > 0 (the paper-scale run's input path): each
+    DataLoader worker opens the HDF5 files for itself, and the model is the one the in-memory
+    split trains in the main process."""
+    cfg = tiny_config(epochs=2, steps_per_epoch=2)
+    _train(cfg, splits, tmp_path / "memory", variant="flow")
+    lazy = tiny_config(epochs=2, steps_per_epoch=2, in_memory=False, num_workers=2)
+    _train(lazy, splits, tmp_path / "workers", variant="flow")
+    wa, wb = _weights(tmp_path / "memory/model.pt"), _weights(tmp_path / "workers/model.pt")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
 def test_checkpoint_of_another_config_is_ignored(tmp_path, splits):
     cfg = tiny_config(epochs=2, steps_per_epoch=1)
     _train(cfg, splits, tmp_path, variant="baseline", stop_after_epochs=1)

@@ -149,6 +149,12 @@ properties:
         enum: [folds, held_out]
         default: folds
         description: "folds: test_folds are the test split; held_out: the subjects the simulator rendered from simulate.test_seed are (test_folds: [])"
+      cross_validate: {type: boolean, default: false, description: "true: the data and models stages run again once per fold of cross_validate_folds, each fold taking the test role in turn with every role shifted by the same number of folds (rules/crossval.smk: results/crossval/fold<k>/, MLflow experiment <experiment>-crossval-fold<k>); reports/tables/crossval_*: mean (SD) over folds and seeds. Needs test_subjects: folds and one test fold"}
+      cross_validate_folds:
+        type: [array, "null"]
+        items: {type: integer, minimum: 0}
+        default: null
+        description: "the folds that take the test role in turn under cross_validate (null: every fold)"
 
   preprocess:
     description: "the per-split cache at model resolution (rule preprocess: results/cache/{split}.h5)"
@@ -290,7 +296,7 @@ properties:
       grad_clip: {type: number, exclusiveMinimum: 0, default: 1.0, description: max global gradient norm}
       mixed_precision: {type: boolean, default: true, description: bfloat16 autocast (CUDA only; CPU runs float32)}
       gradient_checkpointing: {type: boolean, default: true, description: recompute the encoder in backward (CUDA only)}
-      num_workers: {type: integer, minimum: 0, default: 0, description: DataLoader worker processes}
+      num_workers: {type: integer, minimum: 0, default: 0, description: "DataLoader worker processes reading the training windows (0: the trainer's own process); with in_memory: false each worker opens the HDF5 files for itself (ultrasodm.data.lazy)"}
       in_memory: {type: boolean, default: true, description: "load each split into memory (false: read windows from the HDF5 files)"}
       val_windows: {type: integer, minimum: 1, default: 16, description: fixed validation windows (longest length) scored after each epoch}
       loss:

@@ -31,6 +31,7 @@ so there is no process-global "active run" and two runs in one process cannot mi
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import logging
 import os
@@ -122,6 +123,24 @@ def _get_or_create_experiment(client, tracking_cfg: Mapping[str, Any]) -> str:
         return exp.experiment_id
 
 
+@contextlib.contextmanager
+def _store_lock(tracking_cfg: Mapping[str, Any]) -> Iterator[None]:
+    """Hold an exclusive lock beside a SQLite store (``<db>.lock``) while it is created: two
+    processes running MLflow's schema migration on one new file at once crash inside it, and the
+    fold modules of cross-validation each initialise their experiment in the one store."""
+    db = _sqlite_path(tracking_cfg["uri"])
+    if db is None:  # a server or another backend serialises its own writes
+        yield
+        return
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def init_tracking(tracking_cfg: Mapping[str, Any], marker_path: str | os.PathLike | None = None) -> dict:
     """Create the MLflow schema and experiment once; write a small JSON marker for the DAG.
 
@@ -142,8 +161,9 @@ def init_tracking(tracking_cfg: Mapping[str, Any], marker_path: str | os.PathLik
         import mlflow
 
         marker["mlflow_version"] = mlflow.__version__
-        client = _client(tracking_cfg)  # creating the client on a new SQLite file runs the migrations
-        experiment_id = _get_or_create_experiment(client, tracking_cfg)
+        with _store_lock(tracking_cfg):
+            client = _client(tracking_cfg)  # creating the client on a new SQLite file runs the migrations
+            experiment_id = _get_or_create_experiment(client, tracking_cfg)
         marker["experiment_id"] = experiment_id
         # (Re)set on every init: a store made by an older version gets them too.
         for key, value in EXPERIMENT_TAGS.items():

@@ -62,6 +62,9 @@ class TableSpec:
     title: str  # what it shows (LaTeX numbers the table itself, so the label is not in the caption)
     columns: tuple[Column, ...]
     per_seed: str = "the mean over the test scans of that seed's run"  # what one seed contributes
+    # what one row of the per-seed frame is: a training seed, or a (fold, seed) run of cross-validation
+    run_unit: str = "training seed"
+    run_short: str = "seed"
 
     @property
     def heading(self) -> str:
@@ -318,8 +321,9 @@ def seeds_note(summary: pd.DataFrame, spec: TableSpec) -> str:
     counts = sorted(set(int(v) for v in summary["n_seeds"]))
     n = " or ".join(str(v) for v in counts)
     plural = "s" if counts != [1] else ""
-    sd = "; SD over seeds (ddof = 1) in brackets" if max(counts) > 1 else "; one seed, so no SD"
-    return f"Mean over {n} training seed{plural} of the per-seed value ({spec.per_seed}){sd}. Best value in bold."
+    short = spec.run_short
+    sd = f"; SD over {short}s (ddof = 1) in brackets" if max(counts) > 1 else f"; one {short}, so no SD"
+    return f"Mean over {n} {spec.run_unit}{plural} of the per-{short} value ({spec.per_seed}){sd}. Best value in bold."
 
 
 def table_paths(out_dir: str | os.PathLike, name: str) -> dict[str, str]:

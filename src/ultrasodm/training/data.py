@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from ultrasodm.core.errors import ConfigError, DataError
+from ultrasodm.data.lazy import LazyH5Dataset
 from ultrasodm.data.preprocess import open_cache
 from ultrasodm.models.variants import needs_flow, needs_priors
 from ultrasodm.priors.flow import window_flow
@@ -82,7 +83,7 @@ def scan_positions(spec) -> bool:
 class Scan:
     key: str
     n_frames: int
-    arrays: dict = field(repr=False)  # name -> numpy array (in memory) or h5py dataset (lazy)
+    arrays: dict = field(repr=False)  # name -> numpy array (in memory) or LazyH5Dataset (lazy)
 
     def read(self, name: str, start: int = 0, stop: int | None = None) -> np.ndarray:
         return np.asarray(self.arrays[name][start:stop])
@@ -167,14 +168,13 @@ def load_split(files: SplitFiles, in_memory: bool = True) -> SplitData:
                     raise DataError(f"{p}: scan {key} embedding has shape {ds.shape}, others [N,{embedding_dim}]")
                 embedding_dim = int(ds.shape[1])
             arrays[name] = ds
-        if in_memory:
-            arrays = {k: v[()] for k, v in arrays.items()}
+        # in memory, or a lazy view that each process (a DataLoader worker too) opens for itself
+        arrays = {k: v[()] if in_memory else LazyH5Dataset.of(v) for k, v in arrays.items()}
         scans.append(Scan(key, n, arrays))
+    for h in handles:
+        h.close()
     if not scans:
         raise DataError(f"{files.cache}: no scans")
-    if in_memory:
-        for h in handles:
-            h.close()
     has = {k: k in opened for k in optional}
     has["flow_context"] = int(files.flow_context) if has["flow"] else 0
     has["scan_positions"] = bool(files.scan_positions)

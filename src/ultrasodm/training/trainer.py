@@ -36,7 +36,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ultrasodm.core.errors import ConfigError
 from ultrasodm.core.utils import atomic_path, config_hash, peak_rss_mb, resolve_device, seed_everything, write_json
 from ultrasodm.core.windows import parse_window
 from ultrasodm.models.registry import build_from_spec, count_parameters, model_record
@@ -225,10 +224,6 @@ def train_variant(
     spec = variant_spec(cfg, variant)
     lr = spec.get("lr", tc["lr"])  # the variant's own peak rate, else the shared one
     device = resolve_device(cfg.get("device", "cpu"))
-    if not tc["in_memory"] and tc["num_workers"] > 0:
-        raise ConfigError(
-            "training.num_workers > 0 needs training.in_memory: true (HDF5 handles do not cross processes)"
-        )
     seed_everything(seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
 

@@ -1,0 +1,65 @@
+# Rules of the 'crossval' stage (see docs/design.md), on with split.cross_validate: every fold of
+# the subjects takes the test role in turn, as the TUS-REC baselines evaluate. Each fold's run is
+# this workflow again, as a Snakemake module whose config differs in its split only (every role
+# shifted by the same number of folds: ultrasodm.data.crossval) and in its MLflow experiment
+# (<experiment>-crossval-fold<k>). Its paths move under crossval/fold<k>/ of results/, logs/,
+# benchmarks/ and reports/. The dataset and its validation report are shared: DATA_INPUT and
+# VALIDATION_REPORT are local(), which the module's path rewriting leaves alone. Of a fold's run
+# only what its tables need is built: every variant's trained models and test metrics, with the
+# split, caches, flow and priors they need. Each fold caches and computes flow for its own splits.
+from ultrasodm.data.crossval import fold_configs
+from ultrasodm.models.variants import variant_display
+
+CROSSVAL = fold_configs(config)  # {"fold<k>": that run's config}; empty when off
+CROSSVAL_PER_SCAN = {}  # (fold, variant, seed) -> the run's per-scan test metrics
+
+for _fold, _fold_config in CROSSVAL.items():
+
+    module:
+        name: _fold
+        snakefile:
+            "../Snakefile"
+        config:
+            _fold_config
+        replace_prefix:
+            {top: f"{top}crossval/{_fold}/" for top in ("results/", "logs/", "benchmarks/", "reports/")}
+
+    _fold_rules = f"{_fold}_"
+
+    use rule * from _fold exclude all, simulate_dataset, validate_dataset as _fold_rules*
+
+    # --set-threads and --set-resources (profiles/slurm) name rules, and Snakemake applies them by
+    # name: a fold's copy of a rule takes the threads and resources of the rule it copies.
+    for _rule in list(workflow.rules):
+        if _rule.name.startswith(_fold_rules):
+            _rule.resources = workflow.get_rule(_rule.name[len(_fold_rules) :]).resources.copy()
+    for _v, _s in RUNS:
+        CROSSVAL_PER_SCAN[(_fold, _v, _s)] = f"results/crossval/{_fold}/metrics/{_v}/seed{_s}/test_per_scan.csv"
+
+
+if CROSSVAL:
+
+    rule crossval_tables:
+        input:
+            per_scan=list(CROSSVAL_PER_SCAN.values()),
+        output:
+            **{
+                f"crossval_{name}_{fmt}": f"reports/tables/crossval_{name}.{fmt}"
+                for name in ("table1", "table2", "tusrec")
+                for fmt in ("csv", "md", "tex", "html")
+            },
+            runs="reports/tables/crossval_runs.csv",
+        log:
+            "logs/reports/tables/crossval_tables.log",
+        benchmark:
+            "benchmarks/reports/tables/crossval_tables.tsv"
+        conda:
+            ENV
+        threads: 1
+        params:
+            runs=[list(k) for k in CROSSVAL_PER_SCAN],
+            display=variant_display(config),
+        script:
+            "../workflow/scripts/crossval_tables.py"
+
+    register_final(*rules.crossval_tables.output)
