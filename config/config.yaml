@@ -50,7 +50,7 @@ split:                             # 9 folds of 2 subjects: 12 train, 6 val; the
   val_folds: [6, 7, 8]             # 24 scans: the conformal trajectory intervals need >= 9 (90 %), and more subjects than 2
   test_folds: []
   test_subjects: held_out
-  cross_validate: false            # true (real data, test_subjects: folds): every fold tests in turn (rules/crossval.smk)
+  cross_validate: false            # true (test_subjects: folds): every fold tests in turn (rules/crossval.smk)
   cross_validate_folds: null       # the folds that take the test role (null: all)
 
 preprocess:

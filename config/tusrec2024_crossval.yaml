@@ -5,8 +5,8 @@
 #   snakemake --cores 8 --configfile config/tusrec2024.yaml config/tusrec2024_crossval.yaml
 #
 # Each fold's run caches its own splits and computes their flow again, so the data and models
-# stages cost five times the single-split run's (docs/cluster.md). Set cross_validate_folds to a
-# list to run fewer folds.
+# stages cost five times the single-split run's (docs/cluster.md); the configured test fold's run
+# is the workflow's own. Set cross_validate_folds to a list to run fewer folds.
 split:
   cross_validate: true
   cross_validate_folds: null

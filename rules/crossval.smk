@@ -7,13 +7,18 @@
 # VALIDATION_REPORT are local(), which the module's path rewriting leaves alone. Of a fold's run
 # only what its tables need is built: every variant's trained models and test metrics, with the
 # split, caches, flow and priors they need. Each fold caches and computes flow for its own splits.
+# The configured test fold is not run again: its runs are the workflow's own (results/metrics/).
 from ultrasodm.data.crossval import fold_configs
 from ultrasodm.models.variants import variant_display
 
-CROSSVAL = fold_configs(config)  # {"fold<k>": that run's config}; empty when off
+CROSSVAL = fold_configs(config)  # {"fold<k>": that run's config, None: the workflow's own}; empty when off
 CROSSVAL_PER_SCAN = {}  # (fold, variant, seed) -> the run's per-scan test metrics
 
 for _fold, _fold_config in CROSSVAL.items():
+    if _fold_config is None:  # the configured test fold: the workflow's own run is its run
+        for _v, _s in RUNS:
+            CROSSVAL_PER_SCAN[(_fold, _v, _s)] = f"results/metrics/{_v}/seed{_s}/test_per_scan.csv"
+        continue
 
     module:
         name: _fold

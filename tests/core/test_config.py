@@ -53,8 +53,11 @@ def test_tusrec_crossval_tests_every_one_of_the_five_folds_once():
 
     cfg = load_config([REPO / "config" / "tusrec2024.yaml", REPO / "config" / "tusrec2024_crossval.yaml"])
     runs = fold_configs(cfg)
-    assert [run["split"]["test_folds"] for run in runs.values()] == [[0], [1], [2], [3], [4]]
-    assert all(len(run["split"]["train_folds"]) == 3 and run["variants"] == cfg["variants"] for run in runs.values())
+    assert list(runs) == [f"fold{k}" for k in range(5)] and runs["fold4"] is None  # fold 4: the run itself
+    assert [run["split"]["test_folds"] for run in list(runs.values())[:4]] == [[0], [1], [2], [3]]
+    assert all(
+        len(run["split"]["train_folds"]) == 3 and run["variants"] == cfg["variants"] for run in list(runs.values())[:4]
+    )
     assert fold_configs(load_config(REPO / "config" / "tusrec2024.yaml")) == {}  # off unless asked for
 
 

@@ -62,6 +62,7 @@ def test_fold_configs_change_the_split_and_the_experiment_only():
     config = {"split": TUSREC_SPLIT, "tracking": {"experiment": "x", "uri": "sqlite:///a.db"}, "seeds": [0, 1]}
     runs = fold_configs(config)
     assert list(runs) == [f"fold{k}" for k in range(5)]
+    assert runs["fold4"] is None  # the configured test fold: the workflow's own run, not run again
     one = runs["fold2"]
     assert one["split"]["test_folds"] == [2] and one["tracking"] == {
         "experiment": "x-crossval-fold2",

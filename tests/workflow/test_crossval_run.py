@@ -1,5 +1,6 @@
-"""Cross-validation end to end on the tiny data: two folds each take the test role, every variant
-runs on both, and the tables' mean (SD) is over the folds' and seeds' runs."""
+"""Cross-validation end to end on the tiny data: two folds each take the test role (one of them the
+configured test fold, whose run is the workflow's own), every variant runs on both, and the tables'
+mean (SD) is over the folds' and seeds' runs."""
 
 import json
 import re
@@ -13,9 +14,9 @@ from testkit.config import tiny_workflow_config
 from testkit.workflow import prepare_workdir, snakemake
 from ultrasodm.metrics import read_per_scan_table
 
-FOLDS = [0, 1]
-# four folds of one subject; the configured layout tests fold 3, so fold k's run trains on the
-# two folds after k and validates on the third after it
+FOLDS = [0, 3]
+# four folds of one subject; the configured layout tests fold 3, so fold 0's run trains on folds 1
+# and 2 and validates on fold 3, and fold 3's run is the workflow's own
 CROSSVAL = {
     "simulate": {"test_subjects": 0},
     "split": {
@@ -47,7 +48,7 @@ def test_a_folds_copy_of_a_rule_takes_the_threads_and_resources_set_for_the_rule
     proc = snakemake(workdir, "-n", "--cores", "8", target, *set_by_name, timeout=300)  # options taking lists last
     assert proc.returncode == 0, proc.stderr[-3000:]
     jobs = [block for block in proc.stdout.split("\n\n") if re.search(r"^rule fold\d_train_model:", block, re.M)]
-    assert len(jobs) == len(FOLDS) * (len(VARIANTS) + 1)  # linear trains two seeds
+    assert len(jobs) == len(VARIANTS) + 1  # fold 0's (fold 3's are train_model's own); linear trains two seeds
     for block in jobs:
         assert "threads: 5" in block and "mem_mb=1234" in block, block
 
@@ -65,13 +66,14 @@ def crossval_run(tmp_path_factory):
 
 def test_each_fold_tests_its_own_subjects_and_trains_on_others(crossval_run):
     workdir, _ = crossval_run
-    splits = [json.loads((workdir / f"results/crossval/fold{k}/splits/split.json").read_text()) for k in FOLDS]
+    paths = {0: "results/crossval/fold0/splits/split.json", 3: "results/splits/split.json"}
+    splits = [json.loads((workdir / paths[k]).read_text()) for k in FOLDS]
     for k, split in zip(FOLDS, splits):
         assert split["test"] == split["folds"][k]
         assert not set(split["test"]) & (set(split["train"]) | set(split["val"]))
     assert splits[0]["folds"] == splits[1]["folds"]  # one fold layout, rotated
     assert not set(splits[0]["test"]) & set(splits[1]["test"])
-    assert not (workdir / "results" / "splits").exists()  # the configured split itself is not run
+    assert splits[0]["val"] == splits[1]["test"] and not (workdir / "results/crossval/fold3").exists()
 
 
 def test_tables_are_the_mean_and_sd_over_every_fold_and_seed(crossval_run):
@@ -82,9 +84,8 @@ def test_tables_are_the_mean_and_sd_over_every_fold_and_seed(crossval_run):
     }
     assert set(zip(runs["fold"], runs["variant"], runs["seed"])) == expected
     for row in runs.itertuples():
-        per_scan = read_per_scan_table(
-            workdir / f"results/crossval/{row.fold}/metrics/{row.variant}/seed{row.seed}/test_per_scan.csv"
-        )
+        run_dir = "results" if row.fold == "fold3" else f"results/crossval/{row.fold}"
+        per_scan = read_per_scan_table(workdir / f"{run_dir}/metrics/{row.variant}/seed{row.seed}/test_per_scan.csv")
         assert np.isclose(row.DE, per_scan["DE"].mean())
     table1 = pd.read_csv(workdir / "reports/tables/crossval_table1.csv").set_index("variant")
     for variant in VARIANTS:
@@ -106,4 +107,4 @@ def test_each_fold_tracks_its_runs_in_its_own_experiment(crossval_run):
         ).fetchall()
     experiment = cfg["tracking"]["experiment"]
     trained = sum(len(cfg["variants"][v].get("seeds", cfg["seeds"])) for v in VARIANTS)  # one run per (variant, seed)
-    assert dict(rows) == {f"{experiment}-crossval-fold{k}": trained for k in FOLDS}
+    assert dict(rows) == {f"{experiment}-crossval-fold0": trained, experiment: trained}  # fold 3: the run itself

@@ -6,7 +6,8 @@ validation, 4 test). Fold ``k``'s run shifts every role by the same number of fo
 ``n_folds``, so that fold ``k`` is the test fold and the role sizes stay those configured: with
 five folds, the run of fold 0 trains on 1-3, validates on 4 and tests on 0. Each run is the
 configured workflow with only its split changed (``fold_config``); rules/crossval.smk runs it as a
-Snakemake module under ``results/crossval/fold<k>/``.
+Snakemake module under ``results/crossval/fold<k>/``. The configured test fold's run is the
+workflow's own.
 """
 
 from __future__ import annotations
@@ -75,10 +76,12 @@ def fold_config(config: Mapping[str, Any], test_fold: int) -> dict:
     return out
 
 
-def fold_configs(config: Mapping[str, Any]) -> dict[str, dict]:
-    """``{"fold<k>": config of that run}`` for every fold of ``crossval_folds``; empty when
-    ``split.cross_validate`` is off."""
+def fold_configs(config: Mapping[str, Any]) -> dict[str, dict | None]:
+    """``{"fold<k>": config of that run}`` for every fold of ``crossval_folds``, None for the
+    configured test fold: the workflow's own run is that fold's run, so it is not run twice. Empty
+    when ``split.cross_validate`` is off."""
     split_cfg = config["split"]
     if not split_cfg.get("cross_validate"):
         return {}
-    return {fold_name(k): fold_config(config, k) for k in crossval_folds(split_cfg)}
+    configured = _check(split_cfg)
+    return {fold_name(k): None if k == configured else fold_config(config, k) for k in crossval_folds(split_cfg)}
