@@ -18,7 +18,7 @@ def _write(path):
 
 
 def _read_in_child(view, queue):
-    queue.put((view[1:3].tolist(), [key[0] for key in lazy._FILES]))
+    queue.put((view[1:3].tolist(), [pid for pid, _ in lazy._FILES]))
 
 
 def test_slices_shape_and_whole_array_match_the_file(tmp_path):
@@ -28,6 +28,16 @@ def test_slices_shape_and_whole_array_match_the_file(tmp_path):
     assert view.shape == (5, 3, 4) and len(view) == 5 and view.ndim == 3 and view.dtype == np.float32
     assert np.array_equal(view[2:4, 1], values[2:4, 1]) and np.array_equal(view[()], values)
     assert np.array_equal(np.asarray(view), values) and np.asarray(view, dtype=np.float64).dtype == np.float64
+
+
+def test_a_replaced_file_is_read_anew(tmp_path):
+    values = _write(tmp_path / "x.h5")
+    view = LazyH5Dataset(tmp_path / "x.h5", "/scans/a/frames", values.shape, values.dtype)
+    assert view[0, 0, 0] == 0
+    with h5py.File(tmp_path / "y.h5", "w") as f:
+        f["scans/a/frames"] = values + 1
+    (tmp_path / "y.h5").replace(tmp_path / "x.h5")  # a rerun's atomic rename onto the same path
+    assert view[0, 0, 0] == 1
 
 
 def test_a_forked_or_unpickled_view_opens_the_file_in_its_own_process(tmp_path):

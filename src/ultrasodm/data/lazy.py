@@ -16,15 +16,21 @@ from typing import Any
 import h5py
 import numpy as np
 
-_FILES: dict[tuple[int, str], h5py.File] = {}  # (process id, path) -> that process's read handle
+# (process id, path) -> that process's read handle and the (inode, mtime) of the file it opened
+_FILES: dict[tuple[int, str], tuple[h5py.File, tuple[int, int]]] = {}
 
 
 def _file(path: str) -> h5py.File:
+    """This process's read handle of ``path``, opened again when the file was replaced since."""
+    stat = os.stat(path)
+    version = (stat.st_ino, stat.st_mtime_ns)
     key = (os.getpid(), path)
-    handle = _FILES.get(key)
-    if handle is None or not handle.id.valid:
-        handle = _FILES[key] = h5py.File(path, "r")
-    return handle
+    entry = _FILES.get(key)
+    if entry is None or not entry[0].id.valid or entry[1] != version:
+        if entry is not None and entry[0].id.valid:
+            entry[0].close()
+        entry = _FILES[key] = (h5py.File(path, "r"), version)
+    return entry[0]
 
 
 class LazyH5Dataset:
