@@ -57,7 +57,7 @@ def test_a_folds_copy_of_a_rule_takes_the_threads_and_resources_set_for_the_rule
 def crossval_run(tmp_path_factory):
     cfg = _crossval_config()
     workdir = prepare_workdir(tmp_path_factory.mktemp("crossval_run"), cfg)
-    proc = snakemake(workdir, "--cores", "2", "--quiet", "progress", "reports/tables/crossval_runs.csv")
+    proc = snakemake(workdir, "--cores", "2", "reports/tables/crossval_runs.csv", "--quiet", "progress")
     (workdir / "snakemake.stderr").write_text(proc.stderr)
     if proc.returncode != 0:
         pytest.fail(f"cross-validation run failed (rc={proc.returncode}):\n{proc.stderr[-6000:]}")
