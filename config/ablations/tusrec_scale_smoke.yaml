@@ -17,8 +17,8 @@
 # - prediction batches of 32 windows instead of 64: on CPU their activations sit in host memory
 #   (64 took UltrasODM's prediction jobs to 8.2-8.3 GB); on a GPU node they sit in GPU memory.
 # - the reacquisition re-estimates one test scan, without the random control: each condition
-#   predicts the whole scan again from raw frames (~6 min a scan here), and one scan gives the
-#   per-scan cost.
+#   predicts the whole scan again from raw frames (~4 min each on 2 cores), and one scan gives
+#   the per-scan cost.
 data:
   source: synthetic
   root: results/data/synthetic
