@@ -155,6 +155,25 @@ def test_same_seed_same_numbers_and_resume_equality(tmp_path, splits):
     assert other["n_parameters"] == full["n_parameters"]
 
 
+@pytest.mark.parametrize("flow_context", [0, 3])
+def test_windows_as_stored_convert_to_the_converted_windows_exactly(splits, flow_context):
+    """The trainer's loader passes frames and flow as stored (uint8, float16) and converts them on
+    the device (model_inputs): the batch the model sees must be the converted one, bit for bit."""
+    from dataclasses import replace
+
+    from ultrasodm.training.data import model_inputs
+
+    data = load_split(replace(splits[0], flow_context=flow_context), in_memory=False)
+    stored, converted = WindowDataset(data, 4, convert=False), WindowDataset(data, 4)
+    raw = torch.utils.data.default_collate([stored[i] for i in range(3)])
+    assert raw["frames"].dtype == torch.uint8
+    assert raw["flow"].dtype == (torch.float16 if not flow_context else torch.float32)  # a context is computed
+    want = torch.utils.data.default_collate([converted[i] for i in range(3)])
+    got = model_inputs(raw)
+    assert got.keys() == want.keys()
+    assert all(got[k].dtype == want[k].dtype and torch.equal(got[k], want[k]) for k in want)
+
+
 def test_lazy_split_trains_in_worker_processes_to_the_same_weights(tmp_path, splits):
     """training.in_memory: false with num_workers > 0 (the paper-scale run's input path): each
     DataLoader worker opens the HDF5 files for itself, and the model is the one the in-memory

@@ -3,8 +3,10 @@ the windows read in its own process or in DataLoader worker processes (``trainin
 
 At paper scale a training step's 16 windows of 7 frames and 6 flows at 240 x 320 come from the
 HDF5 files; read in the trainer's process they bound the step time on a GPU node (docs/cluster.md).
-This times the same DataLoader the trainer builds (``WindowDataset``, ``epoch_order``) for each
-worker count, reading the same windows in each, and writes windows/s and s/step to JSON. It is run
+This times the same DataLoader the trainer builds (``WindowDataset`` passing frames and flow as
+stored, ``epoch_order``) for each worker count, reading the same windows in each, and writes
+windows/s and s/step to JSON; ``--converted`` times windows converted to float32 in the loader
+instead (what the trainer passed before the conversion moved to the device). It is run
 by hand on a run's cache and flow, for example the TUS-REC-size smoke run's::
 
     python -m ultrasodm.bench.training_input --cache results/cache/train.h5 \\
@@ -26,12 +28,18 @@ from ultrasodm.training.data import SplitFiles, WindowDataset, epoch_order, load
 
 
 def window_read_rate(
-    files: SplitFiles, workers: Sequence[int], window: int = 7, batch: int = 16, steps: int = 20, seed: int = 0
+    files: SplitFiles,
+    workers: Sequence[int],
+    window: int = 7,
+    batch: int = 16,
+    steps: int = 20,
+    seed: int = 0,
+    converted: bool = False,
 ) -> dict:
     """Seconds per step and windows per second of reading ``steps`` batches of ``batch`` windows,
     for each DataLoader worker count in ``workers`` (the same windows each time)."""
     data = load_split(files, in_memory=False)
-    dataset = WindowDataset(data, window)
+    dataset = WindowDataset(data, window, convert=converted)  # the trainer's: as stored
     order = epoch_order(len(dataset), steps * batch, seed, 0)
 
     def read_all(num_workers: int) -> float:
@@ -59,6 +67,7 @@ def window_read_rate(
         "window": window,
         "batch_windows": batch,
         "steps": steps,
+        "converted_in_loader": converted,
         "image_size": list(data.attrs["image_size"]),
         "runs": rows,
     }
@@ -72,9 +81,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--window", type=int, default=7)
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--converted", action="store_true", help="convert to float32 in the loader")
     parser.add_argument("--out", required=True)
     args = parser.parse_args(argv)
-    result = window_read_rate(SplitFiles(args.cache, args.flow), args.workers, args.window, args.batch, args.steps)
+    files = SplitFiles(args.cache, args.flow)
+    result = window_read_rate(files, args.workers, args.window, args.batch, args.steps, converted=args.converted)
     write_json(args.out, result)
     for row in result["runs"]:
         print(

@@ -181,17 +181,27 @@ def load_split(files: SplitFiles, in_memory: bool = True) -> SplitData:
     return SplitData(scans, attrs, has, embedding_dim)
 
 
-def scan_window(scan: Scan, start: int, T: int, has: dict) -> dict[str, torch.Tensor]:
-    """One window of T frames starting at ``start`` (see the module docstring for the fields)."""
+def scan_window(scan: Scan, start: int, T: int, has: dict, convert: bool = True) -> dict[str, torch.Tensor]:
+    """One window of T frames starting at ``start`` (see the module docstring for the fields).
+
+    ``convert=False`` leaves the frames uint8 and a pair's flow float16, as stored: a quarter and
+    a half of the bytes for a DataLoader to pass, converted by ``model_inputs`` where the batch is
+    used (on the GPU, in training). ``model_inputs`` of such a batch equals the converted batch."""
     stop = start + T
+    frames = scan.read("frames", start, stop)
     item = {
-        "frames": torch.from_numpy(scan.read("frames", start, stop).astype(np.float32) / 255.0),
+        "frames": torch.from_numpy(frames.astype(np.float32) / 255.0 if convert else frames),
         "local": torch.from_numpy(scan.read("local", start, stop - 1).astype(np.float32)),
         "local_params": torch.from_numpy(scan.read("local_params", start, stop - 1).astype(np.float32)),
     }
     if has.get("flow"):
-        # each pair's flow [and the mean flow of the context pairs ending at it]
-        item["flow"] = torch.from_numpy(window_flow(scan.arrays["flow"], start, stop - 1, has.get("flow_context", 0)))
+        # each pair's flow [and the mean flow of the context pairs ending at it, float32 always]
+        context = has.get("flow_context", 0)
+        stored = not convert and not context
+        flow = (
+            scan.read("flow", start, stop - 1) if stored else window_flow(scan.arrays["flow"], start, stop - 1, context)
+        )
+        item["flow"] = torch.from_numpy(flow)
     if has.get("embedding"):
         item["embedding"] = torch.from_numpy(scan.read("embedding", start, stop).astype(np.float32))
     if has.get("group"):
@@ -201,15 +211,28 @@ def scan_window(scan: Scan, start: int, T: int, has: dict) -> dict[str, torch.Te
     return item
 
 
+def model_inputs(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A batch as the model reads it: uint8 frames to float32 / 255 and float16 flow to float32
+    (windows of ``scan_window(..., convert=False)``; a converted batch is returned as it is)."""
+    out = dict(batch)
+    if out["frames"].dtype == torch.uint8:
+        out["frames"] = out["frames"].to(torch.float32) / 255.0
+    if "flow" in out and out["flow"].dtype == torch.float16:
+        out["flow"] = out["flow"].to(torch.float32)
+    return out
+
+
 class WindowDataset(torch.utils.data.Dataset):
     """All windows of ``window`` consecutive frames (every ``stride`` frames) of a split.
 
     ``set_window`` changes T in place (the curriculum); scans shorter than T contribute nothing.
+    ``convert=False``: windows as stored (``scan_window``), for ``model_inputs`` to convert.
     """
 
-    def __init__(self, data: SplitData, window: int, stride: int = 1):
+    def __init__(self, data: SplitData, window: int, stride: int = 1, convert: bool = True):
         self.data = data
         self.stride = int(stride)
+        self.convert = bool(convert)
         self.set_window(window)
 
     def set_window(self, window: int) -> None:
@@ -230,7 +253,7 @@ class WindowDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         si, start = self.index[i]
-        return scan_window(self.data.scans[si], start, self.window, self.data.has)
+        return scan_window(self.data.scans[si], start, self.window, self.data.has, self.convert)
 
 
 def evenly_spaced(n_items: int, count: int) -> list[int]:

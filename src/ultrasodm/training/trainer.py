@@ -40,7 +40,15 @@ from ultrasodm.core.utils import atomic_path, config_hash, peak_rss_mb, resolve_
 from ultrasodm.core.windows import parse_window
 from ultrasodm.models.registry import build_from_spec, count_parameters, model_record
 from ultrasodm.models.variants import variant_spec, variant_training
-from ultrasodm.training.data import SplitData, SplitFiles, WindowDataset, epoch_order, evenly_spaced, load_split
+from ultrasodm.training.data import (
+    SplitData,
+    SplitFiles,
+    WindowDataset,
+    epoch_order,
+    evenly_spaced,
+    load_split,
+    model_inputs,
+)
 from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
 from ultrasodm.uncertainty.weighting import uncertainty_weights
 
@@ -110,7 +118,9 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
 
 
 def _to_device(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict:
-    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+    """The batch on ``device``, converted there: the loader passes frames and flow as stored
+    (uint8, float16), so the conversion to float32 runs on the GPU, not in the input processes."""
+    return model_inputs({k: v.to(device, non_blocking=True) for k, v in batch.items()})
 
 
 # --------------------------------------------------------------------------- the loop
@@ -315,7 +325,7 @@ def train_variant(
             for row in history:  # the earlier epochs' curves, so this run shows the whole history
                 tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=row["epoch"])
 
-    train_ds = WindowDataset(train_data, cur["start"], tc["window_stride"])
+    train_ds = WindowDataset(train_data, cur["start"], tc["window_stride"], convert=False)  # _to_device converts
     val_ds = WindowDataset(val_data, cur["end"], 1)
     val_batch = _collate([val_ds[i] for i in evenly_spaced(len(val_ds), tc["val_windows"])])
     train_time = train_cpu = 0.0
