@@ -8,9 +8,9 @@ Table 1, Table 2 and TUS-REC, written by make_tables from every variant's test m
 stage, the optical-flow and contrastive priors, and the training and evaluation of the tiny
 variants, i.e. every rule the profile gives a GPU, and most it gives resources of their own, and
 one benchmark (benchmark_metrics: its threads follow the run's cores). The HITL, apply and other
-benchmark jobs are left out: they are jobs of the same kinds again. 29 jobs, 8.5 minutes on the
-2-core development machine (while others worked on it), on top of the local tiny run that the
-workflow tests share (``tiny_run``).
+benchmark jobs are left out: they are jobs of the same kinds again. 29 jobs, 10-11 minutes on the
+2-core development machine, the local tiny run that the workflow tests share (``tiny_run``)
+included.
 
 During that run one train_model job is cancelled with scancel (its rerun is the second run), and a
 run on a corrupted dataset shows a job failing on the node. Skipped, with the reason, where SLURM
@@ -59,7 +59,7 @@ OPT_IN = "ULTRASODM_SLURM_TESTS"
 def cluster():
     """The local cluster, up for this module (left running if it ran before), SLURM_CONF set."""
     if os.environ.get(OPT_IN) != "1":
-        pytest.skip(f"opt-in, run by .ci/run (8.5 min here): {OPT_IN}=1 python3 -m pytest tests/cluster")
+        pytest.skip(f"opt-in, run by .ci/run (10-11 min here): {OPT_IN}=1 python3 -m pytest tests/cluster")
     if os.geteuid() != 0:
         pytest.skip("the local SLURM cluster needs root (slurmd starts the jobs)")
     missing = [tool for tool in ("sbatch", "slurmctld", "slurmd", "munged") if shutil.which(tool) is None]

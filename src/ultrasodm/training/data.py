@@ -13,7 +13,9 @@ each other) into :class:`SplitData`; :class:`WindowDataset` cuts it into windows
     local        float32 (T-1, 4, 4)  T_{t-1<-t}, image mm
     local_params float32 (T-1, 6)     its 6-DoF (ZYX rad, mm)
 
-so that ``torch.utils.data.default_collate`` gives the model's batch (``[B, T, ...]``).
+so that ``torch.utils.data.default_collate`` gives the model's batch (``[B, T, ...]``). The
+trainer's windows keep frames uint8 and a pair's flow float16, as stored (``convert=False``), and
+``model_inputs`` converts the batch on the training device.
 """
 
 from __future__ import annotations
