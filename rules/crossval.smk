@@ -10,14 +10,17 @@
 # The configured test fold is not run again: its runs are the workflow's own (results/metrics/).
 from ultrasodm.data.crossval import fold_configs
 from ultrasodm.models.variants import variant_display
+from ultrasodm.reporting.crossval import CROSSVAL_TABLES
+from ultrasodm.reporting.jobs import TABLE_FORMATS
 
 CROSSVAL = fold_configs(config)  # {"fold<k>": that run's config, None: the workflow's own}; empty when off
 CROSSVAL_PER_SCAN = {}  # (fold, variant, seed) -> the run's per-scan test metrics
 
 for _fold, _fold_config in CROSSVAL.items():
-    if _fold_config is None:  # the configured test fold: the workflow's own run is its run
-        for _v, _s in RUNS:
-            CROSSVAL_PER_SCAN[(_fold, _v, _s)] = f"results/metrics/{_v}/seed{_s}/test_per_scan.csv"
+    # the configured test fold's runs are the workflow's own; another fold's, its module's
+    _metrics = "results/metrics" if _fold_config is None else f"results/crossval/{_fold}/metrics"
+    CROSSVAL_PER_SCAN.update({(_fold, v, s): f"{_metrics}/{v}/seed{s}/test_per_scan.csv" for v, s in RUNS})
+    if _fold_config is None:
         continue
 
     module:
@@ -38,8 +41,6 @@ for _fold, _fold_config in CROSSVAL.items():
     for _rule in list(workflow.rules):
         if _rule.name.startswith(_fold_rules):
             _rule.resources = workflow.get_rule(_rule.name[len(_fold_rules) :]).resources.copy()
-    for _v, _s in RUNS:
-        CROSSVAL_PER_SCAN[(_fold, _v, _s)] = f"results/crossval/{_fold}/metrics/{_v}/seed{_s}/test_per_scan.csv"
 
 
 if CROSSVAL:
@@ -49,9 +50,9 @@ if CROSSVAL:
             per_scan=list(CROSSVAL_PER_SCAN.values()),
         output:
             **{
-                f"crossval_{name}_{fmt}": f"reports/tables/crossval_{name}.{fmt}"
-                for name in ("table1", "table2", "tusrec")
-                for fmt in ("csv", "md", "tex", "html")
+                f"{spec.name}_{fmt}": f"reports/tables/{spec.name}.{fmt}"
+                for spec in CROSSVAL_TABLES
+                for fmt in TABLE_FORMATS
             },
             runs="reports/tables/crossval_runs.csv",
         log:

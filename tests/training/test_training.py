@@ -158,10 +158,10 @@ def test_same_seed_same_numbers_and_resume_equality(tmp_path, splits):
 @pytest.mark.parametrize("flow_context", [0, 3])
 def test_windows_as_stored_convert_to_the_converted_windows_exactly(splits, flow_context):
     """The trainer's loader passes frames and flow as stored (uint8, float16) and converts them on
-    the device (model_inputs): the batch the model sees must be the converted one, bit for bit."""
+    the device (convert_batch): the batch the model sees must be the converted one, bit for bit."""
     from dataclasses import replace
 
-    from ultrasodm.training.data import model_inputs
+    from ultrasodm.training.data import convert_batch
 
     data = load_split(replace(splits[0], flow_context=flow_context), in_memory=False)
     stored, converted = WindowDataset(data, 4, convert=False), WindowDataset(data, 4)
@@ -169,7 +169,7 @@ def test_windows_as_stored_convert_to_the_converted_windows_exactly(splits, flow
     assert raw["frames"].dtype == torch.uint8
     assert raw["flow"].dtype == (torch.float16 if not flow_context else torch.float32)  # a context is computed
     want = torch.utils.data.default_collate([converted[i] for i in range(3)])
-    got = model_inputs(raw)
+    got = convert_batch(raw)
     assert got.keys() == want.keys()
     assert all(got[k].dtype == want[k].dtype and torch.equal(got[k], want[k]) for k in want)
 

@@ -2,11 +2,11 @@
 the windows read in its own process or in DataLoader worker processes (``training.num_workers``).
 
 At paper scale a training step's 16 windows of 7 frames and 6 flows at 240 x 320 come from the
-HDF5 files; read in the trainer's process they bound the step time on a GPU node (docs/cluster.md).
-This times the same DataLoader the trainer builds (``WindowDataset`` passing frames and flow as
-stored, ``epoch_order``) for each worker count, reading the same windows in each, and writes
-windows/s and s/step to JSON; ``--converted`` times windows converted to float32 in the loader
-instead (what the trainer passed before the conversion moved to the device). It is run
+HDF5 files, and their reading must stay below the GPU's step time (docs/cluster.md). This times
+the trainer's DataLoader (``training.data.window_loader`` over a ``WindowDataset`` passing frames
+and flow as stored, in ``epoch_order``) for each worker count, reading the same windows in each,
+and writes windows/s and s/step to JSON; ``--converted`` times windows converted to float32 in the
+loader instead (what the trainer passed before the conversion moved to the device). It is run
 by hand on a run's cache and flow, for example the TUS-REC-size smoke run's::
 
     python -m ultrasodm.bench.training_input --cache results/cache/train.h5 \\
@@ -21,10 +21,8 @@ import argparse
 import time
 from typing import Sequence
 
-import torch
-
 from ultrasodm.core.utils import write_json
-from ultrasodm.training.data import SplitFiles, WindowDataset, epoch_order, load_split
+from ultrasodm.training.data import SplitFiles, WindowDataset, epoch_order, load_split, window_loader
 
 
 def window_read_rate(
@@ -39,13 +37,12 @@ def window_read_rate(
     """Seconds per step and windows per second of reading ``steps`` batches of ``batch`` windows,
     for each DataLoader worker count in ``workers`` (the same windows each time)."""
     data = load_split(files, in_memory=False)
-    dataset = WindowDataset(data, window, convert=converted)  # the trainer's: as stored
+    dataset = WindowDataset(data, window, convert=converted)  # the trainer's windows are not converted
     order = epoch_order(len(dataset), steps * batch, seed, 0)
 
     def read_all(num_workers: int) -> float:
-        loader = torch.utils.data.DataLoader(dataset, batch_size=batch, sampler=order, num_workers=num_workers)
         start = time.perf_counter()
-        for _ in loader:
+        for _ in window_loader(dataset, batch, order, num_workers):
             pass
         return time.perf_counter() - start
 

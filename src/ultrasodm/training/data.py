@@ -15,7 +15,7 @@ each other) into :class:`SplitData`; :class:`WindowDataset` cuts it into windows
 
 so that ``torch.utils.data.default_collate`` gives the model's batch (``[B, T, ...]``). The
 trainer's windows keep frames uint8 and a pair's flow float16, as stored (``convert=False``), and
-``model_inputs`` converts the batch on the training device.
+``convert_batch`` converts the batch on the training device.
 """
 
 from __future__ import annotations
@@ -187,8 +187,8 @@ def scan_window(scan: Scan, start: int, T: int, has: dict, convert: bool = True)
     """One window of T frames starting at ``start`` (see the module docstring for the fields).
 
     ``convert=False`` leaves the frames uint8 and a pair's flow float16, as stored: a quarter and
-    a half of the bytes for a DataLoader to pass, converted by ``model_inputs`` where the batch is
-    used (on the GPU, in training). ``model_inputs`` of such a batch equals the converted batch."""
+    a half of the bytes for a DataLoader to pass, converted by ``convert_batch`` where the batch is
+    used (on the GPU, in training). ``convert_batch`` of such a batch equals the converted batch."""
     stop = start + T
     frames = scan.read("frames", start, stop)
     item = {
@@ -213,7 +213,7 @@ def scan_window(scan: Scan, start: int, T: int, has: dict, convert: bool = True)
     return item
 
 
-def model_inputs(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+def convert_batch(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """A batch as the model reads it: uint8 frames to float32 / 255 and float16 flow to float32
     (windows of ``scan_window(..., convert=False)``; a converted batch is returned as it is)."""
     out = dict(batch)
@@ -224,11 +224,21 @@ def model_inputs(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return out
 
 
+def window_loader(
+    dataset: "WindowDataset", batch_size: int, order: list[int], num_workers: int = 0, pin_memory: bool = False
+) -> torch.utils.data.DataLoader:
+    """The trainer's DataLoader: ``batch_size`` windows a step in the given ``order``
+    (``epoch_order``), read by ``num_workers`` worker processes (0: the caller's own)."""
+    return torch.utils.data.DataLoader(
+        dataset, batch_size=batch_size, sampler=order, num_workers=num_workers, pin_memory=pin_memory
+    )
+
+
 class WindowDataset(torch.utils.data.Dataset):
     """All windows of ``window`` consecutive frames (every ``stride`` frames) of a split.
 
     ``set_window`` changes T in place (the curriculum); scans shorter than T contribute nothing.
-    ``convert=False``: windows as stored (``scan_window``), for ``model_inputs`` to convert.
+    ``convert=False``: windows as stored (``scan_window``), for ``convert_batch`` to convert.
     """
 
     def __init__(self, data: SplitData, window: int, stride: int = 1, convert: bool = True):

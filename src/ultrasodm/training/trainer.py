@@ -44,10 +44,11 @@ from ultrasodm.training.data import (
     SplitData,
     SplitFiles,
     WindowDataset,
+    convert_batch,
     epoch_order,
     evenly_spaced,
     load_split,
-    model_inputs,
+    window_loader,
 )
 from ultrasodm.training.losses import PoseLoss, lever_arm_mm, loss_points_mm
 from ultrasodm.uncertainty.weighting import uncertainty_weights
@@ -120,7 +121,7 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
 def _to_device(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict:
     """The batch on ``device``, converted there: the loader passes frames and flow as stored
     (uint8, float16), so the conversion to float32 runs on the GPU, not in the input processes."""
-    return model_inputs({k: v.to(device, non_blocking=True) for k, v in batch.items()})
+    return convert_batch({k: v.to(device, non_blocking=True) for k, v in batch.items()})
 
 
 # --------------------------------------------------------------------------- the loop
@@ -343,15 +344,8 @@ def train_variant(
         T = curriculum_window(epoch, epochs, cur["start"], cur["end"])
         train_ds.set_window(T)
         bs = windows_per_step(tc, T)
-        loader = torch.utils.data.DataLoader(
-            train_ds,
-            batch_size=bs,
-            sampler=epoch_order(len(train_ds), steps_per_epoch * bs, seed, epoch),
-            num_workers=tc["num_workers"],
-            collate_fn=_collate,
-            drop_last=False,
-            pin_memory=cuda,
-        )
+        order = epoch_order(len(train_ds), steps_per_epoch * bs, seed, epoch)
+        loader = window_loader(train_ds, bs, order, tc["num_workers"], pin_memory=cuda)
         means, n_windows, wall, cpu = _train_epoch(loop, loader, epoch, steps_per_epoch, bar)
         train_time, train_cpu = train_time + wall, train_cpu + cpu
         windows_seen, pairs_seen = windows_seen + n_windows, pairs_seen + n_windows * (T - 1)
